@@ -1,0 +1,1 @@
+//! Workspace root package: holds the conformance tests in `tests/` and the criterion benches in `benches/`.

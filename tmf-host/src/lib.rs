@@ -1,0 +1,1 @@
+//! TMF host harness.

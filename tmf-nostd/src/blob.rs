@@ -1,0 +1,268 @@
+//! The weight blob wire format, layer 1: structure and integrity, independent of the
+//! compiled model configuration. The written specification is `docs/blob-format.md`.
+//!
+//! ```text
+//! offset          size         field
+//! 0               8            magic  b"TMFBLOB\0"
+//! 8               4            format version, u32 LE (= VERSION)
+//! 12              4            header length H, u32 LE
+//! 16              H            postcard(Header)
+//! 16+H            ..           zero padding up to data_offset (a multiple of 64)
+//! data_offset     data_len     tensor data, each tensor at a multiple of 16
+//! end-4           4            CRC-32/ISO-HDLC of bytes [0, end-4), u32 LE
+//! ```
+//!
+//! [`Blob::parse`] checks everything once; afterwards [`Blob::tensor`] cannot fail for an
+//! index below [`Header::tensors`]`.len()` (it still returns `Option` so no path panics).
+
+use crate::config::{ModalitySet, ModelConfig};
+use crate::error::{Error, TensorName};
+use serde::{Deserialize, Serialize};
+
+/// First eight bytes of every blob.
+pub const MAGIC: [u8; 8] = *b"TMFBLOB\0";
+/// The one format version this crate reads.
+pub const VERSION: u32 = 1;
+/// Bytes before the postcard header: magic, version, header length.
+pub const PREAMBLE_LEN: usize = 16;
+/// Bytes of the trailing whole-blob CRC.
+pub const TRAILER_LEN: usize = 4;
+/// Alignment of the data section, relative to the start of the blob.
+pub const DATA_ALIGN: usize = 64;
+/// Alignment of every tensor, relative to the start of the blob; also the alignment the
+/// caller must give the blob buffer.
+pub const TENSOR_ALIGN: usize = 16;
+/// Capacity of the tensor table.
+pub const MAX_TENSORS: usize = 128;
+/// Longest shape a tensor may have.
+pub const MAX_RANK: usize = 4;
+
+/// The CRC used for the whole blob and for every tensor: CRC-32/ISO-HDLC (zlib's `crc32`).
+pub const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// Element type of a tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum DType {
+    /// IEEE-754 binary32, little-endian.
+    F32,
+}
+
+impl DType {
+    /// Bytes per element.
+    pub const fn size(self) -> usize {
+        match self {
+            DType::F32 => 4,
+        }
+    }
+}
+
+/// How raw sensor values become network inputs, and a few scalars of the model.
+///
+/// ```
+/// let n = tmf_nostd::Normalisation::IDENTITY;
+/// assert!(n.is_valid());
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Normalisation {
+    /// Visible input: `(pixel / 255 - visible_mean) / visible_std`.
+    pub visible_mean: f32,
+    /// See `visible_mean`.
+    pub visible_std: f32,
+    /// Full-scale thermal count (16383 for a 14-bit microbolometer).
+    pub thermal_full_scale: f32,
+    /// Thermal input: `(count / thermal_full_scale - thermal_mean) / thermal_std`.
+    pub thermal_mean: f32,
+    /// See `thermal_mean`.
+    pub thermal_std: f32,
+    /// Range scale in metres: `γ` takes `r / range_scale_m`, and the translation head
+    /// regresses `t / range_scale_m`.
+    pub range_scale_m: f32,
+    /// LayerNorm epsilon.
+    pub layernorm_eps: f32,
+}
+
+impl Normalisation {
+    /// No normalisation beyond scaling to `[0, 1]`; a 20 m range scale.
+    pub const IDENTITY: Normalisation = Normalisation {
+        visible_mean: 0.0,
+        visible_std: 1.0,
+        thermal_full_scale: 16383.0,
+        thermal_mean: 0.0,
+        thermal_std: 1.0,
+        range_scale_m: 20.0,
+        layernorm_eps: 1e-5,
+    };
+
+    /// Means finite; scales, full scale and epsilon finite and strictly positive.
+    pub fn is_valid(&self) -> bool {
+        let positive = |v: f32| v.is_finite() && v > 0.0;
+        self.visible_mean.is_finite()
+            && self.thermal_mean.is_finite()
+            && positive(self.visible_std)
+            && positive(self.thermal_std)
+            && positive(self.thermal_full_scale)
+            && positive(self.range_scale_m)
+            && positive(self.layernorm_eps)
+    }
+}
+
+/// One row of the tensor table.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TensorEntry {
+    /// Name, e.g. `layers.0.attn.q.w` (see `docs/blob-format.md` for the full list).
+    pub name: TensorName,
+    /// Element type.
+    pub dtype: DType,
+    /// Shape, outermost first. Linear weights are `[in, out]`.
+    pub shape: heapless::Vec<u32, MAX_RANK>,
+    /// Byte offset relative to `data_offset`.
+    pub offset: u32,
+    /// Length in bytes.
+    pub len: u32,
+    /// CRC-32 of the tensor's bytes.
+    pub crc32: u32,
+}
+
+impl TensorEntry {
+    /// Product of the shape, or `None` on overflow.
+    pub fn elements(&self) -> Option<usize> {
+        self.shape
+            .iter()
+            .try_fold(1usize, |acc, &d| acc.checked_mul(d as usize))
+    }
+}
+
+/// The postcard-encoded header.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    /// The configuration the blob was made for.
+    pub config: ModelConfig,
+    /// Which sensors the model consumes.
+    pub modalities: ModalitySet,
+    /// Input normalisation and model scalars.
+    pub norm: Normalisation,
+    /// Start of the data section, from the start of the blob.
+    pub data_offset: u32,
+    /// Length of the data section in bytes.
+    pub data_len: u32,
+    /// The tensor table.
+    pub tensors: heapless::Vec<TensorEntry, MAX_TENSORS>,
+}
+
+/// A structurally valid blob: every length, offset, alignment and checksum verified.
+#[derive(Debug)]
+pub struct Blob<'a> {
+    data: &'a [u8],
+    header: Header,
+}
+
+fn read_u32(bytes: &[u8], at: usize) -> Option<u32> {
+    let b: [u8; 4] = bytes.get(at..at.checked_add(4)?)?.try_into().ok()?;
+    Some(u32::from_le_bytes(b))
+}
+
+impl<'a> Blob<'a> {
+    /// Validate `bytes` as a blob. The checks, in order: buffer alignment, preamble
+    /// length, magic, version, header length, header decode, data placement, total length,
+    /// whole-blob CRC, then per tensor: alignment, bounds, CRC.
+    ///
+    /// ```
+    /// use tmf_nostd::{blob::Blob, Error};
+    /// #[repr(align(16))]
+    /// struct A([u8; 20]);
+    /// assert_eq!(Blob::parse(&A([0; 20]).0).unwrap_err(), Error::BadMagic);
+    /// ```
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
+        if bytes.as_ptr().align_offset(TENSOR_ALIGN) != 0 {
+            return Err(Error::UnalignedBuffer);
+        }
+        if bytes.len() < PREAMBLE_LEN + TRAILER_LEN {
+            return Err(Error::Truncated);
+        }
+        if bytes.get(..8) != Some(&MAGIC[..]) {
+            return Err(Error::BadMagic);
+        }
+        let version = read_u32(bytes, 8).ok_or(Error::Truncated)?;
+        if version != VERSION {
+            return Err(Error::UnsupportedVersion { found: version });
+        }
+        let header_len = read_u32(bytes, 12).ok_or(Error::Truncated)? as usize;
+        let header_end = PREAMBLE_LEN
+            .checked_add(header_len)
+            .ok_or(Error::Truncated)?;
+        let header_bytes = bytes
+            .get(PREAMBLE_LEN..header_end)
+            .filter(|_| header_end + TRAILER_LEN <= bytes.len())
+            .ok_or(Error::Truncated)?;
+        let header: Header = match postcard::take_from_bytes(header_bytes) {
+            Ok((h, [])) => h,
+            _ => return Err(Error::MalformedHeader),
+        };
+        let data_offset = header.data_offset as usize;
+        if data_offset < header_end || !data_offset.is_multiple_of(DATA_ALIGN) {
+            return Err(Error::BadLayout);
+        }
+        let end = data_offset
+            .checked_add(header.data_len as usize)
+            .and_then(|e| e.checked_add(TRAILER_LEN))
+            .ok_or(Error::Truncated)?;
+        if bytes.len() < end {
+            return Err(Error::Truncated);
+        }
+        if bytes.len() > end {
+            return Err(Error::TrailingBytes);
+        }
+        let body_len = end - TRAILER_LEN;
+        let stored = read_u32(bytes, body_len).ok_or(Error::Truncated)?;
+        let computed = CRC32.checksum(bytes.get(..body_len).ok_or(Error::Truncated)?);
+        if stored != computed {
+            return Err(Error::ChecksumMismatch { stored, computed });
+        }
+        let data = bytes
+            .get(data_offset..body_len)
+            .ok_or(Error::Truncated)?;
+        for (index, t) in header.tensors.iter().enumerate() {
+            let index = index as u16;
+            if !(t.offset as usize).is_multiple_of(TENSOR_ALIGN) {
+                return Err(Error::TensorMisaligned { index });
+            }
+            let elements = t.elements().ok_or(Error::TensorOutOfBounds { index })?;
+            let bytes_expected = elements.checked_mul(t.dtype.size());
+            let start = t.offset as usize;
+            let stop = start.checked_add(t.len as usize);
+            let tensor = match (bytes_expected, stop) {
+                (Some(n), Some(stop)) if n == t.len as usize => data.get(start..stop),
+                _ => None,
+            }
+            .ok_or(Error::TensorOutOfBounds { index })?;
+            if CRC32.checksum(tensor) != t.crc32 {
+                return Err(Error::TensorChecksumMismatch { index });
+            }
+        }
+        Ok(Blob { data, header })
+    }
+
+    /// The decoded header.
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// The bytes of tensor `index` (validated by [`Blob::parse`]).
+    pub fn tensor(&self, index: usize) -> Option<&'a [u8]> {
+        let t = self.header.tensors.get(index)?;
+        let start = t.offset as usize;
+        self.data.get(start..start.checked_add(t.len as usize)?)
+    }
+
+    /// The bytes of tensor `index` viewed in place as `f32`, if its dtype is `F32`.
+    pub fn tensor_f32(&self, index: usize) -> Option<&'a [f32]> {
+        let t = self.header.tensors.get(index)?;
+        if t.dtype != DType::F32 {
+            return None;
+        }
+        bytemuck::try_cast_slice(self.tensor(index)?).ok()
+    }
+}

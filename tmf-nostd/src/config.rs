@@ -1,0 +1,199 @@
+//! Compile-time configuration of TMF-Net-S (DESIGN.md §3).
+//!
+//! Every buffer in the crate is sized from these constants; a blob whose recorded
+//! [`ModelConfig`] differs from [`COMPILED`] is rejected at load
+//! ([`crate::Error::ConfigMismatch`]).
+
+use serde::{Deserialize, Serialize};
+
+/// Image side in pixels (visible and thermal are both `IMAGE × IMAGE`).
+pub const IMAGE: usize = 128;
+/// Pixels per image.
+pub const PIXELS: usize = IMAGE * IMAGE;
+/// Patch side in pixels.
+pub const PATCH: usize = 16;
+/// Patches per image side.
+pub const GRID: usize = IMAGE / PATCH;
+/// Tokens per image (`N_v = N_t`).
+pub const PATCHES: usize = GRID * GRID;
+/// Pixels per patch: the input width of the patch projections.
+pub const PATCH_DIM: usize = PATCH * PATCH;
+/// Model width `D`.
+pub const DIM: usize = 64;
+/// Attention heads.
+pub const HEADS: usize = 4;
+/// Width of one attention head.
+pub const HEAD_DIM: usize = DIM / HEADS;
+/// Encoder layers `L`.
+pub const LAYERS: usize = 4;
+/// Hidden width of the encoder MLP.
+pub const MLP_HIDDEN: usize = 256;
+/// Number of Gaussian Fourier frequencies in `B`; `γ(r)` has twice this many features.
+pub const FOURIER: usize = 16;
+/// Width of `γ(r)`.
+pub const FOURIER_FEATURES: usize = 2 * FOURIER;
+/// Hidden width of the range MLP (`32 → RANGE_HIDDEN → DIM`).
+pub const RANGE_HIDDEN: usize = 64;
+/// Hidden width of each output head (`DIM → HEAD_HIDDEN → k`).
+pub const HEAD_HIDDEN: usize = 64;
+/// Outputs of the translation head.
+pub const TRANSLATION_OUT: usize = 3;
+/// Outputs of the rotation head (a quaternion before normalisation).
+pub const ROTATION_OUT: usize = 4;
+/// Outputs of the pointing head (a quaternion before normalisation).
+pub const POINTING_OUT: usize = 4;
+/// Longest token sequence: `[CLS, T_v, T_t, T_r]`.
+pub const MAX_TOKENS: usize = 1 + 2 * PATCHES + 1;
+
+const _: () = assert!(IMAGE.is_multiple_of(PATCH), "patches must tile the image");
+const _: () = assert!(DIM.is_multiple_of(HEADS), "heads must split the width");
+const _: () = assert!(MAX_TOKENS <= u8::MAX as usize + 1, "token index fits a byte");
+
+/// The model configuration recorded in a blob header.
+///
+/// ```
+/// assert_eq!(tmf_nostd::config::COMPILED.dim, 64);
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ModelConfig {
+    /// Image side in pixels.
+    pub image: u16,
+    /// Patch side in pixels.
+    pub patch: u16,
+    /// Model width.
+    pub dim: u16,
+    /// Attention heads.
+    pub heads: u16,
+    /// Encoder layers.
+    pub layers: u16,
+    /// Encoder MLP hidden width.
+    pub mlp_hidden: u16,
+    /// Gaussian Fourier frequencies.
+    pub fourier: u16,
+    /// Range MLP hidden width.
+    pub range_hidden: u16,
+    /// Output head hidden width.
+    pub head_hidden: u16,
+}
+
+/// The configuration this build of the crate runs.
+pub const COMPILED: ModelConfig = ModelConfig {
+    image: IMAGE as u16,
+    patch: PATCH as u16,
+    dim: DIM as u16,
+    heads: HEADS as u16,
+    layers: LAYERS as u16,
+    mlp_hidden: MLP_HIDDEN as u16,
+    fourier: FOURIER as u16,
+    range_hidden: RANGE_HIDDEN as u16,
+    head_hidden: HEAD_HIDDEN as u16,
+};
+
+/// Parameters of a linear layer `i → o` with bias.
+const fn linear(i: usize, o: usize) -> usize {
+    i * o + o
+}
+
+/// Which sensors a model consumes; recorded in the blob.
+///
+/// ```
+/// use tmf_nostd::ModalitySet;
+/// assert_eq!(ModalitySet::Fusion.tokens(), 130);
+/// assert_eq!(ModalitySet::Visual.tokens(), 65);
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum ModalitySet {
+    /// TMF-Net: `[CLS, T_v, T_t, T_r]`.
+    Fusion,
+    /// The visual baseline: `[CLS, T_v]`.
+    Visual,
+}
+
+impl ModalitySet {
+    /// Whether the thermal tokens and the range token are part of the sequence.
+    pub const fn fused(self) -> bool {
+        matches!(self, ModalitySet::Fusion)
+    }
+
+    /// Sequence length.
+    pub const fn tokens(self) -> usize {
+        if self.fused() {
+            MAX_TOKENS
+        } else {
+            1 + PATCHES
+        }
+    }
+
+    /// Rows of the modality-embedding table: CLS, visible, and (fusion) thermal, range.
+    pub const fn modality_rows(self) -> usize {
+        if self.fused() {
+            4
+        } else {
+            2
+        }
+    }
+
+    /// Learned parameters of a model with this modality set.
+    ///
+    /// ```
+    /// use tmf_nostd::ModalitySet;
+    /// assert!(ModalitySet::Fusion.parameters() <= 500_000);
+    /// ```
+    pub const fn parameters(self) -> usize {
+        let patch = linear(PATCH_DIM, DIM);
+        let layer = 2 * DIM // ln1
+            + 4 * linear(DIM, DIM) // q, k, v, out
+            + 2 * DIM // ln2
+            + linear(DIM, MLP_HIDDEN)
+            + linear(MLP_HIDDEN, DIM);
+        let heads = 3 * linear(DIM, HEAD_HIDDEN)
+            + linear(HEAD_HIDDEN, TRANSLATION_OUT)
+            + linear(HEAD_HIDDEN, ROTATION_OUT)
+            + linear(HEAD_HIDDEN, POINTING_OUT);
+        let common = patch
+            + DIM // cls
+            + self.tokens() * DIM // positions
+            + self.modality_rows() * DIM
+            + LAYERS * layer
+            + 2 * DIM // final norm
+            + heads;
+        if self.fused() {
+            common
+                + patch
+                + linear(FOURIER_FEATURES, RANGE_HIDDEN)
+                + linear(RANGE_HIDDEN, DIM)
+                + DIM // null range token
+        } else {
+            common
+        }
+    }
+
+    /// Multiply-accumulates of one forward pass as this crate computes it
+    /// (K and V for every token in every layer; queries, projections and MLP
+    /// for every token except in the last layer, where only CLS is needed).
+    ///
+    /// ```
+    /// use tmf_nostd::ModalitySet;
+    /// assert!(ModalitySet::Fusion.macs() <= 50_000_000);
+    /// ```
+    pub const fn macs(self) -> usize {
+        let n = self.tokens();
+        let images = if self.fused() { 2 } else { 1 };
+        let tokenise = images * PATCHES * PATCH_DIM * DIM;
+        let range = if self.fused() {
+            FOURIER_FEATURES * RANGE_HIDDEN + RANGE_HIDDEN * DIM
+        } else {
+            0
+        };
+        let kv = n * 2 * DIM * DIM;
+        // Per query: q projection, scores, weighted values, output projection, MLP.
+        let per_query = DIM * DIM + 2 * n * DIM + DIM * DIM + 2 * DIM * MLP_HIDDEN;
+        let encoder = LAYERS * kv + ((LAYERS - 1) * n + 1) * per_query;
+        let heads = 3 * DIM * HEAD_HIDDEN
+            + HEAD_HIDDEN * (TRANSLATION_OUT + ROTATION_OUT + POINTING_OUT);
+        tokenise + range + encoder + heads
+    }
+}

@@ -1,0 +1,106 @@
+//! The crate's one error type.
+
+/// A tensor name as it appears in the blob's tensor table (at most 32 bytes).
+pub type TensorName = heapless::String<32>;
+
+/// Everything that can go wrong when loading a blob. Inference itself cannot fail.
+///
+/// Errors are listed in the order the loader checks them (see `docs/blob-format.md`),
+/// so a given corruption always yields the same variant.
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum Error {
+    /// The blob's first byte is not 16-byte aligned, so tensors cannot be viewed in place.
+    UnalignedBuffer,
+    /// The blob ends before a length it declares.
+    Truncated,
+    /// The first eight bytes are not `TMFBLOB\0`.
+    BadMagic,
+    /// The format version is not one this crate reads.
+    UnsupportedVersion {
+        /// Version found in the blob.
+        found: u32,
+    },
+    /// The postcard header does not decode, or does not fill its declared length exactly.
+    MalformedHeader,
+    /// The data section does not start at a 64-byte boundary after the header.
+    BadLayout,
+    /// Bytes follow the trailing checksum.
+    TrailingBytes,
+    /// The whole-blob CRC-32 does not match.
+    ChecksumMismatch {
+        /// CRC stored in the trailer.
+        stored: u32,
+        /// CRC computed over the blob.
+        computed: u32,
+    },
+    /// A tensor's offset is not 16-byte aligned.
+    TensorMisaligned {
+        /// Index in the tensor table.
+        index: u16,
+    },
+    /// A tensor's bytes lie outside the data section, or its byte length disagrees with its shape.
+    TensorOutOfBounds {
+        /// Index in the tensor table.
+        index: u16,
+    },
+    /// A tensor's CRC-32 does not match its bytes.
+    TensorChecksumMismatch {
+        /// Index in the tensor table.
+        index: u16,
+    },
+    /// The blob was made for another model configuration than the compiled one.
+    ConfigMismatch,
+    /// The blob's input normalisation is not finite and positive where it must be.
+    BadNormalisation,
+    /// A tensor the model needs is absent.
+    MissingTensor {
+        /// The tensor's name.
+        name: TensorName,
+    },
+    /// A tensor has the wrong dtype or shape for the compiled configuration.
+    ShapeMismatch {
+        /// The tensor's name.
+        name: TensorName,
+    },
+    /// The table holds a tensor the model does not use (or holds one twice).
+    UnexpectedTensor {
+        /// Index in the tensor table.
+        index: u16,
+    },
+}
+
+impl core::fmt::Display for Error {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Error::UnalignedBuffer => f.write_str("blob buffer is not 16-byte aligned"),
+            Error::Truncated => f.write_str("blob is truncated"),
+            Error::BadMagic => f.write_str("not a TMF blob (bad magic)"),
+            Error::UnsupportedVersion { found } => {
+                write!(f, "unsupported blob format version {found}")
+            }
+            Error::MalformedHeader => f.write_str("blob header is malformed"),
+            Error::BadLayout => f.write_str("blob data section is misplaced"),
+            Error::TrailingBytes => f.write_str("trailing bytes after the blob checksum"),
+            Error::ChecksumMismatch { stored, computed } => write!(
+                f,
+                "blob checksum mismatch (stored {stored:#010x}, computed {computed:#010x})"
+            ),
+            Error::TensorMisaligned { index } => write!(f, "tensor #{index} is misaligned"),
+            Error::TensorOutOfBounds { index } => write!(f, "tensor #{index} is out of bounds"),
+            Error::TensorChecksumMismatch { index } => {
+                write!(f, "tensor #{index} checksum mismatch")
+            }
+            Error::ConfigMismatch => {
+                f.write_str("blob model configuration differs from the compiled one")
+            }
+            Error::BadNormalisation => f.write_str("blob input normalisation is invalid"),
+            Error::MissingTensor { name } => write!(f, "tensor `{name}` is missing"),
+            Error::ShapeMismatch { name } => write!(f, "tensor `{name}` has the wrong shape"),
+            Error::UnexpectedTensor { index } => write!(f, "tensor #{index} is unexpected"),
+        }
+    }
+}
+
+impl core::error::Error for Error {}

@@ -1,0 +1,38 @@
+//! # tmf-nostd — the TMF-Net flight core
+//!
+//! A `no_std`, allocation-free, panic-free f32 forward pass of TMF-Net-S (DESIGN.md §3):
+//! visible and thermal patch tokens, a Fourier-encoded LRF range token, a pre-LayerNorm
+//! transformer encoder, and translation, rotation and pointing (Δq) heads.
+//!
+//! Layers, bottom up:
+//! - [`config`]: the compile-time sizes and the [`ModalitySet`];
+//! - [`blob`]: the weight-blob wire format (structure, alignment, checksums);
+//! - [`weights`]: typed fixed-size views of every tensor, bound to the compiled configuration;
+//! - [`kernels`]: the f32 kernels, with a fixed operation order (bit-reproducible);
+//! - [`Model`], [`RunState`], [`Frame`], [`Estimate`]: the forward pass.
+//!
+//! Weights are immutable and read in place from the blob; all mutable memory is the
+//! caller's [`RunState`] ([`RunState::BYTES`] bytes).
+#![no_std]
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+#![deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing)]
+
+#[cfg(target_endian = "big")]
+compile_error!("the blob stores little-endian tensors that are viewed in place");
+
+pub mod blob;
+pub mod config;
+mod error;
+pub mod kernels;
+mod model;
+mod output;
+mod state;
+pub mod weights;
+
+pub use blob::Normalisation;
+pub use config::{ModalitySet, ModelConfig, IMAGE, PIXELS};
+pub use error::{Error, TensorName};
+pub use model::{AttentionObserver, Frame, Model, ThermalImage, VisibleImage};
+pub use output::{Estimate, Flags, HeadOutputs};
+pub use state::RunState;

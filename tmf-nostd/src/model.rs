@@ -1,0 +1,310 @@
+//! The model: a checked blob bound to the compiled configuration, and its forward pass.
+
+use crate::blob::{Blob, Normalisation};
+use crate::config::*;
+use crate::error::Error;
+use crate::kernels::{add_assign, dot, gelu, layer_norm, linear, softmax};
+use crate::output::{Estimate, Flags, HeadOutputs};
+use crate::state::RunState;
+use crate::weights::{Head, Layer, Linear, Weights};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+/// A visible image: 8-bit grey, row-major, `IMAGE × IMAGE`.
+pub type VisibleImage = [u8; PIXELS];
+/// A thermal image: microbolometer counts, row-major, `IMAGE × IMAGE`.
+pub type ThermalImage = [u16; PIXELS];
+
+/// One set of sensor readings.
+#[derive(Clone, Copy, Debug)]
+pub struct Frame<'f> {
+    /// Visible image.
+    pub visible: &'f VisibleImage,
+    /// Thermal image (ignored by the visual baseline).
+    pub thermal: &'f ThermalImage,
+    /// LRF range in metres, `None` for a null return (ignored by the visual baseline).
+    /// NaN, infinite and non-positive values are treated as a null return and flagged.
+    pub range_m: Option<f32>,
+}
+
+/// Receives the attention weights of the forward pass (for attention rollout on the host).
+///
+/// The unit type `()` observes nothing; with it the calls compile away.
+///
+/// ```
+/// struct Count(usize);
+/// impl tmf_nostd::AttentionObserver for Count {
+///     fn attention(&mut self, _layer: usize, _head: usize, _query: usize, weights: &[f32]) {
+///         self.0 += weights.len();
+///     }
+/// }
+/// ```
+pub trait AttentionObserver {
+    /// The softmax weights of query token `query` over all keys, for one layer and head.
+    /// In the last layer only the CLS query (`query == 0`) is computed and reported.
+    fn attention(&mut self, layer: usize, head: usize, query: usize, weights: &[f32]);
+}
+
+impl AttentionObserver for () {
+    #[inline(always)]
+    fn attention(&mut self, _: usize, _: usize, _: usize, _: &[f32]) {}
+}
+
+/// A loaded model. Construction validates the blob completely; after that, inference
+/// cannot fail or panic (no-panic-after-check contract).
+///
+/// ```no_run
+/// # fn blob() -> &'static [u8] { &[] }
+/// use tmf_nostd::{Frame, Model, RunState};
+/// let model = Model::new_checked(blob())?;
+/// let mut state = RunState::new();
+/// let (visible, thermal) = ([0u8; tmf_nostd::PIXELS], [0u16; tmf_nostd::PIXELS]);
+/// let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m: Some(8.0) });
+/// assert!(est.flags.valid());
+/// # Ok::<(), tmf_nostd::Error>(())
+/// ```
+#[derive(Clone, Copy, Debug)]
+pub struct Model<'a> {
+    weights: Weights<'a>,
+    modalities: ModalitySet,
+    norm: Normalisation,
+}
+
+/// `√HEAD_DIM`, found at compile time (HEAD_DIM must be a perfect square).
+const SQRT_HEAD_DIM: usize = {
+    let mut r = 1;
+    while r * r < HEAD_DIM {
+        r += 1;
+    }
+    r
+};
+const _: () = assert!(SQRT_HEAD_DIM * SQRT_HEAD_DIM == HEAD_DIM, "HEAD_DIM must be a perfect square");
+/// Query scale `1 / √HEAD_DIM` (exactly 0.25 for the shipped configuration).
+const SCALE: f32 = 1.0 / SQRT_HEAD_DIM as f32;
+
+/// Below this norm a quaternion output is treated as invalid.
+const MIN_QUAT_NORM: f32 = 1e-6;
+
+impl<'a> Model<'a> {
+    /// Validate `blob` (structure, checksums, configuration, every tensor) and bind it.
+    /// The buffer must be 16-byte aligned; tensors are then read in place.
+    pub fn new_checked(blob: &'a [u8]) -> Result<Self, Error> {
+        let blob = Blob::parse(blob)?;
+        let weights = Weights::bind(&blob)?;
+        let header = blob.header();
+        Ok(Model { weights, modalities: header.modalities, norm: header.norm })
+    }
+
+    /// Which sensors this model consumes.
+    pub fn modalities(&self) -> ModalitySet {
+        self.modalities
+    }
+
+    /// The blob's input normalisation.
+    pub fn normalisation(&self) -> &Normalisation {
+        &self.norm
+    }
+
+    /// The bound weights.
+    pub fn weights(&self) -> &Weights<'a> {
+        &self.weights
+    }
+
+    /// Run one forward pass.
+    pub fn infer(&self, state: &mut RunState, frame: &Frame<'_>) -> Estimate {
+        self.infer_observed(state, frame, &mut ())
+    }
+
+    /// Run one forward pass, reporting every attention row to `observer`.
+    pub fn infer_observed<O: AttentionObserver>(
+        &self,
+        state: &mut RunState,
+        frame: &Frame<'_>,
+        observer: &mut O,
+    ) -> Estimate {
+        let range = frame.range_m.filter(|r| r.is_finite() && *r > 0.0);
+        let flags = Flags {
+            range_used: self.modalities.fused() && range.is_some(),
+            range_rejected: self.modalities.fused() && frame.range_m.is_some() && range.is_none(),
+            ..Flags::default()
+        };
+        let tokens = self.modalities.tokens();
+        self.embed(state, frame, range);
+        for (l, layer) in self.weights.layers.iter().enumerate() {
+            // The heads read only CLS, so the last layer needs only the CLS query.
+            let queries = if l + 1 == LAYERS { 1 } else { tokens };
+            self.encoder_layer(state, layer, l, tokens, queries, observer);
+        }
+        self.heads(state, flags)
+    }
+
+    /// Fill `state.x[..tokens]` with `[CLS, T_v, (T_t, T_r)]` plus positional and modality embeddings.
+    fn embed(&self, s: &mut RunState, frame: &Frame<'_>, range: Option<f32>) {
+        let w = &self.weights;
+        let n = &self.norm;
+        let mut slots = s.x.iter_mut().zip(w.pos.iter());
+        let mut modality = w.modality.iter();
+        if let (Some((x, pos)), Some(m)) = (slots.next(), modality.next()) {
+            *x = *w.cls;
+            add_assign(x, pos);
+            add_assign(x, m);
+        }
+        let visible_mod = modality.next();
+        for (gy, (x, pos)) in (0..PATCHES).zip(slots.by_ref()) {
+            gather_patch(&mut s.patch, frame.visible, gy, |p| (p as f32 / 255.0 - n.visible_mean) / n.visible_std);
+            embed_token(&w.visible, &s.patch, x, pos, visible_mod);
+        }
+        let Some(fusion) = &w.fusion else { return };
+        let thermal_mod = modality.next();
+        for (gy, (x, pos)) in (0..PATCHES).zip(slots.by_ref()) {
+            gather_patch(&mut s.patch, frame.thermal, gy, |c| {
+                (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std
+            });
+            embed_token(&fusion.thermal, &s.patch, x, pos, thermal_mod);
+        }
+        let range_mod = modality.next();
+        if let Some((x, pos)) = slots.next() {
+            let enc = &fusion.range;
+            match range {
+                Some(r) => {
+                    let r = r / n.range_scale_m;
+                    let (cos, sin) = s.gamma.split_at_mut(FOURIER);
+                    for ((b, c), si) in enc.b.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
+                        let arg = core::f32::consts::TAU * b * r;
+                        *c = libm::cosf(arg);
+                        *si = libm::sinf(arg);
+                    }
+                    linear(&enc.fc1, &s.gamma, &mut s.small);
+                    gelu(&mut s.small);
+                    linear(&enc.fc2, &s.small, x);
+                }
+                None => *x = *enc.null,
+            }
+            add_assign(x, pos);
+            if let Some(m) = range_mod {
+                add_assign(x, m);
+            }
+        }
+    }
+
+    fn encoder_layer<O: AttentionObserver>(
+        &self,
+        s: &mut RunState,
+        layer: &Layer<'_>,
+        l: usize,
+        tokens: usize,
+        queries: usize,
+        observer: &mut O,
+    ) {
+        let eps = self.norm.layernorm_eps;
+        let RunState { x, k, v, scores, h, q, ctx, proj, hidden, .. } = s;
+        for ((xj, kj), vj) in x.iter().zip(k.iter_mut()).zip(v.iter_mut()).take(tokens) {
+            layer_norm(&layer.ln1, eps, xj, h);
+            linear(&layer.k, h, kj);
+            linear(&layer.v, h, vj);
+        }
+        // Each query reads only its own row of x (plus K, V computed above), so the
+        // residual stream can be updated in place, one token at a time.
+        for (i, xi) in x.iter_mut().enumerate().take(queries) {
+            layer_norm(&layer.ln1, eps, xi, h);
+            linear(&layer.q, h, q);
+            *ctx = [0.0; DIM];
+            for (head, (qh, ch)) in q.chunks_exact(HEAD_DIM).zip(ctx.chunks_exact_mut(HEAD_DIM)).enumerate() {
+                let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+                for (sj, kj) in scores.iter_mut().zip(k.iter()).take(tokens) {
+                    *sj = dot(qh, kj.get(cols.clone()).unwrap_or(&[])) * SCALE;
+                }
+                let row = scores.get_mut(..tokens).unwrap_or(&mut []);
+                softmax(row);
+                observer.attention(l, head, i, row);
+                for (p, vj) in row.iter().zip(v.iter()) {
+                    for (c, vv) in ch.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
+                        *c += p * vv;
+                    }
+                }
+            }
+            linear(&layer.out, ctx, proj);
+            add_assign(xi, proj);
+            layer_norm(&layer.ln2, eps, xi, h);
+            linear(&layer.fc1, h, hidden);
+            gelu(hidden);
+            linear(&layer.fc2, hidden, proj);
+            add_assign(xi, proj);
+        }
+    }
+
+    fn heads(&self, s: &mut RunState, mut flags: Flags) -> Estimate {
+        let w = &self.weights;
+        let RunState { x, h, small, .. } = s;
+        let Some(cls) = x.first() else {
+            // Unreachable: the array has MAX_TOKENS ≥ 1 rows.
+            return invalid(flags);
+        };
+        layer_norm(&w.norm, self.norm.layernorm_eps, cls, h);
+        let raw = HeadOutputs {
+            translation: head(&w.translation, h, small),
+            rotation: head(&w.rotation, h, small),
+            pointing: head(&w.pointing, h, small),
+        };
+        let [tx, ty, tz] = raw.translation;
+        let t = Vector3::new(tx, ty, tz) * self.norm.range_scale_m;
+        flags.translation_valid = t.iter().all(|v| v.is_finite());
+        let (rotation, rotation_valid) = unit_quaternion(raw.rotation);
+        let (pointing, pointing_valid) = unit_quaternion(raw.pointing);
+        flags.rotation_valid = rotation_valid;
+        flags.pointing_valid = pointing_valid;
+        let pointing_error_rad = 2.0 * libm::acosf(pointing.w.clamp(-1.0, 1.0));
+        Estimate { translation_m: t, rotation, pointing, pointing_error_rad, raw, flags }
+    }
+}
+
+fn invalid(flags: Flags) -> Estimate {
+    Estimate {
+        translation_m: Vector3::zeros(),
+        rotation: UnitQuaternion::identity(),
+        pointing: UnitQuaternion::identity(),
+        pointing_error_rad: 0.0,
+        raw: HeadOutputs { translation: [0.0; 3], rotation: [0.0; 4], pointing: [0.0; 4] },
+        flags,
+    }
+}
+
+/// Copy patch `index` (row-major over the patch grid) of `image` into `patch`, normalising each pixel.
+#[inline]
+fn gather_patch<T: Copy>(patch: &mut [f32; PATCH_DIM], image: &[T; PIXELS], index: usize, pixel: impl Fn(T) -> f32) {
+    let (gy, gx) = (index / GRID, index % GRID);
+    for (dy, row) in patch.chunks_exact_mut(PATCH).enumerate() {
+        let start = (gy * PATCH + dy) * IMAGE + gx * PATCH;
+        let src = image.get(start..start + PATCH).unwrap_or(&[]);
+        for (out, &p) in row.iter_mut().zip(src) {
+            *out = pixel(p);
+        }
+    }
+}
+
+#[inline]
+fn embed_token(proj: &Linear<'_, PATCH_DIM, DIM>, patch: &[f32; PATCH_DIM], x: &mut [f32; DIM], pos: &[f32; DIM], m: Option<&[f32; DIM]>) {
+    linear(proj, patch, x);
+    add_assign(x, pos);
+    if let Some(m) = m {
+        add_assign(x, m);
+    }
+}
+
+fn head<const K: usize>(h: &Head<'_, K>, cls: &[f32; DIM], hidden: &mut [f32; HEAD_HIDDEN]) -> [f32; K] {
+    let mut out = [0.0; K];
+    linear(&h.fc1, cls, hidden);
+    gelu(hidden);
+    linear(&h.fc2, hidden, &mut out);
+    out
+}
+
+/// Normalise `[w, x, y, z]`, canonicalise to `w ≥ 0`; identity and `false` if degenerate.
+fn unit_quaternion(q: [f32; 4]) -> (UnitQuaternion<f32>, bool) {
+    let norm = libm::sqrtf(q.iter().fold(0.0f32, |s, v| s + v * v));
+    if !(norm.is_finite() && norm > MIN_QUAT_NORM) {
+        return (UnitQuaternion::identity(), false);
+    }
+    let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
+    let [w, x, y, z] = q.map(|c| sign * c / norm);
+    (UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)), true)
+}

@@ -1,0 +1,56 @@
+//! What a forward pass returns.
+
+use crate::config::{POINTING_OUT, ROTATION_OUT, TRANSLATION_OUT};
+use nalgebra::{UnitQuaternion, Vector3};
+
+/// The raw head outputs, before scaling and normalisation (what golden vectors compare).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct HeadOutputs {
+    /// `t / range_scale_m`.
+    pub translation: [f32; TRANSLATION_OUT],
+    /// Rotation quaternion `w, x, y, z`, unnormalised.
+    pub rotation: [f32; ROTATION_OUT],
+    /// Pointing correction Δq `w, x, y, z`, unnormalised.
+    pub pointing: [f32; POINTING_OUT],
+}
+
+/// Validity of an estimate and of its inputs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Flags {
+    /// The range token came from a measured range (false: the null token, or no range input).
+    pub range_used: bool,
+    /// A range was given but was NaN, infinite or not positive, and was replaced by the null token.
+    pub range_rejected: bool,
+    /// Every translation component is finite.
+    pub translation_valid: bool,
+    /// The rotation quaternion had a finite, non-negligible norm (otherwise identity is returned).
+    pub rotation_valid: bool,
+    /// The pointing quaternion had a finite, non-negligible norm (otherwise identity is returned).
+    pub pointing_valid: bool,
+}
+
+impl Flags {
+    /// All three outputs are valid.
+    pub fn valid(&self) -> bool {
+        self.translation_valid && self.rotation_valid && self.pointing_valid
+    }
+}
+
+/// One pose estimate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Estimate {
+    /// Target body origin in the camera frame, metres (`p_C = R(q) p_B + t`).
+    pub translation_m: Vector3<f32>,
+    /// Target attitude `q`, unit, canonical `w ≥ 0`.
+    pub rotation: UnitQuaternion<f32>,
+    /// Pointing correction Δq: shortest-arc rotation taking +z onto the target centroid; unit, `w ≥ 0`.
+    pub pointing: UnitQuaternion<f32>,
+    /// Angle of Δq, radians: the predicted pointing error.
+    pub pointing_error_rad: f32,
+    /// Raw head outputs.
+    pub raw: HeadOutputs,
+    /// Validity flags.
+    pub flags: Flags,
+}

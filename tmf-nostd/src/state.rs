@@ -1,0 +1,70 @@
+//! The mutable working memory of one forward pass (the weights are elsewhere, immutable).
+
+use crate::config::*;
+
+/// All working memory of a forward pass, owned by the caller so that flight software
+/// decides where it lives (a `static`, the stack, a particular RAM region).
+/// Its size is [`RunState::BYTES`]; nothing else is allocated during inference.
+///
+/// ```
+/// let state = tmf_nostd::RunState::new();
+/// assert_eq!(core::mem::size_of_val(&state), tmf_nostd::RunState::BYTES);
+/// ```
+#[derive(Clone)]
+pub struct RunState {
+    /// `[tokens, DIM]` the residual stream.
+    pub(crate) x: [[f32; DIM]; MAX_TOKENS],
+    /// `[tokens, DIM]` keys of the current layer (heads side by side).
+    pub(crate) k: [[f32; DIM]; MAX_TOKENS],
+    /// `[tokens, DIM]` values of the current layer.
+    pub(crate) v: [[f32; DIM]; MAX_TOKENS],
+    /// `[tokens]` attention scores, then weights, of one query and head.
+    pub(crate) scores: [f32; MAX_TOKENS],
+    /// `[PATCH_DIM]` one normalised image patch.
+    pub(crate) patch: [f32; PATCH_DIM],
+    /// `[DIM]` a normalised token.
+    pub(crate) h: [f32; DIM],
+    /// `[DIM]` the query of one token.
+    pub(crate) q: [f32; DIM],
+    /// `[DIM]` the attention context of one token (heads side by side).
+    pub(crate) ctx: [f32; DIM],
+    /// `[DIM]` an output projection before it joins the residual stream.
+    pub(crate) proj: [f32; DIM],
+    /// `[MLP_HIDDEN]` the MLP hidden activation of one token.
+    pub(crate) hidden: [f32; MLP_HIDDEN],
+    /// `[FOURIER_FEATURES]` the Fourier features `γ(r)`.
+    pub(crate) gamma: [f32; FOURIER_FEATURES],
+    /// `[RANGE_HIDDEN]` the range MLP's hidden activation; also the output heads' (same width).
+    pub(crate) small: [f32; RANGE_HIDDEN],
+}
+
+const _: () = assert!(RANGE_HIDDEN == HEAD_HIDDEN, "`small` serves both");
+
+impl RunState {
+    /// Size in bytes.
+    pub const BYTES: usize = core::mem::size_of::<RunState>();
+
+    /// A zeroed run state (`const`, so it can initialise a `static`).
+    pub const fn new() -> Self {
+        RunState {
+            x: [[0.0; DIM]; MAX_TOKENS],
+            k: [[0.0; DIM]; MAX_TOKENS],
+            v: [[0.0; DIM]; MAX_TOKENS],
+            scores: [0.0; MAX_TOKENS],
+            patch: [0.0; PATCH_DIM],
+            h: [0.0; DIM],
+            q: [0.0; DIM],
+            ctx: [0.0; DIM],
+            proj: [0.0; DIM],
+            hidden: [0.0; MLP_HIDDEN],
+            gamma: [0.0; FOURIER_FEATURES],
+            small: [0.0; RANGE_HIDDEN],
+        }
+    }
+}
+
+impl Default for RunState {
+    fn default() -> Self {
+        Self::new()
+    }
+}
