@@ -1,1 +1,15 @@
-//! TMF host harness.
+//! # tmf-host — the std harness around the flight crate
+//!
+//! - [`blob_writer`]: encodes the weight blob (the inverse of `tmf_nostd::blob`);
+//! - [`convert`]: safetensors → blob (`tmf convert`);
+//! - [`aligned`]: loads a blob file into a 16-byte-aligned buffer for in-place views;
+//! - [`images`]: reads and checks visible / thermal PNGs (`tmf infer`);
+//! - [`fixtures`]: the golden-vector tiers (DESIGN.md §5) and their comparison;
+//! - [`report`]: the JSON form of an estimate.
+
+pub mod aligned;
+pub mod blob_writer;
+pub mod convert;
+pub mod fixtures;
+pub mod images;
+pub mod report;

@@ -1,1 +1,186 @@
-fn main() {}
+//! `tmf`: the TMF command line.
+
+use anyhow::{anyhow, bail, Context};
+use clap::{Args, Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use tmf_host::aligned::AlignedBytes;
+use tmf_host::fixtures::{self, Provenance, Tier1, Tier2};
+use tmf_host::report::{modality_name, EstimateJson};
+use tmf_nostd::{Frame, Model, RunState};
+
+#[derive(Parser)]
+#[command(name = "tmf", version, about = "TMF-Net: multi-modal spacecraft pose estimation")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Convert trained safetensors weights into a flight blob.
+    Convert(ConvertArgs),
+    /// Estimate the pose from one visible PNG, one thermal PNG and an LRF range.
+    Infer(InferArgs),
+    /// Describe a blob: modalities, parameters, MACs, run-state bytes.
+    Info {
+        /// The blob.
+        #[arg(long)]
+        weights: PathBuf,
+    },
+    /// Check the crate against tier-1 (PyTorch) and tier-2 (frozen bits) golden vectors.
+    Golden(GoldenArgs),
+}
+
+#[derive(Args)]
+struct ConvertArgs {
+    /// Input safetensors file (from training/tmf_net.py).
+    #[arg(long)]
+    safetensors: PathBuf,
+    /// Output blob.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct InferArgs {
+    /// The blob.
+    #[arg(long)]
+    weights: PathBuf,
+    /// Visible image: 8-bit greyscale PNG, 128×128.
+    #[arg(long)]
+    visible: PathBuf,
+    /// Thermal image: 16-bit greyscale PNG of counts, 128×128.
+    #[arg(long)]
+    thermal: PathBuf,
+    /// LRF range in metres.
+    #[arg(long, allow_negative_numbers = true, conflicts_with = "no_range", required_unless_present = "no_range")]
+    range: Option<f32>,
+    /// The LRF returned nothing.
+    #[arg(long)]
+    no_range: bool,
+}
+
+#[derive(Args)]
+struct GoldenArgs {
+    /// The blob the fixtures were made for.
+    #[arg(long)]
+    weights: PathBuf,
+    /// Tier-1 fixture (inputs and PyTorch outputs).
+    #[arg(long)]
+    tier1: PathBuf,
+    /// Tier-2 file to check against.
+    #[arg(long, conflicts_with = "freeze")]
+    tier2: Option<PathBuf>,
+    /// Write a new tier-2 file here instead of checking one.
+    #[arg(long, requires = "reason")]
+    freeze: Option<PathBuf>,
+    /// Why the bits are being frozen (recorded in the provenance).
+    #[arg(long)]
+    reason: Option<String>,
+}
+
+fn load(path: &Path) -> anyhow::Result<AlignedBytes> {
+    let blob = AlignedBytes::read(path)?;
+    Model::new_checked(blob.as_bytes()).map_err(|e| anyhow!("weights {}: {e}", path.display()))?;
+    Ok(blob)
+}
+
+fn model(blob: &AlignedBytes) -> anyhow::Result<Model<'_>> {
+    Model::new_checked(blob.as_bytes()).map_err(|e| anyhow!("{e}"))
+}
+
+fn convert(a: &ConvertArgs) -> anyhow::Result<()> {
+    let st = std::fs::read(&a.safetensors).with_context(|| format!("cannot read {}", a.safetensors.display()))?;
+    let blob = tmf_host::convert::safetensors_to_blob(&st).with_context(|| format!("converting {}", a.safetensors.display()))?;
+    std::fs::write(&a.out, &blob).with_context(|| format!("cannot write {}", a.out.display()))?;
+    println!("wrote {} ({} bytes, sha256 {})", a.out.display(), blob.len(), fixtures::sha256_hex(&blob));
+    Ok(())
+}
+
+fn infer(a: &InferArgs) -> anyhow::Result<()> {
+    let blob = load(&a.weights)?;
+    let model = model(&blob)?;
+    let visible = tmf_host::images::read_visible(&a.visible)?;
+    let thermal = tmf_host::images::read_thermal(&a.thermal)?;
+    let range_m = if a.no_range { None } else { a.range };
+    let mut state = Box::new(RunState::new());
+    let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m });
+    println!("{}", serde_json::to_string_pretty(&EstimateJson::new(&est, model.modalities()))?);
+    Ok(())
+}
+
+fn info(weights: &Path) -> anyhow::Result<()> {
+    let blob = load(weights)?;
+    let model = model(&blob)?;
+    let m = model.modalities();
+    let out = serde_json::json!({
+        "modalities": modality_name(m),
+        "tokens": m.tokens(),
+        "parameters": m.parameters(),
+        "macs": m.macs(),
+        "run_state_bytes": RunState::BYTES,
+        "blob_bytes": blob.as_bytes().len(),
+        "blob_sha256": fixtures::sha256_hex(blob.as_bytes()),
+        "normalisation": format!("{:?}", model.normalisation()),
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
+
+fn golden(a: &GoldenArgs) -> anyhow::Result<()> {
+    let blob = load(&a.weights)?;
+    let model = model(&blob)?;
+    let tier1 = Tier1::read(&a.tier1)?;
+    let errors = fixtures::tier1_errors(&model, &tier1)?;
+    println!("tier 1: {} cases, max |crate - PyTorch(f64)|: {}", tier1.cases.len(), serde_json::to_string(&errors)?);
+    if errors.max() > fixtures::TIER1_TOLERANCE {
+        bail!("tier 1 fails: {} > {}", errors.max(), fixtures::TIER1_TOLERANCE);
+    }
+    if let Some(out) = &a.freeze {
+        let provenance = Provenance {
+            reason: a.reason.clone().unwrap_or_default(),
+            rustc: rustc_version(),
+            target: std::env::consts::ARCH.to_string() + "-" + std::env::consts::OS,
+            profile: if cfg!(debug_assertions) { "debug" } else { "release" }.into(),
+            blob_sha256: fixtures::sha256_hex(blob.as_bytes()),
+            inputs: a.tier1.display().to_string(),
+        };
+        let frozen = fixtures::freeze(&model, &tier1, provenance);
+        std::fs::write(out, serde_json::to_string_pretty(&frozen)? + "\n").with_context(|| format!("cannot write {}", out.display()))?;
+        println!("tier 2: froze {} cases into {}", frozen.cases.len(), out.display());
+    }
+    if let Some(path) = &a.tier2 {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let frozen: Tier2 = serde_json::from_str(&text).with_context(|| format!("{} is not a tier-2 file", path.display()))?;
+        let bad = fixtures::tier2_mismatches(&model, &tier1, &frozen)?;
+        if !bad.is_empty() {
+            bail!("tier 2 fails on {} cases: {}", bad.len(), bad.join(", "));
+        }
+        println!("tier 2: {} cases bit-exact", frozen.cases.len());
+    }
+    Ok(())
+}
+
+fn rustc_version() -> String {
+    std::process::Command::new("rustc")
+        .arg("--version")
+        .output()
+        .ok()
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Convert(a) => convert(a),
+        Command::Infer(a) => infer(a),
+        Command::Info { weights } => info(weights),
+        Command::Golden(a) => golden(a),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

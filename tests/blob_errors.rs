@@ -1,0 +1,244 @@
+//! Every load failure yields its own typed error, and no single-byte corruption of a blob
+//! loads silently (DESIGN.md §4, §11).
+
+use std::path::PathBuf;
+use tmf_host::aligned::AlignedBytes;
+use tmf_host::blob_writer::{assemble, encode, BlobMeta, Tensor};
+use tmf_nostd::blob::{Blob, Header};
+use tmf_nostd::{config::COMPILED, Error, ModalitySet, Model, Normalisation};
+
+fn fusion_blob() -> Vec<u8> {
+    std::fs::read(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/blobs/fusion-random.f32.postcard")).unwrap()
+}
+
+fn load(bytes: &[u8]) -> Result<(), Error> {
+    Model::new_checked(AlignedBytes::from_bytes(bytes).as_bytes()).map(|_| ())
+}
+
+fn parse(bytes: &[u8]) -> Result<(), Error> {
+    Blob::parse(AlignedBytes::from_bytes(bytes).as_bytes()).map(|_| ())
+}
+
+/// Decode a valid blob's header and data section, let `edit` change the header, re-assemble.
+fn with_header(bytes: &[u8], edit: impl FnOnce(&mut Header)) -> Vec<u8> {
+    let aligned = AlignedBytes::from_bytes(bytes);
+    let blob = Blob::parse(aligned.as_bytes()).unwrap();
+    let mut header = blob.header().clone();
+    let data = &bytes[header.data_offset as usize..bytes.len() - 4];
+    edit(&mut header);
+    assemble(header, data).unwrap()
+}
+
+fn name(s: &str) -> tmf_nostd::TensorName {
+    s.try_into().unwrap()
+}
+
+#[test]
+fn the_shipped_fixture_blob_loads() {
+    assert_eq!(load(&fusion_blob()), Ok(()));
+}
+
+#[test]
+fn unaligned_buffer() {
+    let blob = fusion_blob();
+    let mut shifted = vec![0u8];
+    shifted.extend_from_slice(&blob);
+    let aligned = AlignedBytes::from_bytes(&shifted);
+    assert_eq!(Model::new_checked(&aligned.as_bytes()[1..]).err(), Some(Error::UnalignedBuffer));
+}
+
+#[test]
+fn truncated() {
+    let blob = fusion_blob();
+    assert_eq!(load(&blob[..blob.len() - 1]), Err(Error::Truncated));
+    assert_eq!(load(&blob[..12]), Err(Error::Truncated));
+    assert_eq!(load(&blob[..100]), Err(Error::Truncated));
+    assert_eq!(load(&[]), Err(Error::Truncated));
+}
+
+#[test]
+fn bad_magic() {
+    let mut blob = fusion_blob();
+    blob[3] ^= 0x20;
+    assert_eq!(load(&blob), Err(Error::BadMagic));
+}
+
+#[test]
+fn unsupported_version() {
+    let mut blob = fusion_blob();
+    blob[8..12].copy_from_slice(&2u32.to_le_bytes());
+    assert_eq!(load(&blob), Err(Error::UnsupportedVersion { found: 2 }));
+}
+
+#[test]
+fn malformed_header() {
+    let mut blob = fusion_blob();
+    let len = u32::from_le_bytes(blob[12..16].try_into().unwrap());
+    blob[12..16].copy_from_slice(&(len - 1).to_le_bytes());
+    assert_eq!(load(&blob), Err(Error::MalformedHeader));
+}
+
+#[test]
+fn bad_layout() {
+    let blob = fusion_blob();
+    let aligned = AlignedBytes::from_bytes(&blob);
+    let header = Blob::parse(aligned.as_bytes()).unwrap().header().clone();
+    let mut moved = header.clone();
+    moved.data_offset += 8;
+    let enc = postcard::to_stdvec(&moved).unwrap();
+    let mut out = blob[..12].to_vec();
+    out.extend_from_slice(&(enc.len() as u32).to_le_bytes());
+    out.extend_from_slice(&enc);
+    out.resize(moved.data_offset as usize, 0);
+    out.extend_from_slice(&blob[header.data_offset as usize..blob.len() - 4]);
+    out.extend_from_slice(&[0; 4]);
+    tmf_host::blob_writer::reseal(&mut out);
+    assert_eq!(load(&out), Err(Error::BadLayout));
+}
+
+#[test]
+fn trailing_bytes() {
+    let mut blob = fusion_blob();
+    blob.push(0);
+    assert_eq!(load(&blob), Err(Error::TrailingBytes));
+}
+
+#[test]
+fn checksum_mismatch() {
+    let mut blob = fusion_blob();
+    let i = blob.len() / 2;
+    blob[i] ^= 0x01;
+    assert!(matches!(load(&blob), Err(Error::ChecksumMismatch { .. })));
+    let mut blob = fusion_blob();
+    let last = blob.len() - 1;
+    blob[last] ^= 0x80;
+    assert!(matches!(load(&blob), Err(Error::ChecksumMismatch { .. })));
+}
+
+#[test]
+fn tensor_misaligned() {
+    let blob = with_header(&fusion_blob(), |h| h.tensors[3].offset += 4);
+    assert_eq!(load(&blob), Err(Error::TensorMisaligned { index: 3 }));
+}
+
+#[test]
+fn tensor_out_of_bounds() {
+    let blob = with_header(&fusion_blob(), |h| h.tensors[5].len += 4);
+    assert_eq!(load(&blob), Err(Error::TensorOutOfBounds { index: 5 }));
+    let blob = with_header(&fusion_blob(), |h| h.tensors[5].offset = h.data_len);
+    assert_eq!(load(&blob), Err(Error::TensorOutOfBounds { index: 5 }));
+}
+
+#[test]
+fn tensor_checksum_mismatch() {
+    let blob = with_header(&fusion_blob(), |h| h.tensors[7].crc32 ^= 1);
+    assert_eq!(load(&blob), Err(Error::TensorChecksumMismatch { index: 7 }));
+}
+
+#[test]
+fn config_mismatch() {
+    let blob = with_header(&fusion_blob(), |h| h.config.layers = 6);
+    assert_eq!(load(&blob), Err(Error::ConfigMismatch));
+}
+
+#[test]
+fn bad_normalisation() {
+    let blob = with_header(&fusion_blob(), |h| h.norm.visible_std = 0.0);
+    assert_eq!(load(&blob), Err(Error::BadNormalisation));
+    let blob = with_header(&fusion_blob(), |h| h.norm.range_scale_m = f32::NAN);
+    assert_eq!(load(&blob), Err(Error::BadNormalisation));
+}
+
+#[test]
+fn missing_tensor() {
+    let blob = with_header(&fusion_blob(), |h| {
+        let i = h.tensors.iter().position(|t| t.name == "cls").unwrap();
+        h.tensors.remove(i);
+    });
+    assert_eq!(load(&blob), Err(Error::MissingTensor { name: name("cls") }));
+    // A fusion blob relabelled as visual lacks nothing but has thermal/range tensors to spare
+    // and the wrong positional table.
+    let blob = with_header(&fusion_blob(), |h| h.modalities = ModalitySet::Visual);
+    assert_eq!(load(&blob), Err(Error::ShapeMismatch { name: name("pos") }));
+}
+
+#[test]
+fn shape_mismatch() {
+    let blob = with_header(&fusion_blob(), |h| {
+        let t = h.tensors.iter_mut().find(|t| t.name == "layers.2.attn.k.w").unwrap();
+        t.shape = [32u32, 128].as_slice().try_into().unwrap();
+    });
+    assert_eq!(load(&blob), Err(Error::ShapeMismatch { name: name("layers.2.attn.k.w") }));
+}
+
+#[test]
+fn unexpected_tensor() {
+    let blob = with_header(&fusion_blob(), |h| {
+        let dup = h.tensors[0].clone();
+        h.tensors.push(dup).unwrap();
+    });
+    let n = {
+        let a = AlignedBytes::from_bytes(&blob);
+        Blob::parse(a.as_bytes()).unwrap().header().tensors.len() as u16
+    };
+    assert_eq!(load(&blob), Err(Error::UnexpectedTensor { index: n - 1 }));
+}
+
+#[test]
+fn bad_input_changes_nothing() {
+    // A failed load leaves the caller's buffer and any earlier model untouched.
+    let good = AlignedBytes::from_bytes(&fusion_blob());
+    let model = Model::new_checked(good.as_bytes()).unwrap();
+    let mut bad = fusion_blob();
+    bad[40] ^= 0xff;
+    let bad_aligned = AlignedBytes::from_bytes(&bad);
+    assert!(Model::new_checked(bad_aligned.as_bytes()).is_err());
+    assert_eq!(bad_aligned.as_bytes(), &bad[..]);
+    assert_eq!(model.modalities(), ModalitySet::Fusion);
+}
+
+/// A small blob (three tensors) so that every byte can be flipped in every way cheaply.
+fn small_blob() -> Vec<u8> {
+    let meta = BlobMeta { config: COMPILED, modalities: ModalitySet::Visual, norm: Normalisation::IDENTITY };
+    let tensors = vec![
+        Tensor { name: "a".into(), shape: vec![3], data: vec![1.0, -2.0, 3.5] },
+        Tensor { name: "layers.0.attn.q.w".into(), shape: vec![2, 5], data: (0..10).map(|i| i as f32 * 0.25).collect() },
+        Tensor { name: "c".into(), shape: vec![1, 1, 4], data: vec![f32::MIN_POSITIVE, 0.0, -0.0, 7.0] },
+    ];
+    encode(&meta, &tensors).unwrap()
+}
+
+#[test]
+fn every_single_byte_corruption_of_a_small_blob_is_rejected() {
+    let blob = small_blob();
+    assert_eq!(parse(&blob), Ok(()));
+    let mut rejected = 0;
+    for i in 0..blob.len() {
+        for flip in [0x01u8, 0x80, 0xff, 0x5a] {
+            let mut bad = blob.clone();
+            bad[i] ^= flip;
+            assert!(parse(&bad).is_err(), "byte {i} ^ {flip:#04x} loaded");
+            rejected += 1;
+        }
+    }
+    assert_eq!(rejected, 4 * blob.len());
+}
+
+#[test]
+fn every_header_byte_and_a_stride_of_data_bytes_of_the_full_blob_is_rejected() {
+    let blob = fusion_blob();
+    let data_offset = {
+        let a = AlignedBytes::from_bytes(&blob);
+        Blob::parse(a.as_bytes()).unwrap().header().data_offset as usize
+    };
+    let mut positions: Vec<usize> = (0..data_offset).collect();
+    positions.extend((data_offset..blob.len()).step_by(4093));
+    positions.extend(blob.len() - 4..blob.len());
+    let mut bad = AlignedBytes::from_bytes(&blob);
+    for i in positions {
+        bad.as_bytes_mut()[i] ^= 0xa5;
+        assert!(Model::new_checked(bad.as_bytes()).is_err(), "byte {i} loaded");
+        bad.as_bytes_mut()[i] ^= 0xa5;
+    }
+    assert!(Model::new_checked(bad.as_bytes()).is_ok());
+}

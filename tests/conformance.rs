@@ -1,0 +1,113 @@
+//! Tiers 1 and 2 of the golden vectors (DESIGN.md §5) for both modality sets.
+//!
+//! Tier 1: the crate agrees with the float64 PyTorch reference within
+//! `tmf_host::fixtures::TIER1_TOLERANCE` on every output. Tier 2: the crate reproduces the
+//! frozen f32 bits exactly (run this test in debug, release and `-C target-cpu=native`).
+
+use std::path::PathBuf;
+use tmf_host::aligned::AlignedBytes;
+use tmf_host::fixtures::{self, Tier1, Tier2, TIER1_TOLERANCE};
+use tmf_nostd::{ModalitySet, Model};
+
+const SETS: [(&str, ModalitySet); 2] = [("fusion", ModalitySet::Fusion), ("visual", ModalitySet::Visual)];
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn load(set: &str) -> (AlignedBytes, Tier1) {
+    let blob = AlignedBytes::read(&root().join(format!("fixtures/blobs/{set}-random.f32.postcard"))).unwrap();
+    let tier1 = Tier1::read(&root().join(format!("fixtures/tier1/{set}.safetensors"))).unwrap();
+    (blob, tier1)
+}
+
+#[test]
+fn tier1_matches_pytorch_within_tolerance() {
+    for (set, modalities) in SETS {
+        let (blob, tier1) = load(set);
+        let model = Model::new_checked(blob.as_bytes()).unwrap();
+        assert_eq!(model.modalities(), modalities);
+        assert_eq!(tier1.modalities, set);
+        assert!(tier1.cases.len() >= 16, "{set}: only {} cases", tier1.cases.len());
+        let e = fixtures::tier1_errors(&model, &tier1).unwrap();
+        println!("{set}: {e:?}");
+        assert!(e.max() <= TIER1_TOLERANCE, "{set}: {e:?} exceeds {TIER1_TOLERANCE}");
+    }
+}
+
+#[test]
+fn tier1_covers_the_edge_cases() {
+    let (_, tier1) = load("fusion");
+    let names: Vec<&str> = tier1.cases.iter().map(|c| c.name.as_str()).collect();
+    for needed in ["zero-image", "saturated-image", "lrf-null", "min-range-3m", "max-range-20m", "range-nan"] {
+        assert!(names.contains(&needed), "missing case {needed}");
+    }
+    let null = tier1.cases.iter().find(|c| c.name == "lrf-null").unwrap();
+    assert_eq!(null.range_m, None);
+    assert!(!null.expected.range_used);
+}
+
+#[test]
+fn tier2_reproduces_frozen_bits() {
+    for (set, _) in SETS {
+        let (blob, tier1) = load(set);
+        let model = Model::new_checked(blob.as_bytes()).unwrap();
+        let text = std::fs::read_to_string(root().join(format!("fixtures/tier2/{set}.json"))).unwrap();
+        let frozen: Tier2 = serde_json::from_str(&text).unwrap();
+        assert_eq!(frozen.provenance.blob_sha256, fixtures::sha256_hex(blob.as_bytes()), "{set}: tier 2 was frozen for another blob");
+        let bad = fixtures::tier2_mismatches(&model, &tier1, &frozen).unwrap();
+        assert!(bad.is_empty(), "{set}: bits differ on {bad:?}");
+    }
+}
+
+#[test]
+fn tier2_detects_a_one_ulp_change() {
+    let (blob, tier1) = load("fusion");
+    let model = Model::new_checked(blob.as_bytes()).unwrap();
+    let text = std::fs::read_to_string(root().join("fixtures/tier2/fusion.json")).unwrap();
+    let mut frozen: Tier2 = serde_json::from_str(&text).unwrap();
+    let word = &mut frozen.cases[3].bits[0];
+    let v = u32::from_str_radix(word.trim_start_matches("0x"), 16).unwrap() ^ 1;
+    *word = format!("{v:#010x}");
+    let bad = fixtures::tier2_mismatches(&model, &tier1, &frozen).unwrap();
+    assert_eq!(bad, vec![tier1.cases[3].name.clone()]);
+}
+
+#[test]
+fn parameter_count_matches_the_blob() {
+    for (set, modalities) in SETS {
+        let (blob, _) = load(set);
+        let parsed = tmf_nostd::blob::Blob::parse(blob.as_bytes()).unwrap();
+        let stored: usize = parsed.header().tensors.iter().filter(|t| t.name != "fourier.b").map(|t| t.elements().unwrap()).sum();
+        assert_eq!(stored, modalities.parameters(), "{set}");
+    }
+    assert_eq!(ModalitySet::Fusion.parameters(), 261_131);
+    assert!(ModalitySet::Fusion.macs() <= 50_000_000);
+}
+
+#[test]
+fn attention_observer_sees_every_row_and_changes_nothing() {
+    struct Rows {
+        calls: usize,
+        max_sum_err: f32,
+    }
+    impl tmf_nostd::AttentionObserver for Rows {
+        fn attention(&mut self, layer: usize, _head: usize, query: usize, w: &[f32]) {
+            assert!(layer < 4 && (layer < 3 || query == 0));
+            assert_eq!(w.len(), 130);
+            self.calls += 1;
+            self.max_sum_err = self.max_sum_err.max((w.iter().sum::<f32>() - 1.0).abs());
+        }
+    }
+    let (blob, tier1) = load("fusion");
+    let model = Model::new_checked(blob.as_bytes()).unwrap();
+    let case = &tier1.cases[10];
+    let frame = tmf_nostd::Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m };
+    let mut state = Box::new(tmf_nostd::RunState::new());
+    let plain = model.infer(&mut state, &frame);
+    let mut obs = Rows { calls: 0, max_sum_err: 0.0 };
+    let observed = model.infer_observed(&mut state, &frame, &mut obs);
+    assert_eq!(plain, observed);
+    assert_eq!(obs.calls, 4 * (3 * 130 + 1));
+    assert!(obs.max_sum_err < 1e-5);
+}

@@ -1,0 +1,100 @@
+//! Encodes a weight blob, exactly as `docs/blob-format.md` specifies and
+//! `tmf_nostd::blob::Blob::parse` reads it.
+
+use anyhow::{bail, Context};
+use tmf_nostd::blob::{DType, Header, TensorEntry, CRC32, DATA_ALIGN, MAGIC, PREAMBLE_LEN, TENSOR_ALIGN, VERSION};
+use tmf_nostd::{ModalitySet, ModelConfig, Normalisation};
+
+/// One f32 tensor to store, in the blob's layout (linear weights `[in, out]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tensor {
+    /// Blob name, e.g. `layers.0.attn.q.w`.
+    pub name: String,
+    /// Shape, outermost first.
+    pub shape: Vec<u32>,
+    /// Row-major values.
+    pub data: Vec<f32>,
+}
+
+/// Everything a blob holds besides the tensors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BlobMeta {
+    /// Model configuration (normally `tmf_nostd::config::COMPILED`).
+    pub config: ModelConfig,
+    /// Modality set.
+    pub modalities: ModalitySet,
+    /// Input normalisation.
+    pub norm: Normalisation,
+}
+
+fn align(n: usize, to: usize) -> usize {
+    n.div_ceil(to) * to
+}
+
+/// Encode `tensors` (in the given order) into a blob.
+pub fn encode(meta: &BlobMeta, tensors: &[Tensor]) -> anyhow::Result<Vec<u8>> {
+    let mut entries = heapless::Vec::<TensorEntry, { tmf_nostd::blob::MAX_TENSORS }>::new();
+    let mut data = Vec::<u8>::new();
+    for t in tensors {
+        let elements: usize = t.shape.iter().map(|&d| d as usize).product();
+        if elements != t.data.len() {
+            bail!("tensor {}: shape {:?} holds {} values, got {}", t.name, t.shape, elements, t.data.len());
+        }
+        data.resize(align(data.len(), TENSOR_ALIGN), 0);
+        let bytes: &[u8] = bytemuck::cast_slice(&t.data);
+        let entry = TensorEntry {
+            name: t.name.as_str().try_into().map_err(|_| anyhow::anyhow!("tensor name too long: {}", t.name))?,
+            dtype: DType::F32,
+            shape: t.shape.as_slice().try_into().map_err(|_| anyhow::anyhow!("tensor {}: rank > 4", t.name))?,
+            offset: u32::try_from(data.len())?,
+            len: u32::try_from(bytes.len())?,
+            crc32: CRC32.checksum(bytes),
+        };
+        entries.push(entry).map_err(|_| anyhow::anyhow!("more than {} tensors", tmf_nostd::blob::MAX_TENSORS))?;
+        data.extend_from_slice(bytes);
+    }
+    let header = Header {
+        config: meta.config,
+        modalities: meta.modalities,
+        norm: meta.norm,
+        data_offset: 0,
+        data_len: 0,
+        tensors: entries,
+    };
+    assemble(header, &data)
+}
+
+/// Lay out `header` and the data section as a blob: fills in `data_offset` and `data_len`,
+/// pads, and appends the CRC. Tensor offsets in the table are taken as given (tests use this
+/// to build blobs with deliberately wrong tables).
+pub fn assemble(mut header: Header, data: &[u8]) -> anyhow::Result<Vec<u8>> {
+    header.data_len = u32::try_from(data.len())?;
+    // The header's length depends on the varint of data_offset, which depends on the
+    // header's length: iterate to the fixed point (two rounds at most in practice).
+    let mut encoded = Vec::new();
+    for _ in 0..8 {
+        encoded = postcard::to_stdvec(&header).context("encoding the blob header")?;
+        let offset = u32::try_from(align(PREAMBLE_LEN + encoded.len(), DATA_ALIGN))?;
+        if offset == header.data_offset {
+            break;
+        }
+        header.data_offset = offset;
+    }
+    let mut out = Vec::with_capacity(header.data_offset as usize + data.len() + 4);
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&u32::try_from(encoded.len())?.to_le_bytes());
+    out.extend_from_slice(&encoded);
+    out.resize(header.data_offset as usize, 0);
+    out.extend_from_slice(data);
+    let crc = CRC32.checksum(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    Ok(out)
+}
+
+/// Rewrite the trailing whole-blob CRC after a deliberate edit (tests, fault injection).
+pub fn reseal(blob: &mut [u8]) {
+    let body = blob.len().saturating_sub(4);
+    let crc = CRC32.checksum(&blob[..body]);
+    blob[body..].copy_from_slice(&crc.to_le_bytes());
+}

@@ -1,0 +1,255 @@
+//! Golden vectors (DESIGN.md §5).
+//!
+//! - Tier 1 (`fixtures/tier1/M.safetensors`): inputs and float64 PyTorch outputs, written by
+//!   `training/make_golden.py`. The crate must agree within [`TIER1_TOLERANCE`].
+//! - Tier 2 (`fixtures/tier2/M.json`): the crate's own f32 outputs, frozen as bits by
+//!   `tmf golden --freeze`, with their provenance. Every build must reproduce them exactly.
+
+use anyhow::{anyhow, bail, Context};
+use safetensors::SafeTensors;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use tmf_nostd::{Estimate, Frame, Model, RunState, ThermalImage, VisibleImage, PIXELS};
+
+/// Tier-1 bound on `|crate − PyTorch(float64)|` for every raw head output, every quaternion
+/// component and `t / range_scale`.
+///
+/// Why 1e-5: the outputs are O(1); each passes through ~20 dependent f32 reductions of
+/// length ≤ 256 (patch projections, 4 layers of attention and MLP, heads). With unit
+/// roundoff 6e-8 and errors that grow like √n per reduction, the expected accumulated
+/// error is ~1e-6; 1e-5 leaves a 10× margin while still catching any semantic slip
+/// (a wrong order of patches, a missing bias or LayerNorm affine moves outputs by ≥ 1e-3).
+pub const TIER1_TOLERANCE: f64 = 1e-5;
+
+/// One golden input with its PyTorch expectation.
+#[derive(Clone, Debug)]
+pub struct Case {
+    /// Case name (e.g. `lrf-null`).
+    pub name: String,
+    /// Visible image.
+    pub visible: Box<VisibleImage>,
+    /// Thermal image.
+    pub thermal: Box<ThermalImage>,
+    /// Range input as the crate receives it.
+    pub range_m: Option<f32>,
+    /// PyTorch outputs.
+    pub expected: Expected,
+}
+
+/// The PyTorch (float64) outputs of one case.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Expected {
+    /// Raw translation head (`t / range_scale`).
+    pub raw_translation: [f64; 3],
+    /// Raw rotation head.
+    pub raw_rotation: [f64; 4],
+    /// Raw pointing head.
+    pub raw_pointing: [f64; 4],
+    /// Unit rotation, `w ≥ 0`.
+    pub rotation: [f64; 4],
+    /// Unit Δq, `w ≥ 0`.
+    pub pointing: [f64; 4],
+    /// Whether the range token came from the measured range.
+    pub range_used: bool,
+}
+
+/// A tier-1 fixture file.
+#[derive(Clone, Debug)]
+pub struct Tier1 {
+    /// `fusion` or `visual`.
+    pub modalities: String,
+    /// The cases.
+    pub cases: Vec<Case>,
+}
+
+fn tensor<'a>(st: &'a SafeTensors<'a>, name: &str) -> anyhow::Result<safetensors::tensor::TensorView<'a>> {
+    st.tensor(name).with_context(|| format!("fixture lacks tensor `{name}`"))
+}
+
+fn f64s(st: &SafeTensors<'_>, name: &str) -> anyhow::Result<Vec<f64>> {
+    Ok(tensor(st, name)?.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap_or([0; 8]))).collect())
+}
+
+fn row<const K: usize>(v: &[f64], i: usize) -> [f64; K] {
+    let mut out = [0.0; K];
+    out.copy_from_slice(&v[i * K..(i + 1) * K]);
+    out
+}
+
+impl Tier1 {
+    /// Read a tier-1 fixture.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let st = SafeTensors::deserialize(&bytes).context("tier-1 fixture is not safetensors")?;
+        let (_, meta) = SafeTensors::read_metadata(&bytes)?;
+        let md = meta.metadata().clone().unwrap_or_default();
+        let names: Vec<String> = serde_json::from_str(md.get("cases").ok_or_else(|| anyhow!("no `cases` metadata"))?)?;
+        let modalities = md.get("modalities").cloned().unwrap_or_default();
+        let n = names.len();
+        let vis = tensor(&st, "visible")?;
+        let tir = tensor(&st, "thermal")?;
+        if vis.data().len() != n * PIXELS || tir.data().len() != n * PIXELS * 2 {
+            bail!("tier-1 fixture images do not match {n} cases");
+        }
+        let range: Vec<f32> = tensor(&st, "range_m")?.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        let present = tensor(&st, "range_present")?.data().to_vec();
+        let used = tensor(&st, "expected.range_used")?.data().to_vec();
+        let (rt, rr, rp) = (f64s(&st, "expected.raw.translation")?, f64s(&st, "expected.raw.rotation")?, f64s(&st, "expected.raw.pointing")?);
+        let (q, dq) = (f64s(&st, "expected.rotation")?, f64s(&st, "expected.pointing")?);
+        let mut cases = Vec::with_capacity(n);
+        for (i, name) in names.into_iter().enumerate() {
+            let visible: Box<VisibleImage> = vis.data()[i * PIXELS..(i + 1) * PIXELS].to_vec().into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?;
+            let thermal: Vec<u16> = tir.data()[i * PIXELS * 2..(i + 1) * PIXELS * 2].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+            let thermal: Box<ThermalImage> = thermal.into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?;
+            cases.push(Case {
+                name,
+                visible,
+                thermal,
+                range_m: (present[i] != 0).then_some(range[i]),
+                expected: Expected {
+                    raw_translation: row(&rt, i),
+                    raw_rotation: row(&rr, i),
+                    raw_pointing: row(&rp, i),
+                    rotation: row(&q, i),
+                    pointing: row(&dq, i),
+                    range_used: used[i] != 0,
+                },
+            });
+        }
+        Ok(Tier1 { modalities, cases })
+    }
+}
+
+/// Run the crate on one case.
+pub fn run(model: &Model<'_>, state: &mut RunState, case: &Case) -> Estimate {
+    model.infer(state, &Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m })
+}
+
+/// Maximum absolute error of each output group over a set of cases.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Tier1Errors {
+    /// Raw translation head (= `t / range_scale`).
+    pub translation: f64,
+    /// Raw rotation head.
+    pub raw_rotation: f64,
+    /// Raw pointing head.
+    pub raw_pointing: f64,
+    /// Unit rotation quaternion.
+    pub rotation: f64,
+    /// Unit Δq.
+    pub pointing: f64,
+}
+
+impl Tier1Errors {
+    /// The largest of all groups.
+    pub fn max(&self) -> f64 {
+        [self.translation, self.raw_rotation, self.raw_pointing, self.rotation, self.pointing]
+            .into_iter()
+            .fold(0.0, f64::max)
+    }
+}
+
+fn max_err(a: &[f32], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(&x, &y)| (x as f64 - y).abs()).fold(0.0, f64::max)
+}
+
+/// Compare the crate with PyTorch on every case; also checks the range flag agrees.
+pub fn tier1_errors(model: &Model<'_>, fixture: &Tier1) -> anyhow::Result<Tier1Errors> {
+    let mut state = Box::new(RunState::new());
+    let mut e = Tier1Errors::default();
+    for case in &fixture.cases {
+        let est = run(model, &mut state, case);
+        if est.flags.range_used != case.expected.range_used {
+            bail!("case {}: range_used {} but PyTorch used {}", case.name, est.flags.range_used, case.expected.range_used);
+        }
+        let x = &case.expected;
+        e.translation = e.translation.max(max_err(&est.raw.translation, &x.raw_translation));
+        e.raw_rotation = e.raw_rotation.max(max_err(&est.raw.rotation, &x.raw_rotation));
+        e.raw_pointing = e.raw_pointing.max(max_err(&est.raw.pointing, &x.raw_pointing));
+        e.rotation = e.rotation.max(max_err(&crate::report::wxyz(&est.rotation), &x.rotation));
+        e.pointing = e.pointing.max(max_err(&crate::report::wxyz(&est.pointing), &x.pointing));
+    }
+    Ok(e)
+}
+
+/// The bits of every f32 output of one estimate, in a fixed order: raw translation (3),
+/// raw rotation (4), raw pointing (4), t (3), q (4), Δq (4), pointing error; then the flags
+/// as one word (bit 0 range_used, 1 range_rejected, 2 translation, 3 rotation, 4 pointing).
+pub fn bits(e: &Estimate) -> Vec<u32> {
+    let f = e.flags;
+    let flags = [f.range_used, f.range_rejected, f.translation_valid, f.rotation_valid, f.pointing_valid]
+        .iter()
+        .enumerate()
+        .fold(0u32, |w, (i, &b)| w | (u32::from(b) << i));
+    e.raw.translation.iter()
+        .chain(&e.raw.rotation)
+        .chain(&e.raw.pointing)
+        .chain(e.translation_m.iter())
+        .chain(&crate::report::wxyz(&e.rotation))
+        .chain(&crate::report::wxyz(&e.pointing))
+        .chain(std::iter::once(&e.pointing_error_rad))
+        .map(|v| v.to_bits())
+        .chain(std::iter::once(flags))
+        .collect()
+}
+
+/// Where and how a tier-2 file was frozen.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Provenance {
+    /// Why the bits were (re)frozen.
+    pub reason: String,
+    /// `rustc --version` of the freezing build.
+    pub rustc: String,
+    /// Target triple of the freezing build.
+    pub target: String,
+    /// Cargo profile (`debug` or `release`).
+    pub profile: String,
+    /// SHA-256 of the blob.
+    pub blob_sha256: String,
+    /// The tier-1 file whose inputs were run.
+    pub inputs: String,
+}
+
+/// One frozen case.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct FrozenCase {
+    /// Case name.
+    pub name: String,
+    /// See [`bits`], as `0x…` hex words.
+    pub bits: Vec<String>,
+}
+
+/// A tier-2 file.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Tier2 {
+    /// Provenance.
+    pub provenance: Provenance,
+    /// Cases, in tier-1 order.
+    pub cases: Vec<FrozenCase>,
+}
+
+/// Hex SHA-256.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Freeze the crate's outputs on `fixture`.
+pub fn freeze(model: &Model<'_>, fixture: &Tier1, provenance: Provenance) -> Tier2 {
+    let mut state = Box::new(RunState::new());
+    let cases = fixture
+        .cases
+        .iter()
+        .map(|c| FrozenCase { name: c.name.clone(), bits: bits(&run(model, &mut state, c)).iter().map(|b| format!("{b:#010x}")).collect() })
+        .collect();
+    Tier2 { provenance, cases }
+}
+
+/// Names of the cases whose outputs differ from the frozen bits (empty: all match).
+pub fn tier2_mismatches(model: &Model<'_>, fixture: &Tier1, frozen: &Tier2) -> anyhow::Result<Vec<String>> {
+    if frozen.cases.len() != fixture.cases.len() {
+        bail!("tier 2 has {} cases, tier 1 has {}", frozen.cases.len(), fixture.cases.len());
+    }
+    let now = freeze(model, fixture, frozen.provenance.clone());
+    Ok(now.cases.iter().zip(&frozen.cases).filter(|(a, b)| a != b).map(|(a, _)| a.name.clone()).collect())
+}

@@ -1,0 +1,74 @@
+//! The JSON form of an estimate (`tmf infer`).
+
+use serde::Serialize;
+use tmf_nostd::{Estimate, ModalitySet};
+
+/// What `tmf infer` prints.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct EstimateJson {
+    /// `fusion` or `visual`.
+    pub modalities: &'static str,
+    /// Translation `t` (m), camera frame.
+    pub t_m: [f32; 3],
+    /// Rotation `q`, scalar first.
+    pub q_wxyz: [f32; 4],
+    /// Pointing correction Δq, scalar first.
+    pub dq_wxyz: [f32; 4],
+    /// Angle of Δq in degrees.
+    pub pointing_error_deg: f32,
+    /// Validity flags.
+    pub flags: FlagsJson,
+}
+
+/// Validity flags, as in `tmf_nostd::Flags`.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct FlagsJson {
+    /// All outputs valid.
+    pub valid: bool,
+    /// Range token from a measured range.
+    pub range_used: bool,
+    /// A given range was rejected (NaN, infinite, not positive).
+    pub range_rejected: bool,
+    /// Translation finite.
+    pub translation_valid: bool,
+    /// Rotation well defined.
+    pub rotation_valid: bool,
+    /// Pointing well defined.
+    pub pointing_valid: bool,
+}
+
+/// Scalar-first components of a unit quaternion.
+pub fn wxyz(q: &nalgebra::UnitQuaternion<f32>) -> [f32; 4] {
+    [q.w, q.i, q.j, q.k]
+}
+
+/// Name of a modality set.
+pub fn modality_name(m: ModalitySet) -> &'static str {
+    match m {
+        ModalitySet::Fusion => "fusion",
+        ModalitySet::Visual => "visual",
+        _ => "unknown",
+    }
+}
+
+impl EstimateJson {
+    /// Build from a crate estimate.
+    pub fn new(e: &Estimate, modalities: ModalitySet) -> Self {
+        let f = e.flags;
+        EstimateJson {
+            modalities: modality_name(modalities),
+            t_m: [e.translation_m.x, e.translation_m.y, e.translation_m.z],
+            q_wxyz: wxyz(&e.rotation),
+            dq_wxyz: wxyz(&e.pointing),
+            pointing_error_deg: e.pointing_error_rad.to_degrees(),
+            flags: FlagsJson {
+                valid: f.valid(),
+                range_used: f.range_used,
+                range_rejected: f.range_rejected,
+                translation_valid: f.translation_valid,
+                rotation_valid: f.rotation_valid,
+                pointing_valid: f.pointing_valid,
+            },
+        }
+    }
+}

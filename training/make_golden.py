@@ -1,0 +1,122 @@
+"""Write the tier-1 golden vectors (DESIGN.md §5): a fixed-seed TMF-Net per modality set,
+exported to safetensors, and reference outputs computed by the PyTorch model in float64 on
+the same (f32) weights, so the expectation carries no f32 rounding of its own.
+
+    python training/make_golden.py --out fixtures
+
+writes, per modality set M in {fusion, visual}:
+    fixtures/models/M-random.safetensors   the weights (convert with `tmf convert`)
+    fixtures/tier1/M.safetensors           inputs and float64 expected outputs
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+
+import numpy as np
+import torch
+from safetensors.numpy import save_file
+
+from tmf_net import Config, Normalisation, TMFNet, export_safetensors, postprocess
+
+SEEDS = {"fusion": 1234, "visual": 1235}
+NORM = Normalisation(visible_mean=0.2, visible_std=0.25, thermal_mean=0.3, thermal_std=0.2)
+FULL = 16383
+
+
+def random_model(modalities: str) -> TMFNet:
+    torch.manual_seed(SEEDS[modalities])
+    g = torch.Generator().manual_seed(SEEDS[modalities] + 1)
+    model = TMFNet(Config(), modalities, NORM, generator=g)
+    with torch.no_grad():
+        # Non-trivial LayerNorm affines so the golden vectors exercise g and b too.
+        for name, p in model.named_parameters():
+            if name.endswith(("ln1.weight", "ln2.weight", "norm_f.weight")):
+                p.copy_(1 + 0.1 * torch.randn(p.shape, generator=g))
+            elif name.endswith(("ln1.bias", "ln2.bias", "norm_f.bias")):
+                p.copy_(0.1 * torch.randn(p.shape, generator=g))
+    return model.eval()
+
+
+def scene(rng: np.random.Generator, n: int = 128):
+    """A crude target: a bright rotated rectangle with a panel grid on a dark, noisy background;
+    the thermal image a warm silhouette with a gradient on cold space."""
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float64)
+    cx, cy = rng.uniform(30, 98, size=2)
+    a, b = rng.uniform(10, 35, size=2)
+    th = rng.uniform(0, math.pi)
+    u = (xx - cx) * math.cos(th) + (yy - cy) * math.sin(th)
+    v = -(xx - cx) * math.sin(th) + (yy - cy) * math.cos(th)
+    mask = (np.abs(u) < a) & (np.abs(v) < b)
+    grid = 0.7 + 0.3 * ((np.floor(u / 4) + np.floor(v / 4)) % 2)
+    vis = np.where(mask, rng.uniform(80, 230) * grid, 3) + rng.normal(0, 4, (n, n))
+    hot = rng.uniform(0.45, 0.8) * FULL
+    tir = np.where(mask, hot + 0.05 * FULL * u / a, 0.08 * FULL) + rng.normal(0, 30, (n, n))
+    return (np.clip(np.rint(vis), 0, 255).astype(np.uint8),
+            np.clip(np.rint(tir), 0, FULL).astype(np.uint16))
+
+
+def cases():
+    """(name, visible, thermal, range_m, range_present): at least 16, edge cases first."""
+    rng = np.random.default_rng(20261212)
+    n = 128
+    out = []
+    vis, tir = scene(rng)
+    out.append(("zero-image", np.zeros((n, n), np.uint8), np.zeros((n, n), np.uint16), 10.0, True))
+    out.append(("saturated-image", np.full((n, n), 255, np.uint8), np.full((n, n), FULL, np.uint16), 10.0, True))
+    out.append(("lrf-null", vis, tir, math.nan, False))
+    out.append(("min-range-3m", vis, tir, 3.0, True))
+    out.append(("max-range-20m", vis, tir, 20.0, True))
+    out.append(("range-nan", vis, tir, math.nan, True))
+    out.append(("range-negative", vis, tir, -1.0, True))
+    out.append(("range-inf", vis, tir, math.inf, True))
+    out.append(("range-zero", vis, tir, 0.0, True))
+    out.append(("checkerboard", ((np.indices((n, n)).sum(0) % 2) * 255).astype(np.uint8),
+                ((np.indices((n, n)).sum(0) % 2) * FULL).astype(np.uint16), 7.5, True))
+    out.append(("noise", rng.integers(0, 256, (n, n), dtype=np.uint8),
+                rng.integers(0, FULL + 1, (n, n)).astype(np.uint16), 12.0, True))
+    for i in range(9):
+        v, t = scene(rng)
+        present = i != 4
+        out.append((f"scene-{i}", v, t, float(rng.uniform(3, 20)) if present else math.nan, present))
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="fixtures")
+    args = ap.parse_args()
+    os.makedirs(f"{args.out}/models", exist_ok=True)
+    os.makedirs(f"{args.out}/tier1", exist_ok=True)
+    cs = cases()
+    vis = np.stack([c[1] for c in cs])
+    tir = np.stack([c[2] for c in cs])
+    rng_m = np.array([c[3] for c in cs], np.float32)
+    present = np.array([c[4] for c in cs], bool)
+    for modalities in SEEDS:
+        model = random_model(modalities)
+        export_safetensors(model, f"{args.out}/models/{modalities}-random.safetensors")
+        ref = model.double()
+        with torch.no_grad():
+            t_raw, q_raw, dq_raw, used = ref(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
+                                             torch.from_numpy(rng_m.astype(np.float64)), torch.from_numpy(present))
+            t, q, dq, err, q_ok, dq_ok = postprocess(t_raw, q_raw, dq_raw, NORM.range_scale_m)
+        tensors = {
+            "visible": vis, "thermal": tir, "range_m": rng_m, "range_present": present.astype(np.uint8),
+            "expected.raw.translation": t_raw.numpy(), "expected.raw.rotation": q_raw.numpy(),
+            "expected.raw.pointing": dq_raw.numpy(), "expected.translation_m": t.numpy(),
+            "expected.rotation": q.numpy(), "expected.pointing": dq.numpy(),
+            "expected.pointing_error_rad": err.numpy(), "expected.range_used": used.numpy().astype(np.uint8),
+        }
+        meta = {"cases": json.dumps([c[0] for c in cs]), "modalities": modalities,
+                "model": f"models/{modalities}-random.safetensors", "seed": str(SEEDS[modalities]),
+                "reference": f"training/tmf_net.py in float64, torch {torch.__version__}"}
+        save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()},
+                  f"{args.out}/tier1/{modalities}.safetensors", metadata=meta)
+        print(modalities, "cases", len(cs), "params", sum(p.numel() for p in model.parameters()))
+
+
+if __name__ == "__main__":
+    main()

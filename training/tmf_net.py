@@ -1,0 +1,245 @@
+"""PyTorch reference TMF-Net (DESIGN.md §3), with the same semantics as `tmf-nostd`.
+
+Written from the spec, not from the Rust code. Differences from the crate are only in
+floating-point summation order (PyTorch's kernels choose their own), which tier 1 bounds.
+
+Tensor names (see `export_safetensors`) are the blob names of `docs/blob-format.md`; in the
+safetensors file linear weights keep PyTorch's `[out, in]` layout and `tmf convert`
+transposes them to the blob's `[in, out]`.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class Config:
+    """Mirrors `tmf_nostd::ModelConfig`."""
+
+    image: int = 128
+    patch: int = 16
+    dim: int = 64
+    heads: int = 4
+    layers: int = 4
+    mlp_hidden: int = 256
+    fourier: int = 16
+    range_hidden: int = 64
+    head_hidden: int = 64
+
+    @property
+    def patches(self) -> int:
+        return (self.image // self.patch) ** 2
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Mirrors `tmf_nostd::Normalisation`."""
+
+    visible_mean: float = 0.0
+    visible_std: float = 1.0
+    thermal_full_scale: float = 16383.0
+    thermal_mean: float = 0.0
+    thermal_std: float = 1.0
+    range_scale_m: float = 20.0
+    layernorm_eps: float = 1e-5
+
+
+MODALITIES = ("fusion", "visual")
+
+
+class Linear(nn.Linear):
+    """nn.Linear; named so the export mapping is explicit."""
+
+
+class EncoderLayer(nn.Module):
+    def __init__(self, cfg: Config, eps: float):
+        super().__init__()
+        d = cfg.dim
+        self.heads = cfg.heads
+        self.ln1 = nn.LayerNorm(d, eps=eps)
+        self.q = Linear(d, d)
+        self.k = Linear(d, d)
+        self.v = Linear(d, d)
+        self.out = Linear(d, d)
+        self.ln2 = nn.LayerNorm(d, eps=eps)
+        self.fc1 = Linear(d, cfg.mlp_hidden)
+        self.fc2 = Linear(cfg.mlp_hidden, d)
+
+    def forward(self, x: torch.Tensor, attn_out: list | None = None) -> torch.Tensor:
+        b, n, d = x.shape
+        hd = d // self.heads
+        h = self.ln1(x)
+
+        def split(t):
+            return t.view(b, n, self.heads, hd).transpose(1, 2)  # [B, H, N, hd]
+
+        q, k, v = split(self.q(h)), split(self.k(h)), split(self.v(h))
+        scores = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(hd))
+        p = scores.softmax(dim=-1)  # [B, H, N, N]
+        if attn_out is not None:
+            attn_out.append(p)
+        ctx = (p @ v).transpose(1, 2).reshape(b, n, d)
+        x = x + self.out(ctx)
+        x = x + self.fc2(F.gelu(self.fc1(self.ln2(x))))
+        return x
+
+
+class Head(nn.Module):
+    def __init__(self, cfg: Config, k: int):
+        super().__init__()
+        self.fc1 = Linear(cfg.dim, cfg.head_hidden)
+        self.fc2 = Linear(cfg.head_hidden, k)
+
+    def forward(self, x):
+        return self.fc2(F.gelu(self.fc1(x)))
+
+
+class TMFNet(nn.Module):
+    """TMF-Net-S. `modalities` is "fusion" ([CLS, T_v, T_t, T_r]) or "visual" ([CLS, T_v])."""
+
+    def __init__(self, cfg: Config = Config(), modalities: str = "fusion",
+                 norm: Normalisation = Normalisation(), fourier_sigma: float = 4.0,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        assert modalities in MODALITIES
+        self.cfg, self.modalities, self.norm = cfg, modalities, norm
+        d, pdim = cfg.dim, cfg.patch * cfg.patch
+        self.fused = modalities == "fusion"
+        self.tokens = 1 + cfg.patches + (cfg.patches + 1 if self.fused else 0)
+        self.visible_proj = Linear(pdim, d)
+        if self.fused:
+            self.thermal_proj = Linear(pdim, d)
+            # The static Gaussian kernel B: a buffer, never trained, stored exactly in the blob.
+            b = torch.randn(cfg.fourier, generator=generator) * fourier_sigma
+            self.register_buffer("fourier_b", b.float())
+            self.range_fc1 = Linear(2 * cfg.fourier, cfg.range_hidden)
+            self.range_fc2 = Linear(cfg.range_hidden, d)
+            self.range_null = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
+        self.cls = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
+        self.pos = nn.Parameter(torch.randn(self.tokens, d, generator=generator) * 0.02)
+        self.modality = nn.Parameter(torch.randn(4 if self.fused else 2, d, generator=generator) * 0.02)
+        self.layers = nn.ModuleList(EncoderLayer(cfg, norm.layernorm_eps) for _ in range(cfg.layers))
+        self.norm_f = nn.LayerNorm(d, eps=norm.layernorm_eps)
+        self.translation = Head(cfg, 3)
+        self.rotation = Head(cfg, 4)
+        self.pointing = Head(cfg, 4)
+
+    # --- inputs ---------------------------------------------------------------------------
+    def patchify(self, img: torch.Tensor) -> torch.Tensor:
+        """[B, H, W] → [B, N, P*P], patches row-major over the grid, pixels row-major inside."""
+        b = img.shape[0]
+        g, p = self.cfg.image // self.cfg.patch, self.cfg.patch
+        return img.reshape(b, g, p, g, p).permute(0, 1, 3, 2, 4).reshape(b, g * g, p * p)
+
+    def fourier(self, r_norm: torch.Tensor) -> torch.Tensor:
+        """γ(r̃) = [cos(2π B r̃), sin(2π B r̃)]; r̃ = r / range_scale. [B] → [B, 2F]."""
+        two_pi_b = torch.tensor(2 * math.pi, dtype=self.fourier_b.dtype) * self.fourier_b
+        arg = two_pi_b[None, :] * r_norm[:, None]
+        return torch.cat([torch.cos(arg), torch.sin(arg)], dim=-1)
+
+    def forward(self, visible: torch.Tensor, thermal: torch.Tensor | None = None,
+                range_m: torch.Tensor | None = None, range_present: torch.Tensor | None = None,
+                attn_out: list | None = None):
+        """visible: [B,H,W] u8; thermal: [B,H,W] counts; range_m: [B] metres;
+        range_present: [B] bool (False = null return). Returns raw head outputs
+        (t / range_scale [B,3], q [B,4], Δq [B,4]) and the mask of ranges used."""
+        n = self.norm
+        dt = self.cls.dtype
+        v = (visible.to(dt) / 255.0 - n.visible_mean) / n.visible_std
+        toks = [self.cls.expand(v.shape[0], 1, -1) + self.pos[0] + self.modality[0]]
+        toks.append(self.visible_proj(self.patchify(v)) + self.pos[1:1 + self.cfg.patches] + self.modality[1])
+        used = torch.zeros(v.shape[0], dtype=torch.bool)
+        if self.fused:
+            t = (thermal.to(dt) / n.thermal_full_scale - n.thermal_mean) / n.thermal_std
+            s = 1 + self.cfg.patches
+            toks.append(self.thermal_proj(self.patchify(t)) + self.pos[s:s + self.cfg.patches] + self.modality[2])
+            r = range_m.to(dt)
+            used = range_present & torch.isfinite(r) & (r > 0)
+            safe = torch.where(used, r, torch.ones_like(r))  # keeps NaN out of the graph
+            enc = self.range_fc2(F.gelu(self.range_fc1(self.fourier(safe / n.range_scale_m))))
+            rt = torch.where(used[:, None], enc, self.range_null.expand_as(enc))
+            toks.append((rt + self.pos[-1] + self.modality[3])[:, None, :])
+        x = torch.cat(toks, dim=1)
+        for layer in self.layers:
+            x = layer(x, attn_out)
+        c = self.norm_f(x[:, 0])
+        return self.translation(c), self.rotation(c), self.pointing(c), used
+
+
+def postprocess(t_raw, q_raw, dq_raw, range_scale_m: float, min_norm: float = 1e-6):
+    """The crate's output semantics: t in metres; unit quaternions with w ≥ 0 (identity and
+    invalid when the norm is ≤ min_norm or not finite); pointing error = 2·acos(w)."""
+
+    def unit(q):
+        norm = q.norm(dim=-1, keepdim=True)
+        ok = torch.isfinite(norm[:, 0]) & (norm[:, 0] > min_norm)
+        sign = torch.where(q[:, :1] < 0, -1.0, 1.0).to(q.dtype)
+        u = sign * q / norm
+        ident = torch.zeros_like(q)
+        ident[:, 0] = 1
+        return torch.where(ok[:, None], u, ident), ok
+
+    q, q_ok = unit(q_raw)
+    dq, dq_ok = unit(dq_raw)
+    t = t_raw * range_scale_m
+    err = 2 * torch.acos(dq[:, 0].clamp(-1, 1))
+    return t, q, dq, err, q_ok, dq_ok
+
+
+# --- export ----------------------------------------------------------------------------------
+def blob_names(model: TMFNet) -> dict[str, str]:
+    """PyTorch state-dict key → blob tensor name."""
+    m = {"cls": "cls", "pos": "pos", "modality": "modality",
+         "visible_proj.weight": "visible.proj.w", "visible_proj.bias": "visible.proj.b",
+         "norm_f.weight": "norm.g", "norm_f.bias": "norm.b"}
+    if model.fused:
+        m.update({"thermal_proj.weight": "thermal.proj.w", "thermal_proj.bias": "thermal.proj.b",
+                  "fourier_b": "fourier.b", "range_null": "range.null",
+                  "range_fc1.weight": "range.fc1.w", "range_fc1.bias": "range.fc1.b",
+                  "range_fc2.weight": "range.fc2.w", "range_fc2.bias": "range.fc2.b"})
+    for i in range(model.cfg.layers):
+        for part, name in [("ln1", "ln1"), ("ln2", "ln2")]:
+            m[f"layers.{i}.{part}.weight"] = f"layers.{i}.{name}.g"
+            m[f"layers.{i}.{part}.bias"] = f"layers.{i}.{name}.b"
+        for part, name in [("q", "attn.q"), ("k", "attn.k"), ("v", "attn.v"), ("out", "attn.out"),
+                           ("fc1", "mlp.fc1"), ("fc2", "mlp.fc2")]:
+            m[f"layers.{i}.{part}.weight"] = f"layers.{i}.{name}.w"
+            m[f"layers.{i}.{part}.bias"] = f"layers.{i}.{name}.b"
+    for head in ("translation", "rotation", "pointing"):
+        for fc in ("fc1", "fc2"):
+            m[f"{head}.{fc}.weight"] = f"head.{head}.{fc}.w"
+            m[f"{head}.{fc}.bias"] = f"head.{head}.{fc}.b"
+    return m
+
+
+def export_safetensors(model: TMFNet, path: str) -> None:
+    """Write the model as safetensors (f32), with the configuration in the metadata."""
+    from safetensors.torch import save_file
+
+    names = blob_names(model)
+    sd = model.state_dict()
+    assert set(sd) == set(names), set(sd) ^ set(names)
+    tensors = {names[k]: v.detach().float().contiguous() for k, v in sd.items()}
+    meta = {"format": "tmf-net", "modalities": model.modalities,
+            "config": json.dumps(asdict(model.cfg)), "norm": json.dumps(asdict(model.norm))}
+    save_file(tensors, path, metadata=meta)
+
+
+def load_safetensors(path: str) -> TMFNet:
+    """Inverse of `export_safetensors`."""
+    from safetensors import safe_open
+
+    with safe_open(path, framework="pt") as f:
+        meta = f.metadata()
+        model = TMFNet(Config(**json.loads(meta["config"])), meta["modalities"],
+                       Normalisation(**json.loads(meta["norm"])))
+        inv = {v: k for k, v in blob_names(model).items()}
+        sd = {inv[k]: f.get_tensor(k) for k in f.keys()}
+    model.load_state_dict(sd)
+    return model
