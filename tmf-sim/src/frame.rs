@@ -1,0 +1,443 @@
+//! Scenario sampling (case, orbit time, pose, exposure), the LRF model, and per-frame labels.
+
+use crate::camera::{Camera, NPIX};
+use crate::geometry::Tango;
+use crate::render::{normal, tir_sensor, uniform, visible_sensor, Scene, TirSensor, VisibleSensor};
+use crate::thermal::{environment, random_rotation, OrbitParams, PlanckLut, ThermalHistories};
+use nalgebra::{Matrix3, Rotation3, Unit, UnitQuaternion, Vector3};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use std::f64::consts::{PI, TAU};
+
+/// Lighting case of a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Case {
+    /// Sunlit, nominal exposure.
+    A,
+    /// Eclipse.
+    B,
+    /// Saturated (glint / over-exposure).
+    C,
+    /// Illumination cycle 0°–180°.
+    Cycle,
+}
+
+impl Case {
+    /// Label code: 0 = A, 1 = B, 2 = C, 3 = cycle.
+    pub fn code(self) -> u8 {
+        match self {
+            Case::A => 0,
+            Case::B => 1,
+            Case::C => 2,
+            Case::Cycle => 3,
+        }
+    }
+}
+
+/// Which cases a dataset draws from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+pub enum CaseSel {
+    /// Only case A.
+    #[value(name = "A", alias = "a")]
+    A,
+    /// Only case B.
+    #[value(name = "B", alias = "b")]
+    B,
+    /// Only case C.
+    #[value(name = "C", alias = "c")]
+    C,
+    /// Only the illumination cycle.
+    #[value(name = "cycle")]
+    Cycle,
+    /// Per-frame draw with [`Config::mix`] probabilities.
+    #[value(name = "mixed")]
+    Mixed,
+}
+
+/// Every generator parameter (all recorded in the manifest).
+#[derive(Clone, Debug, Serialize)]
+pub struct Config {
+    /// Case selection.
+    pub case: CaseSel,
+    /// Mixed-case probabilities for A, B, C, cycle.
+    pub mix: [f64; 4],
+    /// Distance camera → target centroid (m), uniform.
+    pub range_m: (f64, f64),
+    /// Centroid off-axis angle as a multiple of the target's apparent radius atan(r_app / d), uniform.
+    pub offset_mult: (f64, f64),
+    /// Apparent target radius used to scale the offset (m).
+    pub r_app_m: f64,
+    /// Cap on the centroid off-axis angle (deg) so the target stays mostly inside the 30° FOV.
+    pub max_offset_deg: f64,
+    /// LRF beam pointing jitter, per axis (deg, 1σ).
+    pub lrf_jitter_deg: f64,
+    /// LRF range noise σ = a + b·r (m, fraction).
+    pub lrf_sigma: (f64, f64),
+    /// Probability that a return is a short outlier (multipath / debris).
+    pub outlier_prob: f64,
+    /// Outlier range as a fraction of the true range, uniform.
+    pub outlier_frac: (f64, f64),
+    /// Orbit angles for the sunlit cases A and C (deg from the sub-solar point), uniform.
+    pub sunlit_u_deg: (f64, f64),
+    /// Orbit angles for case B (deg), uniform; the umbra spans 180° ± 67.4°.
+    pub eclipse_u_deg: (f64, f64),
+    /// A and cycle: the sun lies in the camera's rear cone, sun_c.z ≤ this (phase angle ≲ 72.5°).
+    pub sun_behind_max_z: f64,
+    /// Case C: fraction of frames with a constructed solar-array glint.
+    pub glint_prob: f64,
+    /// Case C: over-exposure puts this quantile of the target radiance at full well, uniform.
+    pub c_quantile: (f64, f64),
+    /// Visible sensor.
+    pub visible: VisibleSensor,
+    /// Thermal sensor.
+    pub tir: TirSensor,
+    /// Orbit, environment and thermal integration.
+    pub orbit: OrbitParams,
+}
+
+impl Config {
+    /// Defaults for a case selection.
+    pub fn new(case: CaseSel) -> Self {
+        let orbit = OrbitParams::default();
+        Config {
+            case,
+            mix: [0.30, 0.20, 0.20, 0.30],
+            range_m: (3.0, 20.0),
+            offset_mult: (0.0, 1.7),
+            r_app_m: 0.45,
+            max_offset_deg: 11.0,
+            lrf_jitter_deg: 0.03,
+            lrf_sigma: (0.02, 0.001),
+            outlier_prob: 0.02,
+            outlier_frac: (0.3, 0.95),
+            sunlit_u_deg: (-105.0, 105.0),
+            eclipse_u_deg: (125.0, 235.0),
+            sun_behind_max_z: -0.3,
+            glint_prob: 0.5,
+            c_quantile: (0.15, 0.5),
+            visible: VisibleSensor::new(orbit.solar),
+            tir: TirSensor::default(),
+            orbit,
+        }
+    }
+}
+
+/// Per-frame labels (the shard's label tensors).
+#[derive(Clone, Debug)]
+pub struct Labels {
+    /// Global frame index.
+    pub frame_index: i64,
+    /// Lighting case.
+    pub case: Case,
+    /// Orbit angle from the sub-solar point folded into [0°, 180°] (the illumination-cycle angle; filled for
+    /// every case: it is the physical quantity the cycle sweeps).
+    pub cycle_deg: f32,
+    /// Measured LRF range (NaN on a null return).
+    pub range_m: f32,
+    /// LRF returned a range.
+    pub range_valid: bool,
+    /// True distance along the jittered beam (NaN on a miss).
+    pub range_true_m: f32,
+    /// Return is an injected outlier.
+    pub outlier: bool,
+    /// Body origin in the camera frame (m).
+    pub t: [f32; 3],
+    /// Rotation body→camera, [w, x, y, z], w ≥ 0.
+    pub q: [f32; 4],
+    /// Pointing correction: shortest arc taking +z onto c_C/|c_C|, [w, x, y, z].
+    pub dq: [f32; 4],
+    /// Geometric centroid in the camera frame (m).
+    pub centroid_c: [f32; 3],
+    /// Unit sun direction in the camera frame.
+    pub sun_dir_c: [f32; 3],
+    /// Fraction of target pixels saturated in the visible image.
+    pub sat_frac: f32,
+}
+
+/// One generated frame.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// Visible image, row-major 128×128 u8.
+    pub visible: Vec<u8>,
+    /// TIR image, row-major 128×128 14-bit counts.
+    pub thermal: Vec<u16>,
+    /// Labels.
+    pub labels: Labels,
+    /// Exact pose (f64): rotation body→camera and translation.
+    pub pose: (UnitQuaternion<f64>, Vector3<f64>),
+    /// Pixels that see the target (not stored in shards; for tests and evaluation).
+    pub mask: Vec<bool>,
+    /// Fraction of the image showing the Earth.
+    pub earth_frac: f64,
+    /// Visible exposure used (e⁻ per radiance unit).
+    pub exposure: f64,
+    /// Jittered LRF beam direction (camera frame, unit).
+    pub beam_c: Vector3<f64>,
+}
+
+/// The generator: configuration plus everything precomputed once (geometry, thermal histories, tables).
+pub struct Simulator {
+    /// Configuration.
+    pub config: Config,
+    /// Target model.
+    pub tango: Tango,
+    /// Camera.
+    pub camera: Camera,
+    /// Thermal histories.
+    pub thermal: ThermalHistories,
+    /// Planck band table.
+    pub planck: PlanckLut,
+}
+
+/// Per-frame RNG: ChaCha8 keyed by SHA-256(domain ‖ seed ‖ index), so any frame can be made alone.
+pub fn frame_rng(seed: u64, index: u64) -> ChaCha8Rng {
+    let mut h = Sha256::new();
+    h.update(b"tmf-sim/frame/v1");
+    h.update(seed.to_le_bytes());
+    h.update(index.to_le_bytes());
+    let d = h.finalize();
+    let mut s = [0u8; 32];
+    s.copy_from_slice(&d);
+    ChaCha8Rng::from_seed(s)
+}
+
+fn canon(q: &UnitQuaternion<f64>) -> [f32; 4] {
+    let c = q.quaternion().coords; // (x, y, z, w)
+    let sgn = if c.w < 0.0 { -1.0 } else { 1.0 };
+    [(sgn * c.w) as f32, (sgn * c.x) as f32, (sgn * c.y) as f32, (sgn * c.z) as f32]
+}
+
+fn v3(v: &Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+/// Shortest-arc rotation in C taking +z onto the direction of `c` (the pointing correction Δq).
+pub fn pointing_correction(c: &Vector3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::rotation_between(&Vector3::z(), c).unwrap_or_else(UnitQuaternion::identity)
+}
+
+/// Rotation mapping body vectors (a1, a2) onto camera vectors (b1, b2): a1 → b1 exactly, a2 into the b1–b2 plane.
+fn triad(a1: &Vector3<f64>, a2: &Vector3<f64>, b1: &Vector3<f64>, b2: &Vector3<f64>) -> Option<UnitQuaternion<f64>> {
+    let basis = |x: &Vector3<f64>, y: &Vector3<f64>| {
+        let e1 = x.normalize();
+        let e2 = y - e1 * y.dot(&e1);
+        (e2.norm() > 1e-6).then(|| {
+            let e2 = e2.normalize();
+            Matrix3::from_columns(&[e1, e2, e1.cross(&e2)])
+        })
+    };
+    let (a, b) = (basis(a1, a2)?, basis(b1, b2)?);
+    Some(UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(b * a.transpose())))
+}
+
+/// Any unit vector perpendicular to `v`.
+fn perp(v: &Vector3<f64>) -> Vector3<f64> {
+    let p = if v.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    v.cross(&p).normalize()
+}
+
+impl Simulator {
+    /// Precompute geometry, thermal histories and lookup tables (≈ 0.2 s).
+    pub fn new(config: Config) -> Self {
+        let tango = Tango::new();
+        let thermal = ThermalHistories::new(&tango, config.orbit.clone());
+        Simulator { config, tango, camera: Camera::default(), thermal, planck: PlanckLut::new() }
+    }
+
+    /// Generate frame `index` of the dataset with `seed`, entirely in memory.
+    pub fn frame(&self, seed: u64, index: u64) -> Frame {
+        let cfg = &self.config;
+        let mut rng = frame_rng(seed, index);
+        let case = match cfg.case {
+            CaseSel::A => Case::A,
+            CaseSel::B => Case::B,
+            CaseSel::C => Case::C,
+            CaseSel::Cycle => Case::Cycle,
+            CaseSel::Mixed => {
+                let x: f64 = rng.random::<f64>() * cfg.mix.iter().sum::<f64>();
+                let mut acc = 0.0;
+                let mut pick = Case::Cycle;
+                for (p, c) in cfg.mix.iter().zip([Case::A, Case::B, Case::C, Case::Cycle]) {
+                    acc += p;
+                    if x < acc {
+                        pick = c;
+                        break;
+                    }
+                }
+                pick
+            }
+        };
+        let hist = rng.random_range(0..self.thermal.len());
+        let period = cfg.orbit.period_s;
+        let draw_u = |rng: &mut ChaCha8Rng, r: (f64, f64)| uniform(rng, r.0, r.1).to_radians();
+        let mut u = match case {
+            Case::A | Case::C => draw_u(&mut rng, cfg.sunlit_u_deg),
+            Case::B => draw_u(&mut rng, cfg.eclipse_u_deg),
+            Case::Cycle => uniform(&mut rng, 0.0, PI),
+        };
+        // Target position: distance and off-axis angle scaled by the apparent size (so the miss rate is
+        // roughly range-independent), capped to keep the target mostly in view.
+        let d = uniform(&mut rng, cfg.range_m.0, cfg.range_m.1);
+        let app = (cfg.r_app_m / d).atan();
+        let beta = (uniform(&mut rng, cfg.offset_mult.0, cfg.offset_mult.1) * app).min(cfg.max_offset_deg.to_radians());
+        let phi = uniform(&mut rng, 0.0, TAU);
+        let c_dir = Vector3::new(beta.sin() * phi.cos(), beta.sin() * phi.sin(), beta.cos());
+        let c_c = c_dir * d;
+
+        let sun_b_at = |u: f64| {
+            let env = environment(u, self.thermal.vf.rho);
+            let tau = (u / TAU * period).rem_euclid(period);
+            (self.thermal.attitude(hist, tau).inverse_transform_vector(&env.sun_i), env)
+        };
+        let glint = case == Case::C && rng.random::<f64>() < cfg.glint_prob;
+        let mut q: Option<UnitQuaternion<f64>> = None;
+        if glint {
+            // Pick an orbit time at which the solar array is lit at < 50° incidence, then orient the target so
+            // the array's normal bisects the sun and view directions (a specular glint), ±2° of lobe jitter.
+            for _ in 0..64 {
+                let uu = draw_u(&mut rng, cfg.sunlit_u_deg);
+                let (s_b, _) = sun_b_at(uu);
+                if s_b.z > 50f64.to_radians().cos() {
+                    u = uu;
+                    let v = -c_dir;
+                    let half = s_b.z.clamp(-1.0, 1.0).acos();
+                    let ax = Unit::new_normalize(UnitQuaternion::from_axis_angle(&Unit::new_normalize(v), uniform(&mut rng, 0.0, TAU)) * perp(&v));
+                    let h = UnitQuaternion::from_axis_angle(&ax, half) * v;
+                    let s_c = h * (2.0 * h.dot(&v)) - v;
+                    let jit = Unit::new_normalize(perp(&h));
+                    let jit = UnitQuaternion::from_axis_angle(&Unit::new_normalize(UnitQuaternion::from_axis_angle(&Unit::new_normalize(h), uniform(&mut rng, 0.0, TAU)) * jit.into_inner()), uniform(&mut rng, 0.0, 2f64.to_radians()));
+                    let h = jit * h;
+                    q = triad(&Vector3::z(), &s_b, &h, &s_c).or_else(|| UnitQuaternion::rotation_between(&Vector3::z(), &h));
+                    break;
+                }
+            }
+        }
+        let (sun_b, env) = sun_b_at(u);
+        let q = match (q, case) {
+            (Some(q), _) => q,
+            (None, Case::B) => random_rotation(&mut rng),
+            (None, _) => {
+                // Sun in the camera's rear cone (uniform on the cap), then a uniform spin about the sun line:
+                // this is the uniform attitude distribution conditioned on the lighting constraint.
+                let z = uniform(&mut rng, -1.0, cfg.sun_behind_max_z);
+                let a = uniform(&mut rng, 0.0, TAU);
+                let r = (1.0 - z * z).max(0.0).sqrt();
+                let s_c = Vector3::new(r * a.cos(), r * a.sin(), z);
+                let spin = UnitQuaternion::from_axis_angle(&Unit::new_normalize(sun_b), uniform(&mut rng, 0.0, TAU));
+                let align = UnitQuaternion::rotation_between(&sun_b, &s_c).unwrap_or_else(|| {
+                    UnitQuaternion::from_axis_angle(&Unit::new_normalize(perp(&sun_b)), PI)
+                });
+                align * spin
+            }
+        };
+        let tau = (u / TAU * period).rem_euclid(period);
+        let r_ib = self.thermal.attitude(hist, tau);
+        let nadir_b = r_ib.inverse_transform_vector(&env.nadir_i);
+        let t = c_c - q * self.tango.centroid_body();
+        let temps = self.thermal.surface_temps(hist, tau);
+        let scene = Scene {
+            tango: &self.tango,
+            cam: &self.camera,
+            q,
+            t,
+            r_ib,
+            sun_b,
+            nadir_b,
+            sun_frac: env.sun_frac,
+            albedo_scale: env.albedo_scale,
+            solar: cfg.orbit.solar,
+            albedo: cfg.orbit.albedo,
+            orbit_r: cfg.orbit.radius(),
+            temps: &temps,
+            props: &self.thermal.props,
+            vf: &self.thermal.vf,
+            planck: &self.planck,
+        };
+        let rad = scene.render();
+        let k = self.exposure(case, &rad.vis, &rad.mask, &mut rng);
+        let visible = visible_sensor(&rad.vis, k, &cfg.visible, &mut rng);
+        let thermal = tir_sensor(&rad.tir, &cfg.tir, &self.planck, &mut rng);
+
+        // LRF: boresight beam with Gaussian pointing jitter.
+        let j = cfg.lrf_jitter_deg.to_radians();
+        let beam = Vector3::new(j * normal(&mut rng), j * normal(&mut rng), 1.0).normalize();
+        let pose = (q, t);
+        let r_true = self.tango.ray_hit(&Vector3::zeros(), &beam, &pose);
+        let noise = normal(&mut rng);
+        let out_draw: f64 = rng.random();
+        let out_frac = uniform(&mut rng, cfg.outlier_frac.0, cfg.outlier_frac.1);
+        let (range_m, outlier) = match r_true {
+            Some(r) if out_draw < cfg.outlier_prob => ((r * out_frac) as f32, true),
+            Some(r) => ((r + (cfg.lrf_sigma.0 + cfg.lrf_sigma.1 * r) * noise) as f32, false),
+            None => (f32::NAN, false),
+        };
+
+        let n_t = rad.mask.iter().filter(|&&m| m).count();
+        let n_sat = visible.iter().zip(&rad.mask).filter(|(&v, &m)| m && v == 255).count();
+        let centroid_c = q * self.tango.centroid_body() + t;
+        let sun_c = q * sun_b;
+        let uf = u.rem_euclid(TAU);
+        let cycle = if uf > PI { TAU - uf } else { uf };
+        let labels = Labels {
+            frame_index: index as i64,
+            case,
+            cycle_deg: cycle.to_degrees() as f32,
+            range_m,
+            range_valid: r_true.is_some(),
+            range_true_m: r_true.map_or(f32::NAN, |r| r as f32),
+            outlier,
+            t: v3(&t),
+            q: canon(&q),
+            dq: canon(&pointing_correction(&centroid_c)),
+            centroid_c: v3(&centroid_c),
+            sun_dir_c: v3(&sun_c.normalize()),
+            sat_frac: if n_t > 0 { n_sat as f32 / n_t as f32 } else { 0.0 },
+        };
+        Frame { visible, thermal, labels, pose, mask: rad.mask, earth_frac: rad.earth_frac, exposure: k, beam_c: beam }
+    }
+
+    /// Exposure rule per case (README §Cases): A/B/cycle use a target-metering auto-exposure with highlight
+    /// protection inside a limited range; C is a metering failure that puts a low quantile at full well.
+    fn exposure(&self, case: Case, vis: &[f32], mask: &[bool], rng: &mut ChaCha8Rng) -> f64 {
+        let s = &self.config.visible;
+        let mut tv: Vec<f32> = vis.iter().zip(mask).filter(|(_, &m)| m).map(|(&v, _)| v).collect();
+        let jitter = uniform(rng, 0.85, 1.0);
+        let cq = uniform(rng, self.config.c_quantile.0, self.config.c_quantile.1);
+        let over = uniform(rng, 1.0, 1.5);
+        if tv.is_empty() {
+            return s.k_nominal;
+        }
+        let mut quant = |p: f64| {
+            let i = ((tv.len() - 1) as f64 * p).round() as usize;
+            let (_, x, _) = tv.select_nth_unstable_by(i, |a, b| a.total_cmp(b));
+            *x as f64
+        };
+        match case {
+            Case::C => {
+                let l = quant(cq);
+                if l > 0.0 {
+                    over * s.full_well / l
+                } else {
+                    s.k_nominal * 64.0
+                }
+            }
+            _ => {
+                let hi = quant(s.ae_highlight_q);
+                let mean = tv.iter().map(|&v| v as f64).sum::<f64>() / tv.len() as f64;
+                let mut k = s.k_nominal * s.ae_range.1;
+                if mean > 0.0 {
+                    k = k.min(s.ae_mean * s.full_well / mean);
+                }
+                if hi > 0.0 {
+                    k = k.min(0.95 * s.full_well / hi);
+                }
+                (k * jitter).clamp(s.k_nominal * s.ae_range.0, s.k_nominal * s.ae_range.1)
+            }
+        }
+    }
+}
+
+/// Number of pixels per image (re-exported for shard writers).
+pub const PIXELS: usize = NPIX;
