@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# The project's test command (README "Test"). Installs what the tests need, then runs:
+#   1. cargo test --workspace (debug): unit, integration, doc tests, golden tiers 1-2;
+#   2. the golden conformance tests again in release and with -C target-cpu=native (tier 2
+#      must be bit-identical in every build, DESIGN.md §5);
+#   3. the flight crate for thumbv7em-none-eabihf (Cortex-M7);
+#   4. clippy -D warnings and rustdoc without warnings.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+step() { printf '\n== %s ==\n' "$*"; }
+
+step "toolchain"
+rustup target list --installed | grep -qx thumbv7em-none-eabihf || rustup target add thumbv7em-none-eabihf
+rustup component list --installed | grep -q '^clippy' || rustup component add clippy
+# The simulator's Python check reads shards with numpy + safetensors (no torch needed).
+python3 -c 'import numpy, safetensors' 2>/dev/null || python3 -m pip install --quiet numpy==2.4.6 safetensors==0.8.0
+
+step "cargo test --workspace (debug)"
+cargo test --workspace --locked
+
+step "golden tiers, release"
+cargo test --release --locked -p tmf-workspace --test conformance
+
+step "golden tiers, release + target-cpu=native"
+CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
+  cargo test --release --locked -p tmf-workspace --test conformance
+
+step "flight crate for Cortex-M7"
+cargo build --locked -p tmf-nostd --target thumbv7em-none-eabihf --release
+
+step "clippy"
+cargo clippy --locked --workspace --all-targets -- -D warnings
+cargo clippy --locked -p tmf-nostd --target thumbv7em-none-eabihf -- -D warnings
+
+step "rustdoc"
+RUSTDOCFLAGS="-D warnings" cargo doc --locked --workspace --no-deps
+
+echo
+echo "all checks passed"

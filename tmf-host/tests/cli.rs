@@ -1,0 +1,123 @@
+//! The `tmf` binary end to end: `convert`, `infer`, and the one-line errors for bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn tmf(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tmf")).args(args).output().unwrap()
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+fn blob(set: &str) -> String {
+    root().join(format!("fixtures/blobs/{set}-random.f32.postcard")).display().to_string()
+}
+
+struct Images {
+    _dir: tempfile::TempDir,
+    visible: String,
+    thermal: String,
+    dir: PathBuf,
+}
+
+fn images() -> Images {
+    let dir = tempfile::tempdir().unwrap();
+    let v = image::GrayImage::from_fn(128, 128, |x, y| image::Luma([((x * 2 + y) % 256) as u8]));
+    let t = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(128, 128, |x, y| image::Luma([(x * 64 + y) as u16]));
+    let visible = dir.path().join("v.png");
+    let thermal = dir.path().join("t.png");
+    v.save(&visible).unwrap();
+    t.save(&thermal).unwrap();
+    Images { dir: dir.path().to_path_buf(), visible: visible.display().to_string(), thermal: thermal.display().to_string(), _dir: dir }
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn json(o: &Output) -> serde_json::Value {
+    assert!(o.status.success(), "{}", stderr(o));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+#[test]
+fn infer_prints_pose_json() {
+    let im = images();
+    let o = tmf(&["infer", "--weights", &blob("fusion"), "--visible", &im.visible, "--thermal", &im.thermal, "--range", "8.5"]);
+    let j = json(&o);
+    assert_eq!(j["modalities"], "fusion");
+    let q: Vec<f64> = j["q_wxyz"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let norm: f64 = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-5 && q[0] >= 0.0, "{q:?}");
+    assert_eq!(j["t_m"].as_array().unwrap().len(), 3);
+    assert_eq!(j["flags"]["range_used"], true);
+    assert_eq!(j["flags"]["valid"], true);
+    assert!(j["pointing_error_deg"].as_f64().unwrap() >= 0.0);
+}
+
+#[test]
+fn infer_without_range_and_with_a_nan_range() {
+    let im = images();
+    let base = ["infer", "--weights", &blob("fusion"), "--visible", &im.visible, "--thermal", &im.thermal];
+    let none = json(&tmf(&[&base[..], &["--no-range"]].concat()));
+    assert_eq!(none["flags"]["range_used"], false);
+    assert_eq!(none["flags"]["range_rejected"], false);
+    let nan = json(&tmf(&[&base[..], &["--range", "NaN"]].concat()));
+    assert_eq!(nan["flags"]["range_rejected"], true);
+    // A rejected range is a null return: same estimate as no range.
+    assert_eq!(nan["t_m"], none["t_m"]);
+    let neg = json(&tmf(&[&base[..], &["--range", "-3"]].concat()));
+    assert_eq!(neg["flags"]["range_rejected"], true);
+}
+
+#[test]
+fn convert_reproduces_the_fixture_blob() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("b.postcard");
+    let st = root().join("fixtures/models/fusion-random.safetensors");
+    let o = tmf(&["convert", "--safetensors", st.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(blob("fusion")).unwrap());
+}
+
+fn fails_with(args: &[&str], needle: &str) {
+    let o = tmf(args);
+    assert!(!o.status.success(), "succeeded: {args:?}");
+    let e = stderr(&o);
+    assert_eq!(e.trim_end().lines().count(), 1, "not one line: {e}");
+    assert!(e.contains(needle), "`{e}` lacks `{needle}`");
+}
+
+#[test]
+fn bad_input_gives_one_line_errors() {
+    let im = images();
+    let w = blob("fusion");
+    fails_with(&["infer", "--weights", "nope.postcard", "--visible", &im.visible, "--thermal", &im.thermal, "--no-range"], "cannot read nope.postcard");
+    fails_with(&["infer", "--weights", &w, "--visible", "missing.png", "--thermal", &im.thermal, "--no-range"], "visible image missing.png: cannot open");
+    // Wrong size.
+    let small = im.dir.join("small.png");
+    image::GrayImage::new(64, 64).save(&small).unwrap();
+    fails_with(&["infer", "--weights", &w, "--visible", small.to_str().unwrap(), "--thermal", &im.thermal, "--no-range"], "expected 128x128 pixels, got 64x64");
+    // Wrong bit depth: an 8-bit thermal image, a 16-bit visible image.
+    fails_with(&["infer", "--weights", &w, "--visible", &im.visible, "--thermal", &im.visible, "--no-range"], "thermal image");
+    fails_with(&["infer", "--weights", &w, "--visible", &im.thermal, "--thermal", &im.thermal, "--no-range"], "expected 8-bit greyscale");
+    // Not an image.
+    let junk = im.dir.join("junk.png");
+    std::fs::write(&junk, b"not a png").unwrap();
+    fails_with(&["infer", "--weights", &w, "--visible", junk.to_str().unwrap(), "--thermal", &im.thermal, "--no-range"], "visible image");
+    // Corrupt blob.
+    let mut bytes = std::fs::read(&w).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 1;
+    let bad = im.dir.join("bad.postcard");
+    std::fs::write(&bad, &bytes).unwrap();
+    fails_with(&["infer", "--weights", bad.to_str().unwrap(), "--visible", &im.visible, "--thermal", &im.thermal, "--no-range"], "checksum mismatch");
+    // A blob that is not one.
+    fails_with(&["infer", "--weights", &im.visible, "--visible", &im.visible, "--thermal", &im.thermal, "--no-range"], "bad magic");
+    // Convert from a missing or non-TMF file, without writing the output.
+    let out = im.dir.join("never.postcard");
+    fails_with(&["convert", "--safetensors", &im.visible, "--out", out.to_str().unwrap()], "not a safetensors file");
+    assert!(!out.exists());
+}
