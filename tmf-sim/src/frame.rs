@@ -105,7 +105,7 @@ impl Config {
             case,
             mix: [0.30, 0.20, 0.20, 0.30],
             range_m: (3.0, 20.0),
-            offset_mult: (0.0, 1.7),
+            offset_mult: (0.0, 1.25),
             r_app_m: 0.45,
             max_offset_deg: 11.0,
             lrf_jitter_deg: 0.03,
@@ -116,7 +116,7 @@ impl Config {
             eclipse_u_deg: (125.0, 235.0),
             sun_behind_max_z: -0.3,
             glint_prob: 0.5,
-            c_quantile: (0.15, 0.5),
+            c_quantile: (0.3, 0.6),
             visible: VisibleSensor::new(orbit.solar),
             tir: TirSensor::default(),
             orbit,
@@ -269,7 +269,7 @@ impl Simulator {
                 pick
             }
         };
-        let hist = rng.random_range(0..self.thermal.len());
+        let mut hist = rng.random_range(0..self.thermal.len());
         let period = cfg.orbit.period_s;
         let draw_u = |rng: &mut ChaCha8Rng, r: (f64, f64)| uniform(rng, r.0, r.1).to_radians();
         let mut u = match case {
@@ -286,7 +286,7 @@ impl Simulator {
         let c_dir = Vector3::new(beta.sin() * phi.cos(), beta.sin() * phi.sin(), beta.cos());
         let c_c = c_dir * d;
 
-        let sun_b_at = |u: f64| {
+        let sun_b_at = |hist: usize, u: f64| {
             let env = environment(u, self.thermal.vf.rho);
             let tau = (u / TAU * period).rem_euclid(period);
             (self.thermal.attitude(hist, tau).inverse_transform_vector(&env.sun_i), env)
@@ -294,13 +294,16 @@ impl Simulator {
         let glint = case == Case::C && rng.random::<f64>() < cfg.glint_prob;
         let mut q: Option<UnitQuaternion<f64>> = None;
         if glint {
-            // Pick an orbit time at which the solar array is lit at < 50° incidence, then orient the target so
-            // the array's normal bisects the sun and view directions (a specular glint), ±2° of lobe jitter.
+            // Pick a (tumble history, orbit time) at which the solar array is lit at < 50° incidence (some tumble
+            // axes never get there), then orient the target so the array's normal bisects the sun and view
+            // directions (a specular glint), with up to 2° of lobe jitter.
             for _ in 0..64 {
+                let hh = rng.random_range(0..self.thermal.len());
                 let uu = draw_u(&mut rng, cfg.sunlit_u_deg);
-                let (s_b, _) = sun_b_at(uu);
+                let (s_b, _) = sun_b_at(hh, uu);
                 if s_b.z > 50f64.to_radians().cos() {
                     u = uu;
+                    hist = hh;
                     let v = -c_dir;
                     let half = s_b.z.clamp(-1.0, 1.0).acos();
                     let ax = Unit::new_normalize(UnitQuaternion::from_axis_angle(&Unit::new_normalize(v), uniform(&mut rng, 0.0, TAU)) * perp(&v));
@@ -314,7 +317,7 @@ impl Simulator {
                 }
             }
         }
-        let (sun_b, env) = sun_b_at(u);
+        let (sun_b, env) = sun_b_at(hist, u);
         let q = match (q, case) {
             (Some(q), _) => q,
             (None, Case::B) => random_rotation(&mut rng),
@@ -405,7 +408,7 @@ impl Simulator {
         let mut tv: Vec<f32> = vis.iter().zip(mask).filter(|(_, &m)| m).map(|(&v, _)| v).collect();
         let jitter = uniform(rng, 0.85, 1.0);
         let cq = uniform(rng, self.config.c_quantile.0, self.config.c_quantile.1);
-        let over = uniform(rng, 1.0, 1.5);
+        let over = uniform(rng, 1.0, 1.2);
         if tv.is_empty() {
             return s.k_nominal;
         }

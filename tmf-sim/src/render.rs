@@ -9,6 +9,9 @@ use rand::RngExt;
 use rand_distr::StandardNormal;
 use serde::Serialize;
 
+/// Fraction of the spilled charge that survives each pixel it travels along a column.
+const BLOOM_DECAY: f64 = 0.5;
+
 /// Sun angular radius (rad).
 const SUN_RADIUS: f64 = 0.004_653;
 
@@ -30,6 +33,8 @@ pub struct VisibleSensor {
     pub ae_mean: f64,
     /// Auto-exposure highlight rule: this quantile of the target must stay below 95 % of full well.
     pub ae_highlight_q: f64,
+    /// Fraction of the charge above full well that escapes the anti-blooming drain and spills along the column.
+    pub bloom_spill: f64,
 }
 
 impl VisibleSensor {
@@ -44,6 +49,7 @@ impl VisibleSensor {
             ae_range: (0.125, 8.0),
             ae_mean: 0.35,
             ae_highlight_q: 0.97,
+            bloom_spill: 0.1,
         }
     }
     /// Electrons per DN (full well maps to 255).
@@ -171,7 +177,7 @@ fn mli_normal(n: &Vector3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
         unit_hash(h) - 0.5,
         unit_hash(h.rotate_left(21)) - 0.5,
         unit_hash(h.rotate_left(42)) - 0.5,
-    ) * 0.3;
+    ) * 0.18;
     (n + d - n * d.dot(n)).normalize()
 }
 
@@ -180,7 +186,7 @@ fn optics(hit: &Hit, props: &ElementProps) -> (f64, f64, f64, Vector3<f64>) {
     match Tango::material(hit.part) {
         Material::Mli => {
             let rho = 1.0 - props.alpha;
-            (0.3 * rho, 0.7 * rho, 30.0, mli_normal(&hit.normal, &hit.point))
+            (0.45 * rho, 0.55 * rho, 30.0, mli_normal(&hit.normal, &hit.point))
         }
         Material::SolarCell => {
             // 6 × 8 cells with 1 cm interconnect gaps, the grid the paper's saliency maps pick up.
@@ -293,7 +299,7 @@ pub fn visible_sensor<R: Rng>(rad: &[f32], k: f64, s: &VisibleSensor, rng: &mut 
             }
         })
         .collect();
-    bloom(&mut e, fw);
+    bloom(&mut e, fw, s.bloom_spill);
     let g = s.gain();
     e.iter()
         .map(|&x| {
@@ -308,16 +314,16 @@ pub fn visible_sensor<R: Rng>(rad: &[f32], k: f64, s: &VisibleSensor, rng: &mut 
         .collect()
 }
 
-/// Column (CCD-like) blooming: charge above full well spills half up and half down the column into pixels
-/// with room; what leaves the array is lost.
-pub fn bloom(e: &mut [f64], fw: f64) {
+/// Column blooming: of the charge above full well, the fraction `spill` escapes the anti-blooming drain and
+/// spreads half up and half down the column into pixels with room; the rest (and what leaves the array) is lost.
+pub fn bloom(e: &mut [f64], fw: f64, spill: f64) {
     for col in 0..IMG {
         let mut excess = [0f64; IMG];
         let mut any = false;
         for (row, ex) in excess.iter_mut().enumerate() {
             let v = &mut e[row * IMG + col];
             if *v > fw {
-                *ex = *v - fw;
+                *ex = (*v - fw) * spill;
                 *v = fw;
                 any = true;
             }
@@ -325,9 +331,10 @@ pub fn bloom(e: &mut [f64], fw: f64) {
         if !any {
             continue;
         }
+        // The carried charge halves with every pixel it crosses (drained), so spill stays local.
         let mut carry = 0.0;
         for (row, ex) in excess.iter().enumerate() {
-            carry += ex / 2.0;
+            carry = carry * BLOOM_DECAY + ex / 2.0;
             let v = &mut e[row * IMG + col];
             let take = (fw - *v).min(carry);
             *v += take;
@@ -335,7 +342,7 @@ pub fn bloom(e: &mut [f64], fw: f64) {
         }
         carry = 0.0;
         for row in (0..IMG).rev() {
-            carry += excess[row] / 2.0;
+            carry = carry * BLOOM_DECAY + excess[row] / 2.0;
             let v = &mut e[row * IMG + col];
             let take = (fw - *v).min(carry);
             *v += take;
@@ -395,12 +402,17 @@ mod tests {
     #[test]
     fn blooming_conserves_charge_inside_the_column() {
         let mut e = vec![0.0; NPIX];
-        e[64 * IMG + 10] = 5.0 * 1000.0;
-        bloom(&mut e, 1000.0);
+        e[64 * IMG + 10] = 41.0 * 1000.0;
+        bloom(&mut e, 1000.0, 0.1);
         let col: Vec<f64> = (0..IMG).map(|r| e[r * IMG + 10]).collect();
-        assert!((col.iter().sum::<f64>() - 5000.0).abs() < 1e-9);
+        // 10 % of the 40 000 e⁻ excess spills, halving per pixel: 1000 + 500·(decayed) … stays within a few rows.
+        let total: f64 = col.iter().sum();
+        assert!(total > 1000.0 && total <= 5000.0 + 1e-9, "total {total}");
         assert_eq!(col[64], 1000.0);
-        assert!(col[62] == 1000.0 && col[66] == 1000.0 && col[60] == 0.0);
+        assert!(col[63] == 1000.0 && col[65] == 1000.0, "{:?}", &col[58..71]);
+        assert!(col[54] == 0.0 && col[74] == 0.0);
+        // Symmetric spill up and down.
+        assert!((col[62] - col[66]).abs() < 1e-9);
         assert!(e.iter().enumerate().all(|(i, &v)| i % IMG == 10 || v == 0.0));
     }
 
