@@ -36,5 +36,12 @@ cargo clippy --locked -p tmf-nostd --target thumbv7em-none-eabihf -- -D warnings
 step "rustdoc"
 RUSTDOCFLAGS="-D warnings" cargo doc --locked --workspace --no-deps
 
+# Further suites (firmware under qemu, C ABI, ...) each add one script here.
+for extra in scripts/ci.d/*.sh; do
+  [ -e "$extra" ] || continue
+  step "$extra"
+  bash "$extra"
+done
+
 echo
 echo "all checks passed"
