@@ -16,6 +16,59 @@ pub struct Tensor {
     pub data: Vec<f32>,
 }
 
+/// The element data of a typed tensor.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TensorData {
+    /// `F32`
+    F32(Vec<f32>),
+    /// `I8`
+    I8(Vec<i8>),
+    /// `I16`
+    I16(Vec<i16>),
+    /// `I32`
+    I32(Vec<i32>),
+}
+
+impl TensorData {
+    fn len(&self) -> usize {
+        match self {
+            TensorData::F32(v) => v.len(),
+            TensorData::I8(v) => v.len(),
+            TensorData::I16(v) => v.len(),
+            TensorData::I32(v) => v.len(),
+        }
+    }
+
+    fn dtype(&self) -> DType {
+        match self {
+            TensorData::F32(_) => DType::F32,
+            TensorData::I8(_) => DType::I8,
+            TensorData::I16(_) => DType::I16,
+            TensorData::I32(_) => DType::I32,
+        }
+    }
+
+    fn bytes(&self) -> &[u8] {
+        match self {
+            TensorData::F32(v) => bytemuck::cast_slice(v),
+            TensorData::I8(v) => bytemuck::cast_slice(v),
+            TensorData::I16(v) => bytemuck::cast_slice(v),
+            TensorData::I32(v) => bytemuck::cast_slice(v),
+        }
+    }
+}
+
+/// One tensor of any dtype (int8 blobs, `docs/int8-spec.md`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TypedTensor {
+    /// Blob name.
+    pub name: String,
+    /// Shape, outermost first.
+    pub shape: Vec<u32>,
+    /// Row-major values.
+    pub data: TensorData,
+}
+
 /// Everything a blob holds besides the tensors.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BlobMeta {
@@ -33,6 +86,15 @@ fn align(n: usize, to: usize) -> usize {
 
 /// Encode `tensors` (in the given order) into a blob.
 pub fn encode(meta: &BlobMeta, tensors: &[Tensor]) -> anyhow::Result<Vec<u8>> {
+    let typed: Vec<TypedTensor> = tensors
+        .iter()
+        .map(|t| TypedTensor { name: t.name.clone(), shape: t.shape.clone(), data: TensorData::F32(t.data.clone()) })
+        .collect();
+    encode_typed(meta, &typed)
+}
+
+/// Encode tensors of any dtype (in the given order) into a blob.
+pub fn encode_typed(meta: &BlobMeta, tensors: &[TypedTensor]) -> anyhow::Result<Vec<u8>> {
     let mut entries = heapless::Vec::<TensorEntry, { tmf_nostd::blob::MAX_TENSORS }>::new();
     let mut data = Vec::<u8>::new();
     for t in tensors {
@@ -41,10 +103,10 @@ pub fn encode(meta: &BlobMeta, tensors: &[Tensor]) -> anyhow::Result<Vec<u8>> {
             bail!("tensor {}: shape {:?} holds {} values, got {}", t.name, t.shape, elements, t.data.len());
         }
         data.resize(align(data.len(), TENSOR_ALIGN), 0);
-        let bytes: &[u8] = bytemuck::cast_slice(&t.data);
+        let bytes: &[u8] = t.data.bytes();
         let entry = TensorEntry {
             name: t.name.as_str().try_into().map_err(|_| anyhow::anyhow!("tensor name too long: {}", t.name))?,
-            dtype: DType::F32,
+            dtype: t.data.dtype(),
             shape: t.shape.as_slice().try_into().map_err(|_| anyhow::anyhow!("tensor {}: rank > 4", t.name))?,
             offset: u32::try_from(data.len())?,
             len: u32::try_from(bytes.len())?,

@@ -5,6 +5,7 @@
 //! - [`aligned`]: loads a blob file into a 16-byte-aligned buffer for in-place views;
 //! - [`images`]: reads and checks visible / thermal PNGs (`tmf infer`);
 //! - [`fixtures`]: the golden-vector tiers (DESIGN.md §5) and their comparison;
+//! - [`quantise`]: post-training int8 quantisation and calibration (`tmf convert --int8`);
 //! - [`report`]: the JSON form of an estimate.
 
 pub mod aligned;
@@ -12,4 +13,5 @@ pub mod blob_writer;
 pub mod convert;
 pub mod fixtures;
 pub mod images;
+pub mod quantise;
 pub mod report;

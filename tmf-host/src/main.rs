@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use tmf_host::aligned::AlignedBytes;
 use tmf_host::fixtures::{self, Provenance, Tier1, Tier2};
 use tmf_host::report::{modality_name, EstimateJson};
-use tmf_nostd::{Frame, Model, RunState};
+use tmf_nostd::{Frame, Int8Model, Int8RunState, Model, RunState};
 
 #[derive(Parser)]
 #[command(name = "tmf", version, about = "TMF-Net: multi-modal spacecraft pose estimation")]
@@ -29,6 +29,21 @@ enum Command {
     },
     /// Check the crate against tier-1 (PyTorch) and tier-2 (frozen bits) golden vectors.
     Golden(GoldenArgs),
+    /// Measure an int8 blob against the f32 blob of the same weights on frames.
+    Int8Eval(Int8EvalArgs),
+}
+
+#[derive(Args)]
+struct Int8EvalArgs {
+    /// The f32 blob.
+    #[arg(long = "f32")]
+    f32_weights: PathBuf,
+    /// The int8 blob.
+    #[arg(long)]
+    int8: PathBuf,
+    /// Frames: a safetensors file or a directory of them (simulator shards, tier-1 fixtures).
+    #[arg(long)]
+    frames: PathBuf,
 }
 
 #[derive(Args)]
@@ -39,6 +54,15 @@ struct ConvertArgs {
     /// Output blob.
     #[arg(long)]
     out: PathBuf,
+    /// Quantise to an int8 blob (post-training calibration; needs --calib).
+    #[arg(long, requires = "calib")]
+    int8: bool,
+    /// Calibration frames: a directory of simulator shards (or one safetensors file).
+    #[arg(long, requires = "int8")]
+    calib: Option<PathBuf>,
+    /// Write the calibration report (JSON) here.
+    #[arg(long, requires = "int8")]
+    report: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -91,7 +115,25 @@ fn model(blob: &AlignedBytes) -> anyhow::Result<Model<'_>> {
 
 fn convert(a: &ConvertArgs) -> anyhow::Result<()> {
     let st = std::fs::read(&a.safetensors).with_context(|| format!("cannot read {}", a.safetensors.display()))?;
-    let blob = tmf_host::convert::safetensors_to_blob(&st).with_context(|| format!("converting {}", a.safetensors.display()))?;
+    let blob = match &a.calib {
+        Some(dir) if a.int8 => {
+            let frames = tmf_host::quantise::read_frames(dir)?;
+            let (blob, report) = tmf_host::quantise::safetensors_to_int8(&st, &frames)
+                .with_context(|| format!("quantising {}", a.safetensors.display()))?;
+            let text = serde_json::to_string_pretty(&report)?;
+            if let Some(path) = &a.report {
+                std::fs::write(path, text.clone() + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+            }
+            let summary: Vec<String> = report
+                .methods
+                .iter()
+                .map(|m| format!("{:?}: raw {:.5}, t {:.4} m, q {:.3} deg", m.method, m.held_out.raw_mean_max_abs, m.held_out.translation_mean_m, m.held_out.rotation_mean_deg))
+                .collect();
+            println!("calibration on {} frames, {} held out; {}; kept {:?}", report.calibration_frames, report.held_out_frames, summary.join("; "), report.chosen);
+            blob
+        }
+        _ => tmf_host::convert::safetensors_to_blob(&st).with_context(|| format!("converting {}", a.safetensors.display()))?,
+    };
     std::fs::write(&a.out, &blob).with_context(|| format!("cannot write {}", a.out.display()))?;
     println!("wrote {} ({} bytes, sha256 {})", a.out.display(), blob.len(), fixtures::sha256_hex(&blob));
     Ok(())
@@ -109,7 +151,34 @@ fn infer(a: &InferArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn int8_eval(a: &Int8EvalArgs) -> anyhow::Result<()> {
+    let f = load(&a.f32_weights)?;
+    let f32m = model(&f)?;
+    let q = AlignedBytes::read(&a.int8)?;
+    let i8m = Int8Model::new_checked(q.as_bytes()).map_err(|e| anyhow!("weights {}: {e}", a.int8.display()))?;
+    let frames = tmf_host::quantise::read_frames(&a.frames)?;
+    let d = tmf_host::quantise::deltas(&f32m, &i8m, &frames);
+    println!("{}", serde_json::to_string_pretty(&d)?);
+    Ok(())
+}
+
 fn info(weights: &Path) -> anyhow::Result<()> {
+    let raw = AlignedBytes::read(weights)?;
+    if let Ok(m8) = Int8Model::new_checked(raw.as_bytes()) {
+        let m = m8.modalities();
+        let out = serde_json::json!({
+            "precision": "int8",
+            "modalities": modality_name(m),
+            "tokens": m.tokens(),
+            "parameters": m.parameters(),
+            "macs": m.macs(),
+            "run_state_bytes": Int8RunState::BYTES,
+            "blob_bytes": raw.as_bytes().len(),
+            "blob_sha256": fixtures::sha256_hex(raw.as_bytes()),
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
     let blob = load(weights)?;
     let model = model(&blob)?;
     let m = model.modalities();
@@ -178,6 +247,7 @@ fn main() {
         Command::Infer(a) => infer(a),
         Command::Info { weights } => info(weights),
         Command::Golden(a) => golden(a),
+        Command::Int8Eval(a) => int8_eval(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

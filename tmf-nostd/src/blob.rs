@@ -47,13 +47,21 @@ pub const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 pub enum DType {
     /// IEEE-754 binary32, little-endian.
     F32,
+    /// Two's-complement 8-bit integer (int8 blobs, `docs/int8-spec.md`).
+    I8,
+    /// Two's-complement 16-bit integer, little-endian.
+    I16,
+    /// Two's-complement 32-bit integer, little-endian.
+    I32,
 }
 
 impl DType {
     /// Bytes per element.
     pub const fn size(self) -> usize {
         match self {
-            DType::F32 => 4,
+            DType::F32 | DType::I32 => 4,
+            DType::I16 => 2,
+            DType::I8 => 1,
         }
     }
 }
@@ -259,8 +267,14 @@ impl<'a> Blob<'a> {
 
     /// The bytes of tensor `index` viewed in place as `f32`, if its dtype is `F32`.
     pub fn tensor_f32(&self, index: usize) -> Option<&'a [f32]> {
+        self.tensor_as(index, DType::F32)
+    }
+
+    /// The bytes of tensor `index` viewed in place as `T`, if its dtype is `dtype`
+    /// (`T` must be the Rust type of `dtype`: `f32`, `i8`, `i16` or `i32`).
+    pub fn tensor_as<T: bytemuck::Pod>(&self, index: usize, dtype: DType) -> Option<&'a [T]> {
         let t = self.header.tensors.get(index)?;
-        if t.dtype != DType::F32 {
+        if t.dtype != dtype || core::mem::size_of::<T>() != dtype.size() {
             return None;
         }
         bytemuck::try_cast_slice(self.tensor(index)?).ok()

@@ -69,6 +69,15 @@ pub enum Error {
         /// Index in the tensor table.
         index: u16,
     },
+    /// An int8 blob was loaded as f32 ([`crate::Model`]) or an f32 blob as int8
+    /// ([`crate::Int8Model`]).
+    WrongPrecision,
+    /// A quantisation parameter of an int8 tensor is out of its specified range
+    /// (`docs/int8-spec.md` §3), so the integer datapath could overflow.
+    BadQuantisation {
+        /// The tensor's name.
+        name: TensorName,
+    },
 }
 
 impl core::fmt::Display for Error {
@@ -99,6 +108,8 @@ impl core::fmt::Display for Error {
             Error::MissingTensor { name } => write!(f, "tensor `{name}` is missing"),
             Error::ShapeMismatch { name } => write!(f, "tensor `{name}` has the wrong shape"),
             Error::UnexpectedTensor { index } => write!(f, "tensor #{index} is unexpected"),
+            Error::WrongPrecision => f.write_str("blob precision (f32 / int8) differs from the model type"),
+            Error::BadQuantisation { name } => write!(f, "tensor `{name}` has out-of-range quantisation parameters"),
         }
     }
 }

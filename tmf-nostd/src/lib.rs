@@ -9,7 +9,9 @@
 //! - [`blob`]: the weight-blob wire format (structure, alignment, checksums);
 //! - [`weights`]: typed fixed-size views of every tensor, bound to the compiled configuration;
 //! - [`kernels`]: the f32 kernels, with a fixed operation order (bit-reproducible);
-//! - [`Model`], [`RunState`], [`Frame`], [`Estimate`]: the forward pass.
+//! - [`Model`], [`RunState`], [`Frame`], [`Estimate`]: the forward pass;
+//! - [`int8`]: the integer-only int8 forward pass ([`Int8Model`], [`Int8RunState`]),
+//!   specified in `docs/int8-spec.md`, sharing the model walk with the f32 path.
 //!
 //! Weights are immutable and read in place from the blob; all mutable memory is the
 //! caller's [`RunState`] ([`RunState::BYTES`] bytes).
@@ -24,6 +26,7 @@ compile_error!("the blob stores little-endian tensors that are viewed in place")
 pub mod blob;
 pub mod config;
 mod error;
+pub mod int8;
 pub mod kernels;
 mod model;
 mod output;
@@ -33,6 +36,7 @@ pub mod weights;
 pub use blob::Normalisation;
 pub use config::{ModalitySet, ModelConfig, IMAGE, PIXELS};
 pub use error::{Error, TensorName};
+pub use int8::{Int8Model, Int8RunState};
 pub use model::{AttentionObserver, Frame, Model, ThermalImage, VisibleImage};
 pub use output::{Estimate, Flags, HeadOutputs};
 pub use state::RunState;

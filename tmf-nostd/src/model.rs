@@ -42,11 +42,72 @@ pub trait AttentionObserver {
     /// The softmax weights of query token `query` over all keys, for one layer and head.
     /// In the last layer only the CLS query (`query == 0`) is computed and reported.
     fn attention(&mut self, layer: usize, head: usize, query: usize, weights: &[f32]);
+
+    /// The int8 path's weights as Q15 integers (`weight = q15 / 2^15`). The default
+    /// converts them to f32 (outside the integer datapath) and calls [`Self::attention`],
+    /// so an observer written for the f32 model sees the int8 model the same way.
+    fn attention_q15(&mut self, layer: usize, head: usize, query: usize, weights_q15: &[i32]) {
+        let mut w = [0.0f32; MAX_TOKENS];
+        for (o, &q) in w.iter_mut().zip(weights_q15) {
+            *o = q as f32 * (1.0 / 32768.0);
+        }
+        self.attention(layer, head, query, w.get(..weights_q15.len()).unwrap_or(&[]));
+    }
 }
 
 impl AttentionObserver for () {
     #[inline(always)]
     fn attention(&mut self, _: usize, _: usize, _: usize, _: &[f32]) {}
+    #[inline(always)]
+    fn attention_q15(&mut self, _: usize, _: usize, _: usize, _: &[i32]) {}
+}
+
+/// The model walk shared by the f32 [`Model`] and the int8 [`crate::Int8Model`]: range
+/// validation and flags, embedding, the layer schedule (only CLS in the last layer), the
+/// heads, and the post-processing of the raw head outputs into an [`Estimate`].
+pub(crate) trait Walk {
+    type State;
+    fn modalities(&self) -> ModalitySet;
+    fn range_scale_m(&self) -> f32;
+    /// Fill the residual stream with `[CLS, T_v, (T_t, T_r)]` plus embeddings.
+    fn embed(&self, s: &mut Self::State, frame: &Frame<'_>, range: Option<f32>);
+    /// Encoder layer `l` over `tokens` keys, updating the first `queries` tokens.
+    fn layer<O: AttentionObserver>(&self, s: &mut Self::State, l: usize, tokens: usize, queries: usize, observer: &mut O);
+    /// The raw head outputs from the final CLS state.
+    fn heads(&self, s: &mut Self::State) -> HeadOutputs;
+}
+
+/// Run `w` on `frame` (see [`Walk`]).
+pub(crate) fn forward<W: Walk, O: AttentionObserver>(w: &W, state: &mut W::State, frame: &Frame<'_>, observer: &mut O) -> Estimate {
+    let modalities = w.modalities();
+    let range = frame.range_m.filter(|r| r.is_finite() && *r > 0.0);
+    let flags = Flags {
+        range_used: modalities.fused() && range.is_some(),
+        range_rejected: modalities.fused() && frame.range_m.is_some() && range.is_none(),
+        ..Flags::default()
+    };
+    let tokens = modalities.tokens();
+    w.embed(state, frame, range);
+    for l in 0..LAYERS {
+        // The heads read only CLS, so the last layer needs only the CLS query.
+        let queries = if l + 1 == LAYERS { 1 } else { tokens };
+        w.layer(state, l, tokens, queries, observer);
+    }
+    let raw = w.heads(state);
+    estimate(raw, flags, w.range_scale_m())
+}
+
+/// Scale the translation, normalise the quaternions, set the validity flags.
+fn estimate(raw: HeadOutputs, mut flags: Flags, range_scale_m: f32) -> Estimate {
+    let [tx, ty, tz] = raw.translation;
+    let t = Vector3::new(tx, ty, tz) * range_scale_m;
+    flags.translation_valid = t.iter().all(|v| v.is_finite());
+    let (rotation, rotation_valid) = unit_quaternion(raw.rotation);
+    let (pointing, pointing_valid) = unit_quaternion(raw.pointing);
+    flags.rotation_valid = rotation_valid;
+    flags.pointing_valid = pointing_valid;
+    let pointing_error_rad = 2.0 * libm::acosf(pointing.w.clamp(-1.0, 1.0));
+    Estimate { translation_m: t, rotation, pointing, pointing_error_rad, raw, flags }
 }
 
 /// A loaded model. Construction validates the blob completely; after that, inference
@@ -121,24 +182,11 @@ impl<'a> Model<'a> {
         frame: &Frame<'_>,
         observer: &mut O,
     ) -> Estimate {
-        let range = frame.range_m.filter(|r| r.is_finite() && *r > 0.0);
-        let flags = Flags {
-            range_used: self.modalities.fused() && range.is_some(),
-            range_rejected: self.modalities.fused() && frame.range_m.is_some() && range.is_none(),
-            ..Flags::default()
-        };
-        let tokens = self.modalities.tokens();
-        self.embed(state, frame, range);
-        for (l, layer) in self.weights.layers.iter().enumerate() {
-            // The heads read only CLS, so the last layer needs only the CLS query.
-            let queries = if l + 1 == LAYERS { 1 } else { tokens };
-            self.encoder_layer(state, layer, l, tokens, queries, observer);
-        }
-        self.heads(state, flags)
+        forward(self, state, frame, observer)
     }
 
     /// Fill `state.x[..tokens]` with `[CLS, T_v, (T_t, T_r)]` plus positional and modality embeddings.
-    fn embed(&self, s: &mut RunState, frame: &Frame<'_>, range: Option<f32>) {
+    fn embed_tokens(&self, s: &mut RunState, frame: &Frame<'_>, range: Option<f32>) {
         let w = &self.weights;
         let n = &self.norm;
         let mut slots = s.x.iter_mut().zip(w.pos.iter());
@@ -232,45 +280,49 @@ impl<'a> Model<'a> {
         }
     }
 
-    fn heads(&self, s: &mut RunState, mut flags: Flags) -> Estimate {
+    fn raw_heads(&self, s: &mut RunState) -> HeadOutputs {
         let w = &self.weights;
         let RunState { x, h, small, .. } = s;
-        let Some(cls) = x.first() else {
-            // Unreachable: the array has MAX_TOKENS ≥ 1 rows.
-            return invalid(flags);
-        };
-        layer_norm(&w.norm, self.norm.layernorm_eps, cls, h);
-        let raw = HeadOutputs {
+        if let Some(cls) = x.first() {
+            layer_norm(&w.norm, self.norm.layernorm_eps, cls, h);
+        }
+        HeadOutputs {
             translation: head(&w.translation, h, small),
             rotation: head(&w.rotation, h, small),
             pointing: head(&w.pointing, h, small),
-        };
-        let [tx, ty, tz] = raw.translation;
-        let t = Vector3::new(tx, ty, tz) * self.norm.range_scale_m;
-        flags.translation_valid = t.iter().all(|v| v.is_finite());
-        let (rotation, rotation_valid) = unit_quaternion(raw.rotation);
-        let (pointing, pointing_valid) = unit_quaternion(raw.pointing);
-        flags.rotation_valid = rotation_valid;
-        flags.pointing_valid = pointing_valid;
-        let pointing_error_rad = 2.0 * libm::acosf(pointing.w.clamp(-1.0, 1.0));
-        Estimate { translation_m: t, rotation, pointing, pointing_error_rad, raw, flags }
+        }
     }
 }
 
-fn invalid(flags: Flags) -> Estimate {
-    Estimate {
-        translation_m: Vector3::zeros(),
-        rotation: UnitQuaternion::identity(),
-        pointing: UnitQuaternion::identity(),
-        pointing_error_rad: 0.0,
-        raw: HeadOutputs { translation: [0.0; 3], rotation: [0.0; 4], pointing: [0.0; 4] },
-        flags,
+impl Walk for Model<'_> {
+    type State = RunState;
+
+    fn modalities(&self) -> ModalitySet {
+        self.modalities
+    }
+
+    fn range_scale_m(&self) -> f32 {
+        self.norm.range_scale_m
+    }
+
+    fn embed(&self, s: &mut RunState, frame: &Frame<'_>, range: Option<f32>) {
+        self.embed_tokens(s, frame, range)
+    }
+
+    fn layer<O: AttentionObserver>(&self, s: &mut RunState, l: usize, tokens: usize, queries: usize, observer: &mut O) {
+        if let Some(layer) = self.weights.layers.get(l) {
+            self.encoder_layer(s, layer, l, tokens, queries, observer);
+        }
+    }
+
+    fn heads(&self, s: &mut RunState) -> HeadOutputs {
+        self.raw_heads(s)
     }
 }
 
 /// Copy patch `index` (row-major over the patch grid) of `image` into `patch`, normalising each pixel.
 #[inline]
-fn gather_patch<T: Copy>(patch: &mut [f32; PATCH_DIM], image: &[T; PIXELS], index: usize, pixel: impl Fn(T) -> f32) {
+pub(crate) fn gather_patch<T: Copy, U>(patch: &mut [U; PATCH_DIM], image: &[T; PIXELS], index: usize, pixel: impl Fn(T) -> U) {
     let (gy, gx) = (index / GRID, index % GRID);
     for (dy, row) in patch.chunks_exact_mut(PATCH).enumerate() {
         let start = (gy * PATCH + dy) * IMAGE + gx * PATCH;

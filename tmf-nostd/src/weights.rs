@@ -105,12 +105,12 @@ pub struct Weights<'a> {
 
 /// Looks tensors up by name, checks dtype and shape, and remembers which table rows were
 /// used so that leftovers can be rejected.
-struct Picker<'b, 'a> {
-    blob: &'b Blob<'a>,
-    used: [bool; MAX_TENSORS],
+pub(crate) struct Picker<'b, 'a> {
+    pub(crate) blob: &'b Blob<'a>,
+    pub(crate) used: [bool; MAX_TENSORS],
 }
 
-fn name(prefix: &str, layer: Option<usize>, suffix: &str) -> TensorName {
+pub(crate) fn name(prefix: &str, layer: Option<usize>, suffix: &str) -> TensorName {
     let mut s = TensorName::new();
     // A name that does not fit is truncated; it then matches nothing and reports missing.
     let _ = match layer {
@@ -123,6 +123,11 @@ fn name(prefix: &str, layer: Option<usize>, suffix: &str) -> TensorName {
 
 impl<'a> Picker<'_, 'a> {
     fn slice(&mut self, name: TensorName, shape: &[usize]) -> Result<&'a [f32], Error> {
+        self.typed(name, shape, DType::F32)
+    }
+
+    /// The tensor `name`, which must have exactly `dtype` and `shape`, viewed as `T`.
+    pub(crate) fn typed<T: bytemuck::Pod>(&mut self, name: TensorName, shape: &[usize], dtype: DType) -> Result<&'a [T], Error> {
         let tensors = &self.blob.header().tensors;
         let index = tensors
             .iter()
@@ -131,14 +136,14 @@ impl<'a> Picker<'_, 'a> {
         let entry = tensors.get(index).ok_or(Error::MissingTensor { name: name.clone() })?;
         let shape_ok = entry.shape.len() == shape.len()
             && entry.shape.iter().zip(shape).all(|(&a, &b)| a as usize == b);
-        if entry.dtype != DType::F32 || !shape_ok {
+        if entry.dtype != dtype || !shape_ok {
             return Err(Error::ShapeMismatch { name });
         }
         if let Some(u) = self.used.get_mut(index) {
             *u = true;
         }
         self.blob
-            .tensor_f32(index)
+            .tensor_as(index, dtype)
             .ok_or(Error::ShapeMismatch { name })
     }
 
@@ -201,7 +206,7 @@ impl<'a> Picker<'_, 'a> {
     }
 
     /// Every table row must have been picked exactly once.
-    fn finish(&self) -> Result<(), Error> {
+    pub(crate) fn finish(&self) -> Result<(), Error> {
         let n = self.blob.header().tensors.len();
         match self.used.iter().take(n).position(|u| !u) {
             Some(index) => Err(Error::UnexpectedTensor { index: index as u16 }),
@@ -210,7 +215,7 @@ impl<'a> Picker<'_, 'a> {
     }
 }
 
-fn fc_name(which: &str, k: u8) -> heapless::String<24> {
+pub(crate) fn fc_name(which: &str, k: u8) -> heapless::String<24> {
     let mut s = heapless::String::new();
     let _ = write!(s, "{which}.fc{k}");
     s
@@ -225,6 +230,9 @@ impl<'a> Weights<'a> {
         }
         if !header.norm.is_valid() {
             return Err(Error::BadNormalisation);
+        }
+        if crate::int8::weights::is_int8(blob) {
+            return Err(Error::WrongPrecision);
         }
         let modalities = header.modalities;
         let mut p = Picker { blob, used: [false; MAX_TENSORS] };

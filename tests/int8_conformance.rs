@@ -1,0 +1,170 @@
+//! Tier 3 of the golden vectors (DESIGN.md §5): the crate's integer-only int8 forward pass
+//! reproduces, bit for bit, the Q16 head outputs of the independent numpy reference
+//! (`training/int8_ref.py`, written from `docs/int8-spec.md`) on every fixture case of both
+//! modality sets; and the int8 path keeps the f32 path's API semantics.
+
+use safetensors::SafeTensors;
+use std::path::PathBuf;
+use tmf_host::aligned::AlignedBytes;
+use tmf_host::fixtures::sha256_hex;
+use tmf_nostd::{Error, Frame, Int8Model, Int8RunState, ModalitySet, Model, ThermalImage, VisibleImage, PIXELS};
+
+const SETS: [(&str, ModalitySet); 2] = [("fusion", ModalitySet::Fusion), ("visual", ModalitySet::Visual)];
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+struct Case {
+    name: String,
+    visible: Box<VisibleImage>,
+    thermal: Box<ThermalImage>,
+    range_m: Option<f32>,
+    q16: [i32; 11],
+    raw_bits: [u32; 11],
+    range_used: bool,
+}
+
+fn blob(set: &str) -> AlignedBytes {
+    AlignedBytes::read(&root().join(format!("fixtures/blobs/{set}-random.int8.postcard"))).unwrap()
+}
+
+fn tier3(set: &str) -> (Vec<Case>, String) {
+    let bytes = std::fs::read(root().join(format!("fixtures/tier3/{set}.safetensors"))).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
+    let md = meta.metadata().clone().unwrap();
+    let names: Vec<String> = serde_json::from_str(&md["cases"]).unwrap();
+    let t = |n: &str| st.tensor(n).unwrap().data().to_vec();
+    let (vis, tir, rng, present) = (t("visible"), t("thermal"), t("range_m"), t("range_present"));
+    let (q16, raw, used) = (t("expected.q16"), t("expected.raw"), t("expected.range_used"));
+    let word = |b: &[u8], i: usize| u32::from_le_bytes(b[4 * i..4 * i + 4].try_into().unwrap());
+    let cases = names
+        .into_iter()
+        .enumerate()
+        .map(|(i, name)| Case {
+            name,
+            visible: vis[i * PIXELS..(i + 1) * PIXELS].to_vec().into_boxed_slice().try_into().unwrap(),
+            thermal: tir[2 * i * PIXELS..2 * (i + 1) * PIXELS]
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect::<Vec<_>>()
+                .into_boxed_slice()
+                .try_into()
+                .unwrap(),
+            range_m: (present[i] != 0).then(|| f32::from_bits(word(&rng, i))),
+            q16: core::array::from_fn(|k| word(&q16, 11 * i + k) as i32),
+            raw_bits: core::array::from_fn(|k| word(&raw, 11 * i + k)),
+            range_used: used[i] != 0,
+        })
+        .collect();
+    (cases, md["blob_sha256"].clone())
+}
+
+fn frame(c: &Case) -> Frame<'_> {
+    Frame { visible: &c.visible, thermal: &c.thermal, range_m: c.range_m }
+}
+
+fn raw_bits(e: &tmf_nostd::Estimate) -> Vec<u32> {
+    e.raw.translation.iter().chain(&e.raw.rotation).chain(&e.raw.pointing).map(|v| v.to_bits()).collect()
+}
+
+#[test]
+fn tier3_int8_bit_exact_against_numpy() {
+    for (set, modalities) in SETS {
+        let b = blob(set);
+        let (cases, sha) = tier3(set);
+        assert_eq!(sha, sha256_hex(b.as_bytes()), "{set}: tier 3 was made for another blob");
+        assert!(cases.len() >= 20, "{set}: {} cases", cases.len());
+        let model = Int8Model::new_checked(b.as_bytes()).unwrap();
+        assert_eq!(model.modalities(), modalities);
+        let mut state = Box::new(Int8RunState::new());
+        let mut bad = Vec::new();
+        for c in &cases {
+            let est = model.infer(&mut state, &frame(c));
+            if state.head_q16() != c.q16 || raw_bits(&est) != c.raw_bits || est.flags.range_used != c.range_used {
+                bad.push(c.name.clone());
+            }
+        }
+        assert!(bad.is_empty(), "{set}: int8 bits differ on {bad:?}");
+    }
+}
+
+#[test]
+fn tier3_covers_the_edge_cases() {
+    let (cases, _) = tier3("fusion");
+    let names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
+    for needed in ["zero-image", "saturated-image", "lrf-null", "min-range-3m", "max-range-20m", "range-nan", "thermal-above-14bit", "range-huge-1e30m"] {
+        assert!(names.contains(&needed), "missing case {needed}");
+    }
+    // The cases are not degenerate: outputs differ between cases, and range matters.
+    let distinct: std::collections::BTreeSet<[i32; 11]> = cases.iter().map(|c| c.q16).collect();
+    assert!(distinct.len() >= cases.len() - 6, "only {} distinct outputs", distinct.len());
+    let q = |n: &str| cases.iter().find(|c| c.name == n).unwrap().q16;
+    assert_ne!(q("min-range-3m"), q("max-range-20m"));
+    assert_eq!(q("lrf-null"), q("range-nan"), "a NaN range acts as a null return");
+}
+
+#[test]
+fn tier3_detects_a_one_lsb_change() {
+    let b = blob("fusion");
+    let (cases, _) = tier3("fusion");
+    let model = Int8Model::new_checked(b.as_bytes()).unwrap();
+    let mut state = Box::new(Int8RunState::new());
+    let c = &cases[3];
+    model.infer(&mut state, &frame(c));
+    let mut expected = c.q16;
+    expected[0] ^= 1;
+    assert_ne!(state.head_q16(), expected);
+}
+
+#[test]
+fn precision_is_checked_at_load() {
+    let b8 = blob("fusion");
+    assert_eq!(Model::new_checked(b8.as_bytes()).err(), Some(Error::WrongPrecision));
+    let b32 = AlignedBytes::read(&root().join("fixtures/blobs/fusion-random.f32.postcard")).unwrap();
+    assert_eq!(Int8Model::new_checked(b32.as_bytes()).err(), Some(Error::WrongPrecision));
+}
+
+#[test]
+fn int8_flags_and_observer_match_the_f32_semantics() {
+    struct Rows {
+        calls: usize,
+        max_sum_err: f32,
+    }
+    impl tmf_nostd::AttentionObserver for Rows {
+        fn attention(&mut self, layer: usize, _head: usize, query: usize, w: &[f32]) {
+            assert!(layer < 4 && (layer < 3 || query == 0));
+            assert_eq!(w.len(), 130);
+            self.calls += 1;
+            self.max_sum_err = self.max_sum_err.max((w.iter().sum::<f32>() - 1.0).abs());
+        }
+    }
+    let b = blob("fusion");
+    let model = Int8Model::new_checked(b.as_bytes()).unwrap();
+    let (cases, _) = tier3("fusion");
+    let mut state = Box::new(Int8RunState::new());
+    for c in &cases {
+        let est = model.infer(&mut state, &frame(c));
+        let rejected = c.range_m.is_some_and(|r| !(r.is_finite() && r > 0.0));
+        assert_eq!(est.flags.range_rejected, rejected, "{}", c.name);
+        assert_eq!(est.flags.range_used, c.range_m.is_some() && !rejected, "{}", c.name);
+        assert!(est.flags.valid(), "{}", c.name);
+    }
+    let c = &cases[10];
+    let plain = model.infer(&mut state, &frame(c));
+    let mut obs = Rows { calls: 0, max_sum_err: 0.0 };
+    let observed = model.infer_observed(&mut state, &frame(c), &mut obs);
+    assert_eq!(plain, observed);
+    assert_eq!(obs.calls, 4 * (3 * 130 + 1));
+    // Q15 probabilities: each rounded to 2^-16, so a row sums to 1 within 130 · 2^-16.
+    assert!(obs.max_sum_err < 130.0 / 65536.0, "{}", obs.max_sum_err);
+}
+
+#[test]
+fn int8_run_state_fits_the_budget() {
+    // DESIGN.md §10: int8 RAM ≤ 64 KiB (aim 48 KiB) including stack; the run state is most of it.
+    assert_eq!(Int8RunState::BYTES, 35_924);
+    // Much smaller than the f32 run state (103 816 bytes): under 40 % of it.
+    assert!(Int8RunState::BYTES * 5 < tmf_nostd::RunState::BYTES * 2);
+}

@@ -1,0 +1,165 @@
+//! The integer kernels of the int8 path (`docs/int8-spec.md`). Every operation is exact
+//! integer arithmetic; the one rounding rule is [`round_shift`]. The load-time checks of
+//! [`super::weights`] bound every intermediate, so the `wrapping_*` operations below never
+//! actually wrap (they only keep panic paths out of debug builds).
+
+use super::weights::{QLinear, QNorm, EXP2_TABLE, GELU_TABLE, NORM_PARAMS};
+use crate::config::DIM;
+
+/// The one rounding rule: `round_shift(x, s) = floor((x + 2^(s-1)) / 2^s)` for `s ≥ 1`
+/// (round half up, arithmetic shift), and `x` for `s = 0`. `s` must be below 63.
+#[inline(always)]
+pub fn round_shift(x: i64, s: u32) -> i64 {
+    if s == 0 {
+        x
+    } else {
+        x.wrapping_add(1i64.wrapping_shl(s - 1)).wrapping_shr(s)
+    }
+}
+
+/// Fixed-point requantisation: `round_shift(acc · m, s)`.
+#[inline(always)]
+pub fn requant(acc: i64, m: i32, s: i32) -> i64 {
+    round_shift(acc.wrapping_mul(m as i64), s as u32)
+}
+
+/// Saturate to `i8`.
+#[inline(always)]
+pub fn sat8(v: i64) -> i8 {
+    v.clamp(i8::MIN as i64, i8::MAX as i64) as i8
+}
+
+/// Saturate to `i16`.
+#[inline(always)]
+pub fn sat16(v: i64) -> i16 {
+    v.clamp(i16::MIN as i64, i16::MAX as i64) as i16
+}
+
+/// `acc_o = bias_o + Σ_i x_i · w[i][o]` (exact; order irrelevant), into `acc[..O]`.
+#[inline]
+pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i32>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
+    for (a, b) in acc.iter_mut().zip(l.rq[0].iter()) {
+        *a = *b;
+    }
+    for (xi, row) in x.iter().zip(l.w.iter()) {
+        let xi: i32 = (*xi).into();
+        for (a, w) in acc.iter_mut().zip(row.iter()) {
+            *a = a.wrapping_add(xi.wrapping_mul(*w as i32));
+        }
+    }
+}
+
+/// Requantised value of output `o` of an accumulated linear layer (before saturation).
+#[inline(always)]
+fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x [i32]) -> impl Iterator<Item = i64> + 'x {
+    acc.iter()
+        .zip(l.rq[1].iter().zip(l.rq[2].iter()))
+        .map(|(&a, (&m, &s))| requant(a as i64, m, s))
+}
+
+/// `y = sat8(requant(x W + b))`.
+#[inline]
+pub fn linear_i8<const I: usize, const O: usize, X: Copy + Into<i32>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32], y: &mut [i8; O]) {
+    accumulate(l, x, acc);
+    for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
+        *yo = sat8(v);
+    }
+}
+
+/// `y = sat16(requant(x W + b) + add)`: a token embedding (`add` = positional + modality).
+#[inline]
+pub fn linear_embed<const I: usize, X: Copy + Into<i32>>(l: &QLinear<'_, I, DIM>, x: &[X; I], acc: &mut [i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
+    accumulate(l, x, acc);
+    for ((yo, v), a) in y.iter_mut().zip(rq_out(l, acc)).zip(add.iter()) {
+        *yo = sat16(v.wrapping_add(*a as i64));
+    }
+}
+
+/// `x = sat16(x + requant(h W + b))`: a sublayer joining the residual stream.
+#[inline]
+pub fn linear_residual<const I: usize>(l: &QLinear<'_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
+    accumulate(l, h, acc);
+    for (xo, v) in x.iter_mut().zip(rq_out(l, acc)) {
+        *xo = sat16((*xo as i64).wrapping_add(v));
+    }
+}
+
+/// `y = sat32(requant(h W + b))`: a head output in Q16 fixed point.
+#[inline]
+pub fn linear_q16<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
+    accumulate(l, h, acc);
+    for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
+        *yo = v.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+    }
+}
+
+/// GELU by table lookup in place: `x ← table[x + 128]`.
+#[inline]
+pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
+    for v in x.iter_mut() {
+        *v = table.get((*v as u8 ^ 0x80) as usize).copied().unwrap_or(0);
+    }
+}
+
+/// `⌊√n⌋`, bit by bit in a fixed 32 iterations (exact for every `n < 2^62`).
+#[inline]
+pub fn isqrt(n: u64) -> u64 {
+    let mut rem = n;
+    let mut root = 0u64;
+    let mut bit = 1u64 << 62;
+    for _ in 0..32 {
+        let trial = root.wrapping_add(bit);
+        if rem >= trial {
+            rem = rem.wrapping_sub(trial);
+            root = (root >> 1).wrapping_add(bit);
+        } else {
+            root >>= 1;
+        }
+        bit >>= 2;
+    }
+    root
+}
+
+/// Integer LayerNorm of one residual token (`docs/int8-spec.md` §6).
+#[inline]
+pub fn layer_norm(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
+    let (g, rest) = n.p.split_at(DIM);
+    let (b, tail) = rest.split_at(DIM);
+    let e = tail.first().copied().unwrap_or(1) as i64;
+    let q = tail.get(1).copied().unwrap_or(1) as u32;
+    let sum: i64 = x.iter().fold(0i64, |s, &v| s.wrapping_add(v as i64));
+    let dev = |v: i16| (DIM as i64).wrapping_mul(v as i64).wrapping_sub(sum);
+    let var: i64 = x.iter().fold(0i64, |s, &v| {
+        let d = dev(v);
+        s.wrapping_add(d.wrapping_mul(d))
+    });
+    let den = isqrt(((var >> 6).wrapping_add(e)) as u64).max(1) as i64;
+    let r = (1i64 << 30).checked_div(den).unwrap_or(0);
+    for (((yo, &xi), &gi), &bi) in y.iter_mut().zip(x.iter()).zip(g.iter()).zip(b.iter()) {
+        let nq = round_shift(dev(xi).wrapping_mul(r), 14);
+        *yo = sat8(round_shift(nq.wrapping_mul(gi as i64).wrapping_add(bi as i64), q));
+    }
+}
+
+const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
+
+/// Integer softmax in place over `scores[..n]` (`docs/int8-spec.md` §7): raw `q·k` dot
+/// products in, Q15 probabilities out.
+#[inline]
+pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
+    let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v)) as i64;
+    let mut sum = 0i64;
+    for v in scores.iter_mut() {
+        let delta = max.wrapping_sub(*v as i64);
+        let u = requant(delta, m, s);
+        let k = u >> 6;
+        let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as i64;
+        let e = if k > 31 { 0 } else { round_shift(t, k as u32) };
+        *v = e as i32;
+        sum = sum.wrapping_add(e);
+    }
+    let recip = (1i64 << 31).checked_div(sum).unwrap_or(0);
+    for v in scores.iter_mut() {
+        *v = round_shift((*v as i64).wrapping_mul(recip), 16) as i32;
+    }
+}

@@ -1,0 +1,224 @@
+//! The integer-only int8 forward pass (DESIGN.md §5 tier 3; the arithmetic is specified in
+//! `docs/int8-spec.md`, which an independent numpy implementation, `training/int8_ref.py`,
+//! follows bit for bit).
+//!
+//! [`Int8Model`] has the API of [`crate::Model`] — `new_checked`, `infer`, `infer_observed`,
+//! the same [`Frame`], [`Estimate`], [`Flags`] and [`AttentionObserver`] — and runs the same
+//! model walk ([`crate::model::forward`]). It is a separate type with its own
+//! [`Int8RunState`] so that an int8 build carries only the small integer working memory
+//! ([`Int8RunState::BYTES`]), not the f32 one.
+
+pub mod kernels;
+mod state;
+pub mod weights;
+
+pub use state::Int8RunState;
+pub use weights::Int8Weights;
+
+use crate::blob::{Blob, Normalisation};
+use crate::config::*;
+use crate::error::Error;
+use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
+use crate::output::{Estimate, HeadOutputs};
+use kernels::{gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax};
+use weights::{QHead, QLayer, SIN_TABLE};
+
+/// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
+pub const RANGE_FRAC_BITS: u32 = 10;
+/// Zero point of the visible input: the patch projection sees `pixel − 128`.
+pub const VISIBLE_ZERO: i16 = 128;
+/// Thermal counts are clamped to `[0, THERMAL_MAX]` (14 bits) …
+pub const THERMAL_MAX: u16 = 16383;
+/// … and the patch projection sees `count − THERMAL_ZERO`.
+pub const THERMAL_ZERO: i16 = 8192;
+/// Fractional bits of the head outputs (`raw = q16 / 2^16`).
+pub const HEAD_FRAC_BITS: i32 = 16;
+
+/// A loaded int8 model. Construction validates the blob completely (structure, checksums,
+/// configuration, every tensor and every quantisation parameter's range); after that,
+/// inference cannot fail or panic.
+#[derive(Clone, Copy, Debug)]
+pub struct Int8Model<'a> {
+    weights: Int8Weights<'a>,
+    modalities: ModalitySet,
+    norm: Normalisation,
+}
+
+struct Run<'m, 'a> {
+    m: &'m Int8Model<'a>,
+}
+
+impl<'a> Int8Model<'a> {
+    /// Validate an int8 `blob` and bind it (16-byte aligned buffer; tensors read in place).
+    /// An f32 blob is rejected with [`Error::WrongPrecision`].
+    pub fn new_checked(blob: &'a [u8]) -> Result<Self, Error> {
+        let blob = Blob::parse(blob)?;
+        let weights = Int8Weights::bind(&blob)?;
+        let header = blob.header();
+        Ok(Int8Model { weights, modalities: header.modalities, norm: header.norm })
+    }
+
+    /// Which sensors this model consumes.
+    pub fn modalities(&self) -> ModalitySet {
+        self.modalities
+    }
+
+    /// The blob's normalisation record (only `range_scale_m` is used by the int8 path: the
+    /// input normalisation is folded into the patch-projection biases by `tmf convert`).
+    pub fn normalisation(&self) -> &Normalisation {
+        &self.norm
+    }
+
+    /// The bound weights.
+    pub fn weights(&self) -> &Int8Weights<'a> {
+        &self.weights
+    }
+
+    /// Run one forward pass.
+    pub fn infer(&self, state: &mut Int8RunState, frame: &Frame<'_>) -> Estimate {
+        self.infer_observed(state, frame, &mut ())
+    }
+
+    /// Run one forward pass, reporting every attention row to `observer` (the Q15
+    /// probabilities through [`AttentionObserver::attention_q15`]).
+    pub fn infer_observed<O: AttentionObserver>(&self, state: &mut Int8RunState, frame: &Frame<'_>, observer: &mut O) -> Estimate {
+        forward(&Run { m: self }, state, frame, observer)
+    }
+}
+
+/// The fixed-point range input: `⌊r · 2^10⌋`, saturating at `u32::MAX` (exact: the scaling
+/// by a power of two is exact in f32, and the conversion truncates).
+pub fn range_fixed(r: f32) -> u32 {
+    (r * (1u32 << RANGE_FRAC_BITS) as f32) as u32
+}
+
+impl Walk for Run<'_, '_> {
+    type State = Int8RunState;
+
+    fn modalities(&self) -> ModalitySet {
+        self.m.modalities
+    }
+
+    fn range_scale_m(&self) -> f32 {
+        self.m.norm.range_scale_m
+    }
+
+    fn embed(&self, s: &mut Int8RunState, frame: &Frame<'_>, range: Option<f32>) {
+        let w = &self.m.weights;
+        let Int8RunState { x, patch, acc, gamma, small, .. } = s;
+        let mut slots = x.iter_mut().zip(w.embed.iter());
+        if let Some((x0, e)) = slots.next() {
+            for ((xo, c), a) in x0.iter_mut().zip(w.cls.iter()).zip(e.iter()) {
+                *xo = c.saturating_add(*a);
+            }
+        }
+        for (p, (xt, e)) in (0..PATCHES).zip(slots.by_ref()) {
+            gather_patch(patch, frame.visible, p, |v| v as i16 - VISIBLE_ZERO);
+            linear_embed(&w.visible, patch, acc, e, xt);
+        }
+        let Some(fusion) = &w.fusion else { return };
+        for (p, (xt, e)) in (0..PATCHES).zip(slots.by_ref()) {
+            gather_patch(patch, frame.thermal, p, |c| c.min(THERMAL_MAX) as i16 - THERMAL_ZERO);
+            linear_embed(&fusion.thermal, patch, acc, e, xt);
+        }
+        if let Some((xt, e)) = slots.next() {
+            let enc = &fusion.range;
+            match range {
+                Some(r) => {
+                    let rq = range_fixed(r);
+                    let (cos, sin) = gamma.split_at_mut(FOURIER);
+                    for ((ph, c), si) in enc.phase.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
+                        let phase = (*ph as u32).wrapping_mul(rq);
+                        let idx = (phase.wrapping_add(1 << 21) >> 22) as usize;
+                        *si = enc.sin.get(idx % SIN_TABLE).copied().unwrap_or(0);
+                        *c = enc.sin.get((idx + SIN_TABLE / 4) % SIN_TABLE).copied().unwrap_or(0);
+                    }
+                    linear_i8(&enc.fc1, gamma, acc, small);
+                    gelu(enc.gelu, small);
+                    linear_embed(&enc.fc2, small, acc, e, xt);
+                }
+                None => {
+                    for ((xo, nl), a) in xt.iter_mut().zip(enc.null.iter()).zip(e.iter()) {
+                        *xo = nl.saturating_add(*a);
+                    }
+                }
+            }
+        }
+    }
+
+    fn layer<O: AttentionObserver>(&self, s: &mut Int8RunState, l: usize, tokens: usize, queries: usize, observer: &mut O) {
+        let Some(layer) = self.m.weights.layers.get(l) else { return };
+        encoder_layer(s, layer, self.m.weights.exp2, l, tokens, queries, observer);
+    }
+
+    fn heads(&self, s: &mut Int8RunState) -> HeadOutputs {
+        let w = &self.m.weights;
+        let Int8RunState { x, h, small, acc, heads, .. } = s;
+        if let Some(cls) = x.first() {
+            layer_norm(&w.norm, cls, h);
+        }
+        let (t, rest) = heads.split_at_mut(TRANSLATION_OUT);
+        let (r, p) = rest.split_at_mut(ROTATION_OUT);
+        let t = head(&w.translation, h, small, acc, t);
+        let r = head(&w.rotation, h, small, acc, r);
+        let p = head(&w.pointing, h, small, acc, p);
+        HeadOutputs { translation: t, rotation: r, pointing: p }
+    }
+}
+
+/// One head: Q16 outputs into `q16` (kept in the run state) and their exact f32 value.
+fn head<const K: usize>(hd: &QHead<'_, K>, h: &[i8; DIM], hidden: &mut [i8; HEAD_HIDDEN], acc: &mut [i32], q16: &mut [i32]) -> [f32; K] {
+    let mut out = [0i32; K];
+    linear_i8(&hd.fc1, h, acc, hidden);
+    gelu(hd.gelu, hidden);
+    linear_q16(&hd.fc2, hidden, acc, &mut out);
+    for (d, v) in q16.iter_mut().zip(out.iter()) {
+        *d = *v;
+    }
+    // Exact: |v| < 2^24 for any sane head, and scaling by 2^-16 is exact in f32.
+    out.map(|v| v as f32 * (1.0 / (1u32 << HEAD_FRAC_BITS) as f32))
+}
+
+fn encoder_layer<O: AttentionObserver>(
+    s: &mut Int8RunState,
+    layer: &QLayer<'_>,
+    exp2: &[i32; weights::EXP2_TABLE],
+    l: usize,
+    tokens: usize,
+    queries: usize,
+    observer: &mut O,
+) {
+    let Int8RunState { x, k, v, scores, h, q, ctx, hidden, acc, .. } = s;
+    for ((xj, kj), vj) in x.iter().zip(k.iter_mut()).zip(v.iter_mut()).take(tokens) {
+        layer_norm(&layer.ln1, xj, h);
+        linear_i8(&layer.k, h, acc, kj);
+        linear_i8(&layer.v, h, acc, vj);
+    }
+    let [m_sm, s_sm, m_ctx, s_ctx] = *layer.attn;
+    for (i, xi) in x.iter_mut().enumerate().take(queries) {
+        layer_norm(&layer.ln1, xi, h);
+        linear_i8(&layer.q, h, acc, q);
+        for (head, (qh, ch)) in q.chunks_exact(HEAD_DIM).zip(ctx.chunks_exact_mut(HEAD_DIM)).enumerate() {
+            let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+            for (sj, kj) in scores.iter_mut().zip(k.iter()).take(tokens) {
+                let kh = kj.get(cols.clone()).unwrap_or(&[]);
+                *sj = qh.iter().zip(kh).fold(0i32, |a, (&x, &y)| a.wrapping_add((x as i32).wrapping_mul(y as i32)));
+            }
+            let row = scores.get_mut(..tokens).unwrap_or(&mut []);
+            softmax(exp2, m_sm, s_sm, row);
+            observer.attention_q15(l, head, i, row);
+            for (d, c) in ch.iter_mut().enumerate() {
+                let col = head * HEAD_DIM + d;
+                let sum = row.iter().zip(v.iter()).fold(0i64, |a, (&p, vj)| {
+                    a.wrapping_add((p as i64).wrapping_mul(vj.get(col).copied().unwrap_or(0) as i64))
+                });
+                *c = sat8(requant(sum, m_ctx, s_ctx));
+            }
+        }
+        linear_residual(&layer.out, ctx, acc, xi);
+        layer_norm(&layer.ln2, xi, h);
+        linear_i8(&layer.fc1, h, acc, hidden);
+        gelu(layer.gelu, hidden);
+        linear_residual(&layer.fc2, hidden, acc, xi);
+    }
+}
