@@ -129,8 +129,8 @@ def layer_norm(t, name, x):
     d = DIM * x - x.sum(axis=1, keepdims=True)
     v = (d * d).sum(axis=1)
     den = np.array([max(math.isqrt(int(vi) // 64 + e), 1) for vi in v], np.int64)
-    r = (1 << 30) // den
-    n = rshift_round(d * r[:, None], 14)
+    r = (1 << 40) // den
+    n = rshift_round(d * r[:, None], 24)
     return sat(rshift_round(n * g + b, q), -128, 127)
 
 
@@ -141,8 +141,8 @@ def softmax(exp2, m, s, scores):
     u = requant(delta, m, s)
     k = u >> 6
     e = np.where(k > 31, 0, rshift_round(exp2[u & 63], np.minimum(k, 31)))
-    recip = (1 << 31) // e.sum(axis=1, keepdims=True)
-    return rshift_round(e * recip, 16)
+    recip = (1 << 46) // e.sum(axis=1, keepdims=True)
+    return rshift_round(e * recip, 31)
 
 
 def patches(img):

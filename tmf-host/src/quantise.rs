@@ -344,7 +344,7 @@ pub fn multiplier(r: f64) -> anyhow::Result<(i32, i32)> {
 
 fn round_i32(v: f64, what: &str) -> anyhow::Result<i32> {
     let r = v.round();
-    if !(r.abs() <= tmf_nostd::int8::weights::MAX_BIAS as f64) {
+    if r.is_nan() || r.abs() > tmf_nostd::int8::weights::MAX_BIAS as f64 {
         bail!("{what}: {v} exceeds the ±2^29 bias bound (scale choice too fine)");
     }
     Ok(r as i32)

@@ -134,9 +134,9 @@ pub fn layer_norm(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
         s.wrapping_add(d.wrapping_mul(d))
     });
     let den = isqrt(((var >> 6).wrapping_add(e)) as u64).max(1) as i64;
-    let r = (1i64 << 30).checked_div(den).unwrap_or(0);
+    let r = (1i64 << 40).checked_div(den).unwrap_or(0);
     for (((yo, &xi), &gi), &bi) in y.iter_mut().zip(x.iter()).zip(g.iter()).zip(b.iter()) {
-        let nq = round_shift(dev(xi).wrapping_mul(r), 14);
+        let nq = round_shift(dev(xi).wrapping_mul(r), 24);
         *yo = sat8(round_shift(nq.wrapping_mul(gi as i64).wrapping_add(bi as i64), q));
     }
 }
@@ -158,8 +158,8 @@ pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
         *v = e as i32;
         sum = sum.wrapping_add(e);
     }
-    let recip = (1i64 << 31).checked_div(sum).unwrap_or(0);
+    let recip = (1i64 << 46).checked_div(sum).unwrap_or(0);
     for v in scores.iter_mut() {
-        *v = round_shift((*v as i64).wrapping_mul(recip), 16) as i32;
+        *v = round_shift((*v as i64).wrapping_mul(recip), 31) as i32;
     }
 }
