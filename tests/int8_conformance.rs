@@ -166,5 +166,55 @@ fn int8_run_state_fits_the_budget() {
     // DESIGN.md §10: int8 RAM ≤ 64 KiB (aim 48 KiB) including stack; the run state is most of it.
     assert_eq!(Int8RunState::BYTES, 35_924);
     // Much smaller than the f32 run state (103 816 bytes): under 40 % of it.
-    assert!(Int8RunState::BYTES * 5 < tmf_nostd::RunState::BYTES * 2);
+    const { assert!(Int8RunState::BYTES * 5 < tmf_nostd::RunState::BYTES * 2) };
+    // What a caller holds besides: the model (weight views) is small too.
+    let model_bytes = core::mem::size_of::<Int8Model<'static>>();
+    println!("Int8RunState {} bytes, Int8Model {model_bytes} bytes", Int8RunState::BYTES);
+    assert!(model_bytes < 4096, "{model_bytes}");
+}
+
+/// Rewrite one i32 of tensor `name` at element `at`, fixing both CRCs, and load the result.
+fn load_with_edit(name: &str, at: usize, value: i32) -> Result<(), Error> {
+    use tmf_nostd::blob::{Blob, CRC32};
+    let b = blob("fusion");
+    let bytes = b.as_bytes();
+    let mut header = Blob::parse(bytes).unwrap().header().clone();
+    let mut data = bytes[header.data_offset as usize..bytes.len() - 4].to_vec();
+    let e = header.tensors.iter_mut().find(|t| t.name == name).unwrap();
+    let pos = e.offset as usize + 4 * at;
+    data[pos..pos + 4].copy_from_slice(&value.to_le_bytes());
+    e.crc32 = CRC32.checksum(&data[e.offset as usize..(e.offset + e.len) as usize]);
+    let edited = tmf_host::blob_writer::assemble(header, &data).unwrap();
+    Int8Model::new_checked(AlignedBytes::from_bytes(&edited).as_bytes()).map(|_| ())
+}
+
+#[test]
+fn out_of_range_quantisation_parameters_are_rejected() {
+    let bad = |n: &str| Err(Error::BadQuantisation { name: n.try_into().unwrap() });
+    // The unedited round trip loads (so the edits below are what fails).
+    let q = "layers.1.attn.q.rq";
+    let shift0 = {
+        let b = blob("fusion");
+        let blob = tmf_nostd::blob::Blob::parse(b.as_bytes()).unwrap();
+        let i = blob.header().tensors.iter().position(|t| t.name == q).unwrap();
+        blob.tensor_as::<i32>(i, tmf_nostd::blob::DType::I32).unwrap()[2 * 64]
+    };
+    assert_eq!(load_with_edit(q, 2 * 64, shift0), Ok(()));
+    assert_eq!(load_with_edit(q, 2 * 64, 63), bad(q), "shift > 62");
+    assert_eq!(load_with_edit(q, 2 * 64, 0), bad(q), "shift < 1");
+    assert_eq!(load_with_edit(q, 64 + 5, -1), bad(q), "negative multiplier");
+    assert_eq!(load_with_edit(q, 7, (1 << 29) + 1), bad(q), "bias beyond 2^29");
+    assert_eq!(load_with_edit("layers.0.ln2", 128, 0), bad("layers.0.ln2"), "LayerNorm E = 0");
+    assert_eq!(load_with_edit("norm", 129, 63), bad("norm"), "LayerNorm Q > 62");
+    assert_eq!(load_with_edit("softmax.exp2", 0, 0), bad("softmax.exp2"), "exp2 entry 0");
+    assert_eq!(load_with_edit("layers.3.attn.rq", 1, 0), bad("layers.3.attn.rq"), "softmax shift 0");
+}
+
+#[test]
+fn a_flipped_weight_bit_is_detected() {
+    let b = blob("fusion");
+    let mut bytes = b.as_bytes().to_vec();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x10;
+    assert!(matches!(Int8Model::new_checked(AlignedBytes::from_bytes(&bytes).as_bytes()), Err(Error::ChecksumMismatch { .. })));
 }

@@ -140,11 +140,18 @@ fn convert(a: &ConvertArgs) -> anyhow::Result<()> {
 }
 
 fn infer(a: &InferArgs) -> anyhow::Result<()> {
-    let blob = load(&a.weights)?;
-    let model = model(&blob)?;
     let visible = tmf_host::images::read_visible(&a.visible)?;
     let thermal = tmf_host::images::read_thermal(&a.thermal)?;
     let range_m = if a.no_range { None } else { a.range };
+    let raw = AlignedBytes::read(&a.weights)?;
+    if let Ok(m8) = Int8Model::new_checked(raw.as_bytes()) {
+        let mut state = Box::new(Int8RunState::new());
+        let est = m8.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m });
+        println!("{}", serde_json::to_string_pretty(&EstimateJson::new(&est, m8.modalities()))?);
+        return Ok(());
+    }
+    let blob = load(&a.weights)?;
+    let model = model(&blob)?;
     let mut state = Box::new(RunState::new());
     let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m });
     println!("{}", serde_json::to_string_pretty(&EstimateJson::new(&est, model.modalities()))?);
@@ -158,7 +165,16 @@ fn int8_eval(a: &Int8EvalArgs) -> anyhow::Result<()> {
     let i8m = Int8Model::new_checked(q.as_bytes()).map_err(|e| anyhow!("weights {}: {e}", a.int8.display()))?;
     let frames = tmf_host::quantise::read_frames(&a.frames)?;
     let d = tmf_host::quantise::deltas(&f32m, &i8m, &frames);
-    println!("{}", serde_json::to_string_pretty(&d)?);
+    let names = tmf_host::quantise::case_names(&a.frames).unwrap_or_default();
+    let mut v = serde_json::to_value(&d)?;
+    if names.len() == frames.len() {
+        if let Some(rows) = v.get_mut("per_frame").and_then(|r| r.as_array_mut()) {
+            for (row, name) in rows.iter_mut().zip(&names) {
+                row["case"] = serde_json::Value::String(name.clone());
+            }
+        }
+    }
+    println!("{}", serde_json::to_string_pretty(&v)?);
     Ok(())
 }
 

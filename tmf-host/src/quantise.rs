@@ -1,5 +1,8 @@
 //! Post-training quantisation: `tmf convert --int8 --calib DIR` (`docs/int8-spec.md` §9).
 //!
+//! Deterministic on every host: the only transcendental functions are `libm`'s, there is
+//! no threading, and the frame order is the sorted file order.
+//!
 //! 1. Read calibration frames (simulator shards or any safetensors with `visible`, `thermal`,
 //!    `range_m` and `range_valid` / `range_present`).
 //! 2. Run a float reference of the model on them and record the activations at every
@@ -64,6 +67,13 @@ pub fn read_frames_file(path: &Path) -> anyhow::Result<Vec<InputFrame>> {
     Ok(out)
 }
 
+/// The `cases` metadata (JSON list of names) of a fixture file, if it has one.
+pub fn case_names(path: &Path) -> Option<Vec<String>> {
+    let bytes = std::fs::read(path).ok()?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes).ok()?;
+    serde_json::from_str(meta.metadata().as_ref()?.get("cases")?).ok()
+}
+
 /// Read every `*.safetensors` of a directory (sorted by name), or one file.
 pub fn read_frames(path: &Path) -> anyhow::Result<Vec<InputFrame>> {
     if path.is_file() {
@@ -116,7 +126,7 @@ fn ln(w: &Tensors, base: &str, eps: f32, x: &[f32]) -> anyhow::Result<Vec<f32>> 
     let n = x.len() as f32;
     let mean = x.iter().sum::<f32>() / n;
     let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
-    let r = 1.0 / (var + eps).sqrt();
+    let r = 1.0 / libm::sqrtf(var + eps);
     Ok(x.iter().zip(g).zip(b).map(|((v, g), b)| (v - mean) * r * g + b).collect())
 }
 
@@ -181,8 +191,8 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
             Some(r) => {
                 let b = &t(w, "fourier.b")?.data;
                 let rn = r as f64 / n.range_scale_m as f64;
-                let mut g: Vec<f32> = b.iter().map(|b| (std::f64::consts::TAU * *b as f64 * rn).cos() as f32).collect();
-                g.extend(b.iter().map(|b| (std::f64::consts::TAU * *b as f64 * rn).sin() as f32));
+                let mut g: Vec<f32> = b.iter().map(|b| libm::cos(std::f64::consts::TAU * *b as f64 * rn) as f32).collect();
+                g.extend(b.iter().map(|b| libm::sin(std::f64::consts::TAU * *b as f64 * rn) as f32));
                 let mut hdn = lin(w, "range.fc1", &g)?;
                 rec.add("range.fc1", &hdn);
                 gelu(&mut hdn);
@@ -221,7 +231,7 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
                 let c = hd * HEAD_DIM..(hd + 1) * HEAD_DIM;
                 let s: Vec<f32> = (0..tokens).map(|j| q[i][c.clone()].iter().zip(&k[j][c.clone()]).map(|(a, b)| a * b).sum::<f32>() * 0.25).collect();
                 let m = s.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-                let e: Vec<f32> = s.iter().map(|v| (v - m).exp()).collect();
+                let e: Vec<f32> = s.iter().map(|v| libm::expf(v - m)).collect();
                 let z: f32 = e.iter().sum();
                 for j in 0..tokens {
                     for d in c.clone() {
@@ -318,7 +328,7 @@ pub fn multiplier(r: f64) -> anyhow::Result<(i32, i32)> {
     if r == 0.0 {
         return Ok((0, 1));
     }
-    let mut e = r.log2().floor() as i32 + 1; // r = f · 2^e, f ∈ [0.5, 1)
+    let mut e = libm::floor(libm::log2(r)) as i32 + 1; // r = f · 2^e, f ∈ [0.5, 1)
     let mut f = r / 2f64.powi(e);
     if f >= 1.0 {
         f /= 2.0;
@@ -464,7 +474,7 @@ fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales) -> anyhow::Result<Vec<Typ
             })
             .collect::<Result<_, _>>()?;
         b.push("fourier.phase", &[FOURIER], TensorData::I32(phase));
-        let sin: Vec<i8> = (0..1024).map(|i| (127.0 * (std::f64::consts::TAU * i as f64 / 1024.0).sin()).round() as i8).collect();
+        let sin: Vec<i8> = (0..1024).map(|i| (127.0 * libm::sin(std::f64::consts::TAU * i as f64 / 1024.0)).round() as i8).collect();
         b.push("fourier.sin", &[1024], TensorData::I8(sin));
         let sa = site("range.fc1")?;
         b.linear("range.fc1", 1.0 / 127.0, 0, 0.0, sa)?;
@@ -495,7 +505,7 @@ fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales) -> anyhow::Result<Vec<Typ
         b.linear(&p("attn.k"), s_ln1, 0, 0.0, sk)?;
         b.linear(&p("attn.v"), s_ln1, 0, 0.0, sv)?;
         b.linear(&p("attn.out"), sc_, 0, 0.0, sx)?;
-        let (m_sm, s_sm) = multiplier(sq * sk / (HEAD_DIM as f64).sqrt() * 64.0 / std::f64::consts::LN_2)?;
+        let (m_sm, s_sm) = multiplier(sq * sk / libm::sqrt(HEAD_DIM as f64) * 64.0 / std::f64::consts::LN_2)?;
         let (m_c, s_c) = multiplier(sv / 32768.0 / sc_)?;
         b.push(&p("attn.rq"), &[4], TensorData::I32(vec![m_sm, s_sm, m_c, s_c]));
         let s_ln2 = site(&p("ln2"))?;
@@ -513,7 +523,7 @@ fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales) -> anyhow::Result<Vec<Typ
         let (sg, zg) = b.gelu(&format!("head.{head}.gelu"), sa);
         b.linear(&format!("head.{head}.fc2"), sg, zg, 0.0, 1.0 / 65536.0)?;
     }
-    let exp2: Vec<i32> = (0..64).map(|f| (32768.0 * 2f64.powf(-(f as f64) / 64.0)).round() as i32).collect();
+    let exp2: Vec<i32> = (0..64).map(|f| (32768.0 * libm::exp2(-(f as f64) / 64.0)).round() as i32).collect();
     b.push("softmax.exp2", &[64], TensorData::I32(exp2));
     Ok(b.out)
 }
@@ -543,6 +553,23 @@ pub struct Deltas {
     /// Mean spread of the f32 raw outputs across frames (std per output, averaged): the
     /// scale against which the raw deltas are small or not.
     pub f32_raw_spread: f64,
+    /// Per frame, in input order.
+    pub per_frame: Vec<FrameDelta>,
+}
+
+/// int8 vs f32 on one frame.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct FrameDelta {
+    /// Largest |Δ| over the 11 raw head outputs.
+    pub raw_max_abs: f64,
+    /// |t_int8 − t_f32|, metres.
+    pub translation_m: f64,
+    /// Angle between the rotations, degrees.
+    pub rotation_deg: f64,
+    /// Angle between the Δq, degrees.
+    pub pointing_deg: f64,
+    /// Norm of the f32 raw rotation output (a small norm makes the direction sensitive).
+    pub f32_rotation_norm: f64,
 }
 
 fn angle_deg(a: &nalgebra::UnitQuaternion<f32>, b: &nalgebra::UnitQuaternion<f32>) -> f64 {
@@ -573,7 +600,10 @@ pub fn deltas(f32m: &Model<'_>, i8m: &Int8Model<'_>, frames: &[InputFrame]) -> D
         let dr = angle_deg(&a.rotation, &b.rotation);
         d.rotation_mean_deg += dr;
         d.rotation_max_deg = d.rotation_max_deg.max(dr);
-        d.pointing_mean_deg += angle_deg(&a.pointing, &b.pointing);
+        let dp = angle_deg(&a.pointing, &b.pointing);
+        d.pointing_mean_deg += dp;
+        let f32_rotation_norm = a.raw.rotation.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+        d.per_frame.push(FrameDelta { raw_max_abs: m, translation_m: dt, rotation_deg: dr, pointing_deg: dp, f32_rotation_norm });
         all.push(ra);
     }
     let n = frames.len().max(1) as f64;

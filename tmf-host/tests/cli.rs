@@ -121,3 +121,38 @@ fn bad_input_gives_one_line_errors() {
     fails_with(&["convert", "--safetensors", &im.visible, "--out", out.to_str().unwrap()], "not a safetensors file");
     assert!(!out.exists());
 }
+
+#[test]
+fn convert_int8_reproduces_the_fixture_int8_blob_and_reports_the_methods() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("b.int8.postcard");
+    let report = dir.path().join("r.json");
+    let st = root().join("fixtures/models/visual-random.safetensors");
+    let calib = root().join("fixtures/calib");
+    let o = tmf(&["convert", "--safetensors", st.to_str().unwrap(), "--int8", "--calib", calib.to_str().unwrap(), "--out", out.to_str().unwrap(), "--report", report.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Calibration is deterministic: the documented command rebuilds the shipped fixture.
+    let fixture = root().join("fixtures/blobs/visual-random.int8.postcard");
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(fixture).unwrap());
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let methods: Vec<&str> = r["methods"].as_array().unwrap().iter().map(|m| m["method"].as_str().unwrap()).collect();
+    assert_eq!(methods, ["min-max", "percentile", "mse"]);
+    assert!(methods.contains(&r["chosen"].as_str().unwrap()));
+    assert_eq!(r["held_out_frames"], 8);
+    // An int8 blob works in `tmf info` and `tmf infer`.
+    let info = json(&tmf(&["info", "--weights", out.to_str().unwrap()]));
+    assert_eq!(info["precision"], "int8");
+    assert_eq!(info["run_state_bytes"], 35_924);
+    let im = images();
+    let est = json(&tmf(&["infer", "--weights", out.to_str().unwrap(), "--visible", &im.visible, "--thermal", &im.thermal, "--no-range"]));
+    assert_eq!(est["flags"]["valid"], true);
+}
+
+#[test]
+fn convert_int8_needs_calibration_frames() {
+    let st = root().join("fixtures/models/fusion-random.safetensors");
+    let o = tmf(&["convert", "--safetensors", st.to_str().unwrap(), "--int8", "--out", "x.postcard"]);
+    assert!(!o.status.success());
+    let empty = tempfile::tempdir().unwrap();
+    fails_with(&["convert", "--safetensors", st.to_str().unwrap(), "--int8", "--calib", empty.path().to_str().unwrap(), "--out", "x.postcard"], "no .safetensors files");
+}

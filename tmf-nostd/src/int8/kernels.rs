@@ -163,3 +163,52 @@ pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
         *v = round_shift((*v as i64).wrapping_mul(recip), 31) as i32;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_shift_is_round_half_up() {
+        let r: [i64; 6] = [5, 6, 7, -5, -6, -7].map(|x| round_shift(x, 1));
+        assert_eq!(r, [3, 3, 4, -2, -3, -3]);
+        assert_eq!(round_shift(-3, 0), -3);
+        assert_eq!(round_shift(1 << 40, 40), 1);
+        assert_eq!(round_shift((1 << 39) - 1, 40), 0);
+    }
+
+    #[test]
+    fn requant_multiplies_by_m_over_two_to_the_s() {
+        // 0.75 = (3 · 2^29) / 2^31
+        assert_eq!(requant(1000, 3 << 29, 31), 750);
+        assert_eq!(requant(-1000, 3 << 29, 31), -750);
+        assert_eq!(requant(1, 3 << 29, 31), 1); // 0.75 rounds up
+    }
+
+    #[test]
+    fn isqrt_is_exact_floor() {
+        for n in (0u64..5000).chain([u32::MAX as u64, (1 << 51) - 1, 1 << 51, 999_999_999_999]) {
+            let r = isqrt(n);
+            assert!(r * r <= n && (r + 1) * (r + 1) > n, "{n}: {r}");
+        }
+    }
+
+    #[test]
+    fn saturation() {
+        assert_eq!((sat8(200), sat8(-200), sat8(-5)), (127, -128, -5));
+        assert_eq!((sat16(1 << 20), sat16(-(1 << 20))), (32767, -32768));
+    }
+
+    #[test]
+    fn softmax_of_equal_scores_is_uniform_and_ordered_otherwise() {
+        let exp2: [i32; EXP2_TABLE] = core::array::from_fn(|f| libm::round(32768.0 * libm::pow(2.0, -(f as f64) / 64.0)) as i32);
+        let mut s = [7i32; 4];
+        softmax(&exp2, 1 << 30, 30, &mut s);
+        assert_eq!(s, [8192; 4]);
+        // Gaps of 64 units = one halving each (M/2^s = 1 unit per unit of score).
+        let mut s = [0i32, -64, -128];
+        softmax(&exp2, 1 << 30, 30, &mut s);
+        // 1 : 1/2 : 1/4 of 7/4 → 4/7, 2/7, 1/7 of 2^15.
+        assert_eq!(s, [18725, 9362, 4681]);
+    }
+}

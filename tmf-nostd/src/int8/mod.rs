@@ -3,8 +3,8 @@
 //! follows bit for bit).
 //!
 //! [`Int8Model`] has the API of [`crate::Model`] — `new_checked`, `infer`, `infer_observed`,
-//! the same [`Frame`], [`Estimate`], [`Flags`] and [`AttentionObserver`] — and runs the same
-//! model walk ([`crate::model::forward`]). It is a separate type with its own
+//! the same [`Frame`], [`Estimate`], [`crate::Flags`] and [`AttentionObserver`] — and runs the same
+//! model walk as [`crate::Model`] (one generic walk in `model.rs`). It is a separate type with its own
 //! [`Int8RunState`] so that an int8 build carries only the small integer working memory
 //! ([`Int8RunState::BYTES`]), not the f32 one.
 
