@@ -145,11 +145,27 @@ fn gelu(x: &mut [f32]) {
 #[derive(Default)]
 struct Recorder {
     sites: BTreeMap<String, Vec<f32>>,
+    /// Per linear layer: the sum of its float input vectors and their count (for bias correction).
+    inputs: BTreeMap<String, (Vec<f64>, usize)>,
 }
 
 impl Recorder {
     fn add(&mut self, site: &str, x: &[f32]) {
         self.sites.entry(site.to_string()).or_default().extend(x.iter().map(|v| v.abs()));
+    }
+
+    /// Record the input of linear `base`, then apply it.
+    fn lin(&mut self, w: &Tensors, base: &str, x: &[f32]) -> anyhow::Result<Vec<f32>> {
+        let e = self.inputs.entry(base.to_string()).or_insert_with(|| (vec![0.0; x.len()], 0));
+        for (s, v) in e.0.iter_mut().zip(x) {
+            *s += *v as f64;
+        }
+        e.1 += 1;
+        lin(w, base, x)
+    }
+
+    fn means(&self) -> BTreeMap<String, Vec<f64>> {
+        self.inputs.iter().map(|(k, (s, n))| (k.clone(), s.iter().map(|v| v / (*n).max(1) as f64).collect())).collect()
     }
 }
 
@@ -175,14 +191,14 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
     };
     for p in 0..PATCHES {
         let v = patch(&|i| (f.visible[i] as f32 / 255.0 - n.visible_mean) / n.visible_std, p);
-        let mut x = lin(w, "visible.proj", &v)?;
+        let mut x = rec.lin(w, "visible.proj", &v)?;
         add_embed(&mut x, 1 + p, 1);
         xs.push(x);
     }
     if fused {
         for p in 0..PATCHES {
             let v = patch(&|i| (f.thermal[i].min(tmf_nostd::int8::THERMAL_MAX) as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std, p);
-            let mut x = lin(w, "thermal.proj", &v)?;
+            let mut x = rec.lin(w, "thermal.proj", &v)?;
             add_embed(&mut x, 1 + PATCHES + p, 2);
             xs.push(x);
         }
@@ -193,10 +209,10 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
                 let rn = r as f64 / n.range_scale_m as f64;
                 let mut g: Vec<f32> = b.iter().map(|b| libm::cos(std::f64::consts::TAU * *b as f64 * rn) as f32).collect();
                 g.extend(b.iter().map(|b| libm::sin(std::f64::consts::TAU * *b as f64 * rn) as f32));
-                let mut hdn = lin(w, "range.fc1", &g)?;
+                let mut hdn = rec.lin(w, "range.fc1", &g)?;
                 rec.add("range.fc1", &hdn);
                 gelu(&mut hdn);
-                lin(w, "range.fc2", &hdn)?
+                rec.lin(w, "range.fc2", &hdn)?
             }
             None => t(w, "range.null")?.data.clone(),
         };
@@ -215,9 +231,9 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
         let mut v = Vec::new();
         for hi in &h {
             rec.add(&p("ln1"), hi);
-            q.push(lin(w, &p("attn.q"), hi)?);
-            k.push(lin(w, &p("attn.k"), hi)?);
-            v.push(lin(w, &p("attn.v"), hi)?);
+            q.push(rec.lin(w, &p("attn.q"), hi)?);
+            k.push(rec.lin(w, &p("attn.k"), hi)?);
+            v.push(rec.lin(w, &p("attn.v"), hi)?);
         }
         for i in 0..tokens {
             rec.add(&p("attn.q"), &q[i]);
@@ -240,17 +256,17 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
                 }
             }
             rec.add(&p("attn.ctx"), &ctx);
-            let o = lin(w, &p("attn.out"), &ctx)?;
+            let o = rec.lin(w, &p("attn.out"), &ctx)?;
             for (a, b) in xs[i].iter_mut().zip(&o) {
                 *a += b;
             }
             rec.add("resid", &xs[i]);
             let h2 = ln(w, &p("ln2"), eps, &xs[i])?;
             rec.add(&p("ln2"), &h2);
-            let mut a = lin(w, &p("mlp.fc1"), &h2)?;
+            let mut a = rec.lin(w, &p("mlp.fc1"), &h2)?;
             rec.add(&p("mlp.fc1"), &a);
             gelu(&mut a);
-            let o = lin(w, &p("mlp.fc2"), &a)?;
+            let o = rec.lin(w, &p("mlp.fc2"), &a)?;
             for (x, b) in xs[i].iter_mut().zip(&o) {
                 *x += b;
             }
@@ -260,8 +276,10 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
     let c = ln(w, "norm", eps, &xs[0])?;
     rec.add("norm", &c);
     for head in ["translation", "rotation", "pointing"] {
-        let a = lin(w, &format!("head.{head}.fc1"), &c)?;
+        let mut a = rec.lin(w, &format!("head.{head}.fc1"), &c)?;
         rec.add(&format!("head.{head}.fc1"), &a);
+        gelu(&mut a);
+        rec.lin(w, &format!("head.{head}.fc2"), &a)?;
     }
     Ok(())
 }
@@ -376,6 +394,8 @@ pub struct Scales {
 struct Builder<'w> {
     w: &'w Tensors,
     out: Vec<TypedTensor>,
+    /// Mean float input of each linear over the calibration frames; `None`: no bias correction.
+    means: Option<&'w BTreeMap<String, Vec<f64>>>,
 }
 
 impl Builder<'_> {
@@ -404,7 +424,13 @@ impl Builder<'_> {
                 sum_f += v;
             }
             let acc_scale = s_in * sw;
-            let bias = (b[col] as f64 + c_in * sum_f) / acc_scale;
+            // Bias correction: the expected accumulator error of the rounded weights on the
+            // mean calibration input, Σ_i E[x_i − c_in]/s_in · (W/s_w − W_q).
+            let correction = match self.means.and_then(|m| m.get(base)) {
+                Some(mean) => (0..i).map(|r| (mean[r] - c_in) / s_in * (wt.data[r * o + col] as f64 / sw - wq[r * o + col] as f64)).sum::<f64>(),
+                None => 0.0,
+            };
+            let bias = (b[col] as f64 + c_in * sum_f) / acc_scale + correction;
             rq[col] = round_i32(bias - z_in as f64 * sum_q as f64, &format!("{base} bias"))?;
             let (m, s) = multiplier(acc_scale / s_out)?;
             rq[o + col] = m;
@@ -449,12 +475,12 @@ impl Builder<'_> {
 const GELU_TABLE_LEN: usize = tmf_nostd::int8::weights::GELU_TABLE;
 
 /// Build the int8 tensors for the given scales.
-fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales) -> anyhow::Result<Vec<TypedTensor>> {
+fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales, means: Option<&BTreeMap<String, Vec<f64>>>) -> anyhow::Result<Vec<TypedTensor>> {
     let n = &meta.norm;
     let site = |s: &str| sc.sites.get(s).copied().ok_or_else(|| anyhow!("no calibration data for site `{s}`"));
     let sx = sc.resid;
     let eps = n.layernorm_eps as f64;
-    let mut b = Builder { w, out: Vec::new() };
+    let mut b = Builder { w, out: Vec::new(), means };
     // Visible: x_norm = (p − 128)/(255σ) + (128/255 − μ)/σ.
     let vs = 1.0 / (255.0 * n.visible_std as f64);
     let vc = (VISIBLE_ZERO as f64 / 255.0 - n.visible_mean as f64) / n.visible_std as f64;
@@ -642,6 +668,8 @@ pub struct CalibrationReport {
     pub methods: Vec<MethodResult>,
     /// The method kept (smallest mean translation + rotation delta, then raw delta).
     pub chosen: Method,
+    /// The chosen method's held-out deltas with the bias correction switched off.
+    pub without_bias_correction: Deltas,
     /// Its scales.
     pub scales: Scales,
     /// Bytes of the int8 run state.
@@ -670,6 +698,12 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
     for v in rec.sites.values_mut() {
         v.sort_by(f32::total_cmp);
     }
+    let means = rec.means();
+    let evaluate = |blob: &[u8]| -> anyhow::Result<Deltas> {
+        let aligned = AlignedBytes::from_bytes(blob);
+        let i8m = Int8Model::new_checked(aligned.as_bytes()).map_err(|e| anyhow!("the int8 blob does not load: {e}"))?;
+        Ok(deltas(&f32m, &i8m, &held))
+    };
     let resid_max = rec.sites.get("resid").and_then(|v| v.last()).copied().unwrap_or(1.0) as f64;
     let mut results = Vec::new();
     let mut best: Option<(f64, Method, Vec<u8>, Scales)> = None;
@@ -679,10 +713,8 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
             resid: 1.25 * resid_max / 32767.0,
             sites: rec.sites.iter().filter(|(k, _)| *k != "resid").map(|(k, v)| (k.clone(), method.clip(v) / 127.0)).collect(),
         };
-        let blob = encode_typed(&meta, &quantise(&tensors, &meta, &scales)?)?;
-        let aligned = AlignedBytes::from_bytes(&blob);
-        let i8m = Int8Model::new_checked(aligned.as_bytes()).map_err(|e| anyhow!("the int8 blob does not load: {e}"))?;
-        let d = deltas(&f32m, &i8m, &held);
+        let blob = encode_typed(&meta, &quantise(&tensors, &meta, &scales, Some(&means))?)?;
+        let d = evaluate(&blob)?;
         let score = d.translation_mean_m / meta.norm.range_scale_m as f64 + d.rotation_mean_deg.to_radians() + d.raw_mean_max_abs;
         if best.as_ref().is_none_or(|b| score < b.0) {
             best = Some((score, method, blob, scales));
@@ -690,11 +722,14 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
         results.push(MethodResult { method, held_out: d });
     }
     let (_, chosen, blob, scales) = best.ok_or_else(|| anyhow!("no method"))?;
+    // Evidence for the bias correction: the chosen ranges without it.
+    let without_bias_correction = evaluate(&encode_typed(&meta, &quantise(&tensors, &meta, &scales, None)?)?)?;
     let report = CalibrationReport {
         calibration_frames: calib.len(),
         held_out_frames: held.len(),
         methods: results,
         chosen,
+        without_bias_correction,
         scales,
         int8_run_state_bytes: Int8RunState::BYTES,
         blob_bytes: blob.len(),
