@@ -85,6 +85,8 @@ pub struct Config {
     pub eclipse_u_deg: (f64, f64),
     /// A and cycle: the sun lies in the camera's rear cone, sun_c.z ≤ this (phase angle ≲ 72.5°).
     pub sun_behind_max_z: f64,
+    /// Cycle frames: use this angle (deg) instead of drawing it uniformly in [0°, 180°] (sweeps for Fig. 3).
+    pub cycle_fixed_deg: Option<f64>,
     /// Case C: fraction of frames with a constructed solar-array glint.
     pub glint_prob: f64,
     /// Case C: over-exposure puts this quantile of the target radiance at full well, uniform.
@@ -115,6 +117,7 @@ impl Config {
             sunlit_u_deg: (-105.0, 105.0),
             eclipse_u_deg: (125.0, 235.0),
             sun_behind_max_z: -0.3,
+            cycle_fixed_deg: None,
             glint_prob: 0.5,
             c_quantile: (0.3, 0.6),
             visible: VisibleSensor::new(orbit.solar),
@@ -275,7 +278,10 @@ impl Simulator {
         let mut u = match case {
             Case::A | Case::C => draw_u(&mut rng, cfg.sunlit_u_deg),
             Case::B => draw_u(&mut rng, cfg.eclipse_u_deg),
-            Case::Cycle => uniform(&mut rng, 0.0, PI),
+            Case::Cycle => {
+                let x = uniform(&mut rng, 0.0, PI);
+                cfg.cycle_fixed_deg.map_or(x, f64::to_radians)
+            }
         };
         // Target position: distance and off-axis angle scaled by the apparent size (so the miss rate is
         // roughly range-independent), capped to keep the target mostly in view.
@@ -408,7 +414,7 @@ impl Simulator {
         let mut tv: Vec<f32> = vis.iter().zip(mask).filter(|(_, &m)| m).map(|(&v, _)| v).collect();
         let jitter = uniform(rng, 0.85, 1.0);
         let cq = uniform(rng, self.config.c_quantile.0, self.config.c_quantile.1);
-        let over = uniform(rng, 1.0, 1.2);
+        let over = uniform(rng, 1.1, 1.3);
         if tv.is_empty() {
             return s.k_nominal;
         }

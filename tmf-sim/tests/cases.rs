@@ -136,6 +136,12 @@ fn mixed_draws_all_cases_and_lrf_misses_in_range() {
         // The target stays mostly in the image: its centroid projects inside the frame.
         let p = sim.camera.project(&(f.pose.0 * sim.tango.centroid_body() + f.pose.1)).unwrap();
         assert!((0.0..128.0).contains(&p.x) && (0.0..128.0).contains(&p.y));
+        // Ray casting and projection agree: the centroid is inside the body, so the pixel it projects to sees
+        // the target (checked away from pixel borders, where the centre ray may pass beside a thin silhouette).
+        let (fx, fy) = (p.x.fract(), p.y.fract());
+        if (0.2..0.8).contains(&fx) && (0.2..0.8).contains(&fy) {
+            assert!(f.mask[p.y as usize * 128 + p.x as usize], "frame {i}: centroid pixel not on target");
+        }
     }
     println!("cases {counts:?}, LRF miss {miss}/{n}, outliers {outl}, Earth in view {earth}/{n}");
     for (k, &c) in counts.iter().enumerate() {
