@@ -81,9 +81,12 @@ pub struct Config {
     pub outlier_frac: (f64, f64),
     /// Orbit angles for the sunlit cases A and C (deg from the sub-solar point), uniform.
     pub sunlit_u_deg: (f64, f64),
+    /// Orbit angles for case C (deg), uniform: |u| < 90° so Earth albedo lights every face that is not
+    /// sunlit, which lets the over-exposure saturate shadowed faces too.
+    pub saturated_u_deg: (f64, f64),
     /// Orbit angles for case B (deg), uniform; the umbra spans 180° ± 67.4°.
     pub eclipse_u_deg: (f64, f64),
-    /// A and cycle: the sun lies in the camera's rear cone, sun_c.z ≤ this (phase angle ≲ 72.5°).
+    /// A, cycle and non-glint C: the sun lies in the camera's rear cone, sun_c.z ≤ this (phase angle ≲ 60°).
     pub sun_behind_max_z: f64,
     /// Cycle frames: use this angle (deg) instead of drawing it uniformly in [0°, 180°] (sweeps for Fig. 3).
     pub cycle_fixed_deg: Option<f64>,
@@ -114,9 +117,10 @@ impl Config {
             lrf_sigma: (0.02, 0.001),
             outlier_prob: 0.02,
             outlier_frac: (0.3, 0.95),
-            sunlit_u_deg: (-105.0, 105.0),
+            sunlit_u_deg: (-90.0, 90.0),
+            saturated_u_deg: (-80.0, 80.0),
             eclipse_u_deg: (125.0, 235.0),
-            sun_behind_max_z: -0.3,
+            sun_behind_max_z: -0.5,
             cycle_fixed_deg: None,
             glint_prob: 0.5,
             c_quantile: (0.3, 0.6),
@@ -276,7 +280,8 @@ impl Simulator {
         let period = cfg.orbit.period_s;
         let draw_u = |rng: &mut ChaCha8Rng, r: (f64, f64)| uniform(rng, r.0, r.1).to_radians();
         let mut u = match case {
-            Case::A | Case::C => draw_u(&mut rng, cfg.sunlit_u_deg),
+            Case::A => draw_u(&mut rng, cfg.sunlit_u_deg),
+            Case::C => draw_u(&mut rng, cfg.saturated_u_deg),
             Case::B => draw_u(&mut rng, cfg.eclipse_u_deg),
             Case::Cycle => {
                 let x = uniform(&mut rng, 0.0, PI);
@@ -305,7 +310,7 @@ impl Simulator {
             // directions (a specular glint), with up to 2° of lobe jitter.
             for _ in 0..64 {
                 let hh = rng.random_range(0..self.thermal.len());
-                let uu = draw_u(&mut rng, cfg.sunlit_u_deg);
+                let uu = draw_u(&mut rng, cfg.saturated_u_deg);
                 let (s_b, _) = sun_b_at(hh, uu);
                 if s_b.z > 50f64.to_radians().cos() {
                     u = uu;

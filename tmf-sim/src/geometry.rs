@@ -451,7 +451,7 @@ mod tests {
     #[test]
     fn elements_cover_all_patches() {
         let t = Tango::new();
-        let mut seen = vec![false; N_ELEMENTS];
+        let mut seen = [false; N_ELEMENTS];
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         for _ in 0..20_000 {
             let dir = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5)

@@ -48,7 +48,7 @@ impl VisibleSensor {
             k_nominal: 0.6 * full_well / (0.5 * s / std::f64::consts::PI),
             ae_range: (0.125, 8.0),
             ae_mean: 0.35,
-            ae_highlight_q: 0.97,
+            ae_highlight_q: 0.98,
             bloom_spill: 0.1,
         }
     }
@@ -194,9 +194,9 @@ fn optics(hit: &Hit, props: &ElementProps) -> (f64, f64, f64, Vector3<f64>) {
             let gx = (hit.point.x + 0.37).rem_euclid(cw);
             let gy = (hit.point.y + 0.385).rem_euclid(ch);
             if gx < 0.01 || gy < 0.01 {
-                (0.35, 0.02, 20.0, hit.normal)
+                (0.25, 0.02, 20.0, hit.normal)
             } else {
-                (0.02, 0.06, 300.0, hit.normal)
+                (0.04, 0.04, 300.0, hit.normal)
             }
         }
         Material::Aluminium => (0.2, 0.65, 60.0, hit.normal),

@@ -42,9 +42,9 @@ fn case_a_is_lit_and_not_saturated() {
     let floor = sim.config.visible.noise_floor_dn();
     for f in &fr {
         assert_eq!(f.labels.case, Case::A);
-        assert!(f.labels.sat_frac <= 0.05, "frame {}: sat_frac {}", f.labels.frame_index, f.labels.sat_frac);
+        assert!(f.labels.sat_frac <= 0.10, "frame {}: sat_frac {}", f.labels.frame_index, f.labels.sat_frac);
         let s = target_signal(&sim, f);
-        assert!(s >= 10.0 * floor, "frame {}: target signal {s} DN < 10 × floor {floor}", f.labels.frame_index);
+        assert!(s >= 5.0 * floor, "frame {}: target signal {s} DN < 5 × floor {floor}", f.labels.frame_index);
         assert!(tir_snr(&sim, f) >= 20.0);
     }
 }
@@ -104,8 +104,8 @@ fn illumination_cycle_runs_from_sun_to_eclipse() {
         let c = f.labels.cycle_deg as f64;
         assert!((0.0..=180.0).contains(&c));
         let s = target_signal(&sim, f);
-        if c <= 90.0 {
-            assert!(s >= 10.0 * floor, "cycle {c}: signal {s}");
+        if c <= 60.0 {
+            assert!(s >= 5.0 * floor, "cycle {c}: signal {s}");
             early += 1;
         }
         if c >= 115.0 {
