@@ -1,7 +1,7 @@
 //! Ray-cast rendering of radiance (visible and 8–14 µm) and the two sensor models.
 
 use crate::camera::{Camera, IMG, NPIX};
-use crate::geometry::{Hit, Material, Tango};
+use crate::geometry::{Hit, Material, Part, Tango, FACE_GRID};
 use crate::thermal::{ElementProps, EarthViewFactor, PlanckLut, R_EARTH};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
@@ -181,8 +181,22 @@ fn mli_normal(n: &Vector3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
     (n + d - n * d.dot(n)).normalize()
 }
 
-/// Optical parameters (diffuse albedo, specular weight, Blinn–Phong exponent) at a hit.
-fn optics(hit: &Hit, props: &ElementProps) -> (f64, f64, f64, Vector3<f64>) {
+/// Fraction of the interval `[x − w/2, x + w/2]` covered by gaps of width `g` at the start of each period `p`:
+/// a box filter over the pixel footprint, so the cell grid neither aliases into dashes nor vanishes.
+fn gap_coverage(x: f64, w: f64, p: f64, g: f64) -> f64 {
+    let cum = |x: f64| {
+        let k = (x / p).floor();
+        k * g + (x - k * p).min(g)
+    };
+    if w < 1e-9 {
+        return if x.rem_euclid(p) < g { 1.0 } else { 0.0 };
+    }
+    ((cum(x + w / 2.0) - cum(x - w / 2.0)) / w).clamp(0.0, 1.0)
+}
+
+/// Optical parameters (diffuse albedo, specular weight, Blinn–Phong exponent, shading normal) at a hit whose
+/// pixel footprint on the surface is `footprint` metres.
+fn optics(hit: &Hit, props: &ElementProps, footprint: f64) -> (f64, f64, f64, Vector3<f64>) {
     match Tango::material(hit.part) {
         Material::Mli => {
             let rho = 1.0 - props.alpha;
@@ -190,14 +204,10 @@ fn optics(hit: &Hit, props: &ElementProps) -> (f64, f64, f64, Vector3<f64>) {
         }
         Material::SolarCell => {
             // 6 × 8 cells with 1 cm interconnect gaps, the grid the paper's saliency maps pick up.
-            let (cw, ch) = (0.74 / 6.0, 0.77 / 8.0);
-            let gx = (hit.point.x + 0.37).rem_euclid(cw);
-            let gy = (hit.point.y + 0.385).rem_euclid(ch);
-            if gx < 0.01 || gy < 0.01 {
-                (0.25, 0.02, 20.0, hit.normal)
-            } else {
-                (0.04, 0.04, 300.0, hit.normal)
-            }
+            let cx = gap_coverage(hit.point.x + 0.37, footprint, 0.74 / 6.0, 0.01);
+            let cy = gap_coverage(hit.point.y + 0.385, footprint, 0.77 / 8.0, 0.01);
+            let c = cx + cy - cx * cy;
+            (0.04 + (0.25 - 0.04) * c, 0.04 - 0.02 * c, 300.0, hit.normal)
         }
         Material::Aluminium => (0.2, 0.65, 60.0, hit.normal),
     }
@@ -240,7 +250,7 @@ impl Scene<'_> {
                     let e = self.tango.element(&h);
                     let pr = &self.props[e];
                     vis[i] = self.shade(&h, &(qi * d_c), pr) as f32;
-                    tir[i] = (pr.eps * self.planck.radiance(self.temps[e])) as f32;
+                    tir[i] = self.tir_radiance(&h, e) as f32;
                     continue;
                 }
                 // Background: Earth sphere, else the sun disc, else deep space.
@@ -262,9 +272,31 @@ impl Scene<'_> {
         Radiance { vis, tir, mask, earth_frac: earth_px as f64 / NPIX as f64 }
     }
 
+    /// 8–14 µm radiance at a hit. On body faces the patch radiances are bilinearly interpolated between patch
+    /// centres: the thermal model is per patch, but a real blanket's temperature varies smoothly.
+    fn tir_radiance(&self, h: &Hit, e: usize) -> f64 {
+        let patch = |k: usize| self.props[k].eps * self.planck.radiance(self.temps[k]);
+        let Part::Face(f) = h.part else {
+            return patch(e);
+        };
+        let (s, t) = self.tango.face_uv(f, &h.point);
+        let g = FACE_GRID as f64;
+        let split = |x: f64| {
+            let y = (x * g - 0.5).clamp(0.0, g - 1.0);
+            let i = (y.floor() as usize).min(FACE_GRID - 2);
+            (i, y - i as f64)
+        };
+        let ((i, fi), (j, fj)) = (split(s), split(t));
+        let base = f * FACE_GRID * FACE_GRID;
+        let at = |a: usize, b: usize| patch(base + a * FACE_GRID + b);
+        (1.0 - fi) * ((1.0 - fj) * at(i, j) + fj * at(i, j + 1)) + fi * ((1.0 - fj) * at(i + 1, j) + fj * at(i + 1, j + 1))
+    }
+
     /// Visible radiance at a hit: direct sun (with shadow ray), Earth albedo as an extended diffuse source.
     fn shade(&self, h: &Hit, d_b: &Vector3<f64>, pr: &ElementProps) -> f64 {
-        let (kd, ks, m, n) = optics(h, pr);
+        // Pixel footprint on the surface, stretched by obliquity (capped at 5×).
+        let footprint = h.dist / self.cam.f / h.normal.dot(d_b).abs().max(0.2);
+        let (kd, ks, m, n) = optics(h, pr, footprint);
         let s = &self.sun_b;
         let mut l = 0.0;
         let cos_i = n.dot(s);
@@ -398,6 +430,16 @@ pub fn uniform<R: Rng>(rng: &mut R, a: f64, b: f64) -> f64 {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn gap_coverage_box_filter() {
+        // Sharp sampling inside and outside a gap, mean coverage g/p for a footprint of whole periods.
+        assert_eq!(gap_coverage(0.005, 0.0, 0.1, 0.01), 1.0);
+        assert_eq!(gap_coverage(0.05, 0.0, 0.1, 0.01), 0.0);
+        assert!((gap_coverage(0.37, 0.3, 0.1, 0.01) - 0.1).abs() < 1e-12);
+        assert!((gap_coverage(0.005, 0.004, 0.1, 0.01) - 1.0).abs() < 1e-12);
+        assert!((gap_coverage(0.01, 0.004, 0.1, 0.01) - 0.5).abs() < 1e-12);
+    }
 
     #[test]
     fn blooming_conserves_charge_inside_the_column() {
