@@ -14,9 +14,10 @@ fn main() {
         Ok(c) => c,
         Err(e) if matches!(e.kind(), clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion) => e.exit(),
         Err(e) => {
-            // One line: clap's first line names the bad flag and value.
+            // One line: clap's first paragraph names the bad flag and value (usage and hints follow).
             let msg = e.to_string();
-            eprintln!("{}", msg.lines().next().unwrap_or("error: invalid arguments"));
+            let head: Vec<&str> = msg.lines().take_while(|l| !l.trim().is_empty()).map(str::trim).collect();
+            eprintln!("{}", head.join(" "));
             std::process::exit(2);
         }
     };

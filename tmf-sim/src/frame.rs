@@ -50,9 +50,11 @@ pub enum CaseSel {
     C,
     /// Only the illumination cycle.
     #[value(name = "cycle")]
+    #[serde(rename = "cycle")]
     Cycle,
     /// Per-frame draw with [`Config::mix`] probabilities.
     #[value(name = "mixed")]
+    #[serde(rename = "mixed")]
     Mixed,
 }
 
