@@ -4,6 +4,18 @@
 //! [`Simulator`] (precompute once, then [`Simulator::frame`] makes any frame from `(seed, index)` in memory),
 //! [`Tango`] (geometry and ray casting for evaluation), [`shard`] (safetensors shards and manifest) and
 //! [`cli`] (the `tmf simulate` front-end).
+//!
+//! ```
+//! use tmf_sim::{CaseSel, Config, Simulator};
+//! use nalgebra::Vector3;
+//!
+//! let sim = Simulator::new(Config::new(CaseSel::B));
+//! let f = sim.frame(42, 7); // frame 7 of the dataset with seed 42, no files involved
+//! assert_eq!(f.visible.len(), 128 * 128);
+//! // Sensor-lock check: cast the boresight against the true geometry at the true pose.
+//! let hit = sim.tango.ray_hit(&Vector3::zeros(), &Vector3::z(), &f.pose);
+//! assert!(hit.map_or(true, |r| (3.0..21.0).contains(&r)));
+//! ```
 #![warn(missing_docs)]
 
 pub mod camera;

@@ -459,6 +459,20 @@ mod tests {
     }
 
     #[test]
+    fn bright_field_saturates_at_255_and_scales_linearly() {
+        let s = VisibleSensor::new(1361.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let l_half = 0.5 * s.full_well / s.k_nominal;
+        let half = visible_sensor(&vec![l_half as f32; NPIX], s.k_nominal, &s, &mut rng);
+        let m = half.iter().map(|&v| v as f64).sum::<f64>() / NPIX as f64;
+        let want = s.black_dn + 0.5 * (255.0 - s.black_dn);
+        assert!((m - want).abs() < 0.2, "half-well mean {m} vs {want}");
+        assert!(half.iter().all(|&v| v < 255));
+        let over = visible_sensor(&vec![(2.0 * l_half) as f32; NPIX], s.k_nominal * 1.1, &s, &mut rng);
+        assert!(over.iter().all(|&v| v == 255));
+    }
+
+    #[test]
     fn dark_frame_has_read_noise_floor() {
         let s = VisibleSensor::new(1361.0);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
