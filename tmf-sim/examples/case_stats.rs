@@ -21,7 +21,13 @@ fn main() {
     let mut a = std::env::args().skip(1);
     let n: u64 = a.next().and_then(|s| s.parse().ok()).unwrap_or(1000);
     let seed: u64 = a.next().and_then(|s| s.parse().ok()).unwrap_or(1);
-    for case in [CaseSel::A, CaseSel::B, CaseSel::C, CaseSel::Cycle, CaseSel::Mixed] {
+    for case in [
+        CaseSel::A,
+        CaseSel::B,
+        CaseSel::C,
+        CaseSel::Cycle,
+        CaseSel::Mixed,
+    ] {
         let sim = Simulator::new(Config::new(case));
         let floor = sim.config.visible.noise_floor_dn();
         let (g, sigma) = tir_gain_sigma(&sim.config.tir, &sim.planck);
@@ -30,8 +36,20 @@ fn main() {
             .map(|i| {
                 let f = sim.frame(seed, i);
                 let nt = f.mask.iter().filter(|&&m| m).count().max(1) as f64;
-                let vis: f64 = f.visible.iter().zip(&f.mask).filter(|(_, &m)| m).map(|(&v, _)| v as f64).sum();
-                let tir: f64 = f.thermal.iter().zip(&f.mask).filter(|(_, &m)| m).map(|(&v, _)| v as f64).sum();
+                let vis: f64 = f
+                    .visible
+                    .iter()
+                    .zip(&f.mask)
+                    .filter(|(_, &m)| m)
+                    .map(|(&v, _)| v as f64)
+                    .sum();
+                let tir: f64 = f
+                    .thermal
+                    .iter()
+                    .zip(&f.mask)
+                    .filter(|(_, &m)| m)
+                    .map(|(&v, _)| v as f64)
+                    .sum();
                 Row {
                     sat: f.labels.sat_frac as f64,
                     signal: (vis / nt - sim.config.visible.black_dn) / floor,
@@ -43,9 +61,14 @@ fn main() {
             })
             .collect();
         let range = |k: &dyn Fn(&Row) -> f64| {
-            rows.iter().map(k).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| (lo.min(x), hi.max(x)))
+            rows.iter()
+                .map(k)
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+                    (lo.min(x), hi.max(x))
+                })
         };
-        let frac = |k: &dyn Fn(&Row) -> bool| rows.iter().filter(|r| k(r)).count() as f64 / n as f64;
+        let frac =
+            |k: &dyn Fn(&Row) -> bool| rows.iter().filter(|r| k(r)).count() as f64 / n as f64;
         let (s0, s1) = range(&|r| r.sat);
         let (v0, v1) = range(&|r| r.signal);
         let (t0, t1) = range(&|r| r.tir);

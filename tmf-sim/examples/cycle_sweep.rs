@@ -5,7 +5,9 @@ use tmf_sim::{CaseSel, Config, Simulator};
 
 fn main() -> anyhow::Result<()> {
     let mut a = std::env::args().skip(1);
-    let out = a.next().ok_or_else(|| anyhow::anyhow!("usage: cycle_sweep OUT.png [SEED] [INDEX]"))?;
+    let out = a
+        .next()
+        .ok_or_else(|| anyhow::anyhow!("usage: cycle_sweep OUT.png [SEED] [INDEX]"))?;
     let seed: u64 = a.next().map_or(Ok(1), |s| s.parse())?;
     let index: u64 = a.next().map_or(Ok(0), |s| s.parse())?;
     let mut frames = Vec::new();

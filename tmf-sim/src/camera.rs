@@ -25,7 +25,11 @@ pub struct Camera {
 impl Default for Camera {
     fn default() -> Self {
         let half = (FOV_DEG / 2.0).to_radians();
-        Camera { f: (IMG as f64 / 2.0) / half.tan(), cx: IMG as f64 / 2.0, cy: IMG as f64 / 2.0 }
+        Camera {
+            f: (IMG as f64 / 2.0) / half.tan(),
+            cx: IMG as f64 / 2.0,
+            cy: IMG as f64 / 2.0,
+        }
     }
 }
 
@@ -39,7 +43,8 @@ impl Camera {
 
     /// Project a camera-frame point to pixel coordinates, `None` behind the camera.
     pub fn project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
-        (p.z > 1e-9).then(|| Vector2::new(self.f * p.x / p.z + self.cx, self.f * p.y / p.z + self.cy))
+        (p.z > 1e-9)
+            .then(|| Vector2::new(self.f * p.x / p.z + self.cx, self.f * p.y / p.z + self.cy))
     }
 }
 

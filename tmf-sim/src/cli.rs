@@ -18,9 +18,17 @@ pub struct ShardSpec {
 
 /// Parse `I/N` with `0 <= I < N`.
 pub fn parse_shard(s: &str) -> Result<ShardSpec, String> {
-    let (a, b) = s.split_once('/').ok_or_else(|| format!("--shard expects I/N (e.g. 0/2), got {s:?}"))?;
-    let index: u64 = a.trim().parse().map_err(|_| format!("--shard index {a:?} is not a non-negative integer"))?;
-    let count: u64 = b.trim().parse().map_err(|_| format!("--shard count {b:?} is not a positive integer"))?;
+    let (a, b) = s
+        .split_once('/')
+        .ok_or_else(|| format!("--shard expects I/N (e.g. 0/2), got {s:?}"))?;
+    let index: u64 = a
+        .trim()
+        .parse()
+        .map_err(|_| format!("--shard index {a:?} is not a non-negative integer"))?;
+    let count: u64 = b
+        .trim()
+        .parse()
+        .map_err(|_| format!("--shard count {b:?} is not a positive integer"))?;
     if count == 0 || index >= count {
         return Err(format!("--shard {s}: need 0 <= I < N"));
     }
@@ -73,7 +81,12 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         None => std::thread::available_parallelism().map_or(1, |n| n.get()),
     };
     let spec = args.shard.unwrap_or(ShardSpec { index: 0, count: 1 });
-    let plan = Plan { frames: args.frames, per_file: args.frames_per_shard, job: spec.index, jobs: spec.count };
+    let plan = Plan {
+        frames: args.frames,
+        per_file: args.frames_per_shard,
+        job: spec.index,
+        jobs: spec.count,
+    };
     if plan.job_files().is_empty() {
         bail!(
             "--shard {}/{}: the dataset has only {} shard file(s), so this job would be empty",
@@ -82,7 +95,10 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
             plan.n_files()
         );
     }
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("cannot start thread pool")?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start thread pool")?;
     let t0 = Instant::now();
     let sim = pool.install(|| Simulator::new(Config::new(args.case)));
     let t_pre = t0.elapsed().as_secs_f64();
@@ -90,8 +106,10 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let n = job_frames.end - job_frames.start;
     let pb = indicatif::ProgressBar::new(n);
     pb.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames {per_sec} eta {eta}")
-            .context("progress template")?,
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames {per_sec} eta {eta}",
+        )
+        .context("progress template")?,
     );
     let t1 = Instant::now();
     let manifest = pool.install(|| write_job(&sim, args.seed, &plan, &args.out, &|| pb.inc(1)))?;

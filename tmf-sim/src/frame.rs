@@ -215,7 +215,12 @@ pub fn frame_rng(seed: u64, index: u64) -> ChaCha8Rng {
 fn canon(q: &UnitQuaternion<f64>) -> [f32; 4] {
     let c = q.quaternion().coords; // (x, y, z, w)
     let sgn = if c.w < 0.0 { -1.0 } else { 1.0 };
-    [(sgn * c.w) as f32, (sgn * c.x) as f32, (sgn * c.y) as f32, (sgn * c.z) as f32]
+    [
+        (sgn * c.w) as f32,
+        (sgn * c.x) as f32,
+        (sgn * c.y) as f32,
+        (sgn * c.z) as f32,
+    ]
 }
 
 fn v3(v: &Vector3<f64>) -> [f32; 3] {
@@ -228,7 +233,12 @@ pub fn pointing_correction(c: &Vector3<f64>) -> UnitQuaternion<f64> {
 }
 
 /// Rotation mapping body vectors (a1, a2) onto camera vectors (b1, b2): a1 → b1 exactly, a2 into the b1–b2 plane.
-fn triad(a1: &Vector3<f64>, a2: &Vector3<f64>, b1: &Vector3<f64>, b2: &Vector3<f64>) -> Option<UnitQuaternion<f64>> {
+fn triad(
+    a1: &Vector3<f64>,
+    a2: &Vector3<f64>,
+    b1: &Vector3<f64>,
+    b2: &Vector3<f64>,
+) -> Option<UnitQuaternion<f64>> {
     let basis = |x: &Vector3<f64>, y: &Vector3<f64>| {
         let e1 = x.normalize();
         let e2 = y - e1 * y.dot(&e1);
@@ -238,13 +248,25 @@ fn triad(a1: &Vector3<f64>, a2: &Vector3<f64>, b1: &Vector3<f64>, b2: &Vector3<f
         })
     };
     let (a, b) = (basis(a1, a2)?, basis(b1, b2)?);
-    Some(UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(b * a.transpose())))
+    Some(UnitQuaternion::from_rotation_matrix(
+        &Rotation3::from_matrix_unchecked(b * a.transpose()),
+    ))
 }
 
 /// Any unit vector perpendicular to `v`.
 fn perp(v: &Vector3<f64>) -> Vector3<f64> {
-    let p = if v.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let p = if v.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     v.cross(&p).normalize()
+}
+
+/// A uniformly random unit vector perpendicular to `v`.
+fn random_perp(v: &Vector3<f64>, rng: &mut ChaCha8Rng) -> Unit<Vector3<f64>> {
+    let spin = UnitQuaternion::from_axis_angle(&Unit::new_normalize(*v), uniform(rng, 0.0, TAU));
+    Unit::new_normalize(spin * perp(v))
 }
 
 impl Simulator {
@@ -252,7 +274,13 @@ impl Simulator {
     pub fn new(config: Config) -> Self {
         let tango = Tango::new();
         let thermal = ThermalHistories::new(&tango, config.orbit.clone());
-        Simulator { config, tango, camera: Camera::default(), thermal, planck: PlanckLut::new() }
+        Simulator {
+            config,
+            tango,
+            camera: Camera::default(),
+            thermal,
+            planck: PlanckLut::new(),
+        }
     }
 
     /// Generate frame `index` of the dataset with `seed`, entirely in memory.
@@ -294,7 +322,8 @@ impl Simulator {
         // roughly range-independent), capped to keep the target mostly in view.
         let d = uniform(&mut rng, cfg.range_m.0, cfg.range_m.1);
         let app = (cfg.r_app_m / d).atan();
-        let beta = (uniform(&mut rng, cfg.offset_mult.0, cfg.offset_mult.1) * app).min(cfg.max_offset_deg.to_radians());
+        let beta = (uniform(&mut rng, cfg.offset_mult.0, cfg.offset_mult.1) * app)
+            .min(cfg.max_offset_deg.to_radians());
         let phi = uniform(&mut rng, 0.0, TAU);
         let c_dir = Vector3::new(beta.sin() * phi.cos(), beta.sin() * phi.sin(), beta.cos());
         let c_c = c_dir * d;
@@ -302,7 +331,12 @@ impl Simulator {
         let sun_b_at = |hist: usize, u: f64| {
             let env = environment(u, self.thermal.vf.rho);
             let tau = (u / TAU * period).rem_euclid(period);
-            (self.thermal.attitude(hist, tau).inverse_transform_vector(&env.sun_i), env)
+            (
+                self.thermal
+                    .attitude(hist, tau)
+                    .inverse_transform_vector(&env.sun_i),
+                env,
+            )
         };
         let glint = case == Case::C && rng.random::<f64>() < cfg.glint_prob;
         let mut q: Option<UnitQuaternion<f64>> = None;
@@ -319,13 +353,17 @@ impl Simulator {
                     hist = hh;
                     let v = -c_dir;
                     let half = s_b.z.clamp(-1.0, 1.0).acos();
-                    let ax = Unit::new_normalize(UnitQuaternion::from_axis_angle(&Unit::new_normalize(v), uniform(&mut rng, 0.0, TAU)) * perp(&v));
+                    let ax = random_perp(&v, &mut rng);
                     let h = UnitQuaternion::from_axis_angle(&ax, half) * v;
                     let s_c = h * (2.0 * h.dot(&v)) - v;
-                    let jit = Unit::new_normalize(perp(&h));
-                    let jit = UnitQuaternion::from_axis_angle(&Unit::new_normalize(UnitQuaternion::from_axis_angle(&Unit::new_normalize(h), uniform(&mut rng, 0.0, TAU)) * jit.into_inner()), uniform(&mut rng, 0.0, 2f64.to_radians()));
-                    let h = jit * h;
-                    q = triad(&Vector3::z(), &s_b, &h, &s_c).or_else(|| UnitQuaternion::rotation_between(&Vector3::z(), &h));
+                    let tilt_axis = random_perp(&h, &mut rng);
+                    let tilt = UnitQuaternion::from_axis_angle(
+                        &tilt_axis,
+                        uniform(&mut rng, 0.0, 2f64.to_radians()),
+                    );
+                    let h = tilt * h;
+                    q = triad(&Vector3::z(), &s_b, &h, &s_c)
+                        .or_else(|| UnitQuaternion::rotation_between(&Vector3::z(), &h));
                     break;
                 }
             }
@@ -341,7 +379,10 @@ impl Simulator {
                 let a = uniform(&mut rng, 0.0, TAU);
                 let r = (1.0 - z * z).max(0.0).sqrt();
                 let s_c = Vector3::new(r * a.cos(), r * a.sin(), z);
-                let spin = UnitQuaternion::from_axis_angle(&Unit::new_normalize(sun_b), uniform(&mut rng, 0.0, TAU));
+                let spin = UnitQuaternion::from_axis_angle(
+                    &Unit::new_normalize(sun_b),
+                    uniform(&mut rng, 0.0, TAU),
+                );
                 let align = UnitQuaternion::rotation_between(&sun_b, &s_c).unwrap_or_else(|| {
                     UnitQuaternion::from_axis_angle(&Unit::new_normalize(perp(&sun_b)), PI)
                 });
@@ -386,12 +427,19 @@ impl Simulator {
         let out_frac = uniform(&mut rng, cfg.outlier_frac.0, cfg.outlier_frac.1);
         let (range_m, outlier) = match r_true {
             Some(r) if out_draw < cfg.outlier_prob => ((r * out_frac) as f32, true),
-            Some(r) => ((r + (cfg.lrf_sigma.0 + cfg.lrf_sigma.1 * r) * noise) as f32, false),
+            Some(r) => (
+                (r + (cfg.lrf_sigma.0 + cfg.lrf_sigma.1 * r) * noise) as f32,
+                false,
+            ),
             None => (f32::NAN, false),
         };
 
         let n_t = rad.mask.iter().filter(|&&m| m).count();
-        let n_sat = visible.iter().zip(&rad.mask).filter(|(&v, &m)| m && v == 255).count();
+        let n_sat = visible
+            .iter()
+            .zip(&rad.mask)
+            .filter(|(&v, &m)| m && v == 255)
+            .count();
         let centroid_c = q * self.tango.centroid_body() + t;
         let sun_c = q * sun_b;
         let uf = u.rem_euclid(TAU);
@@ -409,16 +457,34 @@ impl Simulator {
             dq: canon(&pointing_correction(&centroid_c)),
             centroid_c: v3(&centroid_c),
             sun_dir_c: v3(&sun_c.normalize()),
-            sat_frac: if n_t > 0 { n_sat as f32 / n_t as f32 } else { 0.0 },
+            sat_frac: if n_t > 0 {
+                n_sat as f32 / n_t as f32
+            } else {
+                0.0
+            },
         };
-        Frame { visible, thermal, labels, pose, mask: rad.mask, earth_frac: rad.earth_frac, exposure: k, beam_c: beam }
+        Frame {
+            visible,
+            thermal,
+            labels,
+            pose,
+            mask: rad.mask,
+            earth_frac: rad.earth_frac,
+            exposure: k,
+            beam_c: beam,
+        }
     }
 
     /// Exposure rule per case (README §Cases): A/B/cycle use a target-metering auto-exposure with highlight
     /// protection inside a limited range; C is a metering failure that puts a low quantile at full well.
     fn exposure(&self, case: Case, vis: &[f32], mask: &[bool], rng: &mut ChaCha8Rng) -> f64 {
         let s = &self.config.visible;
-        let mut tv: Vec<f32> = vis.iter().zip(mask).filter(|(_, &m)| m).map(|(&v, _)| v).collect();
+        let mut tv: Vec<f32> = vis
+            .iter()
+            .zip(mask)
+            .filter(|(_, &m)| m)
+            .map(|(&v, _)| v)
+            .collect();
         let jitter = uniform(rng, 0.85, 1.0);
         let cq = uniform(rng, self.config.c_quantile.0, self.config.c_quantile.1);
         let over = uniform(rng, 1.1, 1.3);

@@ -111,13 +111,23 @@ pub fn parse_keypoints(csv: &str) -> anyhow::Result<Vec<Vector3<f64>>> {
             continue;
         }
         let f: Vec<&str> = line.split(',').collect();
-        anyhow::ensure!(f.len() == 4, "keypoint line {line:?} does not have 4 fields");
+        anyhow::ensure!(
+            f.len() == 4,
+            "keypoint line {line:?} does not have 4 fields"
+        );
         let idx: usize = f[0].trim().parse()?;
         anyhow::ensure!(idx == pts.len(), "keypoint index {idx} out of order");
-        let v: Vec<f64> = f[1..].iter().map(|s| s.trim().parse::<f64>()).collect::<Result<_, _>>()?;
+        let v: Vec<f64> = f[1..]
+            .iter()
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<Result<_, _>>()?;
         pts.push(Vector3::new(v[0], v[1], v[2]));
     }
-    anyhow::ensure!(pts.len() == 11, "expected 11 keypoints, found {}", pts.len());
+    anyhow::ensure!(
+        pts.len() == 11,
+        "expected 11 keypoints, found {}",
+        pts.len()
+    );
     Ok(pts)
 }
 
@@ -148,7 +158,13 @@ impl Tango {
                 // Second patch axis orthogonalised against the first, so (s, t) cover the trapezoids evenly.
                 let e1 = p1 - p0;
                 let e2 = (p3 - p0) - e1 * ((p3 - p0).dot(&e1) / e1.norm_squared());
-                Plane { n, d: n.dot(&p0), o: p0, e1, e2 }
+                Plane {
+                    n,
+                    d: n.dot(&p0),
+                    o: p0,
+                    e1,
+                    e2,
+                }
             })
             .collect();
         let mut tango = Tango {
@@ -166,11 +182,19 @@ impl Tango {
             let a = Vector3::new(tip.x.clamp(-0.37, 0.37), tip.y.clamp(ylo, yhi), tip.z);
             let ax = tip - a;
             let len = ax.norm();
-            tango.appendages.push(Appendage { a, b: *tip, axis: ax / len, len });
+            tango.appendages.push(Appendage {
+                a,
+                b: *tip,
+                axis: ax / len,
+                len,
+            });
         }
         tango.centroid = tango.body_volume_centroid();
         tango.bound_c = tango.centroid;
-        let r = kp.iter().map(|p| (p - tango.centroid).norm()).fold(0.0, f64::max);
+        let r = kp
+            .iter()
+            .map(|p| (p - tango.centroid).norm())
+            .fold(0.0, f64::max);
         tango.bound_r = r + APPENDAGE_RADIUS + 1e-6;
         tango
     }
@@ -266,7 +290,12 @@ impl Tango {
     }
 
     /// Closest intersection of a body-frame ray (unit `d`) with the target, beyond `tmin`.
-    pub fn intersect_body_frame(&self, o: &Vector3<f64>, d: &Vector3<f64>, tmin: f64) -> Option<Hit> {
+    pub fn intersect_body_frame(
+        &self,
+        o: &Vector3<f64>,
+        d: &Vector3<f64>,
+        tmin: f64,
+    ) -> Option<Hit> {
         // Cheap bounding-sphere reject first: most background pixels stop here.
         let oc = o - self.bound_c;
         let b = oc.dot(d);
@@ -286,10 +315,19 @@ impl Tango {
 
     /// True when anything of the target blocks the ray beyond `tmin` (shadow rays). `from` is the part the ray
     /// starts on: the body is convex, so it cannot shadow its own faces, nor can a cylinder its own lit side.
-    pub fn occluded_body_frame(&self, o: &Vector3<f64>, d: &Vector3<f64>, tmin: f64, from: Part) -> bool {
+    pub fn occluded_body_frame(
+        &self,
+        o: &Vector3<f64>,
+        d: &Vector3<f64>,
+        tmin: f64,
+        from: Part,
+    ) -> bool {
         let hull = !matches!(from, Part::Face(_)) && self.intersect_hull(o, d, tmin).is_some();
         hull || (0..N_APPENDAGES).any(|k| {
-            from != Part::Appendage(k) && self.intersect_appendage(k, o, d, tmin, f64::INFINITY).is_some()
+            from != Part::Appendage(k)
+                && self
+                    .intersect_appendage(k, o, d, tmin, f64::INFINITY)
+                    .is_some()
         })
     }
 
@@ -323,10 +361,22 @@ impl Tango {
             return None;
         }
         let p = o + d * t0;
-        Some(Hit { dist: t0, part: Part::Face(face), normal: self.planes[face].n, point: p })
+        Some(Hit {
+            dist: t0,
+            part: Part::Face(face),
+            normal: self.planes[face].n,
+            point: p,
+        })
     }
 
-    fn intersect_appendage(&self, k: usize, o: &Vector3<f64>, d: &Vector3<f64>, tmin: f64, tmax: f64) -> Option<Hit> {
+    fn intersect_appendage(
+        &self,
+        k: usize,
+        o: &Vector3<f64>,
+        d: &Vector3<f64>,
+        tmin: f64,
+        tmax: f64,
+    ) -> Option<Hit> {
         let ap = &self.appendages[k];
         let r = APPENDAGE_RADIUS;
         let w = o - ap.a;
@@ -348,7 +398,12 @@ impl Tango {
                         if (0.0..=ap.len).contains(&s) {
                             let p = o + d * t;
                             let n = (wp + dp * t).normalize();
-                            best = Some(Hit { dist: t, part: Part::Appendage(k), normal: n, point: p });
+                            best = Some(Hit {
+                                dist: t,
+                                part: Part::Appendage(k),
+                                normal: n,
+                                point: p,
+                            });
                             break;
                         }
                     }
@@ -362,7 +417,12 @@ impl Tango {
             if t > tmin && t < lim {
                 let p = o + d * t;
                 if (p - ap.b).norm_squared() <= r * r {
-                    best = Some(Hit { dist: t, part: Part::Appendage(k), normal: ap.axis, point: p });
+                    best = Some(Hit {
+                        dist: t,
+                        part: Part::Appendage(k),
+                        normal: ap.axis,
+                        point: p,
+                    });
                 }
             }
         }
@@ -371,7 +431,12 @@ impl Tango {
 
     /// Distance (m) from `origin_c` along `dir_c` (camera frame; need not be unit) to the first surface of the
     /// target at `pose`, or `None` when the ray misses.
-    pub fn ray_hit(&self, origin_c: &Vector3<f64>, dir_c: &Vector3<f64>, pose: &Pose) -> Option<f64> {
+    pub fn ray_hit(
+        &self,
+        origin_c: &Vector3<f64>,
+        dir_c: &Vector3<f64>,
+        pose: &Pose,
+    ) -> Option<f64> {
         let (q, t) = pose;
         let n = dir_c.norm();
         if !(n.is_finite() && n > 0.0) {
@@ -395,7 +460,10 @@ mod tests {
         for (i, f) in FACES.iter().enumerate() {
             for &c in f {
                 let p = t.keypoints_body()[c];
-                assert!((t.planes[i].n.dot(&p) - t.planes[i].d).abs() < 1e-9, "corner {c} off face {i}");
+                assert!(
+                    (t.planes[i].n.dot(&p) - t.planes[i].d).abs() < 1e-9,
+                    "corner {c} off face {i}"
+                );
             }
         }
         for p in &t.keypoints_body()[..8] {
@@ -443,9 +511,21 @@ mod tests {
         let tip_c = q * t.keypoints_body()[8] + tr;
         let mid_c = q * ((t.appendages()[0].a + t.appendages()[0].b) / 2.0) + tr;
         let r2 = t.ray_hit(&Vector3::zeros(), &mid_c, &pose).unwrap();
-        assert!((r2 - (mid_c.norm() - APPENDAGE_RADIUS)).abs() < 2e-3, "{r2} vs {}", mid_c.norm());
-        assert!(t.ray_hit(&Vector3::zeros(), &(tip_c + Vector3::new(-0.2, -0.2, 0.0)), &pose).is_none());
-        assert!(t.ray_hit(&Vector3::zeros(), &Vector3::new(1.0, 0.0, 1.0), &pose).is_none());
+        assert!(
+            (r2 - (mid_c.norm() - APPENDAGE_RADIUS)).abs() < 2e-3,
+            "{r2} vs {}",
+            mid_c.norm()
+        );
+        assert!(t
+            .ray_hit(
+                &Vector3::zeros(),
+                &(tip_c + Vector3::new(-0.2, -0.2, 0.0)),
+                &pose
+            )
+            .is_none());
+        assert!(t
+            .ray_hit(&Vector3::zeros(), &Vector3::new(1.0, 0.0, 1.0), &pose)
+            .is_none());
     }
 
     #[test]
@@ -454,8 +534,12 @@ mod tests {
         let mut seen = [false; N_ELEMENTS];
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         for _ in 0..20_000 {
-            let dir = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5)
-                .normalize();
+            let dir = Vector3::new(
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+            )
+            .normalize();
             let o = t.centroid_body() + dir * 3.0;
             let aim = Vector3::new(
                 rng.random_range(-0.6..0.6),

@@ -12,8 +12,20 @@ const PANEL: u32 = IMG as u32 * SCALE;
 const GAP: u32 = 4;
 
 /// Body edges (corner pairs) for the wireframe.
-const EDGES: [(usize, usize); 12] =
-    [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)];
+const EDGES: [(usize, usize); 12] = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 0),
+    (4, 5),
+    (5, 6),
+    (6, 7),
+    (7, 4),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+];
 
 fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>, x0: u32) {
     if (0..PANEL as i64).contains(&x) && y >= 0 && y < img.height() as i64 {
@@ -22,7 +34,9 @@ fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>, x0: u32) {
 }
 
 fn line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), c: Rgb<u8>, x0: u32, y0: u32) {
-    let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()) * SCALE as f64).ceil().max(1.0) as usize;
+    let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()) * SCALE as f64)
+        .ceil()
+        .max(1.0) as usize;
     for i in 0..=n {
         let t = i as f64 / n as f64;
         let x = (a.0 + (b.0 - a.0) * t) * SCALE as f64;
@@ -51,7 +65,13 @@ fn ring(img: &mut RgbImage, p: (f64, f64), r: f64, c: Rgb<u8>, x0: u32, y0: u32)
 
 /// False-colour ("iron") map of t ∈ [0,1].
 fn iron(t: f64) -> Rgb<u8> {
-    let stops = [(0.0, [0, 0, 0]), (0.3, [80, 0, 140]), (0.55, [200, 30, 60]), (0.8, [250, 160, 0]), (1.0, [255, 255, 220])];
+    let stops = [
+        (0.0, [0, 0, 0]),
+        (0.3, [80, 0, 140]),
+        (0.55, [200, 30, 60]),
+        (0.8, [250, 160, 0]),
+        (1.0, [255, 255, 220]),
+    ];
     let t = t.clamp(0.0, 1.0);
     for w in stops.windows(2) {
         let ((a, ca), (b, cb)) = (w[0], w[1]);
@@ -81,7 +101,11 @@ pub fn contact_sheet(sim: &Simulator, frames: &[Frame], path: &Path) -> anyhow::
                 let i = (y / SCALE) as usize * IMG + (x / SCALE) as usize;
                 let v = f.visible[i];
                 img.put_pixel(x, y0 + y, Rgb([v, v, v]));
-                img.put_pixel(PANEL + GAP + x, y0 + y, iron((f.thermal[i] as f64 - lo) / (hi - lo)));
+                img.put_pixel(
+                    PANEL + GAP + x,
+                    y0 + y,
+                    iron((f.thermal[i] as f64 - lo) / (hi - lo)),
+                );
                 let o = (v as f64 * 0.6) as u8;
                 img.put_pixel(2 * (PANEL + GAP) + x, y0 + y, Rgb([o, o, o]));
             }
@@ -100,8 +124,18 @@ pub fn contact_sheet(sim: &Simulator, frames: &[Frame], path: &Path) -> anyhow::
             }
         }
         for ap in sim.tango.appendages() {
-            if let (Some(pa), Some(pb)) = (sim.camera.project(&(q * ap.a + t)), sim.camera.project(&(q * ap.b + t))) {
-                line(&mut img, (pa.x, pa.y), (pb.x, pb.y), Rgb([255, 130, 30]), x0, y0);
+            if let (Some(pa), Some(pb)) = (
+                sim.camera.project(&(q * ap.a + t)),
+                sim.camera.project(&(q * ap.b + t)),
+            ) {
+                line(
+                    &mut img,
+                    (pa.x, pa.y),
+                    (pb.x, pb.y),
+                    Rgb([255, 130, 30]),
+                    x0,
+                    y0,
+                );
             }
         }
         for p in kp.iter().flatten() {
@@ -110,20 +144,53 @@ pub fn contact_sheet(sim: &Simulator, frames: &[Frame], path: &Path) -> anyhow::
         let c: Vector3<f64> = q * sim.tango.centroid_body() + t;
         if let Some(p) = sim.camera.project(&c) {
             let p = (p.x, p.y);
-            line(&mut img, (p.0 - 4.0, p.1), (p.0 + 4.0, p.1), Rgb([40, 255, 40]), x0, y0);
-            line(&mut img, (p.0, p.1 - 4.0), (p.0, p.1 + 4.0), Rgb([40, 255, 40]), x0, y0);
+            line(
+                &mut img,
+                (p.0 - 4.0, p.1),
+                (p.0 + 4.0, p.1),
+                Rgb([40, 255, 40]),
+                x0,
+                y0,
+            );
+            line(
+                &mut img,
+                (p.0, p.1 - 4.0),
+                (p.0, p.1 + 4.0),
+                Rgb([40, 255, 40]),
+                x0,
+                y0,
+            );
         }
         if let Some(b) = sim.camera.project(&f.beam_c) {
             let b = (b.x, b.y);
             if f.labels.range_valid {
-                let col = if f.labels.outlier { Rgb([255, 0, 255]) } else { Rgb([0, 230, 255]) };
+                let col = if f.labels.outlier {
+                    Rgb([255, 0, 255])
+                } else {
+                    Rgb([0, 230, 255])
+                };
                 ring(&mut img, b, 6.0, col, x0, y0);
                 dot(&mut img, b, 1, col, x0, y0);
             } else {
-                line(&mut img, (b.0 - 4.0, b.1 - 4.0), (b.0 + 4.0, b.1 + 4.0), Rgb([255, 0, 0]), x0, y0);
-                line(&mut img, (b.0 - 4.0, b.1 + 4.0), (b.0 + 4.0, b.1 - 4.0), Rgb([255, 0, 0]), x0, y0);
+                line(
+                    &mut img,
+                    (b.0 - 4.0, b.1 - 4.0),
+                    (b.0 + 4.0, b.1 + 4.0),
+                    Rgb([255, 0, 0]),
+                    x0,
+                    y0,
+                );
+                line(
+                    &mut img,
+                    (b.0 - 4.0, b.1 + 4.0),
+                    (b.0 + 4.0, b.1 - 4.0),
+                    Rgb([255, 0, 0]),
+                    x0,
+                    y0,
+                );
             }
         }
     }
-    img.save(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))
+    img.save(path)
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))
 }

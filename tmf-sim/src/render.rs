@@ -2,7 +2,7 @@
 
 use crate::camera::{Camera, IMG, NPIX};
 use crate::geometry::{Hit, Material, Part, Tango, FACE_GRID};
-use crate::thermal::{ElementProps, EarthViewFactor, PlanckLut, R_EARTH};
+use crate::thermal::{EarthViewFactor, ElementProps, PlanckLut, R_EARTH};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rand::RngExt;
@@ -75,7 +75,11 @@ pub struct TirSensor {
 
 impl Default for TirSensor {
     fn default() -> Self {
-        TirSensor { netd_k: 0.05, offset_counts: 1024.0, t_max_k: 400.0 }
+        TirSensor {
+            netd_k: 0.05,
+            offset_counts: 1024.0,
+            t_max_k: 400.0,
+        }
     }
 }
 
@@ -165,14 +169,21 @@ fn value_noise(p: Vector3<f64>, salt: u64) -> f64 {
 
 /// Cloud cover in [0,1] at an Earth-fixed unit vector (three octaves of value noise).
 fn clouds(m: &Vector3<f64>) -> f64 {
-    let f = 0.5 * value_noise(m * 4.0, 1) + 0.3 * value_noise(m * 9.0, 2) + 0.2 * value_noise(m * 21.0, 3);
+    let f = 0.5 * value_noise(m * 4.0, 1)
+        + 0.3 * value_noise(m * 9.0, 2)
+        + 0.2 * value_noise(m * 21.0, 3);
     ((f - 0.42) / 0.25).clamp(0.0, 1.0)
 }
 
 /// Facet perturbation of crinkled MLI: constant within 4 cm cells.
 fn mli_normal(n: &Vector3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
     let c = p / 0.04;
-    let h = hash3(c.x.floor() as i64, c.y.floor() as i64, c.z.floor() as i64, 77);
+    let h = hash3(
+        c.x.floor() as i64,
+        c.y.floor() as i64,
+        c.z.floor() as i64,
+        77,
+    );
     let d = Vector3::new(
         unit_hash(h) - 0.5,
         unit_hash(h.rotate_left(21)) - 0.5,
@@ -200,7 +211,12 @@ fn optics(hit: &Hit, props: &ElementProps, footprint: f64) -> (f64, f64, f64, Ve
     match Tango::material(hit.part) {
         Material::Mli => {
             let rho = 1.0 - props.alpha;
-            (0.45 * rho, 0.55 * rho, 30.0, mli_normal(&hit.normal, &hit.point))
+            (
+                0.45 * rho,
+                0.55 * rho,
+                30.0,
+                mli_normal(&hit.normal, &hit.point),
+            )
         }
         Material::SolarCell => {
             // 6 × 8 cells with 1 cm interconnect gaps, the grid the paper's saliency maps pick up.
@@ -236,7 +252,12 @@ impl Scene<'_> {
             let v = self.cam.f * bc_c.y / bc_c.z + self.cam.cy;
             (u - rad, u + rad, v - rad, v + rad)
         } else {
-            (f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY)
+            (
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+            )
         };
         for row in 0..IMG {
             for col in 0..IMG {
@@ -244,7 +265,11 @@ impl Scene<'_> {
                 let d_c = self.cam.pixel_ray(col, row);
                 let (uc, vc) = (col as f64 + 0.5, row as f64 + 0.5);
                 let inside = uc >= bbox.0 && uc <= bbox.1 && vc >= bbox.2 && vc <= bbox.3;
-                let hit = if inside { self.tango.intersect_body_frame(&o_b, &(qi * d_c), 1e-9) } else { None };
+                let hit = if inside {
+                    self.tango.intersect_body_frame(&o_b, &(qi * d_c), 1e-9)
+                } else {
+                    None
+                };
                 if let Some(h) = hit {
                     mask[i] = true;
                     let e = self.tango.element(&h);
@@ -261,7 +286,8 @@ impl Scene<'_> {
                     let m_c = (p - earth_c) / R_EARTH;
                     let cl = clouds(&(r_ic * m_c));
                     let a_loc = 0.08 + 0.62 * cl;
-                    vis[i] = (a_loc / std::f64::consts::PI * self.solar * m_c.dot(&sun_c).max(0.0)) as f32;
+                    vis[i] = (a_loc / std::f64::consts::PI * self.solar * m_c.dot(&sun_c).max(0.0))
+                        as f32;
                     tir[i] = self.planck.radiance(288.0 - 60.0 * cl) as f32;
                     earth_px += 1;
                 } else if d_c.dot(&sun_c) > cos_sun && self.sun_frac > 0.0 {
@@ -269,7 +295,12 @@ impl Scene<'_> {
                 }
             }
         }
-        Radiance { vis, tir, mask, earth_frac: earth_px as f64 / NPIX as f64 }
+        Radiance {
+            vis,
+            tir,
+            mask,
+            earth_frac: earth_px as f64 / NPIX as f64,
+        }
     }
 
     /// 8–14 µm radiance at a hit. On body faces the patch radiances are bilinearly interpolated between patch
@@ -289,7 +320,8 @@ impl Scene<'_> {
         let ((i, fi), (j, fj)) = (split(s), split(t));
         let base = f * FACE_GRID * FACE_GRID;
         let at = |a: usize, b: usize| patch(base + a * FACE_GRID + b);
-        (1.0 - fi) * ((1.0 - fj) * at(i, j) + fj * at(i, j + 1)) + fi * ((1.0 - fj) * at(i + 1, j) + fj * at(i + 1, j + 1))
+        (1.0 - fi) * ((1.0 - fj) * at(i, j) + fj * at(i, j + 1))
+            + fi * ((1.0 - fj) * at(i + 1, j) + fj * at(i + 1, j + 1))
     }
 
     /// Visible radiance at a hit: direct sun (with shadow ray), Earth albedo as an extended diffuse source.
@@ -301,11 +333,15 @@ impl Scene<'_> {
         let mut l = 0.0;
         let cos_i = n.dot(s);
         if self.sun_frac > 0.0 && cos_i > 0.0 && h.normal.dot(s) > 0.0 {
-            let lit = !self.tango.occluded_body_frame(&(h.point + h.normal * 1e-6), s, 1e-6, h.part);
+            let lit =
+                !self
+                    .tango
+                    .occluded_body_frame(&(h.point + h.normal * 1e-6), s, 1e-6, h.part);
             if lit {
                 let e = self.solar * self.sun_frac;
                 let hv = (s - d_b).normalize();
-                let spec = ks * (m + 8.0) / (8.0 * std::f64::consts::PI) * n.dot(&hv).max(0.0).powf(m);
+                let spec =
+                    ks * (m + 8.0) / (8.0 * std::f64::consts::PI) * n.dot(&hv).max(0.0).powf(m);
                 l += e * cos_i * (kd / std::f64::consts::PI + spec);
             }
         }
@@ -413,7 +449,10 @@ pub fn tir_sensor<R: Rng>(rad: &[f32], s: &TirSensor, planck: &PlanckLut, rng: &
 /// Counts per unit radiance and the radiance noise σ of the microbolometer (for tests and docs).
 pub fn tir_gain_sigma(s: &TirSensor, planck: &PlanckLut) -> (f64, f64) {
     let sigma = s.netd_k * (planck.radiance(300.5) - planck.radiance(299.5));
-    ((16383.0 - 256.0 - s.offset_counts) / planck.radiance(s.t_max_k), sigma)
+    (
+        (16383.0 - 256.0 - s.offset_counts) / planck.radiance(s.t_max_k),
+        sigma,
+    )
 }
 
 /// Draw a standard normal (helper shared with the LRF model).
@@ -442,7 +481,7 @@ mod tests {
     }
 
     #[test]
-    fn blooming_conserves_charge_inside_the_column() {
+    fn blooming_spills_locally_symmetrically_within_the_column() {
         let mut e = vec![0.0; NPIX];
         e[64 * IMG + 10] = 41.0 * 1000.0;
         bloom(&mut e, 1000.0, 0.1);
@@ -455,7 +494,10 @@ mod tests {
         assert!(col[54] == 0.0 && col[74] == 0.0);
         // Symmetric spill up and down.
         assert!((col[62] - col[66]).abs() < 1e-9);
-        assert!(e.iter().enumerate().all(|(i, &v)| i % IMG == 10 || v == 0.0));
+        assert!(e
+            .iter()
+            .enumerate()
+            .all(|(i, &v)| i % IMG == 10 || v == 0.0));
     }
 
     #[test]
@@ -468,7 +510,12 @@ mod tests {
         let want = s.black_dn + 0.5 * (255.0 - s.black_dn);
         assert!((m - want).abs() < 0.2, "half-well mean {m} vs {want}");
         assert!(half.iter().all(|&v| v < 255));
-        let over = visible_sensor(&vec![(2.0 * l_half) as f32; NPIX], s.k_nominal * 1.1, &s, &mut rng);
+        let over = visible_sensor(
+            &vec![(2.0 * l_half) as f32; NPIX],
+            s.k_nominal * 1.1,
+            &s,
+            &mut rng,
+        );
         assert!(over.iter().all(|&v| v == 255));
     }
 
@@ -480,6 +527,10 @@ mod tests {
         let m = img.iter().map(|&v| v as f64).sum::<f64>() / NPIX as f64;
         let sd = (img.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / NPIX as f64).sqrt();
         assert!((m - s.black_dn).abs() < 0.05, "mean {m}");
-        assert!((sd - s.noise_floor_dn()).abs() < 0.1, "sd {sd} vs {}", s.noise_floor_dn());
+        assert!(
+            (sd - s.noise_floor_dn()).abs() < 0.1,
+            "sd {sd} vs {}",
+            s.noise_floor_dn()
+        );
     }
 }

@@ -126,43 +126,124 @@ pub fn encode_shard(frames: &[Frame]) -> anyhow::Result<Vec<u8>> {
     let n = frames.len();
     let l = |f: &Frame| f.labels.clone();
     let data: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
-        ("visible", Dtype::U8, vec![n, S, S], frames.iter().flat_map(|f| f.visible.iter().copied()).collect()),
+        (
+            "visible",
+            Dtype::U8,
+            vec![n, S, S],
+            frames
+                .iter()
+                .flat_map(|f| f.visible.iter().copied())
+                .collect(),
+        ),
         (
             "thermal",
             Dtype::U16,
             vec![n, S, S],
-            frames.iter().flat_map(|f| f.thermal.iter().flat_map(|x| x.to_le_bytes())).collect(),
+            frames
+                .iter()
+                .flat_map(|f| f.thermal.iter().flat_map(|x| x.to_le_bytes()))
+                .collect(),
         ),
-        ("range_m", Dtype::F32, vec![n], f32_bytes(frames.iter().map(|f| f.labels.range_m))),
-        ("range_valid", Dtype::U8, vec![n], frames.iter().map(|f| f.labels.range_valid as u8).collect()),
-        ("range_true_m", Dtype::F32, vec![n], f32_bytes(frames.iter().map(|f| f.labels.range_true_m))),
-        ("t", Dtype::F32, vec![n, 3], f32_bytes(frames.iter().flat_map(|f| l(f).t))),
-        ("q", Dtype::F32, vec![n, 4], f32_bytes(frames.iter().flat_map(|f| l(f).q))),
-        ("dq", Dtype::F32, vec![n, 4], f32_bytes(frames.iter().flat_map(|f| l(f).dq))),
-        ("centroid_c", Dtype::F32, vec![n, 3], f32_bytes(frames.iter().flat_map(|f| l(f).centroid_c))),
-        ("case", Dtype::U8, vec![n], frames.iter().map(|f| f.labels.case.code()).collect()),
-        ("cycle_deg", Dtype::F32, vec![n], f32_bytes(frames.iter().map(|f| f.labels.cycle_deg))),
-        ("sun_dir_c", Dtype::F32, vec![n, 3], f32_bytes(frames.iter().flat_map(|f| l(f).sun_dir_c))),
-        ("sat_frac", Dtype::F32, vec![n], f32_bytes(frames.iter().map(|f| f.labels.sat_frac))),
-        ("outlier", Dtype::U8, vec![n], frames.iter().map(|f| f.labels.outlier as u8).collect()),
+        (
+            "range_m",
+            Dtype::F32,
+            vec![n],
+            f32_bytes(frames.iter().map(|f| f.labels.range_m)),
+        ),
+        (
+            "range_valid",
+            Dtype::U8,
+            vec![n],
+            frames.iter().map(|f| f.labels.range_valid as u8).collect(),
+        ),
+        (
+            "range_true_m",
+            Dtype::F32,
+            vec![n],
+            f32_bytes(frames.iter().map(|f| f.labels.range_true_m)),
+        ),
+        (
+            "t",
+            Dtype::F32,
+            vec![n, 3],
+            f32_bytes(frames.iter().flat_map(|f| l(f).t)),
+        ),
+        (
+            "q",
+            Dtype::F32,
+            vec![n, 4],
+            f32_bytes(frames.iter().flat_map(|f| l(f).q)),
+        ),
+        (
+            "dq",
+            Dtype::F32,
+            vec![n, 4],
+            f32_bytes(frames.iter().flat_map(|f| l(f).dq)),
+        ),
+        (
+            "centroid_c",
+            Dtype::F32,
+            vec![n, 3],
+            f32_bytes(frames.iter().flat_map(|f| l(f).centroid_c)),
+        ),
+        (
+            "case",
+            Dtype::U8,
+            vec![n],
+            frames.iter().map(|f| f.labels.case.code()).collect(),
+        ),
+        (
+            "cycle_deg",
+            Dtype::F32,
+            vec![n],
+            f32_bytes(frames.iter().map(|f| f.labels.cycle_deg)),
+        ),
+        (
+            "sun_dir_c",
+            Dtype::F32,
+            vec![n, 3],
+            f32_bytes(frames.iter().flat_map(|f| l(f).sun_dir_c)),
+        ),
+        (
+            "sat_frac",
+            Dtype::F32,
+            vec![n],
+            f32_bytes(frames.iter().map(|f| f.labels.sat_frac)),
+        ),
+        (
+            "outlier",
+            Dtype::U8,
+            vec![n],
+            frames.iter().map(|f| f.labels.outlier as u8).collect(),
+        ),
         (
             "frame_index",
             Dtype::I64,
             vec![n],
-            frames.iter().flat_map(|f| f.labels.frame_index.to_le_bytes()).collect(),
+            frames
+                .iter()
+                .flat_map(|f| f.labels.frame_index.to_le_bytes())
+                .collect(),
         ),
     ];
     let views: Vec<(&str, TensorView)> = data
         .iter()
         .map(|(name, dt, shape, bytes)| Ok((*name, TensorView::new(*dt, shape.clone(), bytes)?)))
         .collect::<Result<_, safetensors::SafeTensorError>>()?;
-    let meta = std::collections::HashMap::from([("generator".to_string(), GENERATOR_VERSION.to_string())]);
-    Ok(safetensors::serialize(views.iter().map(|(n, v)| (*n, v)), Some(meta))?)
+    let meta =
+        std::collections::HashMap::from([("generator".to_string(), GENERATOR_VERSION.to_string())]);
+    Ok(safetensors::serialize(
+        views.iter().map(|(n, v)| (*n, v)),
+        Some(meta),
+    )?)
 }
 
 /// Lower-case hex SHA-256.
 pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// Generate and write this job's shard files and manifest into `out` using the current rayon pool.
@@ -174,7 +255,8 @@ pub fn write_job(
     out: &Path,
     on_frame: &(dyn Fn() + Sync),
 ) -> anyhow::Result<Manifest> {
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create output directory {}", out.display()))?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let mut shards = Vec::new();
     for k in plan.job_files() {
         let range = plan.file_frames(k);
@@ -190,8 +272,14 @@ pub fn write_job(
         let bytes = encode_shard(&frames)?;
         let name = format!("shard-{k:05}.safetensors");
         let path = out.join(&name);
-        std::fs::write(&path, &bytes).with_context(|| format!("cannot write {}", path.display()))?;
-        shards.push(ShardFile { file: name, first_frame: range.start, frames: range.end - range.start, sha256: sha256_hex(&bytes) });
+        std::fs::write(&path, &bytes)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        shards.push(ShardFile {
+            file: name,
+            first_frame: range.start,
+            frames: range.end - range.start,
+            sha256: sha256_hex(&bytes),
+        });
     }
     let manifest = Manifest {
         generator: GENERATOR_VERSION.into(),
@@ -201,12 +289,16 @@ pub fn write_job(
         shards_total: plan.n_files(),
         job: [plan.job, plan.jobs],
         config: sim.config.clone(),
-        tensors: TENSORS.iter().map(|(n, d, s)| (n.to_string(), d.to_string(), s.to_vec())).collect(),
+        tensors: TENSORS
+            .iter()
+            .map(|(n, d, s)| (n.to_string(), d.to_string(), s.to_vec()))
+            .collect(),
         shards,
     };
     let path = out.join(plan.manifest_name());
     let json = serde_json::to_string_pretty(&manifest)?;
-    std::fs::write(&path, json + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+    std::fs::write(&path, json + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(manifest)
 }
 
@@ -221,7 +313,12 @@ mod tests {
                 let mut next = 0;
                 let mut frame_next = 0;
                 for job in 0..jobs {
-                    let p = Plan { frames, per_file: 1000, job, jobs };
+                    let p = Plan {
+                        frames,
+                        per_file: 1000,
+                        job,
+                        jobs,
+                    };
                     let f = p.job_files();
                     assert_eq!(f.start, next);
                     next = f.end;

@@ -54,7 +54,9 @@ impl PlanckLut {
     /// Build the table (≈ 12 000 quadratures).
     pub fn new() -> Self {
         let step = 0.05;
-        let v = (0..=12_000).map(|i| planck_band_radiance(i as f64 * step, 8e-6, 14e-6) as f32).collect();
+        let v = (0..=12_000)
+            .map(|i| planck_band_radiance(i as f64 * step, 8e-6, 14e-6) as f32)
+            .collect();
         PlanckLut { step, v }
     }
     /// Band radiance at `t` kelvin (clamped to the table range).
@@ -200,7 +202,12 @@ impl Slab {
         }
         let mut absorbed = 0.0;
         // Face flux as (constant, coefficient on T_new): q_face = k0 - k1 T.
-        let mut face = |idx: usize, bc: Boundary, b: &mut [f64], r: &mut [f64], a: &mut [f64], c: &mut [f64]| {
+        let mut face = |idx: usize,
+                        bc: Boundary,
+                        b: &mut [f64],
+                        r: &mut [f64],
+                        a: &mut [f64],
+                        c: &mut [f64]| {
             match bc {
                 Boundary::Fixed(tf) => {
                     b[idx] = 1.0;
@@ -327,7 +334,12 @@ pub fn environment(u: f64, rho: f64) -> Environment {
     let psi = sun_i.dot(&nadir_i).clamp(-1.0, 1.0).acos(); // sun–Earth-centre separation
     let rs = 0.2666f64.to_radians();
     let sun_frac = ((psi - (rho - rs)) / (2.0 * rs)).clamp(0.0, 1.0);
-    Environment { sun_i, nadir_i, sun_frac, albedo_scale: u.cos().max(0.0) }
+    Environment {
+        sun_i,
+        nadir_i,
+        sun_frac,
+        albedo_scale: u.cos().max(0.0),
+    }
 }
 
 /// Precomputed thermal histories: for each tumble, the outer-surface temperature of every element over one orbit.
@@ -364,7 +376,12 @@ pub fn random_rotation<R: rand::Rng>(rng: &mut R) -> UnitQuaternion<f64> {
     let (u1, u2, u3): (f64, f64, f64) = (rng.random(), rng.random(), rng.random());
     let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
     let (t2, t3) = (std::f64::consts::TAU * u2, std::f64::consts::TAU * u3);
-    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(b * t3.cos(), a * t2.sin(), a * t2.cos(), b * t3.sin()))
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        b * t3.cos(),
+        a * t2.sin(),
+        a * t2.cos(),
+        b * t3.sin(),
+    ))
 }
 
 /// Default element properties; MLI patches draw α and ε within the DESIGN ranges (crinkled foil varies).
@@ -376,14 +393,24 @@ pub fn element_props<R: rand::Rng>(rng: &mut R) -> Vec<ElementProps> {
                 ElementProps {
                     alpha: 0.92,
                     eps: 0.85,
-                    slab: Slab { thickness: 0.012, k: 1.0, rho_c: 1.2e6, nodes: 10 },
+                    slab: Slab {
+                        thickness: 0.012,
+                        k: 1.0,
+                        rho_c: 1.2e6,
+                        nodes: 10,
+                    },
                     h_bus: 1.0,
                 }
             } else {
                 ElementProps {
                     alpha: rng.random_range(0.41..0.54),
                     eps: rng.random_range(0.50..0.81),
-                    slab: Slab { thickness: 0.02, k: 0.05, rho_c: rng.random_range(0.8e5..1.6e5), nodes: 10 },
+                    slab: Slab {
+                        thickness: 0.02,
+                        k: 0.05,
+                        rho_c: rng.random_range(0.8e5..1.6e5),
+                        nodes: 10,
+                    },
                     h_bus: 2.0,
                 }
             });
@@ -393,7 +420,12 @@ pub fn element_props<R: rand::Rng>(rng: &mut R) -> Vec<ElementProps> {
         v.push(ElementProps {
             alpha: 0.15,
             eps: rng.random_range(0.05..0.10),
-            slab: Slab { thickness: 0.003, k: 160.0, rho_c: 2.4e6, nodes: 10 },
+            slab: Slab {
+                thickness: 0.003,
+                k: 160.0,
+                rho_c: 2.4e6,
+                nodes: 10,
+            },
             h_bus: 0.5,
         });
     }
@@ -410,7 +442,9 @@ impl ThermalHistories {
             .map(|_| {
                 let r0 = random_rotation(&mut rng);
                 let axis = Unit::new_normalize(random_rotation(&mut rng) * Vector3::z());
-                let rate = rng.random_range(params.tumble_deg_s.0..params.tumble_deg_s.1).to_radians();
+                let rate = rng
+                    .random_range(params.tumble_deg_s.0..params.tumble_deg_s.1)
+                    .to_radians();
                 Tumble { r0, axis, rate }
             })
             .collect();
@@ -423,7 +457,11 @@ impl ThermalHistories {
                     let ax = tango.appendages()[e - N_FACES * FACE_GRID * FACE_GRID].b
                         - tango.appendages()[e - N_FACES * FACE_GRID * FACE_GRID].a;
                     let ax = ax.normalize();
-                    let p = if ax.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+                    let p = if ax.x.abs() < 0.9 {
+                        Vector3::x()
+                    } else {
+                        Vector3::y()
+                    };
                     let e1 = ax.cross(&p).normalize();
                     let e2 = ax.cross(&e1);
                     (0..8)
@@ -440,7 +478,10 @@ impl ThermalHistories {
         let dt = params.record_dt_s / steps_per_sample as f64;
         let mut temps = Vec::with_capacity(tumbles.len());
         for tb in &tumbles {
-            let mut state: Vec<Vec<f64>> = props.iter().map(|p| vec![params.t_bus; p.slab.nodes]).collect();
+            let mut state: Vec<Vec<f64>> = props
+                .iter()
+                .map(|p| vec![params.t_bus; p.slab.nodes])
+                .collect();
             let mut rec = vec![0f32; samples * N_ELEMENTS];
             let total = (params.spinup_orbits * samples + samples) * steps_per_sample;
             let t_start = -(params.spinup_orbits as f64) * params.period_s;
@@ -448,7 +489,9 @@ impl ThermalHistories {
                 let time = t_start + step as f64 * dt;
                 if step % steps_per_sample == 0 {
                     let s = step / steps_per_sample;
-                    if s >= params.spinup_orbits * samples && s < params.spinup_orbits * samples + samples {
+                    if s >= params.spinup_orbits * samples
+                        && s < params.spinup_orbits * samples + samples
+                    {
                         let k = s - params.spinup_orbits * samples;
                         for (e, st) in state.iter().enumerate() {
                             rec[k * N_ELEMENTS + e] = st[0] as f32;
@@ -471,14 +514,31 @@ impl ThermalHistories {
                     pr.slab.step(
                         st,
                         dt,
-                        Boundary::Flux { q, eps: pr.eps, h: 0.0, t_env: 0.0 },
-                        Boundary::Flux { q: 0.0, eps: 0.0, h: pr.h_bus, t_env: params.t_bus },
+                        Boundary::Flux {
+                            q,
+                            eps: pr.eps,
+                            h: 0.0,
+                            t_env: 0.0,
+                        },
+                        Boundary::Flux {
+                            q: 0.0,
+                            eps: 0.0,
+                            h: pr.h_bus,
+                            t_env: params.t_bus,
+                        },
                     );
                 }
             }
             temps.push(rec);
         }
-        ThermalHistories { params, props, vf, tumbles, temps, samples }
+        ThermalHistories {
+            params,
+            props,
+            vf,
+            tumbles,
+            temps,
+            samples,
+        }
     }
 
     /// Number of tumble histories.
@@ -535,7 +595,12 @@ mod tests {
 
     #[test]
     fn steady_linear_profile_with_fixed_faces() {
-        let slab = Slab { thickness: 0.05, k: 2.0, rho_c: 2e6, nodes: 12 };
+        let slab = Slab {
+            thickness: 0.05,
+            k: 2.0,
+            rho_c: 2e6,
+            nodes: 12,
+        };
         let mut t = vec![250.0; 12];
         // Huge steps: implicit Euler is unconditionally stable and converges to the steady state.
         for _ in 0..200 {
@@ -550,23 +615,47 @@ mod tests {
     #[test]
     fn sunlit_plate_radiative_equilibrium() {
         let (alpha, eps, s) = (0.92, 0.85, 1361.0);
-        let slab = Slab { thickness: 0.01, k: 1.0, rho_c: 1e6, nodes: 10 };
+        let slab = Slab {
+            thickness: 0.01,
+            k: 1.0,
+            rho_c: 1e6,
+            nodes: 10,
+        };
         let mut t = vec![200.0; 10];
         for _ in 0..2000 {
             slab.step(
                 &mut t,
                 60.0,
-                Boundary::Flux { q: alpha * s, eps, h: 0.0, t_env: 0.0 },
-                Boundary::Flux { q: 0.0, eps: 0.0, h: 0.0, t_env: 0.0 },
+                Boundary::Flux {
+                    q: alpha * s,
+                    eps,
+                    h: 0.0,
+                    t_env: 0.0,
+                },
+                Boundary::Flux {
+                    q: 0.0,
+                    eps: 0.0,
+                    h: 0.0,
+                    t_env: 0.0,
+                },
             );
         }
         let exact = (alpha * s / (eps * SIGMA)).powf(0.25);
-        assert!((t[0] - exact).abs() < 1e-3 && (t[9] - exact).abs() < 1e-3, "{:?} vs {exact}", t[0]);
+        assert!(
+            (t[0] - exact).abs() < 1e-3 && (t[9] - exact).abs() < 1e-3,
+            "{:?} vs {exact}",
+            t[0]
+        );
     }
 
     #[test]
     fn energy_is_conserved_per_step_and_over_a_cycle() {
-        let slab = Slab { thickness: 0.02, k: 0.05, rho_c: 1.2e5, nodes: 10 };
+        let slab = Slab {
+            thickness: 0.02,
+            k: 0.05,
+            rho_c: 1.2e5,
+            nodes: 10,
+        };
         let mut t = vec![293.0; 10];
         let period = 5700.0;
         let dt = 10.0;
@@ -576,14 +665,31 @@ mod tests {
             let (mut st, mut net, mut abs) = (0.0, 0.0, 0.0);
             for k in 0..steps {
                 let ph = std::f64::consts::TAU * (k + 1) as f64 / steps as f64;
-                let q = if ph.cos() > -0.38 { 600.0 * (1.0 + ph.cos()) } else { 0.0 } + 100.0;
+                let q = if ph.cos() > -0.38 {
+                    600.0 * (1.0 + ph.cos())
+                } else {
+                    0.0
+                } + 100.0;
                 let e = slab.step(
                     &mut t,
                     dt,
-                    Boundary::Flux { q, eps: 0.7, h: 0.0, t_env: 0.0 },
-                    Boundary::Flux { q: 0.0, eps: 0.0, h: 2.0, t_env: 293.0 },
+                    Boundary::Flux {
+                        q,
+                        eps: 0.7,
+                        h: 0.0,
+                        t_env: 0.0,
+                    },
+                    Boundary::Flux {
+                        q: 0.0,
+                        eps: 0.0,
+                        h: 2.0,
+                        t_env: 293.0,
+                    },
                 );
-                assert!((e.stored - e.net_in).abs() <= 1e-9 * e.absorbed.max(1.0), "cycle {cycle} step {k}");
+                assert!(
+                    (e.stored - e.net_in).abs() <= 1e-9 * e.absorbed.max(1.0),
+                    "cycle {cycle} step {k}"
+                );
                 st += e.stored;
                 net += e.net_in;
                 abs += e.absorbed;
@@ -591,7 +697,12 @@ mod tests {
             last = (st, net, abs);
         }
         // After spin-up the cycle is periodic: stored energy returns (< 0.1 % of the absorbed energy).
-        assert!(last.0.abs() < 1e-3 * last.2, "stored {} of absorbed {}", last.0, last.2);
+        assert!(
+            last.0.abs() < 1e-3 * last.2,
+            "stored {} of absorbed {}",
+            last.0,
+            last.2
+        );
         assert!((last.0 - last.1).abs() < 1e-9 * last.2);
     }
 
@@ -626,7 +737,10 @@ mod tests {
     #[test]
     fn histories_are_bounded_and_eclipse_cools() {
         let tango = Tango::new();
-        let p = OrbitParams { histories: 2, ..OrbitParams::default() };
+        let p = OrbitParams {
+            histories: 2,
+            ..OrbitParams::default()
+        };
         let h = ThermalHistories::new(&tango, p);
         for k in 0..2 {
             for s in 0..190 {

@@ -31,7 +31,10 @@ fn tir_snr(sim: &Simulator, f: &Frame) -> f64 {
 
 fn frames(case: CaseSel) -> (Simulator, Vec<Frame>) {
     let sim = Simulator::new(Config::new(case));
-    let v = (0..N).map(|i| sim.frame(SEED, i)).filter(|f| f.mask.iter().any(|&m| m)).collect();
+    let v = (0..N)
+        .map(|i| sim.frame(SEED, i))
+        .filter(|f| f.mask.iter().any(|&m| m))
+        .collect();
     (sim, v)
 }
 
@@ -42,9 +45,18 @@ fn case_a_is_lit_and_not_saturated() {
     let floor = sim.config.visible.noise_floor_dn();
     for f in &fr {
         assert_eq!(f.labels.case, Case::A);
-        assert!(f.labels.sat_frac <= 0.10, "frame {}: sat_frac {}", f.labels.frame_index, f.labels.sat_frac);
+        assert!(
+            f.labels.sat_frac <= 0.10,
+            "frame {}: sat_frac {}",
+            f.labels.frame_index,
+            f.labels.sat_frac
+        );
         let s = target_signal(&sim, f);
-        assert!(s >= 5.0 * floor, "frame {}: target signal {s} DN < 5 × floor {floor}", f.labels.frame_index);
+        assert!(
+            s >= 5.0 * floor,
+            "frame {}: target signal {s} DN < 5 × floor {floor}",
+            f.labels.frame_index
+        );
         assert!(tir_snr(&sim, f) >= 20.0);
     }
 }
@@ -56,9 +68,17 @@ fn case_b_visible_at_noise_floor_tir_intact() {
     for f in &fr {
         assert_eq!(f.labels.case, Case::B);
         let s = target_signal(&sim, f);
-        assert!(s <= floor, "frame {}: target signal {s} DN above noise floor {floor}", f.labels.frame_index);
+        assert!(
+            s <= floor,
+            "frame {}: target signal {s} DN above noise floor {floor}",
+            f.labels.frame_index
+        );
         let snr = tir_snr(&sim, f);
-        assert!(snr >= 20.0, "frame {}: TIR target {snr} NETD above space", f.labels.frame_index);
+        assert!(
+            snr >= 20.0,
+            "frame {}: TIR target {snr} NETD above space",
+            f.labels.frame_index
+        );
         assert_eq!(f.labels.sat_frac, 0.0);
         assert!(f.labels.cycle_deg >= 120.0);
     }
@@ -70,7 +90,12 @@ fn case_c_saturates_a_large_part_of_the_target() {
     let mut glints = 0;
     for f in &fr {
         assert_eq!(f.labels.case, Case::C);
-        assert!(f.labels.sat_frac >= 0.30, "frame {}: sat_frac {}", f.labels.frame_index, f.labels.sat_frac);
+        assert!(
+            f.labels.sat_frac >= 0.30,
+            "frame {}: sat_frac {}",
+            f.labels.frame_index,
+            f.labels.sat_frac
+        );
         assert!(tir_snr(&sim, f) >= 20.0);
         // A constructed glint: the sun mirrored about the solar-array normal lands near the view direction.
         let (q, _) = f.pose;
@@ -91,7 +116,11 @@ fn case_c_saturates_a_large_part_of_the_target() {
         }
     }
     // About half the C frames are glint-aligned (glint_prob = 0.5).
-    assert!(glints as f64 >= 0.3 * fr.len() as f64, "{glints} glints of {}", fr.len());
+    assert!(
+        glints as f64 >= 0.3 * fr.len() as f64,
+        "{glints} glints of {}",
+        fr.len()
+    );
 }
 
 #[test]
@@ -134,19 +163,28 @@ fn mixed_draws_all_cases_and_lrf_misses_in_range() {
         let r = (f.pose.0 * sim.tango.centroid_body() + f.pose.1).norm();
         assert!((3.0..=20.0).contains(&r));
         // The target stays mostly in the image: its centroid projects inside the frame.
-        let p = sim.camera.project(&(f.pose.0 * sim.tango.centroid_body() + f.pose.1)).unwrap();
+        let p = sim
+            .camera
+            .project(&(f.pose.0 * sim.tango.centroid_body() + f.pose.1))
+            .unwrap();
         assert!((0.0..128.0).contains(&p.x) && (0.0..128.0).contains(&p.y));
         // Ray casting and projection agree: the centroid is inside the body, so the pixel it projects to sees
         // the target (checked away from pixel borders, where the centre ray may pass beside a thin silhouette).
         let (fx, fy) = (p.x.fract(), p.y.fract());
         if (0.2..0.8).contains(&fx) && (0.2..0.8).contains(&fy) {
-            assert!(f.mask[p.y as usize * 128 + p.x as usize], "frame {i}: centroid pixel not on target");
+            assert!(
+                f.mask[p.y as usize * 128 + p.x as usize],
+                "frame {i}: centroid pixel not on target"
+            );
         }
     }
     println!("cases {counts:?}, LRF miss {miss}/{n}, outliers {outl}, Earth in view {earth}/{n}");
     for (k, &c) in counts.iter().enumerate() {
         let expect = sim.config.mix[k] * n as f64;
-        assert!((c as f64 - expect).abs() < 0.35 * expect, "case {k}: {c} vs {expect}");
+        assert!(
+            (c as f64 - expect).abs() < 0.35 * expect,
+            "case {k}: {c} vs {expect}"
+        );
     }
     let m = miss as f64 / n as f64;
     assert!((0.20..=0.40).contains(&m), "LRF miss rate {m}");

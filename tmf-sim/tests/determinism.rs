@@ -15,7 +15,12 @@ fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
     std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().path())
-        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
         .collect()
 }
 
@@ -26,13 +31,24 @@ struct Cli {
 }
 
 fn args(v: &[&str]) -> SimulateArgs {
-    Cli::try_parse_from(std::iter::once("simulate").chain(v.iter().copied())).unwrap().args
+    Cli::try_parse_from(std::iter::once("simulate").chain(v.iter().copied()))
+        .unwrap()
+        .args
 }
 
 #[test]
 fn one_and_two_threads_and_shards_are_byte_identical() {
     let (d1, d2, s0, s1) = (tmp("t1"), tmp("t2"), tmp("s0"), tmp("s1"));
-    let common = ["--frames", "50", "--seed", "99", "--case", "mixed", "--frames-per-shard", "12"];
+    let common = [
+        "--frames",
+        "50",
+        "--seed",
+        "99",
+        "--case",
+        "mixed",
+        "--frames-per-shard",
+        "12",
+    ];
     let with = |out: &Path, extra: &[&str]| {
         let mut v: Vec<&str> = vec!["--out", out.to_str().unwrap()];
         v.extend(common);
@@ -49,10 +65,20 @@ fn one_and_two_threads_and_shards_are_byte_identical() {
     // Union of the two jobs' shard files = the unsharded shard files, byte for byte.
     let mut union = BTreeMap::new();
     let (a, b) = (files(&s0), files(&s1));
-    for (k, v) in a.iter().chain(b.iter()).filter(|(k, _)| k.starts_with("shard-")) {
-        assert!(union.insert(k.clone(), v.clone()).is_none(), "{k} written by both jobs");
+    for (k, v) in a
+        .iter()
+        .chain(b.iter())
+        .filter(|(k, _)| k.starts_with("shard-"))
+    {
+        assert!(
+            union.insert(k.clone(), v.clone()).is_none(),
+            "{k} written by both jobs"
+        );
     }
-    let whole: BTreeMap<_, _> = f1.into_iter().filter(|(k, _)| k.starts_with("shard-")).collect();
+    let whole: BTreeMap<_, _> = f1
+        .into_iter()
+        .filter(|(k, _)| k.starts_with("shard-"))
+        .collect();
     assert_eq!(union, whole);
     // Partial manifests list exactly the full manifest's shard entries between them.
     let shards = |bytes: &[u8]| -> Vec<serde_json::Value> {
@@ -84,21 +110,54 @@ fn bad_input_is_a_clear_error() {
     assert!(parse_shard("2/2").unwrap_err().contains("0 <= I < N"));
     assert!(parse_shard("x").unwrap_err().contains("I/N"));
     assert!(parse_shard("1/0").is_err());
-    assert!(Cli::try_parse_from(["simulate", "--out", "x", "--frames", "1", "--seed", "1", "--case", "D"]).is_err());
-    assert!(Cli::try_parse_from(["simulate", "--out", "x", "--frames", "-3", "--seed", "1"]).is_err());
+    assert!(Cli::try_parse_from([
+        "simulate", "--out", "x", "--frames", "1", "--seed", "1", "--case", "D"
+    ])
+    .is_err());
+    assert!(
+        Cli::try_parse_from(["simulate", "--out", "x", "--frames", "-3", "--seed", "1"]).is_err()
+    );
     let out = tmp("bad");
     let o = out.to_str().unwrap();
-    let e = run(&args(&["--out", o, "--frames", "0", "--seed", "1"])).unwrap_err().to_string();
+    let e = run(&args(&["--out", o, "--frames", "0", "--seed", "1"]))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("--frames") && !e.contains('\n'), "{e}");
-    let e = run(&args(&["--out", o, "--frames", "5", "--seed", "1", "--threads", "0"])).unwrap_err().to_string();
+    let e = run(&args(&[
+        "--out",
+        o,
+        "--frames",
+        "5",
+        "--seed",
+        "1",
+        "--threads",
+        "0",
+    ]))
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("--threads"), "{e}");
-    let e = run(&args(&["--out", o, "--frames", "5", "--seed", "1", "--shard", "0/2"])).unwrap_err().to_string();
+    let e = run(&args(&[
+        "--out", o, "--frames", "5", "--seed", "1", "--shard", "0/2",
+    ]))
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("empty"), "{e}");
     // An output path that is a file cannot become a directory.
     let f = tmp("file");
     std::fs::write(&f, b"x").unwrap();
-    let e = run(&args(&["--out", f.to_str().unwrap(), "--frames", "2", "--seed", "1"])).unwrap_err();
-    assert!(format!("{e:#}").contains("cannot create output directory"), "{e:#}");
+    let e = run(&args(&[
+        "--out",
+        f.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--seed",
+        "1",
+    ]))
+    .unwrap_err();
+    assert!(
+        format!("{e:#}").contains("cannot create output directory"),
+        "{e:#}"
+    );
     let _ = std::fs::remove_file(f);
 }
 
@@ -111,7 +170,10 @@ fn shard_reads_back_with_the_documented_tensors() {
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let mut names: Vec<String> = st.names().into_iter().map(|s| s.to_string()).collect();
     names.sort();
-    let mut want: Vec<String> = tmf_sim::shard::TENSORS.iter().map(|t| t.0.to_string()).collect();
+    let mut want: Vec<String> = tmf_sim::shard::TENSORS
+        .iter()
+        .map(|t| t.0.to_string())
+        .collect();
     want.sort();
     assert_eq!(names, want);
     for (name, dtype, shape) in tmf_sim::shard::TENSORS {
@@ -122,9 +184,16 @@ fn shard_reads_back_with_the_documented_tensors() {
         assert_eq!(t.shape(), &s[..], "{name}");
     }
     let vis = st.tensor("visible").unwrap();
-    assert_eq!(&vis.data()[128 * 128..2 * 128 * 128], &frames[1].visible[..]);
+    assert_eq!(
+        &vis.data()[128 * 128..2 * 128 * 128],
+        &frames[1].visible[..]
+    );
     let idx = st.tensor("frame_index").unwrap();
-    let got: Vec<i64> = idx.data().chunks(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect();
+    let got: Vec<i64> = idx
+        .data()
+        .chunks(8)
+        .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+        .collect();
     assert_eq!(got, (40..46).collect::<Vec<i64>>());
     let rv = st.tensor("range_valid").unwrap().data().to_vec();
     let rm = st.tensor("range_m").unwrap();
@@ -134,7 +203,9 @@ fn shard_reads_back_with_the_documented_tensors() {
     }
     // The label range truth agrees with ray casting the stored pose along the stored beam.
     for f in &frames {
-        let r = sim.tango.ray_hit(&nalgebra::Vector3::zeros(), &f.beam_c, &f.pose);
+        let r = sim
+            .tango
+            .ray_hit(&nalgebra::Vector3::zeros(), &f.beam_c, &f.pose);
         assert_eq!(r.is_some(), f.labels.range_valid);
         if let Some(r) = r {
             assert!((r as f32 - f.labels.range_true_m).abs() < 1e-5);

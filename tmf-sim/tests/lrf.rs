@@ -9,7 +9,9 @@ fn lrf_noise_outliers_and_nulls() {
     for i in 0..800 {
         let f = sim.frame(77, i);
         let l = &f.labels;
-        let truth = sim.tango.ray_hit(&nalgebra::Vector3::zeros(), &f.beam_c, &f.pose);
+        let truth = sim
+            .tango
+            .ray_hit(&nalgebra::Vector3::zeros(), &f.beam_c, &f.pose);
         assert_eq!(truth.is_some(), l.range_valid, "frame {i}");
         // The jitter is small: the beam stays within 0.2° of the boresight.
         assert!(f.beam_c.z > 0.2f64.to_radians().cos());
@@ -21,7 +23,10 @@ fn lrf_noise_outliers_and_nulls() {
         let (r, t) = (l.range_m as f64, l.range_true_m as f64);
         if l.outlier {
             outl += 1;
-            assert!(r >= 0.3 * t - 1e-4 && r <= 0.95 * t + 1e-4, "outlier {r} of {t}");
+            assert!(
+                r >= 0.3 * t - 1e-4 && r <= 0.95 * t + 1e-4,
+                "outlier {r} of {t}"
+            );
         } else {
             let z = (r - t) / (0.02 + 0.001 * t);
             z2 += z * z;
@@ -31,5 +36,8 @@ fn lrf_noise_outliers_and_nulls() {
     let sd = (z2 / n as f64).sqrt();
     assert!((0.9..1.1).contains(&sd), "normalised LRF noise sd {sd}");
     let of = outl as f64 / hits as f64;
-    assert!((0.005..0.045).contains(&of), "outlier fraction {of} of {hits} hits");
+    assert!(
+        (0.005..0.045).contains(&of),
+        "outlier fraction {of} of {hits} hits"
+    );
 }

@@ -29,7 +29,11 @@ fn python_reader_accepts_a_generated_dataset() {
         .output()
         .expect("python3 must be installed (scripts/test.sh installs numpy and safetensors)");
     let stdout = String::from_utf8_lossy(&res.stdout);
-    assert!(res.status.success(), "read_shard.py failed:\n{stdout}\n{}", String::from_utf8_lossy(&res.stderr));
+    assert!(
+        res.status.success(),
+        "read_shard.py failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
     assert!(stdout.contains("40 frames in 4 shard(s): OK"), "{stdout}");
     let _ = std::fs::remove_dir_all(&out);
 }
