@@ -81,7 +81,7 @@ pub struct Config {
     pub outlier_prob: f64,
     /// Outlier range as a fraction of the true range, uniform.
     pub outlier_frac: (f64, f64),
-    /// Orbit angles for the sunlit cases A and C (deg from the sub-solar point), uniform.
+    /// Orbit angles for case A (deg from the sub-solar point), uniform.
     pub sunlit_u_deg: (f64, f64),
     /// Orbit angles for case C (deg), uniform: |u| < 90° so Earth albedo lights every face that is not
     /// sunlit, which lets the over-exposure saturate shadowed faces too.
@@ -261,6 +261,12 @@ fn perp(v: &Vector3<f64>) -> Vector3<f64> {
         Vector3::y()
     };
     v.cross(&p).normalize()
+}
+
+/// Generate one frame in memory from `(config, seed, index)`. This builds a [`Simulator`] (≈ 0.6 s of
+/// precompute) each call; to make many frames, build the `Simulator` once and call [`Simulator::frame`].
+pub fn generate_frame(config: &Config, seed: u64, index: u64) -> Frame {
+    Simulator::new(config.clone()).frame(seed, index)
 }
 
 /// A uniformly random unit vector perpendicular to `v`.

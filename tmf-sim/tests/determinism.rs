@@ -101,6 +101,11 @@ fn frames_are_independent_of_generation_order() {
     let b = sim.frame(5, 17);
     assert_eq!(a.visible, b.visible);
     assert_eq!(a.thermal, b.thermal);
+    // The one-shot helper gives the same frame as a long-lived simulator.
+    let d = tmf_sim::generate_frame(&sim.config, 5, 17);
+    assert_eq!(a.visible, d.visible);
+    assert_eq!(a.thermal, d.thermal);
+    assert_eq!(a.labels.q, d.labels.q);
     let c = sim.frame(6, 17);
     assert_ne!(a.visible, c.visible, "seed must matter");
 }
