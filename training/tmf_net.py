@@ -133,9 +133,13 @@ class TMFNet(nn.Module):
     # --- inputs ---------------------------------------------------------------------------
     def patchify(self, img: torch.Tensor) -> torch.Tensor:
         """[B, H, W] → [B, N, P*P], patches row-major over the grid, pixels row-major inside."""
-        b = img.shape[0]
-        g, p = self.cfg.image // self.cfg.patch, self.cfg.patch
-        return img.reshape(b, g, p, g, p).permute(0, 1, 3, 2, 4).reshape(b, g * g, p * p)
+        return TMFNet.patchify_static(img, self.cfg.patch)
+
+    @staticmethod
+    def patchify_static(img: torch.Tensor, p: int = 16) -> torch.Tensor:
+        b, h, _ = img.shape
+        g = h // p
+        return img.reshape(b, g, p, g, p).permute(0, 1, 3, 2, 4).reshape(b, g * g, p * p).contiguous()
 
     def fourier(self, r_norm: torch.Tensor) -> torch.Tensor:
         """γ(r̃) = [cos(2π B r̃), sin(2π B r̃)]; r̃ = r / range_scale. [B] → [B, 2F]."""
@@ -145,20 +149,23 @@ class TMFNet(nn.Module):
 
     def forward(self, visible: torch.Tensor, thermal: torch.Tensor | None = None,
                 range_m: torch.Tensor | None = None, range_present: torch.Tensor | None = None,
-                attn_out: list | None = None):
+                attn_out: list | None = None, patched: bool = False):
         """visible: [B,H,W] u8; thermal: [B,H,W] counts; range_m: [B] metres;
-        range_present: [B] bool (False = null return). Returns raw head outputs
-        (t / range_scale [B,3], q [B,4], Δq [B,4]) and the mask of ranges used."""
+        range_present: [B] bool (False = null return). With `patched`, the images come
+        already patchified ([B, N, P*P], see `patchify`; training does it once per dataset).
+        Returns raw head outputs (t / range_scale [B,3], q [B,4], Δq [B,4]) and the mask of
+        ranges used."""
+        patchify = (lambda x: x) if patched else self.patchify
         n = self.norm
         dt = self.cls.dtype
         v = (visible.to(dt) / 255.0 - n.visible_mean) / n.visible_std
         toks = [self.cls.expand(v.shape[0], 1, -1) + self.pos[0] + self.modality[0]]
-        toks.append(self.visible_proj(self.patchify(v)) + self.pos[1:1 + self.cfg.patches] + self.modality[1])
+        toks.append(self.visible_proj(patchify(v)) + self.pos[1:1 + self.cfg.patches] + self.modality[1])
         used = torch.zeros(v.shape[0], dtype=torch.bool)
         if self.fused:
             t = (thermal.to(dt) / n.thermal_full_scale - n.thermal_mean) / n.thermal_std
             s = 1 + self.cfg.patches
-            toks.append(self.thermal_proj(self.patchify(t)) + self.pos[s:s + self.cfg.patches] + self.modality[2])
+            toks.append(self.thermal_proj(patchify(t)) + self.pos[s:s + self.cfg.patches] + self.modality[2])
             r = range_m.to(dt)
             used = range_present & torch.isfinite(r) & (r > 0)
             safe = torch.where(used, r, torch.ones_like(r))  # keeps NaN out of the graph

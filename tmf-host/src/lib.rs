@@ -5,11 +5,17 @@
 //! - [`aligned`]: loads a blob file into a 16-byte-aligned buffer for in-place views;
 //! - [`images`]: reads and checks visible / thermal PNGs (`tmf infer`);
 //! - [`fixtures`]: the golden-vector tiers (DESIGN.md §5) and their comparison;
-//! - [`report`]: the JSON form of an estimate.
+//! - [`report`]: the JSON form of an estimate;
+//! - [`engines`], [`eval`], [`plot`]: `tmf eval` (Table I, Fig. 3) on simulator scenarios;
+//! - [`saliency`]: attention rollout and the Fig. 2 panels (`tmf saliency`).
 
 pub mod aligned;
 pub mod blob_writer;
 pub mod convert;
+pub mod engines;
+pub mod eval;
 pub mod fixtures;
 pub mod images;
+pub mod plot;
 pub mod report;
+pub mod saliency;

@@ -29,6 +29,42 @@ enum Command {
     },
     /// Check the crate against tier-1 (PyTorch) and tier-2 (frozen bits) golden vectors.
     Golden(GoldenArgs),
+    /// The main job: Table I, Fig. 3 and sensor-lock rates of the shipped weights on the
+    /// seeded simulator scenario set, computed by the flight crate.
+    Eval(EvalArgs),
+    /// Fig. 2: grey | TIR | attention-rollout saliency, one PNG per case.
+    Saliency(SaliencyArgs),
+    /// Generate a simulated multi-modal Tango dataset (safetensors shards + manifest).
+    Simulate(tmf_sim::cli::SimulateArgs),
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// Frames per case (A, B, C); the illumination cycle gets a fifth of this per angle.
+    #[arg(long, default_value_t = tmf_host::eval::DEFAULT_FRAMES)]
+    frames: usize,
+    /// Scenario seed.
+    #[arg(long, default_value_t = tmf_host::eval::DEFAULT_SEED)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long, default_value = "out/eval")]
+    out: PathBuf,
+    /// Directory of the shipped blobs.
+    #[arg(long, default_value = "weights")]
+    weights_dir: PathBuf,
+}
+
+#[derive(Args)]
+struct SaliencyArgs {
+    /// Output directory.
+    #[arg(long, default_value = "out/saliency")]
+    out: PathBuf,
+    /// Directory of the shipped blobs (the fusion f32 model is used).
+    #[arg(long, default_value = "weights")]
+    weights_dir: PathBuf,
+    /// Scenario seed.
+    #[arg(long, default_value_t = tmf_host::eval::DEFAULT_SEED)]
+    seed: u64,
 }
 
 #[derive(Args)]
@@ -161,6 +197,55 @@ fn golden(a: &GoldenArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn eval(a: &EvalArgs) -> anyhow::Result<()> {
+    use tmf_host::eval;
+    if a.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    let engines = tmf_host::engines::discover(&a.weights_dir)?;
+    let opt = eval::Options::new(a.seed, a.frames);
+    let t0 = std::time::Instant::now();
+    let results = eval::evaluate(&engines, &opt)?;
+    let table = eval::write(&engines, &results, &opt, &a.out)?;
+    println!("{table}");
+    println!(
+        "wrote {0}/table1.md, {0}/eval.json, {0}/fig3_translation.png, {0}/fig3_rotation.png in {1:.1} s",
+        a.out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn saliency(a: &SaliencyArgs) -> anyhow::Result<()> {
+    use tmf_host::saliency::{panels, shares, Rollout};
+    use tmf_sim::{CaseSel, Config, Simulator};
+    let path = a.weights_dir.join("tmf-net-s.f32.postcard");
+    let engine = tmf_host::engines::Engine::load("fusion", "f32", &path)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let mut sim = Simulator::new(Config::new(CaseSel::A));
+    let mut report = serde_json::Map::new();
+    for (name, sel) in [("A", CaseSel::A), ("B", CaseSel::B), ("C", CaseSel::C)] {
+        sim.config.case = sel;
+        // The first frame of the scenario set with the target within 9 m, so it fills the view.
+        let (index, f) = (0..1000u64)
+            .map(|i| (i, sim.frame(a.seed, i)))
+            .find(|(_, f)| f.labels.centroid_c.iter().map(|c| c * c).sum::<f32>().sqrt() < 9.0)
+            .ok_or_else(|| anyhow!("no close frame in case {name}"))?;
+        let visible = f.visible.as_slice().try_into()?;
+        let thermal = f.thermal.as_slice().try_into()?;
+        let mut rollout = Rollout::new(engine.tokens());
+        engine.estimate_observed(&Frame { visible, thermal, range_m: f.labels.range_valid.then_some(f.labels.range_m) }, &mut rollout);
+        let r = rollout.cls_row();
+        let png = a.out.join(format!("fig2_case_{name}.png"));
+        panels(&png, &f.visible, &f.thermal, &r)?;
+        let [cls, vis, tir, rng] = shares(&r);
+        println!("case {name}: frame {index}, rollout share visible {vis:.3} thermal {tir:.3} range {rng:.3} cls {cls:.3} -> {}", png.display());
+        report.insert(name.into(), serde_json::json!({"frame": index, "share_cls": cls, "share_visible": vis, "share_thermal": tir, "share_range": rng}));
+    }
+    std::fs::write(a.out.join("saliency.json"), serde_json::to_string_pretty(&report)? + "\n")?;
+    Ok(())
+}
+
 fn rustc_version() -> String {
     std::process::Command::new("rustc")
         .arg("--version")
@@ -178,6 +263,9 @@ fn main() {
         Command::Infer(a) => infer(a),
         Command::Info { weights } => info(weights),
         Command::Golden(a) => golden(a),
+        Command::Eval(a) => eval(a),
+        Command::Saliency(a) => saliency(a),
+        Command::Simulate(a) => tmf_sim::cli::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

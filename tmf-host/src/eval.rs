@@ -1,0 +1,286 @@
+//! `tmf eval`: Table I, the illumination-cycle figure and sensor-lock rates (DESIGN.md §8),
+//! computed by running the flight crate on a seeded simulator scenario set.
+//!
+//! The scenario set is generated on the fly by `tmf-sim` from `(seed, frame index)`, so it is
+//! identical on every machine: `frames` frames of each case A, B, C, and
+//! `cycle_frames` frames at each of [`CYCLE_ANGLES`] illumination-cycle angles.
+
+use crate::engines::Engine;
+use crate::plot;
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::Serialize;
+use serde_json::{json, Map, Value};
+use std::path::Path;
+use tmf_nostd::{Estimate, Frame};
+use tmf_sim::{CaseSel, Config, Simulator};
+
+/// Default scenario seed (documented in the README).
+pub const DEFAULT_SEED: u64 = 20_261_212;
+/// Default frames per case.
+pub const DEFAULT_FRAMES: usize = 200;
+/// Illumination-cycle angles of Fig. 3 (degrees).
+pub const CYCLE_ANGLES: [f64; 10] = [0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 140.0, 160.0, 180.0];
+/// Range bins (m) of the per-range breakdown.
+pub const RANGE_BINS: [(f32, f32); 3] = [(3.0, 8.0), (8.0, 13.0), (13.0, 20.0 + 1e-3)];
+/// The paper's Table I: (case, baseline t, baseline φ, fusion t, fusion φ).
+pub const PAPER: [(&str, f64, f64, f64, f64); 3] =
+    [("A", 0.14, 1.52, 0.09, 0.88), ("B", 1.21, 12.4, 0.24, 5.35), ("C", 2.85, 4.1, 0.87, 1.72)];
+
+/// Errors of one estimate on one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Record {
+    /// `|t̂ − t|`, metres.
+    pub t_err_m: f64,
+    /// `2 acos |⟨q̂, q⟩|`, degrees.
+    pub rot_err_deg: f64,
+    /// `|t̂ − t| / |t| + φ_err (rad)`.
+    pub esa: f64,
+    /// The beam corrected by Δq̂ hits the target.
+    pub lock: bool,
+    /// The uncorrected beam hits the target.
+    pub lock_uncorrected: bool,
+    /// The estimate was flagged valid.
+    pub valid: bool,
+    /// True distance to the target centroid, metres (for range bins).
+    pub range_m: f32,
+}
+
+/// Score one estimate against a simulator frame.
+pub fn score(sim: &Simulator, f: &tmf_sim::Frame, e: &Estimate) -> Record {
+    let l = &f.labels;
+    let t = Vector3::new(l.t[0] as f64, l.t[1] as f64, l.t[2] as f64);
+    let t_hat = e.translation_m.cast::<f64>();
+    let q = nalgebra::Quaternion::new(l.q[0] as f64, l.q[1] as f64, l.q[2] as f64, l.q[3] as f64);
+    let q_hat = e.rotation.cast::<f64>();
+    let dot = q_hat.coords.dot(&q.coords).abs().min(1.0);
+    let rot = 2.0 * dot.acos();
+    let dq_hat: UnitQuaternion<f64> = e.pointing.cast::<f64>();
+    let origin = Vector3::zeros();
+    let c = Vector3::new(l.centroid_c[0], l.centroid_c[1], l.centroid_c[2]);
+    Record {
+        t_err_m: (t_hat - t).norm(),
+        rot_err_deg: rot.to_degrees(),
+        esa: (t_hat - t).norm() / t.norm() + rot,
+        lock: sim.tango.ray_hit(&origin, &(dq_hat * f.beam_c), &f.pose).is_some(),
+        lock_uncorrected: sim.tango.ray_hit(&origin, &f.beam_c, &f.pose).is_some(),
+        valid: e.flags.valid(),
+        range_m: c.norm(),
+    }
+}
+
+/// Run an engine on a simulator frame.
+pub fn run(engine: &Engine, f: &tmf_sim::Frame) -> anyhow::Result<Estimate> {
+    let visible = f.visible.as_slice().try_into().context("simulator visible image size")?;
+    let thermal = f.thermal.as_slice().try_into().context("simulator thermal image size")?;
+    let range_m = f.labels.range_valid.then_some(f.labels.range_m);
+    Ok(engine.estimate(&Frame { visible, thermal, range_m }))
+}
+
+/// Aggregate of a set of records.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Summary {
+    /// Mean translation error (m).
+    pub t_err_m: f64,
+    /// Mean rotation error (deg).
+    pub rot_err_deg: f64,
+    /// Mean ESA score.
+    pub esa_score: f64,
+    /// Fraction of frames whose corrected beam hits.
+    pub lock_rate: f64,
+    /// Fraction of frames whose uncorrected beam hits.
+    pub lock_rate_uncorrected: f64,
+    /// Frames flagged invalid.
+    pub invalid: usize,
+    /// Frames.
+    pub frames: usize,
+}
+
+/// Means and rates of `records`.
+pub fn summarise<'a>(records: impl IntoIterator<Item = &'a Record>) -> Summary {
+    let mut s = Summary::default();
+    for r in records {
+        s.t_err_m += r.t_err_m;
+        s.rot_err_deg += r.rot_err_deg;
+        s.esa_score += r.esa;
+        s.lock_rate += f64::from(u8::from(r.lock));
+        s.lock_rate_uncorrected += f64::from(u8::from(r.lock_uncorrected));
+        s.invalid += usize::from(!r.valid);
+        s.frames += 1;
+    }
+    let n = s.frames.max(1) as f64;
+    s.t_err_m /= n;
+    s.rot_err_deg /= n;
+    s.esa_score /= n;
+    s.lock_rate /= n;
+    s.lock_rate_uncorrected /= n;
+    s
+}
+
+/// What `tmf eval` computes, per engine (index into the engine list).
+pub struct Results {
+    /// `[case A, B, C][engine]` records.
+    pub cases: Vec<(String, Vec<Vec<Record>>)>,
+    /// `[angle][engine]` records of the illumination cycle.
+    pub cycle: Vec<(f64, Vec<Vec<Record>>)>,
+}
+
+/// Evaluation options.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Scenario seed.
+    pub seed: u64,
+    /// Frames per case.
+    pub frames: usize,
+    /// Frames per cycle angle.
+    pub cycle_frames: usize,
+}
+
+impl Options {
+    /// `frames` per case and a fifth of that (at least 8) per cycle angle.
+    pub fn new(seed: u64, frames: usize) -> Self {
+        Options { seed, frames, cycle_frames: (frames / 5).max(8) }
+    }
+}
+
+fn run_set(sim: &Simulator, engines: &[Engine], seed: u64, n: usize, bar: &ProgressBar) -> anyhow::Result<Vec<Vec<Record>>> {
+    let per_frame: Vec<Vec<Record>> = (0..n as u64)
+        .into_par_iter()
+        .map(|i| {
+            let f = sim.frame(seed, i);
+            let r = engines.iter().map(|e| Ok(score(sim, &f, &run(e, &f)?))).collect::<anyhow::Result<Vec<_>>>();
+            bar.inc(1);
+            r
+        })
+        .collect::<anyhow::Result<_>>()?;
+    // Transpose to [engine][frame].
+    Ok((0..engines.len()).map(|k| per_frame.iter().map(|r| r[k]).collect()).collect())
+}
+
+/// Generate the scenario set and run every engine on it.
+pub fn evaluate(engines: &[Engine], opt: &Options) -> anyhow::Result<Results> {
+    let total = 3 * opt.frames + CYCLE_ANGLES.len() * opt.cycle_frames;
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(ProgressStyle::with_template("{msg:>8} [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})")?.progress_chars("=> "));
+    let mut sim = Simulator::new(Config::new(CaseSel::A));
+    let mut cases = Vec::new();
+    for (name, sel) in [("A", CaseSel::A), ("B", CaseSel::B), ("C", CaseSel::C)] {
+        bar.set_message(format!("case {name}"));
+        sim.config.case = sel;
+        cases.push((name.to_string(), run_set(&sim, engines, opt.seed, opt.frames, &bar)?));
+    }
+    sim.config.case = CaseSel::Cycle;
+    let mut cycle = Vec::new();
+    for angle in CYCLE_ANGLES {
+        bar.set_message(format!("{angle:.0}°"));
+        sim.config.cycle_fixed_deg = Some(angle);
+        cycle.push((angle, run_set(&sim, engines, opt.seed, opt.cycle_frames, &bar)?));
+    }
+    bar.finish_and_clear();
+    Ok(Results { cases, cycle })
+}
+
+fn pct(x: f64) -> String {
+    format!("{:.1} %", 100.0 * x)
+}
+
+/// Table I (markdown) and the paper's figures.
+pub fn table1(engines: &[Engine], r: &Results, opt: &Options) -> String {
+    let mut s = String::new();
+    s.push_str(&format!(
+        "## Table I — TMF (flight crate), seed {}, {} frames per case\n\n",
+        opt.seed, opt.frames
+    ));
+    s.push_str("| case | model | precision | t_err (m) | φ_err (°) | ESA score | lock rate | lock rate uncorrected | invalid | frames |\n");
+    s.push_str("|---|---|---|---:|---:|---:|---:|---:|---:|---:|\n");
+    for (case, per_engine) in &r.cases {
+        for (e, recs) in engines.iter().zip(per_engine) {
+            let m = summarise(recs);
+            s.push_str(&format!(
+                "| {case} | {} | {} | {:.3} | {:.2} | {:.3} | {} | {} | {} | {} |\n",
+                e.model, e.precision, m.t_err_m, m.rot_err_deg, m.esa_score, pct(m.lock_rate), pct(m.lock_rate_uncorrected), m.invalid, m.frames
+            ));
+        }
+    }
+    s.push_str("\n### Per range bin (true centroid distance), cases A–C pooled\n\n");
+    s.push_str("| range (m) | model | precision | t_err (m) | φ_err (°) | frames |\n|---|---|---|---:|---:|---:|\n");
+    for (lo, hi) in RANGE_BINS {
+        for (k, e) in engines.iter().enumerate() {
+            let m = summarise(r.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.range_m >= lo && x.range_m < hi));
+            s.push_str(&format!("| {lo:.0}–{:.0} | {} | {} | {:.3} | {:.2} | {} |\n", hi.floor(), e.model, e.precision, m.t_err_m, m.rot_err_deg, m.frames));
+        }
+    }
+    s.push_str("\n## Table I — paper (TMF-Net, Blender/MATLAB data)\n\n");
+    s.push_str("| case | baseline t_err (m) | baseline φ_err (°) | fusion t_err (m) | fusion φ_err (°) |\n|---|---:|---:|---:|---:|\n");
+    for (case, bt, bp, ft, fp) in PAPER {
+        s.push_str(&format!("| {case} | {bt} | {bp} | {ft} | {fp} |\n"));
+    }
+    s.push_str("\nThe paper reports an 89.3 % sensor-lock success rate (fusion).\n");
+    s
+}
+
+/// `eval.json`: `cases.<case>.<model>.<precision>.{…}`, `range_bins`, `cycle`, seed, frames, blob hashes.
+pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
+    let mut cases = Map::new();
+    for (case, per_engine) in &r.cases {
+        let mut models = Map::new();
+        for (e, recs) in engines.iter().zip(per_engine) {
+            let entry = models.entry(e.model).or_insert_with(|| json!({}));
+            entry[e.precision] = serde_json::to_value(summarise(recs)).unwrap_or(Value::Null);
+        }
+        cases.insert(case.clone(), Value::Object(models));
+    }
+    let mut bins = Map::new();
+    for (lo, hi) in RANGE_BINS {
+        let mut models = Map::new();
+        for (k, e) in engines.iter().enumerate() {
+            let m = summarise(r.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.range_m >= lo && x.range_m < hi));
+            let entry = models.entry(e.model).or_insert_with(|| json!({}));
+            entry[e.precision] = serde_json::to_value(m).unwrap_or(Value::Null);
+        }
+        bins.insert(format!("{lo:.0}-{:.0}", hi.floor()), Value::Object(models));
+    }
+    let cycle: Vec<Value> = r
+        .cycle
+        .iter()
+        .map(|(angle, per_engine)| {
+            let mut v = json!({ "angle_deg": angle });
+            for (e, recs) in engines.iter().zip(per_engine) {
+                let m = summarise(recs);
+                v[format!("{}_{}", e.model, e.precision)] = json!({ "t_err_m": m.t_err_m, "rot_err_deg": m.rot_err_deg, "frames": m.frames });
+            }
+            v
+        })
+        .collect();
+    let weights: Map<String, Value> = engines.iter().map(|e| (e.path.display().to_string(), json!(e.sha256))).collect();
+    json!({
+        "seed": opt.seed,
+        "frames_per_case": opt.frames,
+        "cycle_frames_per_angle": opt.cycle_frames,
+        "cases": cases,
+        "range_bins": bins,
+        "cycle": cycle,
+        "weights_sha256": weights,
+        "generator": tmf_sim::GENERATOR_VERSION,
+    })
+}
+
+/// Write `table1.md`, `eval.json` and the Fig. 3 PNGs into `out`.
+pub fn write(engines: &[Engine], r: &Results, opt: &Options, out: &Path) -> anyhow::Result<String> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let table = table1(engines, r, opt);
+    std::fs::write(out.join("table1.md"), &table)?;
+    std::fs::write(out.join("eval.json"), serde_json::to_string_pretty(&json(engines, r, opt))? + "\n")?;
+    let series = |pick: fn(&Summary) -> f64| -> Vec<(String, Vec<(f64, f64)>)> {
+        engines
+            .iter()
+            .enumerate()
+            .map(|(k, e)| (format!("{} {}", e.model, e.precision), r.cycle.iter().map(|(a, pe)| (*a, pick(&summarise(&pe[k])))).collect()))
+            .collect()
+    };
+    plot::lines(&out.join("fig3_translation.png"), "Translation error across the illumination cycle", "illumination-cycle angle (°)", "t_err (m)", &series(|m| m.t_err_m))?;
+    plot::lines(&out.join("fig3_rotation.png"), "Rotation error across the illumination cycle", "illumination-cycle angle (°)", "φ_err (°)", &series(|m| m.rot_err_deg))?;
+    Ok(table)
+}

@@ -1,0 +1,223 @@
+"""Train TMF-Net-S (fusion) or the visual baseline on simulator shards (DESIGN.md §7).
+
+    python training/train.py --config training/configs/fusion.json \
+        --train data/train --val data/val --out runs/fusion [--threads 2]
+
+Multi-process (DDP, gloo on CPU):  torchrun --nproc_per_node 2 training/train.py ...
+
+Resumable: the newest `OUT/checkpoint.pt` is picked up automatically. Writes `OUT/log.csv`,
+`OUT/curve.png`, and at the end `OUT/model.safetensors` (the best validation checkpoint).
+Stops after `epochs` or after `time_budget_min` minutes, whichever comes first.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import time
+
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+
+from data import load_dir, stats
+from tmf_net import Config, Normalisation, TMFNet, export_safetensors, postprocess
+
+R_SCALE = 20.0
+
+
+def quat_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Sign-invariant: 1 - |<q̂/|q̂|, q>| per sample (q and -q are the same rotation)."""
+    p = pred / pred.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return 1 - (p * gt).sum(-1).abs()
+
+
+def losses(model, batch, cfg, train: bool, gen: torch.Generator | None = None):
+    vis, tir, rng, valid = batch["visible"], batch["thermal"], batch["range_m"], batch["range_valid"]
+    if train and model_fused(model):
+        b = vis.shape[0]
+        u = torch.rand(b, 3, generator=gen)
+        drop_v, drop_t, drop_r = u[:, 0] < cfg["dropout_visible"], u[:, 1] < cfg["dropout_thermal"], u[:, 2] < cfg["dropout_range"]
+        drop_t &= ~drop_v  # never drop both images
+        vis = torch.where(drop_v[:, None, None], torch.zeros_like(vis), vis)
+        tir = torch.where(drop_t[:, None, None], torch.zeros_like(tir), tir)
+        valid = valid & ~drop_r
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.get("bf16", False)):
+        t_raw, q_raw, dq_raw, _ = model(vis, tir, rng, valid, patched=True)
+    t_raw, q_raw, dq_raw = t_raw.float(), q_raw.float(), dq_raw.float()
+    t_gt = batch["t"]
+    l_t = F.smooth_l1_loss(t_raw, t_gt / R_SCALE, beta=0.01, reduction="none").sum(-1)
+    l_q = quat_loss(q_raw, batch["q"])
+    # Pointing: scaled by 1 / r_gt, with r_gt clamped from below (the paper's close-range
+    # gradient blow-up), normalised so that the weight is 1 at the clamp... then divided by its
+    # batch mean so λ3 keeps its meaning.
+    r_gt = batch["centroid_c"].norm(dim=-1).clamp_min(cfg["point_range_clamp_m"])
+    w = 1.0 / r_gt
+    l_p = quat_loss(dq_raw, batch["dq"]) * (w / w.mean())
+    total = cfg["lambda_trans"] * l_t.mean() + cfg["lambda_rot"] * l_q.mean() + cfg["lambda_point"] * l_p.mean()
+    return total, (t_raw, q_raw, dq_raw)
+
+
+def model_fused(model) -> bool:
+    return getattr(model, "module", model).fused
+
+
+def metrics(model, data, batch=256):
+    """Mean translation error (m) and rotation error (deg), in PyTorch (training-time only;
+    shipped figures come from the flight crate)."""
+    model.eval()
+    te, re, n = 0.0, 0.0, 0
+    with torch.no_grad():
+        for s in range(0, len(data["t"]), batch):
+            b = {k: v[s:s + batch] for k, v in data.items()}
+            t_raw, q_raw, dq_raw, _ = model(b["visible"], b["thermal"], b["range_m"], b["range_valid"], patched=True)
+            t, q, *_ = postprocess(t_raw, q_raw, dq_raw, R_SCALE)
+            te += (t - b["t"]).norm(dim=-1).sum().item()
+            d = (q * b["q"]).sum(-1).abs().clamp(max=1)
+            re += torch.rad2deg(2 * torch.acos(d)).sum().item()
+            n += len(t)
+    model.train()
+    return te / n, re / n
+
+
+def plot(log_path, png_path, title):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(open(log_path)))
+    if not rows:
+        return
+    step = [int(r["step"]) for r in rows]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    ax[0].plot(step, [float(r["train_loss"]) for r in rows])
+    ax[0].set_title("train loss"); ax[0].set_yscale("log")
+    v = [(int(r["step"]), float(r["val_t_err_m"]), float(r["val_rot_err_deg"])) for r in rows if r["val_t_err_m"]]
+    if v:
+        ax[1].plot([a for a, _, _ in v], [b for _, b, _ in v], "o-"); ax[1].set_title("val t_err (m)")
+        ax[2].plot([a for a, _, _ in v], [c for _, _, c in v], "o-"); ax[2].set_title("val φ_err (°)")
+    for a in ax:
+        a.set_xlabel("step"); a.grid(alpha=.3)
+    fig.suptitle(title); fig.tight_layout(); fig.savefig(png_path, dpi=110); plt.close(fig)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--train", required=True)
+    ap.add_argument("--val", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads per process (0: torch default)")
+    ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (smoke tests)")
+    args = ap.parse_args()
+    cfg = json.load(open(args.config))
+
+    ddp = "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1
+    if ddp:
+        dist.init_process_group("gloo")
+    rank = dist.get_rank() if ddp else 0
+    world = dist.get_world_size() if ddp else 1
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    os.makedirs(args.out, exist_ok=True)
+
+    train = load_dir(args.train)
+    val = load_dir(args.val)
+    for d in (train, val):  # patchify once, not every step (a permutation: commutes with normalisation)
+        for k in ("visible", "thermal"):
+            d[k] = TMFNet.patchify_static(d[k])
+    norm = Normalisation(**stats(train), range_scale_m=R_SCALE)
+    torch.manual_seed(cfg["seed"])
+    g = torch.Generator().manual_seed(cfg["seed"])
+    model = TMFNet(Config(), cfg["modalities"], norm, fourier_sigma=cfg["fourier_sigma"], generator=g)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+    n = len(train["t"])
+    steps_per_epoch = n // (cfg["batch"] * world)
+    total_steps = steps_per_epoch * cfg["epochs"]
+
+    ckpt_path = os.path.join(args.out, "checkpoint.pt")
+    best_path = os.path.join(args.out, "best.pt")
+    log_path = os.path.join(args.out, "log.csv")
+    step, best, elapsed = 0, math.inf, 0.0
+    budget = cfg["time_budget_min"] * 60
+    if os.path.exists(ckpt_path):
+        ck = torch.load(ckpt_path, weights_only=False)
+        model.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"])
+        step, best, elapsed = ck["step"], ck["best"], ck["elapsed"]
+        g.set_state(ck["gen"])
+        if rank == 0:
+            print(f"resumed at step {step} ({elapsed / 60:.1f} min)")
+    elif rank == 0:
+        with open(log_path, "w") as f:
+            f.write("step,epoch,lr,train_loss,val_t_err_m,val_rot_err_deg,elapsed_s\n")
+    net = torch.nn.parallel.DistributedDataParallel(model) if ddp else model
+    net.train()
+
+    def lr_at(s):
+        if s < cfg["warmup_steps"]:
+            return cfg["lr"] * (s + 1) / cfg["warmup_steps"]
+        # Cosine over whichever budget runs out first, steps or wall time, so a run cut by
+        # the time budget still ends annealed.
+        p = min(1.0, max((s - cfg["warmup_steps"]) / max(1, total_steps - cfg["warmup_steps"]),
+                         elapsed / budget))
+        return cfg["min_lr"] + 0.5 * (cfg["lr"] - cfg["min_lr"]) * (1 + math.cos(math.pi * p))
+
+    def save(path):
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "best": best,
+                    "elapsed": elapsed, "gen": g.get_state(), "config": cfg}, path + ".tmp")
+        os.replace(path + ".tmp", path)
+
+    t0 = time.time() - elapsed
+    run_loss, run_n = 0.0, 0
+    done = False
+    while not done:
+        epoch = step // steps_per_epoch
+        # The permutation depends only on (seed, epoch): resuming mid-epoch continues it.
+        perm = torch.randperm(n, generator=torch.Generator().manual_seed(cfg["seed"] * 1000 + epoch))
+        perm = perm[rank::world]
+        for i in range(step % steps_per_epoch, steps_per_epoch):
+            idx = perm[i * cfg["batch"]:(i + 1) * cfg["batch"]]
+            batch = {k: v[idx] for k, v in train.items()}
+            for pg in opt.param_groups:
+                pg["lr"] = lr_at(step)
+            loss, _ = losses(net, batch, cfg, True, g)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            step += 1
+            run_loss += loss.item(); run_n += 1
+            elapsed = time.time() - t0
+            last = step >= total_steps or elapsed > budget or (args.max_steps and step >= args.max_steps)
+            end_of_epoch = i == steps_per_epoch - 1
+            if rank == 0 and (step % 50 == 0 or last or end_of_epoch):
+                vt = vr = ""
+                if end_of_epoch or last:
+                    vt, vr = metrics(model, val)
+                    if vt / 0.1 + vr / 1.0 < best:  # 10 cm ~ 1 degree
+                        best = vt / 0.1 + vr / 1.0
+                        save(best_path)
+                with open(log_path, "a") as f:
+                    f.write(f"{step},{epoch},{lr_at(step):.6g},{run_loss / max(run_n, 1):.6g},{vt},{vr},{elapsed:.1f}\n")
+                print(f"step {step}/{total_steps} epoch {epoch} loss {run_loss / max(run_n, 1):.4f}"
+                      + (f" val t {vt:.3f} m rot {vr:.2f} deg" if vt != "" else "") + f" {elapsed / 60:.1f} min", flush=True)
+                run_loss, run_n = 0.0, 0
+            if rank == 0 and (step % 200 == 0 or last):
+                save(ckpt_path)
+            if last:
+                done = True
+                break
+    if rank == 0:
+        plot(log_path, os.path.join(args.out, "curve.png"), f"TMF-Net-S {cfg['modalities']}")
+        ck = torch.load(best_path if os.path.exists(best_path) else ckpt_path, weights_only=False)
+        model.load_state_dict(ck["model"])
+        export_safetensors(model.eval(), os.path.join(args.out, "model.safetensors"))
+        print(f"exported {args.out}/model.safetensors (best val score {best:.3f}) after {elapsed / 60:.1f} min")
+    if ddp:
+        dist.destroy_process_group()
+
+
+if __name__ == "__main__":
+    main()
