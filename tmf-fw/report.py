@@ -1,0 +1,174 @@
+#!/usr/bin/env python3
+"""Aggregate the firmware runs written by report.sh into report.json and report.md.
+
+Usage: report.py OUT_DIR "VARIANT PARTS" ...
+
+Per variant (model-precision) it combines the flash slices: figures from the ELF section table
+(readelf) and from the decoded defmt lines `tmf-fw: start|case|summary key=value ...`.
+Exits 1 if any slice is missing its summary, a case is not bit-exact, cases are missing or
+duplicated, or the instruction counter was not calibrated (qemu without -icount).
+"""
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+FLASH = (0x0000_0000, 2 * 1024 * 1024)  # memory.x FLASH
+DTCM = (0x2000_0000, 128 * 1024)  # memory.x RAM
+BUDGETS_KIB = {"f32": {"must": 192, "aim": 128}, "int8": {"must": 64, "aim": 48}}
+SPREAD_MUST_PCT = 1.0
+
+
+def sections(elf):
+    """(name, addr, size, type, flags) of every section, from `readelf -SW`."""
+    out = subprocess.run(["readelf", "-SW", str(elf)], check=True, capture_output=True, text=True).stdout
+    rows = []
+    for line in out.splitlines():
+        m = re.match(r"\s*\[\s*\d+\]\s+(\S+)\s+(\S+)\s+([0-9a-f]+)\s+[0-9a-f]+\s+([0-9a-f]+)\s+\S+\s+(\S*)", line)
+        if m:
+            name, typ, addr, size, flags = m.groups()
+            rows.append((name, int(addr, 16), int(size, 16), typ, flags if not flags.isdigit() else ""))
+    return rows
+
+
+def inside(addr, region):
+    return region[0] <= addr < region[0] + region[1]
+
+
+def memory(elf):
+    code = weights = fixtures = static_ram = 0
+    for name, addr, size, typ, flags in sections(elf):
+        if "A" not in flags or size == 0:
+            continue
+        if inside(addr, FLASH):
+            if name == ".tmf_weights":
+                weights += size
+            elif name == ".tmf_fixtures":
+                fixtures += size
+            else:
+                code += size  # vector table, .text, .rodata
+        elif inside(addr, DTCM):
+            static_ram += size  # .data, .bss, .uninit
+            if typ != "NOBITS":
+                code += size  # .data's initial values are stored in flash too
+    return {"code": code, "weights": weights, "fixtures": fixtures, "static_ram": static_ram}
+
+
+def fields(line):
+    return dict(kv.split("=", 1) for kv in line.split() if "=" in kv)
+
+
+def main():
+    out = Path(sys.argv[1])
+    images = [e.split() for e in sys.argv[2:]]
+    ok = True
+    report = {"target": "thumbv7em-none-eabihf, qemu-system-arm -cpu cortex-m7 -machine mps2-an500 -icount shift=0",
+              "entries": []}
+    for variant, parts in images:
+        model, precision = variant.rsplit("-", 1)
+        cases, peak, peak_inf, mem, slices, calibrated = {}, 0, 0, None, [], True
+        for k in range(1, int(parts) + 1):
+            tag = f"{variant}-{k}-of-{parts}"
+            elf = out / "images" / f"{tag}.elf"
+            log = (out / "images" / f"{tag}.log").read_text().splitlines()
+            m = memory(elf)
+            mem = m if mem is None else {key: max(mem[key], m[key]) for key in m}
+            summary = None
+            for line in log:
+                body = line.split("tmf-fw: ", 1)[-1] if "tmf-fw: " in line else None
+                if body is None:
+                    continue
+                f = fields(body)
+                if body.startswith("start"):
+                    calibrated &= f.get("icount") == "true"
+                    fixture_cases = int(f["fixture_cases"])
+                elif body.startswith("case"):
+                    i = int(f["index"])
+                    if i in cases:
+                        print(f"report.py: {tag}: case {i} reported twice", file=sys.stderr)
+                        ok = False
+                    cases[i] = {"name": f["name"], "bit_exact": f["bit_exact"] == "true",
+                                "instructions": int(f["instructions"]), "image": tag}
+                elif body.startswith("summary"):
+                    summary = f
+            if summary is None:
+                print(f"report.py: {tag}: no summary line (the image faulted or was cut short)", file=sys.stderr)
+                ok = False
+                continue
+            peak = max(peak, int(summary["peak_stack_bytes"]))
+            peak_inf = max(peak_inf, int(summary["peak_stack_inference_bytes"]))
+            if int(summary["peak_stack_bytes"]) >= int(summary["stack_reserved_bytes"]):
+                print(f"report.py: {tag}: stack reached its reserved size (overflow)", file=sys.stderr)
+                ok = False
+            slices.append({"image": tag, "flash_total_bytes": m["code"] + m["weights"] + m["fixtures"],
+                           "cases": int(summary["cases"])})
+        if not calibrated:
+            print(f"report.py: {variant}: instruction counter not calibrated (was -icount shift=0 given?)",
+                  file=sys.stderr)
+            ok = False
+        total = len(cases)
+        exact = sum(c["bit_exact"] for c in cases.values())
+        if total != fixture_cases or exact != total:
+            print(f"report.py: {variant}: {exact} of {total} cases bit-exact, fixture has {fixture_cases}",
+                  file=sys.stderr)
+            ok = False
+        insns = [c["instructions"] for c in cases.values()] or [0]
+        spread = 100.0 * (max(insns) - min(insns)) / min(insns) if min(insns) else 0.0
+        entry = {
+            "model": model,
+            "precision": precision,
+            "flash_code_bytes": mem["code"],
+            "flash_weights_bytes": mem["weights"],
+            "flash_fixtures_bytes_max_per_image": mem["fixtures"],
+            "static_ram_bytes": mem["static_ram"],
+            "peak_stack_bytes": peak,
+            "peak_stack_inference_bytes": peak_inf,
+            "instructions_per_inference": max(insns),
+            "instructions_min": min(insns),
+            "instructions_mean": round(sum(insns) / len(insns)),
+            "instructions_spread_pct": round(spread, 4),
+            "fixtures_total": total,
+            "fixtures_bit_exact": exact,
+            "images": slices,
+            "cases": [dict(index=i, **cases[i]) for i in sorted(cases)],
+        }
+        report["entries"].append(entry)
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "report.md").write_text(markdown(report))
+    print((out / "report.md").read_text())
+    return 0 if ok else 1
+
+
+def kib(n):
+    return f"{n / 1024:.1f} KiB"
+
+
+def markdown(report):
+    lines = [
+        "# Firmware report (Cortex-M7, qemu mps2-an500)",
+        "",
+        "| model | precision | flash code | flash weights | static RAM | peak stack (run / inference) "
+        "| RAM static+stack (budget must/aim) | instructions / inference (max) | spread | bit-exact |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in report["entries"]:
+        b = BUDGETS_KIB.get(e["precision"], {"must": 0, "aim": 0})
+        ram = e["static_ram_bytes"] + e["peak_stack_bytes"]
+        ram_inf = e["static_ram_bytes"] + e["peak_stack_inference_bytes"]
+        lines.append(
+            f"| {e['model']} | {e['precision']} | {e['flash_code_bytes']} B | {e['flash_weights_bytes']} B "
+            f"| {e['static_ram_bytes']} B | {e['peak_stack_bytes']} / {e['peak_stack_inference_bytes']} B "
+            f"| {kib(ram)} (inference alone {kib(ram_inf)}; ≤ {b['must']} / {b['aim']} KiB) "
+            f"| {e['instructions_per_inference']:,} | {e['instructions_spread_pct']:.3f} % (≤ {SPREAD_MUST_PCT} %) "
+            f"| {e['fixtures_bit_exact']}/{e['fixtures_total']} |"
+        )
+    lines += ["", "Per case (instructions under `-icount shift=0`):", ""]
+    for e in report["entries"]:
+        lines.append(f"- {e['model']}-{e['precision']}: " + ", ".join(
+            f"{c['name']} {c['instructions']:,}{'' if c['bit_exact'] else ' MISMATCH'}" for c in e["cases"]))
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

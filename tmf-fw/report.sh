@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Build every firmware image (model × precision × flash slice), run each under qemu with
+# -icount, decode its defmt log, and write out/firmware/report.json and report.md.
+# Exits non-zero if any image fails to build, faults, times out, or any case is not bit-exact.
+#
+# Needs: the thumbv7em-none-eabihf target, qemu-system-arm, defmt-print, readelf, python3
+# (scripts/ci.d/firmware.sh installs the first three). Usage: tmf-fw/report.sh
+set -euo pipefail
+FW="$(cd "$(dirname "$0")" && pwd)"
+ROOT="$(dirname "$FW")"
+OUT="$ROOT/out/firmware"
+# Each entry: variant name (a VARIANTS entry in build.rs) and how many flash slices its
+# cases are split into. A fusion or visual f32 image holds a ~1 MB blob, so 20 cases × 48 KiB
+# need two slices to stay within 2 MiB. The int8 path adds its entries here.
+IMAGES=("fusion-f32 2" "visual-f32 2")
+# A slice runs ~10 inferences of ~1.5e8 instructions: seconds under qemu. The timeout only
+# catches a hung image (e.g. a fault loop).
+QEMU_TIMEOUT=${QEMU_TIMEOUT:-300}
+
+die() { echo "report.sh: $*" >&2; exit 1; }
+for tool in qemu-system-arm defmt-print readelf python3 cargo; do
+  command -v "$tool" >/dev/null || die "$tool not found (scripts/ci.d/firmware.sh installs the toolchain)"
+done
+
+rm -rf "$OUT" && mkdir -p "$OUT/images"
+cd "$FW"
+failed=0
+for entry in "${IMAGES[@]}"; do
+  read -r variant parts <<<"$entry"
+  for ((k = 1; k <= parts; k++)); do
+    tag="$variant-$k-of-$parts"
+    echo "== $tag: build (release, panic-never)"
+    # --locked: the firmware's own Cargo.lock pins every dependency.
+    TMF_FW_VARIANT="$variant" TMF_FW_PART="$k/$parts" \
+      cargo build --locked --release --features panic-never
+    cp target/thumbv7em-none-eabihf/release/tmf-fw "$OUT/images/$tag.elf"
+    echo "== $tag: run under qemu"
+    set +e
+    timeout "$QEMU_TIMEOUT" qemu-system-arm -cpu cortex-m7 -machine mps2-an500 -nographic \
+      -semihosting-config enable=on,target=native -icount shift=0 \
+      -kernel "$OUT/images/$tag.elf" >"$OUT/images/$tag.defmt" </dev/null
+    rc=$?
+    set -e
+    echo "$rc" >"$OUT/images/$tag.rc"
+    defmt-print -e "$OUT/images/$tag.elf" --log-format '{L} {s}' <"$OUT/images/$tag.defmt" \
+      | tee "$OUT/images/$tag.log"
+    if [ "$rc" -ne 0 ]; then
+      echo "report.sh: $tag: qemu exited with $rc (124 = timeout)" >&2
+      failed=1
+    fi
+  done
+done
+
+python3 "$FW/report.py" "$OUT" "${IMAGES[@]}" || failed=1
+[ "$failed" -eq 0 ] || die "firmware check FAILED (see $OUT/images/*.log)"
+echo "report.sh: all images bit-exact; wrote $OUT/report.json and $OUT/report.md"

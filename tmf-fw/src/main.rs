@@ -1,0 +1,199 @@
+//! TMF-Net on a Cortex-M7 (issue 7): runs every golden case compiled into this image through
+//! the flight crate, compares the output bits with the frozen ones, reports instruction counts
+//! and peak stack over defmt, and exits qemu with success only if every case is bit-exact.
+//!
+//! Lines that `report.sh` parses (after defmt decoding) start with `tmf-fw:`; their fields are
+//! `key=value` separated by spaces.
+#![no_std]
+#![no_main]
+
+mod counter;
+mod fixtures;
+mod logger;
+mod stack;
+
+use cortex_m_rt::{entry, exception, ExceptionFrame};
+use cortex_m_semihosting::debug;
+use fixtures::{Case, BLOB, CASES, WORDS};
+use tmf_nostd::{Estimate, Frame, RunState};
+
+#[cfg(not(tmf_precision = "f32"))]
+compile_error!("build.rs selects the precision; only the f32 path exists so far");
+
+#[entry]
+fn main() -> ! {
+    // cortex-m-rt turns this into a `&'static mut` handed out once: the run state lives in
+    // .bss, i.e. in DTCM (memory.x), not on the stack.
+    static mut STATE: RunState = RunState::new();
+    let ok = run(STATE);
+    debug::exit(if ok { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
+    // Only reached if the debugger declines the exit request.
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+fn run(state: &mut RunState) -> bool {
+    counter::start();
+    let calibration = counter::calibrate();
+    let expected = 2 * u64::from(counter::CALIBRATION_ITERATIONS);
+    // The loop is bracketed by a few instructions of timer reads: allow ±2 ticks.
+    let calibrated = calibration.abs_diff(expected) <= 2 * counter::INSTRUCTIONS_PER_TICK;
+    defmt::info!(
+        "tmf-fw: start variant={=str} part={=usize}/{=usize} cases={=usize} fixture_cases={=usize} blob_bytes={=usize} run_state_bytes={=usize} calibration_expected={=u64} calibration_measured={=u64} icount={=bool}",
+        fixtures::VARIANT,
+        fixtures::PART,
+        fixtures::PARTS,
+        CASES.len(),
+        fixtures::FIXTURE_CASES,
+        BLOB.0.len(),
+        RunState::BYTES,
+        expected,
+        calibration,
+        calibrated
+    );
+    if !calibrated {
+        defmt::warn!("the instruction counter is off: run qemu with `-icount shift=0` for instruction figures");
+    }
+
+    let model = match load() {
+        Ok(m) => m,
+        Err(e) => {
+            defmt::error!("tmf-fw: blob rejected: {}", e);
+            return false;
+        }
+    };
+
+    // Everything below this frame was used by the boot-time checks; measure inference alone.
+    let boot_stack = stack::peak();
+    stack::repaint();
+    let mut exact = 0usize;
+    for case in CASES.iter() {
+        let frame = Frame { visible: case.visible, thermal: case.thermal, range_m: case.range_m };
+        let t0 = counter::ticks();
+        let estimate = model.infer(state, &frame);
+        let t1 = counter::ticks();
+        let got = bits(&estimate);
+        let ok = got == case.expected;
+        exact += usize::from(ok);
+        defmt::info!(
+            "tmf-fw: case index={=usize} name={=str} bit_exact={=bool} instructions={=u64}",
+            case.index,
+            case.name,
+            ok,
+            counter::instructions(t0, t1)
+        );
+        if !ok {
+            report_mismatch(case, &got, &estimate);
+        }
+    }
+
+    // The CI checks that the panic-never mechanism really bites: with this feature the image
+    // has a reachable panic, and the panic-never release link must fail.
+    #[cfg(feature = "panic-probe")]
+    if core::hint::black_box(exact) > CASES.len() {
+        panic!("panic-probe");
+    }
+
+    let all = exact == CASES.len();
+    defmt::info!(
+        "tmf-fw: summary variant={=str} part={=usize}/{=usize} cases={=usize} bit_exact={=usize} peak_stack_bytes={=usize} peak_stack_inference_bytes={=usize} stack_reserved_bytes={=usize} pass={=bool}",
+        fixtures::VARIANT,
+        fixtures::PART,
+        fixtures::PARTS,
+        CASES.len(),
+        exact,
+        boot_stack.max(stack::peak()),
+        stack::peak(),
+        stack::reserved(),
+        all
+    );
+    all
+}
+
+/// Validate and bind the blob. Kept out of line so that its large temporary frame (the
+/// decoded tensor table and its copies, ~62 KiB) is released before inference instead of staying part of
+/// `run`'s frame, as it would if inlined.
+#[inline(never)]
+fn load() -> Result<tmf_nostd::Model<'static>, tmf_nostd::Error> {
+    tmf_nostd::Model::new_checked(&BLOB.0)
+}
+
+fn report_mismatch(case: &Case, got: &[u32; WORDS], estimate: &Estimate) {
+    defmt::error!("case {=str}: raw heads {}, flags {}", case.name, estimate.raw, estimate.flags);
+    for (i, (g, e)) in got.iter().zip(case.expected.iter()).enumerate() {
+        if g != e {
+            defmt::error!("  word {=usize}: expected {=u32:#010x}, got {=u32:#010x}", i, *e, *g);
+        }
+    }
+}
+
+/// The output bits in the tier-2 order (`tmf-host/src/fixtures.rs::bits`): raw translation,
+/// raw rotation, raw pointing, t, q (w, x, y, z), Δq (w, x, y, z), pointing error, then the
+/// flags word (bit 0 range_used, 1 range_rejected, 2 translation, 3 rotation, 4 pointing).
+fn bits(e: &Estimate) -> [u32; WORDS] {
+    let (r, t, q, p) = (&e.raw, &e.translation_m, &e.rotation, &e.pointing);
+    let values = [
+        r.translation[0],
+        r.translation[1],
+        r.translation[2],
+        r.rotation[0],
+        r.rotation[1],
+        r.rotation[2],
+        r.rotation[3],
+        r.pointing[0],
+        r.pointing[1],
+        r.pointing[2],
+        r.pointing[3],
+        t.x,
+        t.y,
+        t.z,
+        q.w,
+        q.i,
+        q.j,
+        q.k,
+        p.w,
+        p.i,
+        p.j,
+        p.k,
+        e.pointing_error_rad,
+    ];
+    let f = e.flags;
+    let flags = u32::from(f.range_used)
+        | u32::from(f.range_rejected) << 1
+        | u32::from(f.translation_valid) << 2
+        | u32::from(f.rotation_valid) << 3
+        | u32::from(f.pointing_valid) << 4;
+    let mut out = [0u32; WORDS];
+    for (o, v) in out.iter_mut().zip(values.iter()) {
+        *o = v.to_bits();
+    }
+    out[WORDS - 1] = flags;
+    out
+}
+
+#[exception]
+unsafe fn HardFault(_frame: &ExceptionFrame) -> ! {
+    // A fault must end the qemu run as a failure rather than hang it. No logging here: the
+    // logger is not re-entrant and the fault may have hit inside a log call.
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+/// Development builds: report the panic and fail the run.
+#[cfg(not(feature = "panic-never"))]
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
+    defmt::error!("tmf-fw: panic: {}", defmt::Display2Format(info));
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+// Release flight builds (`--features panic-never`): the `panic-never` crate's handler is an
+// undefined symbol, so a panic path anywhere in the linked image is a link error.
+#[cfg(feature = "panic-never")]
+use panic_never as _;
