@@ -137,6 +137,10 @@ def main():
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "report.md").write_text(markdown(report))
     print((out / "report.md").read_text())
+    passed = sum(e["fixtures_bit_exact"] for e in report["entries"])
+    total = sum(e["fixtures_total"] for e in report["entries"])
+    # The plain closing line CI logs are read for: one golden case = one test.
+    print(f"firmware: {passed} passed, {total - passed} failed")
     return 0 if ok else 1
 
 

@@ -14,17 +14,95 @@ mod stack;
 
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
-use fixtures::{Case, BLOB, CASES, WORDS};
-use tmf_nostd::{Estimate, Frame, RunState};
+use engine::{Engine, State};
+use fixtures::{Case, CASES, WORDS};
+use tmf_nostd::Frame;
+
+/// The forward pass of one precision, chosen by build.rs (`tmf_precision`) from the variant.
+/// Each engine provides `State` (its working memory, with a `const fn new`), `load` and
+/// `infer` returning the output bits in the fixture's word order; the int8 path adds one
+/// `#[cfg(tmf_precision = "int8")]` module of the same shape.
+#[cfg(tmf_precision = "f32")]
+mod engine {
+    use crate::fixtures::{BLOB, WORDS};
+    use tmf_nostd::{Estimate, Frame, Model};
+
+    pub type State = tmf_nostd::RunState;
+    pub type Engine = Model<'static>;
+    pub type Error = tmf_nostd::Error;
+
+    /// Validate and bind the blob. Kept out of line so that its large temporary frame (the
+    /// decoded tensor table and its copies, ~62 KiB) is released before inference instead of
+    /// staying part of the caller's frame, as it would if inlined.
+    #[inline(never)]
+    pub fn load() -> Result<Engine, Error> {
+        Model::new_checked(&BLOB.0)
+    }
+
+    /// One forward pass; the output bits, and the estimate for a mismatch report.
+    pub fn infer(model: &Engine, state: &mut State, frame: &Frame<'_>) -> ([u32; WORDS], Estimate) {
+        let estimate = model.infer(state, frame);
+        (bits(&estimate), estimate)
+    }
+
+    /// Log what the model produced, for a case whose bits differ.
+    pub fn explain(e: &Estimate) {
+        defmt::error!("  raw heads {}, flags {}", e.raw, e.flags);
+    }
+
+    /// The output bits in the tier-2 order (`tmf-host/src/fixtures.rs::bits`): raw translation,
+    /// raw rotation, raw pointing, t, q (w, x, y, z), Δq (w, x, y, z), pointing error, then the
+    /// flags word (bit 0 range_used, 1 range_rejected, 2 translation, 3 rotation, 4 pointing).
+    fn bits(e: &Estimate) -> [u32; WORDS] {
+        let (r, t, q, p) = (&e.raw, &e.translation_m, &e.rotation, &e.pointing);
+        let values = [
+            r.translation[0],
+            r.translation[1],
+            r.translation[2],
+            r.rotation[0],
+            r.rotation[1],
+            r.rotation[2],
+            r.rotation[3],
+            r.pointing[0],
+            r.pointing[1],
+            r.pointing[2],
+            r.pointing[3],
+            t.x,
+            t.y,
+            t.z,
+            q.w,
+            q.i,
+            q.j,
+            q.k,
+            p.w,
+            p.i,
+            p.j,
+            p.k,
+            e.pointing_error_rad,
+        ];
+        let f = e.flags;
+        let flags = u32::from(f.range_used)
+            | u32::from(f.range_rejected) << 1
+            | u32::from(f.translation_valid) << 2
+            | u32::from(f.rotation_valid) << 3
+            | u32::from(f.pointing_valid) << 4;
+        let mut out = [0u32; WORDS];
+        for (o, v) in out.iter_mut().zip(values.iter()) {
+            *o = v.to_bits();
+        }
+        out[WORDS - 1] = flags;
+        out
+    }
+}
 
 #[cfg(not(tmf_precision = "f32"))]
-compile_error!("build.rs selects the precision; only the f32 path exists so far");
+compile_error!("build.rs selects the precision; only the f32 engine exists so far");
 
 #[entry]
 fn main() -> ! {
     // cortex-m-rt turns this into a `&'static mut` handed out once: the run state lives in
     // .bss, i.e. in DTCM (memory.x), not on the stack.
-    static mut STATE: RunState = RunState::new();
+    static mut STATE: State = State::new();
     let ok = run(STATE);
     debug::exit(if ok { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
     // Only reached if the debugger declines the exit request.
@@ -33,7 +111,7 @@ fn main() -> ! {
     }
 }
 
-fn run(state: &mut RunState) -> bool {
+fn run(state: &mut State) -> bool {
     counter::start();
     let calibration = counter::calibrate();
     let expected = 2 * u64::from(counter::CALIBRATION_ITERATIONS);
@@ -46,8 +124,8 @@ fn run(state: &mut RunState) -> bool {
         fixtures::PARTS,
         CASES.len(),
         fixtures::FIXTURE_CASES,
-        BLOB.0.len(),
-        RunState::BYTES,
+        fixtures::BLOB.0.len(),
+        core::mem::size_of::<State>(),
         expected,
         calibration,
         calibrated
@@ -56,7 +134,7 @@ fn run(state: &mut RunState) -> bool {
         defmt::warn!("the instruction counter is off: run qemu with `-icount shift=0` for instruction figures");
     }
 
-    let model = match load() {
+    let model: Engine = match engine::load() {
         Ok(m) => m,
         Err(e) => {
             defmt::error!("tmf-fw: blob rejected: {}", e);
@@ -71,9 +149,8 @@ fn run(state: &mut RunState) -> bool {
     for case in CASES.iter() {
         let frame = Frame { visible: case.visible, thermal: case.thermal, range_m: case.range_m };
         let t0 = counter::ticks();
-        let estimate = model.infer(state, &frame);
+        let (got, estimate) = engine::infer(&model, state, &frame);
         let t1 = counter::ticks();
-        let got = bits(&estimate);
         let ok = got == case.expected;
         exact += usize::from(ok);
         defmt::info!(
@@ -84,7 +161,8 @@ fn run(state: &mut RunState) -> bool {
             counter::instructions(t0, t1)
         );
         if !ok {
-            report_mismatch(case, &got, &estimate);
+            report_mismatch(case, &got);
+            engine::explain(&estimate);
         }
     }
 
@@ -111,65 +189,13 @@ fn run(state: &mut RunState) -> bool {
     all
 }
 
-/// Validate and bind the blob. Kept out of line so that its large temporary frame (the
-/// decoded tensor table and its copies, ~62 KiB) is released before inference instead of staying part of
-/// `run`'s frame, as it would if inlined.
-#[inline(never)]
-fn load() -> Result<tmf_nostd::Model<'static>, tmf_nostd::Error> {
-    tmf_nostd::Model::new_checked(&BLOB.0)
-}
-
-fn report_mismatch(case: &Case, got: &[u32; WORDS], estimate: &Estimate) {
-    defmt::error!("case {=str}: raw heads {}, flags {}", case.name, estimate.raw, estimate.flags);
+fn report_mismatch(case: &Case, got: &[u32; WORDS]) {
+    defmt::error!("case {=str}: output bits differ from the fixture", case.name);
     for (i, (g, e)) in got.iter().zip(case.expected.iter()).enumerate() {
         if g != e {
             defmt::error!("  word {=usize}: expected {=u32:#010x}, got {=u32:#010x}", i, *e, *g);
         }
     }
-}
-
-/// The output bits in the tier-2 order (`tmf-host/src/fixtures.rs::bits`): raw translation,
-/// raw rotation, raw pointing, t, q (w, x, y, z), Δq (w, x, y, z), pointing error, then the
-/// flags word (bit 0 range_used, 1 range_rejected, 2 translation, 3 rotation, 4 pointing).
-fn bits(e: &Estimate) -> [u32; WORDS] {
-    let (r, t, q, p) = (&e.raw, &e.translation_m, &e.rotation, &e.pointing);
-    let values = [
-        r.translation[0],
-        r.translation[1],
-        r.translation[2],
-        r.rotation[0],
-        r.rotation[1],
-        r.rotation[2],
-        r.rotation[3],
-        r.pointing[0],
-        r.pointing[1],
-        r.pointing[2],
-        r.pointing[3],
-        t.x,
-        t.y,
-        t.z,
-        q.w,
-        q.i,
-        q.j,
-        q.k,
-        p.w,
-        p.i,
-        p.j,
-        p.k,
-        e.pointing_error_rad,
-    ];
-    let f = e.flags;
-    let flags = u32::from(f.range_used)
-        | u32::from(f.range_rejected) << 1
-        | u32::from(f.translation_valid) << 2
-        | u32::from(f.rotation_valid) << 3
-        | u32::from(f.pointing_valid) << 4;
-    let mut out = [0u32; WORDS];
-    for (o, v) in out.iter_mut().zip(values.iter()) {
-        *o = v.to_bits();
-    }
-    out[WORDS - 1] = flags;
-    out
 }
 
 #[exception]
