@@ -9,9 +9,9 @@
 //! and writes `$OUT_DIR/fixtures.rs` plus one raw file per image, which `src/fixtures.rs`
 //! includes. Nothing is hand-copied: a re-frozen fixture rebuilds the firmware.
 //!
-//! Flash budget: a fusion blob (~1.0 MB) plus 20 inputs × 48 KiB (0.98 MB) plus code does not
-//! fit 2 MiB, so `TMF_FW_PART=k/n` selects the k-th of n contiguous slices of the cases; one
-//! image per slice, each holding the whole blob. `report.sh` runs every slice.
+//! Flash budget: a fusion blob (1.05 MB) plus 20 inputs × 48 KiB (0.98 MB) plus code leaves
+//! under 7 KiB of the 2 MiB, so `TMF_FW_PART=k/n` selects the k-th of n contiguous slices of
+//! the cases; one image per slice, each holding the whole blob. `report.sh` runs every slice.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
