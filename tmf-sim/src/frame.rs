@@ -187,6 +187,9 @@ pub struct Frame {
 }
 
 /// The generator: configuration plus everything precomputed once (geometry, thermal histories, tables).
+///
+/// Every field of `config` except `orbit` is read per frame, so the case, mix, envelope, LRF and sensor settings
+/// (and `cycle_fixed_deg`) may be changed on a live simulator; changing `orbit` needs a new `Simulator`.
 pub struct Simulator {
     /// Configuration.
     pub config: Config,
