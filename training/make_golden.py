@@ -116,6 +116,33 @@ def main():
         save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()},
                   f"{args.out}/tier1/{modalities}.safetensors", metadata=meta)
         print(modalities, "cases", len(cs), "params", sum(p.numel() for p in model.parameters()))
+        if modalities == "fusion":
+            write_rollout(ref, vis, tir, rng_m, present, f"{args.out}/tier1/rollout-fusion.safetensors")
+
+
+def rollout(attn: list[torch.Tensor]) -> torch.Tensor:
+    """Attention rollout (Abnar & Zuidema 2020): head mean, + identity, row renormalisation,
+    product through the layers; the CLS row. attn: per layer [B, H, N, N] → [B, N]."""
+    r = None
+    for p in attn:
+        a = p.mean(dim=1)
+        a = 0.5 * a + 0.5 * torch.eye(a.shape[-1], dtype=a.dtype)
+        a = a / a.sum(dim=-1, keepdim=True)
+        r = a if r is None else a @ r
+    return r[:, 0, :]
+
+
+ROLLOUT_CASE = "scene-0"
+
+
+def write_rollout(model, vis, tir, rng_m, present, path):
+    """The rollout of one case, for the host's observer-based rollout test."""
+    i = [c[0] for c in cases()].index(ROLLOUT_CASE)
+    attn = []
+    with torch.no_grad():
+        model(torch.from_numpy(vis[i:i + 1]), torch.from_numpy(tir[i:i + 1].astype(np.int32)),
+              torch.from_numpy(rng_m[i:i + 1].astype(np.float64)), torch.from_numpy(present[i:i + 1]), attn_out=attn)
+    save_file({"rollout": rollout(attn)[0].numpy()}, path, metadata={"case": ROLLOUT_CASE, "case_index": str(i)})
 
 
 if __name__ == "__main__":

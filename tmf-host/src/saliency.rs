@@ -87,7 +87,9 @@ pub fn panels(path: &Path, visible: &[u8], thermal: &[u16], rollout: &[f64]) -> 
     let (tmin, tmax) = thermal.iter().fold((u16::MAX, 0u16), |(a, b), &v| (a.min(v), b.max(v)));
     let span = f64::from(tmax.saturating_sub(tmin).max(1));
     let patch: Vec<f64> = (0..PATCHES).map(|p| rollout.get(1 + p).unwrap_or(&0.0) + rollout.get(1 + PATCHES + p).unwrap_or(&0.0)).collect();
-    let pmax = patch.iter().copied().fold(1e-12, f64::max);
+    // Min-max normalised for display: the map shows where attention concentrates.
+    let (pmin, pmax) = patch.iter().fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    let prange = (pmax - pmin).max(1e-12);
     for y in 0..side {
         for x in 0..side {
             let (px, py) = ((x / S) as usize, (y / S) as usize);
@@ -95,7 +97,7 @@ pub fn panels(path: &Path, visible: &[u8], thermal: &[u16], rollout: &[f64]) -> 
             let g = visible[i];
             img.put_pixel(x, y, Rgb([g, g, g]));
             img.put_pixel(side + 4 + x, y, inferno(f64::from(thermal[i] - tmin) / span));
-            let s = patch[(py / (IMAGE / GRID)) * GRID + px / (IMAGE / GRID)] / pmax;
+            let s = (patch[(py / (IMAGE / GRID)) * GRID + px / (IMAGE / GRID)] - pmin) / prange;
             let h = inferno(s);
             let mix = |a: u8, b: u8| (0.45 * f64::from(a) + 0.55 * f64::from(b)) as u8;
             img.put_pixel(2 * (side + 4) + x, y, Rgb([mix(g, h[0]), mix(g, h[1]), mix(g, h[2])]));
