@@ -6,12 +6,18 @@
 //! - [`images`]: reads and checks visible / thermal PNGs (`tmf infer`);
 //! - [`fixtures`]: the golden-vector tiers (DESIGN.md §5) and their comparison;
 //! - [`quantise`]: post-training int8 quantisation and calibration (`tmf convert --int8`);
-//! - [`report`]: the JSON form of an estimate.
+//! - [`report`]: the JSON form of an estimate;
+//! - [`engines`], [`eval`], [`plot`]: `tmf eval` (Table I, Fig. 3) on simulator scenarios;
+//! - [`saliency`]: attention rollout and the Fig. 2 panels (`tmf saliency`).
 
 pub mod aligned;
 pub mod blob_writer;
 pub mod convert;
+pub mod engines;
+pub mod eval;
 pub mod fixtures;
 pub mod images;
+pub mod plot;
 pub mod quantise;
 pub mod report;
+pub mod saliency;

@@ -50,9 +50,11 @@ pub enum CaseSel {
     C,
     /// Only the illumination cycle.
     #[value(name = "cycle")]
+    #[serde(rename = "cycle")]
     Cycle,
     /// Per-frame draw with [`Config::mix`] probabilities.
     #[value(name = "mixed")]
+    #[serde(rename = "mixed")]
     Mixed,
 }
 
@@ -79,12 +81,17 @@ pub struct Config {
     pub outlier_prob: f64,
     /// Outlier range as a fraction of the true range, uniform.
     pub outlier_frac: (f64, f64),
-    /// Orbit angles for the sunlit cases A and C (deg from the sub-solar point), uniform.
+    /// Orbit angles for case A (deg from the sub-solar point), uniform.
     pub sunlit_u_deg: (f64, f64),
+    /// Orbit angles for case C (deg), uniform: |u| < 90° so Earth albedo lights every face that is not
+    /// sunlit, which lets the over-exposure saturate shadowed faces too.
+    pub saturated_u_deg: (f64, f64),
     /// Orbit angles for case B (deg), uniform; the umbra spans 180° ± 67.4°.
     pub eclipse_u_deg: (f64, f64),
-    /// A and cycle: the sun lies in the camera's rear cone, sun_c.z ≤ this (phase angle ≲ 72.5°).
+    /// A, cycle and non-glint C: the sun lies in the camera's rear cone, sun_c.z ≤ this (phase angle ≲ 60°).
     pub sun_behind_max_z: f64,
+    /// Cycle frames: use this angle (deg) instead of drawing it uniformly in [0°, 180°] (sweeps for Fig. 3).
+    pub cycle_fixed_deg: Option<f64>,
     /// Case C: fraction of frames with a constructed solar-array glint.
     pub glint_prob: f64,
     /// Case C: over-exposure puts this quantile of the target radiance at full well, uniform.
@@ -112,9 +119,11 @@ impl Config {
             lrf_sigma: (0.02, 0.001),
             outlier_prob: 0.02,
             outlier_frac: (0.3, 0.95),
-            sunlit_u_deg: (-105.0, 105.0),
+            sunlit_u_deg: (-90.0, 90.0),
+            saturated_u_deg: (-80.0, 80.0),
             eclipse_u_deg: (125.0, 235.0),
-            sun_behind_max_z: -0.3,
+            sun_behind_max_z: -0.5,
+            cycle_fixed_deg: None,
             glint_prob: 0.5,
             c_quantile: (0.3, 0.6),
             visible: VisibleSensor::new(orbit.solar),
@@ -178,6 +187,9 @@ pub struct Frame {
 }
 
 /// The generator: configuration plus everything precomputed once (geometry, thermal histories, tables).
+///
+/// Every field of `config` except `orbit` is read per frame, so the case, mix, envelope, LRF and sensor settings
+/// (and `cycle_fixed_deg`) may be changed on a live simulator; changing `orbit` needs a new `Simulator`.
 pub struct Simulator {
     /// Configuration.
     pub config: Config,
@@ -206,7 +218,12 @@ pub fn frame_rng(seed: u64, index: u64) -> ChaCha8Rng {
 fn canon(q: &UnitQuaternion<f64>) -> [f32; 4] {
     let c = q.quaternion().coords; // (x, y, z, w)
     let sgn = if c.w < 0.0 { -1.0 } else { 1.0 };
-    [(sgn * c.w) as f32, (sgn * c.x) as f32, (sgn * c.y) as f32, (sgn * c.z) as f32]
+    [
+        (sgn * c.w) as f32,
+        (sgn * c.x) as f32,
+        (sgn * c.y) as f32,
+        (sgn * c.z) as f32,
+    ]
 }
 
 fn v3(v: &Vector3<f64>) -> [f32; 3] {
@@ -219,7 +236,12 @@ pub fn pointing_correction(c: &Vector3<f64>) -> UnitQuaternion<f64> {
 }
 
 /// Rotation mapping body vectors (a1, a2) onto camera vectors (b1, b2): a1 → b1 exactly, a2 into the b1–b2 plane.
-fn triad(a1: &Vector3<f64>, a2: &Vector3<f64>, b1: &Vector3<f64>, b2: &Vector3<f64>) -> Option<UnitQuaternion<f64>> {
+fn triad(
+    a1: &Vector3<f64>,
+    a2: &Vector3<f64>,
+    b1: &Vector3<f64>,
+    b2: &Vector3<f64>,
+) -> Option<UnitQuaternion<f64>> {
     let basis = |x: &Vector3<f64>, y: &Vector3<f64>| {
         let e1 = x.normalize();
         let e2 = y - e1 * y.dot(&e1);
@@ -229,13 +251,31 @@ fn triad(a1: &Vector3<f64>, a2: &Vector3<f64>, b1: &Vector3<f64>, b2: &Vector3<f
         })
     };
     let (a, b) = (basis(a1, a2)?, basis(b1, b2)?);
-    Some(UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(b * a.transpose())))
+    Some(UnitQuaternion::from_rotation_matrix(
+        &Rotation3::from_matrix_unchecked(b * a.transpose()),
+    ))
 }
 
 /// Any unit vector perpendicular to `v`.
 fn perp(v: &Vector3<f64>) -> Vector3<f64> {
-    let p = if v.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let p = if v.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     v.cross(&p).normalize()
+}
+
+/// Generate one frame in memory from `(config, seed, index)`. This builds a [`Simulator`] (≈ 0.6 s of
+/// precompute) each call; to make many frames, build the `Simulator` once and call [`Simulator::frame`].
+pub fn generate_frame(config: &Config, seed: u64, index: u64) -> Frame {
+    Simulator::new(config.clone()).frame(seed, index)
+}
+
+/// A uniformly random unit vector perpendicular to `v`.
+fn random_perp(v: &Vector3<f64>, rng: &mut ChaCha8Rng) -> Unit<Vector3<f64>> {
+    let spin = UnitQuaternion::from_axis_angle(&Unit::new_normalize(*v), uniform(rng, 0.0, TAU));
+    Unit::new_normalize(spin * perp(v))
 }
 
 impl Simulator {
@@ -243,7 +283,13 @@ impl Simulator {
     pub fn new(config: Config) -> Self {
         let tango = Tango::new();
         let thermal = ThermalHistories::new(&tango, config.orbit.clone());
-        Simulator { config, tango, camera: Camera::default(), thermal, planck: PlanckLut::new() }
+        Simulator {
+            config,
+            tango,
+            camera: Camera::default(),
+            thermal,
+            planck: PlanckLut::new(),
+        }
     }
 
     /// Generate frame `index` of the dataset with `seed`, entirely in memory.
@@ -273,15 +319,20 @@ impl Simulator {
         let period = cfg.orbit.period_s;
         let draw_u = |rng: &mut ChaCha8Rng, r: (f64, f64)| uniform(rng, r.0, r.1).to_radians();
         let mut u = match case {
-            Case::A | Case::C => draw_u(&mut rng, cfg.sunlit_u_deg),
+            Case::A => draw_u(&mut rng, cfg.sunlit_u_deg),
+            Case::C => draw_u(&mut rng, cfg.saturated_u_deg),
             Case::B => draw_u(&mut rng, cfg.eclipse_u_deg),
-            Case::Cycle => uniform(&mut rng, 0.0, PI),
+            Case::Cycle => {
+                let x = uniform(&mut rng, 0.0, PI);
+                cfg.cycle_fixed_deg.map_or(x, f64::to_radians)
+            }
         };
         // Target position: distance and off-axis angle scaled by the apparent size (so the miss rate is
         // roughly range-independent), capped to keep the target mostly in view.
         let d = uniform(&mut rng, cfg.range_m.0, cfg.range_m.1);
         let app = (cfg.r_app_m / d).atan();
-        let beta = (uniform(&mut rng, cfg.offset_mult.0, cfg.offset_mult.1) * app).min(cfg.max_offset_deg.to_radians());
+        let beta = (uniform(&mut rng, cfg.offset_mult.0, cfg.offset_mult.1) * app)
+            .min(cfg.max_offset_deg.to_radians());
         let phi = uniform(&mut rng, 0.0, TAU);
         let c_dir = Vector3::new(beta.sin() * phi.cos(), beta.sin() * phi.sin(), beta.cos());
         let c_c = c_dir * d;
@@ -289,7 +340,12 @@ impl Simulator {
         let sun_b_at = |hist: usize, u: f64| {
             let env = environment(u, self.thermal.vf.rho);
             let tau = (u / TAU * period).rem_euclid(period);
-            (self.thermal.attitude(hist, tau).inverse_transform_vector(&env.sun_i), env)
+            (
+                self.thermal
+                    .attitude(hist, tau)
+                    .inverse_transform_vector(&env.sun_i),
+                env,
+            )
         };
         let glint = case == Case::C && rng.random::<f64>() < cfg.glint_prob;
         let mut q: Option<UnitQuaternion<f64>> = None;
@@ -299,20 +355,24 @@ impl Simulator {
             // directions (a specular glint), with up to 2° of lobe jitter.
             for _ in 0..64 {
                 let hh = rng.random_range(0..self.thermal.len());
-                let uu = draw_u(&mut rng, cfg.sunlit_u_deg);
+                let uu = draw_u(&mut rng, cfg.saturated_u_deg);
                 let (s_b, _) = sun_b_at(hh, uu);
                 if s_b.z > 50f64.to_radians().cos() {
                     u = uu;
                     hist = hh;
                     let v = -c_dir;
                     let half = s_b.z.clamp(-1.0, 1.0).acos();
-                    let ax = Unit::new_normalize(UnitQuaternion::from_axis_angle(&Unit::new_normalize(v), uniform(&mut rng, 0.0, TAU)) * perp(&v));
+                    let ax = random_perp(&v, &mut rng);
                     let h = UnitQuaternion::from_axis_angle(&ax, half) * v;
                     let s_c = h * (2.0 * h.dot(&v)) - v;
-                    let jit = Unit::new_normalize(perp(&h));
-                    let jit = UnitQuaternion::from_axis_angle(&Unit::new_normalize(UnitQuaternion::from_axis_angle(&Unit::new_normalize(h), uniform(&mut rng, 0.0, TAU)) * jit.into_inner()), uniform(&mut rng, 0.0, 2f64.to_radians()));
-                    let h = jit * h;
-                    q = triad(&Vector3::z(), &s_b, &h, &s_c).or_else(|| UnitQuaternion::rotation_between(&Vector3::z(), &h));
+                    let tilt_axis = random_perp(&h, &mut rng);
+                    let tilt = UnitQuaternion::from_axis_angle(
+                        &tilt_axis,
+                        uniform(&mut rng, 0.0, 2f64.to_radians()),
+                    );
+                    let h = tilt * h;
+                    q = triad(&Vector3::z(), &s_b, &h, &s_c)
+                        .or_else(|| UnitQuaternion::rotation_between(&Vector3::z(), &h));
                     break;
                 }
             }
@@ -328,7 +388,10 @@ impl Simulator {
                 let a = uniform(&mut rng, 0.0, TAU);
                 let r = (1.0 - z * z).max(0.0).sqrt();
                 let s_c = Vector3::new(r * a.cos(), r * a.sin(), z);
-                let spin = UnitQuaternion::from_axis_angle(&Unit::new_normalize(sun_b), uniform(&mut rng, 0.0, TAU));
+                let spin = UnitQuaternion::from_axis_angle(
+                    &Unit::new_normalize(sun_b),
+                    uniform(&mut rng, 0.0, TAU),
+                );
                 let align = UnitQuaternion::rotation_between(&sun_b, &s_c).unwrap_or_else(|| {
                     UnitQuaternion::from_axis_angle(&Unit::new_normalize(perp(&sun_b)), PI)
                 });
@@ -373,12 +436,19 @@ impl Simulator {
         let out_frac = uniform(&mut rng, cfg.outlier_frac.0, cfg.outlier_frac.1);
         let (range_m, outlier) = match r_true {
             Some(r) if out_draw < cfg.outlier_prob => ((r * out_frac) as f32, true),
-            Some(r) => ((r + (cfg.lrf_sigma.0 + cfg.lrf_sigma.1 * r) * noise) as f32, false),
+            Some(r) => (
+                (r + (cfg.lrf_sigma.0 + cfg.lrf_sigma.1 * r) * noise) as f32,
+                false,
+            ),
             None => (f32::NAN, false),
         };
 
         let n_t = rad.mask.iter().filter(|&&m| m).count();
-        let n_sat = visible.iter().zip(&rad.mask).filter(|(&v, &m)| m && v == 255).count();
+        let n_sat = visible
+            .iter()
+            .zip(&rad.mask)
+            .filter(|(&v, &m)| m && v == 255)
+            .count();
         let centroid_c = q * self.tango.centroid_body() + t;
         let sun_c = q * sun_b;
         let uf = u.rem_euclid(TAU);
@@ -396,19 +466,37 @@ impl Simulator {
             dq: canon(&pointing_correction(&centroid_c)),
             centroid_c: v3(&centroid_c),
             sun_dir_c: v3(&sun_c.normalize()),
-            sat_frac: if n_t > 0 { n_sat as f32 / n_t as f32 } else { 0.0 },
+            sat_frac: if n_t > 0 {
+                n_sat as f32 / n_t as f32
+            } else {
+                0.0
+            },
         };
-        Frame { visible, thermal, labels, pose, mask: rad.mask, earth_frac: rad.earth_frac, exposure: k, beam_c: beam }
+        Frame {
+            visible,
+            thermal,
+            labels,
+            pose,
+            mask: rad.mask,
+            earth_frac: rad.earth_frac,
+            exposure: k,
+            beam_c: beam,
+        }
     }
 
     /// Exposure rule per case (README §Cases): A/B/cycle use a target-metering auto-exposure with highlight
     /// protection inside a limited range; C is a metering failure that puts a low quantile at full well.
     fn exposure(&self, case: Case, vis: &[f32], mask: &[bool], rng: &mut ChaCha8Rng) -> f64 {
         let s = &self.config.visible;
-        let mut tv: Vec<f32> = vis.iter().zip(mask).filter(|(_, &m)| m).map(|(&v, _)| v).collect();
+        let mut tv: Vec<f32> = vis
+            .iter()
+            .zip(mask)
+            .filter(|(_, &m)| m)
+            .map(|(&v, _)| v)
+            .collect();
         let jitter = uniform(rng, 0.85, 1.0);
         let cq = uniform(rng, self.config.c_quantile.0, self.config.c_quantile.1);
-        let over = uniform(rng, 1.0, 1.2);
+        let over = uniform(rng, 1.1, 1.3);
         if tv.is_empty() {
             return s.k_nominal;
         }
