@@ -37,6 +37,18 @@ pub const HEAD_FRAC_BITS: i32 = 16;
 /// A loaded int8 model. Construction validates the blob completely (structure, checksums,
 /// configuration, every tensor and every quantisation parameter's range); after that,
 /// inference cannot fail or panic.
+///
+/// ```no_run
+/// # fn blob() -> &'static [u8] { &[] }
+/// use tmf_nostd::{Frame, Int8Model, Int8RunState};
+/// let model = Int8Model::new_checked(blob())?;
+/// let mut state = Int8RunState::new();
+/// let (visible, thermal) = ([0u8; tmf_nostd::PIXELS], [0u16; tmf_nostd::PIXELS]);
+/// let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m: Some(8.0) });
+/// let q16 = state.head_q16(); // the integer outputs behind est.raw
+/// # let _ = (est, q16);
+/// # Ok::<(), tmf_nostd::Error>(())
+/// ```
 #[derive(Clone, Copy, Debug)]
 pub struct Int8Model<'a> {
     weights: Int8Weights<'a>,
