@@ -80,11 +80,16 @@ class EncoderLayer(nn.Module):
             return t.view(b, n, self.heads, hd).transpose(1, 2)  # [B, H, N, hd]
 
         q, k, v = split(self.q(h)), split(self.k(h)), split(self.v(h))
-        scores = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(hd))
-        p = scores.softmax(dim=-1)  # [B, H, N, N]
-        if attn_out is not None:
-            attn_out.append(p)
-        ctx = (p @ v).transpose(1, 2).reshape(b, n, d)
+        if self.training and attn_out is None:
+            # Training only: the fused kernel, same mathematics, fewer copies.
+            ctx = F.scaled_dot_product_attention(q, k, v)
+        else:
+            scores = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(hd))
+            p = scores.softmax(dim=-1)  # [B, H, N, N]
+            if attn_out is not None:
+                attn_out.append(p)
+            ctx = p @ v
+        ctx = ctx.transpose(1, 2).reshape(b, n, d)
         x = x + self.out(ctx)
         x = x + self.fc2(F.gelu(self.fc1(self.ln2(x))))
         return x

@@ -127,6 +127,13 @@ pub struct Results {
     pub cycle: Vec<(f64, Vec<Vec<Record>>)>,
 }
 
+impl Results {
+    /// Summary of engine `k` over cases A–C pooled, frames with true range in `[lo, hi)`.
+    pub fn range_bin(&self, k: usize, lo: f32, hi: f32) -> Summary {
+        summarise(self.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.range_m >= lo && x.range_m < hi))
+    }
+}
+
 /// Evaluation options.
 #[derive(Clone, Debug)]
 pub struct Options {
@@ -208,7 +215,7 @@ pub fn table1(engines: &[Engine], r: &Results, opt: &Options) -> String {
     s.push_str("| range (m) | model | precision | t_err (m) | φ_err (°) | frames |\n|---|---|---|---:|---:|---:|\n");
     for (lo, hi) in RANGE_BINS {
         for (k, e) in engines.iter().enumerate() {
-            let m = summarise(r.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.range_m >= lo && x.range_m < hi));
+            let m = r.range_bin(k, lo, hi);
             s.push_str(&format!("| {lo:.0}–{:.0} | {} | {} | {:.3} | {:.2} | {} |\n", hi.floor(), e.model, e.precision, m.t_err_m, m.rot_err_deg, m.frames));
         }
     }
@@ -236,7 +243,7 @@ pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
     for (lo, hi) in RANGE_BINS {
         let mut models = Map::new();
         for (k, e) in engines.iter().enumerate() {
-            let m = summarise(r.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.range_m >= lo && x.range_m < hi));
+            let m = r.range_bin(k, lo, hi);
             let entry = models.entry(e.model).or_insert_with(|| json!({}));
             entry[e.precision] = serde_json::to_value(m).unwrap_or(Value::Null);
         }
