@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 use tmf_host::aligned::AlignedBytes;
-use tmf_host::blob_writer::{assemble, encode, BlobMeta, Tensor};
+use tmf_host::blob_writer::{assemble, data_section, decode_header, encode, BlobMeta, Tensor};
 use tmf_nostd::blob::{Blob, Header};
 use tmf_nostd::{config::COMPILED, Error, ModalitySet, Model, Normalisation};
 
@@ -21,12 +21,11 @@ fn parse(bytes: &[u8]) -> Result<(), Error> {
 
 /// Decode a valid blob's header and data section, let `edit` change the header, re-assemble.
 fn with_header(bytes: &[u8], edit: impl FnOnce(&mut Header)) -> Vec<u8> {
-    let aligned = AlignedBytes::from_bytes(bytes);
-    let blob = Blob::parse(aligned.as_bytes()).unwrap();
-    let mut header = blob.header().clone();
-    let data = &bytes[header.data_offset as usize..bytes.len() - 4];
+    assert_eq!(parse(bytes), Ok(()));
+    let mut header = decode_header(bytes).unwrap();
+    let data = data_section(bytes, &header).unwrap().to_vec();
     edit(&mut header);
-    assemble(header, data).unwrap()
+    assemble(header, &data).unwrap()
 }
 
 fn name(s: &str) -> tmf_nostd::TensorName {
@@ -81,16 +80,15 @@ fn malformed_header() {
 #[test]
 fn bad_layout() {
     let blob = fusion_blob();
-    let aligned = AlignedBytes::from_bytes(&blob);
-    let header = Blob::parse(aligned.as_bytes()).unwrap().header().clone();
+    let header = decode_header(&blob).unwrap();
     let mut moved = header.clone();
-    moved.data_offset += 8;
+    moved.info.data_offset += 8;
     let enc = postcard::to_stdvec(&moved).unwrap();
     let mut out = blob[..12].to_vec();
     out.extend_from_slice(&(enc.len() as u32).to_le_bytes());
     out.extend_from_slice(&enc);
-    out.resize(moved.data_offset as usize, 0);
-    out.extend_from_slice(&blob[header.data_offset as usize..blob.len() - 4]);
+    out.resize(moved.info.data_offset as usize, 0);
+    out.extend_from_slice(data_section(&blob, &header).unwrap());
     out.extend_from_slice(&[0; 4]);
     tmf_host::blob_writer::reseal(&mut out);
     assert_eq!(load(&out), Err(Error::BadLayout));
@@ -125,7 +123,7 @@ fn tensor_misaligned() {
 fn tensor_out_of_bounds() {
     let blob = with_header(&fusion_blob(), |h| h.tensors[5].len += 4);
     assert_eq!(load(&blob), Err(Error::TensorOutOfBounds { index: 5 }));
-    let blob = with_header(&fusion_blob(), |h| h.tensors[5].offset = h.data_len);
+    let blob = with_header(&fusion_blob(), |h| h.tensors[5].offset = h.info.data_len);
     assert_eq!(load(&blob), Err(Error::TensorOutOfBounds { index: 5 }));
 }
 
@@ -137,15 +135,15 @@ fn tensor_checksum_mismatch() {
 
 #[test]
 fn config_mismatch() {
-    let blob = with_header(&fusion_blob(), |h| h.config.layers = 6);
+    let blob = with_header(&fusion_blob(), |h| h.info.config.layers = 6);
     assert_eq!(load(&blob), Err(Error::ConfigMismatch));
 }
 
 #[test]
 fn bad_normalisation() {
-    let blob = with_header(&fusion_blob(), |h| h.norm.visible_std = 0.0);
+    let blob = with_header(&fusion_blob(), |h| h.info.norm.visible_std = 0.0);
     assert_eq!(load(&blob), Err(Error::BadNormalisation));
-    let blob = with_header(&fusion_blob(), |h| h.norm.range_scale_m = f32::NAN);
+    let blob = with_header(&fusion_blob(), |h| h.info.norm.range_scale_m = f32::NAN);
     assert_eq!(load(&blob), Err(Error::BadNormalisation));
 }
 
@@ -158,7 +156,7 @@ fn missing_tensor() {
     assert_eq!(load(&blob), Err(Error::MissingTensor { name: name("cls") }));
     // A fusion blob relabelled as visual lacks nothing but has thermal/range tensors to spare
     // and the wrong positional table.
-    let blob = with_header(&fusion_blob(), |h| h.modalities = ModalitySet::Visual);
+    let blob = with_header(&fusion_blob(), |h| h.info.modalities = ModalitySet::Visual);
     assert_eq!(load(&blob), Err(Error::ShapeMismatch { name: name("pos") }));
 }
 
@@ -177,10 +175,7 @@ fn unexpected_tensor() {
         let dup = h.tensors[0].clone();
         h.tensors.push(dup).unwrap();
     });
-    let n = {
-        let a = AlignedBytes::from_bytes(&blob);
-        Blob::parse(a.as_bytes()).unwrap().header().tensors.len() as u16
-    };
+    let n = decode_header(&blob).unwrap().tensors.len() as u16;
     assert_eq!(load(&blob), Err(Error::UnexpectedTensor { index: n - 1 }));
 }
 
@@ -227,10 +222,7 @@ fn every_single_byte_corruption_of_a_small_blob_is_rejected() {
 #[test]
 fn every_header_byte_and_a_stride_of_data_bytes_of_the_full_blob_is_rejected() {
     let blob = fusion_blob();
-    let data_offset = {
-        let a = AlignedBytes::from_bytes(&blob);
-        Blob::parse(a.as_bytes()).unwrap().header().data_offset as usize
-    };
+    let data_offset = decode_header(&blob).unwrap().info.data_offset as usize;
     let mut positions: Vec<usize> = (0..data_offset).collect();
     positions.extend((data_offset..blob.len()).step_by(4093));
     positions.extend(blob.len() - 4..blob.len());

@@ -78,7 +78,7 @@ fn parameter_count_matches_the_blob() {
     for (set, modalities) in SETS {
         let (blob, _) = load(set);
         let parsed = tmf_nostd::blob::Blob::parse(blob.as_bytes()).unwrap();
-        let stored: usize = parsed.header().tensors.iter().filter(|t| t.name != "fourier.b").map(|t| t.elements().unwrap()).sum();
+        let stored: usize = parsed.entries().filter(|t| t.name != "fourier.b").map(|t| t.elements().unwrap()).sum();
         assert_eq!(stored, modalities.parameters(), "{set}");
     }
     assert_eq!(ModalitySet::Fusion.parameters(), 261_131);

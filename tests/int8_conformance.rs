@@ -175,11 +175,12 @@ fn int8_run_state_fits_the_budget() {
 
 /// Rewrite one i32 of tensor `name` at element `at`, fixing both CRCs, and load the result.
 fn load_with_edit(name: &str, at: usize, value: i32) -> Result<(), Error> {
-    use tmf_nostd::blob::{Blob, CRC32};
+    use tmf_host::blob_writer::{data_section, decode_header};
+    use tmf_nostd::blob::CRC32;
     let b = blob("fusion");
     let bytes = b.as_bytes();
-    let mut header = Blob::parse(bytes).unwrap().header().clone();
-    let mut data = bytes[header.data_offset as usize..bytes.len() - 4].to_vec();
+    let mut header = decode_header(bytes).unwrap();
+    let mut data = data_section(bytes, &header).unwrap().to_vec();
     let e = header.tensors.iter_mut().find(|t| t.name == name).unwrap();
     let pos = e.offset as usize + 4 * at;
     data[pos..pos + 4].copy_from_slice(&value.to_le_bytes());
@@ -196,8 +197,8 @@ fn out_of_range_quantisation_parameters_are_rejected() {
     let shift0 = {
         let b = blob("fusion");
         let blob = tmf_nostd::blob::Blob::parse(b.as_bytes()).unwrap();
-        let i = blob.header().tensors.iter().position(|t| t.name == q).unwrap();
-        blob.tensor_as::<i32>(i, tmf_nostd::blob::DType::I32).unwrap()[2 * 64]
+        let entry = blob.entries().find(|t| t.name == q).unwrap();
+        blob.tensor_as::<i32>(&entry, tmf_nostd::blob::DType::I32).unwrap()[2 * 64]
     };
     assert_eq!(load_with_edit(q, 2 * 64, shift0), Ok(()));
     assert_eq!(load_with_edit(q, 2 * 64, 63), bad(q), "shift > 62");

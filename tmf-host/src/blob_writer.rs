@@ -2,7 +2,7 @@
 //! `tmf_nostd::blob::Blob::parse` reads it.
 
 use anyhow::{bail, Context};
-use tmf_nostd::blob::{DType, Header, TensorEntry, CRC32, DATA_ALIGN, MAGIC, PREAMBLE_LEN, TENSOR_ALIGN, VERSION};
+use tmf_nostd::blob::{DType, Header, HeaderInfo, TensorEntry, CRC32, DATA_ALIGN, MAGIC, PREAMBLE_LEN, TENSOR_ALIGN, VERSION};
 use tmf_nostd::{ModalitySet, ModelConfig, Normalisation};
 
 /// One f32 tensor to store, in the blob's layout (linear weights `[in, out]`).
@@ -115,39 +115,47 @@ pub fn encode_typed(meta: &BlobMeta, tensors: &[TypedTensor]) -> anyhow::Result<
         entries.push(entry).map_err(|_| anyhow::anyhow!("more than {} tensors", tmf_nostd::blob::MAX_TENSORS))?;
         data.extend_from_slice(bytes);
     }
-    let header = Header {
-        config: meta.config,
-        modalities: meta.modalities,
-        norm: meta.norm,
-        data_offset: 0,
-        data_len: 0,
-        tensors: entries,
-    };
-    assemble(header, &data)
+    let info = HeaderInfo { config: meta.config, modalities: meta.modalities, norm: meta.norm, data_offset: 0, data_len: 0 };
+    assemble(Header { info, tensors: entries }, &data)
+}
+
+/// Decode the whole header of a blob (host side: the flight crate decodes it lazily).
+/// Does not validate the rest of the blob; pair it with `Blob::parse` for that.
+pub fn decode_header(blob: &[u8]) -> anyhow::Result<Header> {
+    let len = blob.get(12..16).context("blob too short for a header")?;
+    let len = u32::from_le_bytes([len[0], len[1], len[2], len[3]]) as usize;
+    let bytes = blob.get(PREAMBLE_LEN..PREAMBLE_LEN + len).context("blob shorter than its header")?;
+    postcard::from_bytes(bytes).context("malformed blob header")
+}
+
+/// The data section of a blob whose header is `header`.
+pub fn data_section<'b>(blob: &'b [u8], header: &Header) -> anyhow::Result<&'b [u8]> {
+    let start = header.info.data_offset as usize;
+    blob.get(start..blob.len().saturating_sub(4)).context("blob shorter than its data section")
 }
 
 /// Lay out `header` and the data section as a blob: fills in `data_offset` and `data_len`,
 /// pads, and appends the CRC. Tensor offsets in the table are taken as given (tests use this
 /// to build blobs with deliberately wrong tables).
 pub fn assemble(mut header: Header, data: &[u8]) -> anyhow::Result<Vec<u8>> {
-    header.data_len = u32::try_from(data.len())?;
+    header.info.data_len = u32::try_from(data.len())?;
     // The header's length depends on the varint of data_offset, which depends on the
     // header's length: iterate to the fixed point (two rounds at most in practice).
     let mut encoded = Vec::new();
     for _ in 0..8 {
         encoded = postcard::to_stdvec(&header).context("encoding the blob header")?;
         let offset = u32::try_from(align(PREAMBLE_LEN + encoded.len(), DATA_ALIGN))?;
-        if offset == header.data_offset {
+        if offset == header.info.data_offset {
             break;
         }
-        header.data_offset = offset;
+        header.info.data_offset = offset;
     }
-    let mut out = Vec::with_capacity(header.data_offset as usize + data.len() + 4);
+    let mut out = Vec::with_capacity(header.info.data_offset as usize + data.len() + 4);
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&VERSION.to_le_bytes());
     out.extend_from_slice(&u32::try_from(encoded.len())?.to_le_bytes());
     out.extend_from_slice(&encoded);
-    out.resize(header.data_offset as usize, 0);
+    out.resize(header.info.data_offset as usize, 0);
     out.extend_from_slice(data);
     let crc = CRC32.checksum(&out);
     out.extend_from_slice(&crc.to_le_bytes());

@@ -143,9 +143,9 @@ impl TensorEntry {
     }
 }
 
-/// The postcard-encoded header.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Header {
+/// The fixed part of the header: everything before the tensor table.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeaderInfo {
     /// The configuration the blob was made for.
     pub config: ModelConfig,
     /// Which sensors the model consumes.
@@ -156,15 +156,48 @@ pub struct Header {
     pub data_offset: u32,
     /// Length of the data section in bytes.
     pub data_len: u32,
+}
+
+/// The whole postcard-encoded header, as a writer builds it: [`HeaderInfo`] followed by the
+/// tensor table (postcard nests structs without tags, so this is the wire layout of
+/// `docs/blob-format.md`). The reader never materialises it: [`Blob::parse`] decodes the
+/// table one entry at a time, so loading needs a few hundred bytes of stack, not ~10 KiB.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    /// The fixed part.
+    pub info: HeaderInfo,
     /// The tensor table.
     pub tensors: heapless::Vec<TensorEntry, MAX_TENSORS>,
+}
+
+/// The tensor table of a parsed blob, decoded lazily: iterating yields each entry by value.
+#[derive(Clone, Debug)]
+pub struct Entries<'a> {
+    rest: &'a [u8],
+    left: u16,
+}
+
+impl Iterator for Entries<'_> {
+    type Item = TensorEntry;
+
+    fn next(&mut self) -> Option<TensorEntry> {
+        self.left = self.left.checked_sub(1)?;
+        // Every entry decoded once in `Blob::parse`, so this cannot fail on a parsed blob.
+        let (entry, rest) = postcard::take_from_bytes::<TensorEntry>(self.rest).ok()?;
+        self.rest = rest;
+        Some(entry)
+    }
 }
 
 /// A structurally valid blob: every length, offset, alignment and checksum verified.
 #[derive(Debug)]
 pub struct Blob<'a> {
     data: &'a [u8],
-    header: Header,
+    info: HeaderInfo,
+    /// The encoded tensor entries (after the table's length prefix).
+    table: &'a [u8],
+    /// Number of entries, ≤ MAX_TENSORS.
+    count: u16,
 }
 
 fn read_u32(bytes: &[u8], at: usize) -> Option<u32> {
@@ -205,10 +238,19 @@ impl<'a> Blob<'a> {
             .get(PREAMBLE_LEN..header_end)
             .filter(|_| header_end + TRAILER_LEN <= bytes.len())
             .ok_or(Error::Truncated)?;
-        let header: Header = match postcard::take_from_bytes(header_bytes) {
-            Ok((h, [])) => h,
-            _ => return Err(Error::MalformedHeader),
-        };
+        let (info, rest) = postcard::take_from_bytes::<HeaderInfo>(header_bytes).map_err(|_| Error::MalformedHeader)?;
+        let (count, table) = postcard::take_from_bytes::<usize>(rest).map_err(|_| Error::MalformedHeader)?;
+        let count = u16::try_from(count).ok().filter(|&c| usize::from(c) <= MAX_TENSORS).ok_or(Error::MalformedHeader)?;
+        // Decode every entry once: the table must hold exactly `count` well-formed entries.
+        let mut entries = Entries { rest: table, left: count };
+        for _ in 0..count {
+            let (_, rest) = postcard::take_from_bytes::<TensorEntry>(entries.rest).map_err(|_| Error::MalformedHeader)?;
+            entries.rest = rest;
+        }
+        if !entries.rest.is_empty() {
+            return Err(Error::MalformedHeader);
+        }
+        let header = info;
         let data_offset = header.data_offset as usize;
         if data_offset < header_end || !data_offset.is_multiple_of(DATA_ALIGN) {
             return Err(Error::BadLayout);
@@ -232,7 +274,7 @@ impl<'a> Blob<'a> {
         let data = bytes
             .get(data_offset..body_len)
             .ok_or(Error::Truncated)?;
-        for (index, t) in header.tensors.iter().enumerate() {
+        for (index, t) in (Entries { rest: table, left: count }).enumerate() {
             let index = index as u16;
             if !(t.offset as usize).is_multiple_of(TENSOR_ALIGN) {
                 return Err(Error::TensorMisaligned { index });
@@ -250,33 +292,41 @@ impl<'a> Blob<'a> {
                 return Err(Error::TensorChecksumMismatch { index });
             }
         }
-        Ok(Blob { data, header })
+        Ok(Blob { data, info: header, table, count })
     }
 
-    /// The decoded header.
-    pub fn header(&self) -> &Header {
-        &self.header
+    /// The fixed part of the header.
+    pub fn info(&self) -> &HeaderInfo {
+        &self.info
     }
 
-    /// The bytes of tensor `index` (validated by [`Blob::parse`]).
-    pub fn tensor(&self, index: usize) -> Option<&'a [u8]> {
-        let t = self.header.tensors.get(index)?;
+    /// The tensor table, decoded lazily in table order.
+    pub fn entries(&self) -> Entries<'a> {
+        Entries { rest: self.table, left: self.count }
+    }
+
+    /// Number of tensors in the table.
+    pub fn len(&self) -> usize {
+        usize::from(self.count)
+    }
+
+    /// Whether the table is empty.
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    /// The bytes of the tensor described by `t` (an entry of this blob, validated by [`Blob::parse`]).
+    pub fn tensor(&self, t: &TensorEntry) -> Option<&'a [u8]> {
         let start = t.offset as usize;
         self.data.get(start..start.checked_add(t.len as usize)?)
     }
 
-    /// The bytes of tensor `index` viewed in place as `f32`, if its dtype is `F32`.
-    pub fn tensor_f32(&self, index: usize) -> Option<&'a [f32]> {
-        self.tensor_as(index, DType::F32)
-    }
-
-    /// The bytes of tensor `index` viewed in place as `T`, if its dtype is `dtype`
+    /// The bytes of tensor `t` viewed in place as `T`, if its dtype is `dtype`
     /// (`T` must be the Rust type of `dtype`: `f32`, `i8`, `i16` or `i32`).
-    pub fn tensor_as<T: bytemuck::Pod>(&self, index: usize, dtype: DType) -> Option<&'a [T]> {
-        let t = self.header.tensors.get(index)?;
+    pub fn tensor_as<T: bytemuck::Pod>(&self, t: &TensorEntry, dtype: DType) -> Option<&'a [T]> {
         if t.dtype != dtype || core::mem::size_of::<T>() != dtype.size() {
             return None;
         }
-        bytemuck::try_cast_slice(self.tensor(index)?).ok()
+        bytemuck::try_cast_slice(self.tensor(t)?).ok()
     }
 }

@@ -151,7 +151,7 @@ impl<'a> Model<'a> {
     pub fn new_checked(blob: &'a [u8]) -> Result<Self, Error> {
         let blob = Blob::parse(blob)?;
         let weights = Weights::bind(&blob)?;
-        let header = blob.header();
+        let header = blob.info();
         Ok(Model { weights, modalities: header.modalities, norm: header.norm })
     }
 

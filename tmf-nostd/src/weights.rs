@@ -128,12 +128,12 @@ impl<'a> Picker<'_, 'a> {
 
     /// The tensor `name`, which must have exactly `dtype` and `shape`, viewed as `T`.
     pub(crate) fn typed<T: bytemuck::Pod>(&mut self, name: TensorName, shape: &[usize], dtype: DType) -> Result<&'a [T], Error> {
-        let tensors = &self.blob.header().tensors;
-        let index = tensors
-            .iter()
-            .position(|t| t.name == name)
+        let (index, entry) = self
+            .blob
+            .entries()
+            .enumerate()
+            .find(|(_, t)| t.name == name)
             .ok_or_else(|| Error::MissingTensor { name: name.clone() })?;
-        let entry = tensors.get(index).ok_or(Error::MissingTensor { name: name.clone() })?;
         let shape_ok = entry.shape.len() == shape.len()
             && entry.shape.iter().zip(shape).all(|(&a, &b)| a as usize == b);
         if entry.dtype != dtype || !shape_ok {
@@ -143,7 +143,7 @@ impl<'a> Picker<'_, 'a> {
             *u = true;
         }
         self.blob
-            .tensor_as(index, dtype)
+            .tensor_as(&entry, dtype)
             .ok_or(Error::ShapeMismatch { name })
     }
 
@@ -207,7 +207,7 @@ impl<'a> Picker<'_, 'a> {
 
     /// Every table row must have been picked exactly once.
     pub(crate) fn finish(&self) -> Result<(), Error> {
-        let n = self.blob.header().tensors.len();
+        let n = self.blob.len();
         match self.used.iter().take(n).position(|u| !u) {
             Some(index) => Err(Error::UnexpectedTensor { index: index as u16 }),
             None => Ok(()),
@@ -224,7 +224,7 @@ pub(crate) fn fc_name(which: &str, k: u8) -> heapless::String<24> {
 impl<'a> Weights<'a> {
     /// Bind every tensor of a structurally valid blob to the compiled configuration.
     pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
-        let header = blob.header();
+        let header = blob.info();
         if header.config != COMPILED {
             return Err(Error::ConfigMismatch);
         }

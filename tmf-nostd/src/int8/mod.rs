@@ -66,7 +66,7 @@ impl<'a> Int8Model<'a> {
     pub fn new_checked(blob: &'a [u8]) -> Result<Self, Error> {
         let blob = Blob::parse(blob)?;
         let weights = Int8Weights::bind(&blob)?;
-        let header = blob.header();
+        let header = blob.info();
         Ok(Int8Model { weights, modalities: header.modalities, norm: header.norm })
     }
 

@@ -210,17 +210,14 @@ impl<'a> Picker<'_, 'a> {
 
 /// Whether a structurally valid blob holds an int8 model (its visible projection is `I8`).
 pub fn is_int8(blob: &Blob<'_>) -> bool {
-    blob.header()
-        .tensors
-        .iter()
-        .any(|t| t.name == "visible.proj.w" && t.dtype == DType::I8)
+    blob.entries().any(|t| t.name == "visible.proj.w" && t.dtype == DType::I8)
 }
 
 impl<'a> Int8Weights<'a> {
     /// Bind every tensor of a structurally valid int8 blob to the compiled configuration
     /// and check every quantisation parameter's range.
     pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
-        let header = blob.header();
+        let header = blob.info();
         if header.config != COMPILED {
             return Err(Error::ConfigMismatch);
         }
