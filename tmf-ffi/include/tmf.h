@@ -223,7 +223,7 @@ typedef int32_t tmf_status;
 #endif // __cplusplus
 
 /**
- * Which sensors a loaded model consumes ([`tmf_model_info`]).
+ * Which sensors a loaded model consumes ([`tmf_model_get_info`]).
  */
 enum tmf_modalities
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
@@ -252,7 +252,7 @@ typedef uint32_t tmf_modalities;
 #endif // __cplusplus
 
 /**
- * Arithmetic of a loaded model's forward pass ([`tmf_model_info`]). Only f32 exists today;
+ * Arithmetic of a loaded model's forward pass ([`tmf_model_get_info`]). Only f32 exists today;
  * the int8 path will add a value here (and its blobs), not a new function.
  */
 enum tmf_precision
@@ -307,7 +307,7 @@ typedef struct tmf_load_detail {
 } tmf_load_detail;
 
 /**
- * What a loaded model is ([`tmf_model_info`]).
+ * What a loaded model is ([`tmf_model_get_info`]).
  */
 typedef struct tmf_model_info {
   /**
@@ -459,7 +459,7 @@ tmf_status tmf_model_unload(struct tmf_model *model);
  * by `tmf_model_load` / `tmf_model_unload`; `info` is NULL or points to a writable
  * `tmf_model_info`.
  */
-tmf_status tmf_model_info(const struct tmf_model *model, struct tmf_model_info *info);
+tmf_status tmf_model_get_info(const struct tmf_model *model, struct tmf_model_info *info);
 
 /**
  * Set a run state to its initial (all-zero) contents. Needed once for storage that is not

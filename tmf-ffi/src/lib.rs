@@ -190,7 +190,7 @@ pub enum tmf_status {
     TMF_ERR_BLOB_OTHER = 199,
 }
 
-/// Which sensors a loaded model consumes ([`tmf_model_info`]).
+/// Which sensors a loaded model consumes ([`tmf_model_get_info`]).
 #[repr(u32)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum tmf_modalities {
@@ -202,7 +202,7 @@ pub enum tmf_modalities {
     TMF_MODALITIES_VISUAL = 2,
 }
 
-/// Arithmetic of a loaded model's forward pass ([`tmf_model_info`]). Only f32 exists today;
+/// Arithmetic of a loaded model's forward pass ([`tmf_model_get_info`]). Only f32 exists today;
 /// the int8 path will add a value here (and its blobs), not a new function.
 #[repr(u32)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -269,7 +269,7 @@ pub struct tmf_estimate {
     pub flags: u32,
 }
 
-/// What a loaded model is ([`tmf_model_info`]).
+/// What a loaded model is ([`tmf_model_get_info`]).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct tmf_model_info {
@@ -522,7 +522,7 @@ pub unsafe extern "C" fn tmf_model_unload(model: *mut tmf_model) -> tmf_status {
 /// by `tmf_model_load` / `tmf_model_unload`; `info` is NULL or points to a writable
 /// `tmf_model_info`.
 #[no_mangle]
-pub unsafe extern "C" fn tmf_model_info(model: *const tmf_model, info: *mut tmf_model_info) -> tmf_status {
+pub unsafe extern "C" fn tmf_model_get_info(model: *const tmf_model, info: *mut tmf_model_info) -> tmf_status {
     if info.is_null() {
         return tmf_status::TMF_ERR_NULL_POINTER;
     }

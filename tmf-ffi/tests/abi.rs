@@ -75,7 +75,7 @@ fn golden_tier2_bit_for_bit_through_the_c_abi() {
             macs: 0,
         };
         // SAFETY: live references.
-        assert_eq!(unsafe { tmf_model_info(&*model, &mut info) }, TMF_OK);
+        assert_eq!(unsafe { tmf_model_get_info(&*model, &mut info) }, TMF_OK);
         let expect = if set == "fusion" { tmf_modalities::TMF_MODALITIES_FUSION } else { tmf_modalities::TMF_MODALITIES_VISUAL };
         assert_eq!(info.modalities, expect);
         assert_eq!(info.tokens, if set == "fusion" { 130 } else { 65 });

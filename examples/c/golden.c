@@ -1,0 +1,244 @@
+/*
+ * C golden test of the TMF C ABI (issue 10): loads each shipped blob, runs every golden input
+ * through tmf_infer and compares all 24 output words with the frozen tier-2 bits
+ * (fixtures/tier2/SET.json, exported with the inputs by tmf-ffi/examples/export_golden.rs).
+ *
+ * usage: golden BLOB GOLDEN.bin [BLOB GOLDEN.bin ...]
+ * Exits 0 only if every case of every pair matches bit-for-bit and the error checks pass.
+ *
+ * Everything the library touches is on the heap, sized exactly, so valgrind sees any read or
+ * write outside it.
+ */
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "tmf.h"
+
+#define WORDS 24
+#define NAME_BYTES 32
+
+static unsigned failures;
+static unsigned passes;
+
+/* A check outside the per-case comparison: counts and reports, never aborts. */
+static void check(int ok, const char *what)
+{
+    if (ok) {
+        passes++;
+    } else {
+        failures++;
+        fprintf(stderr, "FAIL: %s\n", what);
+    }
+}
+
+static const char *status_name(tmf_status s)
+{
+    const char *n = tmf_status_name(s);
+    return n ? n : "(unknown status)";
+}
+
+/* A blob in heap memory at a TMF_BLOB_ALIGN boundary: C99 has no aligned allocation, so
+ * over-allocate and round the pointer up. */
+struct blob {
+    unsigned char *raw;
+    uint8_t *bytes;
+    size_t len;
+};
+
+static int read_blob(const char *path, struct blob *b)
+{
+    FILE *f = fopen(path, "rb");
+    long len;
+    if (!f) {
+        perror(path);
+        return 0;
+    }
+    if (fseek(f, 0, SEEK_END) != 0 || (len = ftell(f)) < 0 || fseek(f, 0, SEEK_SET) != 0) {
+        fprintf(stderr, "%s: cannot size\n", path);
+        fclose(f);
+        return 0;
+    }
+    b->len = (size_t)len;
+    b->raw = malloc(b->len + TMF_BLOB_ALIGN);
+    if (!b->raw) {
+        fclose(f);
+        return 0;
+    }
+    b->bytes = (uint8_t *)(((uintptr_t)b->raw + TMF_BLOB_ALIGN - 1) & ~(uintptr_t)(TMF_BLOB_ALIGN - 1));
+    if (fread(b->bytes, 1, b->len, f) != b->len) {
+        fprintf(stderr, "%s: short read\n", path);
+        free(b->raw);
+        fclose(f);
+        return 0;
+    }
+    fclose(f);
+    return 1;
+}
+
+static int read_u32(FILE *f, uint32_t *v)
+{
+    return fread(v, sizeof *v, 1, f) == 1;
+}
+
+/* The tier-2 word order (tmf_host::fixtures::bits): raw heads, t, q, dq, pointing error, flags.
+ * memcpy gives the float's bits without type-punning. */
+static void words(const tmf_estimate *e, uint32_t out[WORDS])
+{
+    float f[WORDS - 1];
+    size_t n = 0, i;
+    for (i = 0; i < 3; i++) f[n++] = e->raw_translation[i];
+    for (i = 0; i < 4; i++) f[n++] = e->raw_rotation[i];
+    for (i = 0; i < 4; i++) f[n++] = e->raw_pointing[i];
+    for (i = 0; i < 3; i++) f[n++] = e->translation_m[i];
+    for (i = 0; i < 4; i++) f[n++] = e->rotation[i];
+    for (i = 0; i < 4; i++) f[n++] = e->pointing[i];
+    f[n++] = e->pointing_error_rad;
+    memcpy(out, f, sizeof f);
+    out[WORDS - 1] = e->flags;
+}
+
+/* The failure paths a flight integrator relies on, from C: a misaligned and a corrupted blob
+ * are refused with their codes and leave the loaded model usable. */
+static void check_errors(const struct blob *b, tmf_model *model)
+{
+    tmf_load_detail detail;
+    tmf_model_info info;
+    uint8_t *copy = malloc(b->len + 2 * TMF_BLOB_ALIGN);
+    uint8_t *aligned;
+    if (!copy) {
+        check(0, "malloc");
+        return;
+    }
+    aligned = (uint8_t *)(((uintptr_t)copy + TMF_BLOB_ALIGN - 1) & ~(uintptr_t)(TMF_BLOB_ALIGN - 1));
+    memcpy(aligned + 1, b->bytes, b->len);
+    check(tmf_model_load(model, aligned + 1, b->len, &detail) == TMF_ERR_BLOB_UNALIGNED,
+          "misaligned blob gives TMF_ERR_BLOB_UNALIGNED");
+    memcpy(aligned, b->bytes, b->len);
+    aligned[b->len / 2] ^= 0x10; /* one bit in the data section */
+    check(tmf_model_load(model, aligned, b->len, &detail) == TMF_ERR_BLOB_CHECKSUM && detail.stored != detail.value,
+          "flipped bit gives TMF_ERR_BLOB_CHECKSUM with both CRCs");
+    check(tmf_model_load(model, aligned, b->len - 1, NULL) == TMF_ERR_BLOB_TRUNCATED, "truncated blob");
+    check(tmf_model_get_info(model, &info) == TMF_OK, "the previously loaded model survives failed loads");
+    free(copy);
+}
+
+/* Run one GOLDEN.bin against one blob, adding to the pass and failure counts. */
+static void run_pair(const char *blob_path, const char *golden_path)
+{
+    struct blob b;
+    tmf_model *model = calloc(1, sizeof *model); /* zeroed: "not loaded" */
+    tmf_run_state *state = malloc(sizeof *state); /* not zeroed: tmf_run_state_init below */
+    uint8_t *visible = malloc(TMF_PIXELS);
+    uint16_t *thermal = malloc(TMF_PIXELS * sizeof *thermal);
+    tmf_load_detail detail;
+    tmf_model_info info;
+    char magic[8];
+    uint32_t format, cases, nwords, pixels, c, bad = 0;
+    FILE *g = NULL;
+    tmf_status s;
+
+    if (!model || !state || !visible || !thermal) {
+        fprintf(stderr, "out of memory\n");
+        failures++;
+        goto out_no_blob;
+    }
+    if (!read_blob(blob_path, &b)) {
+        failures++;
+        goto out_no_blob;
+    }
+    s = tmf_model_load(model, b.bytes, b.len, &detail);
+    if (s != TMF_OK) {
+        fprintf(stderr, "%s: %s (detail %u, tensor '%s')\n", blob_path, status_name(s), (unsigned)detail.value,
+                detail.tensor);
+        failures++;
+        goto out;
+    }
+    check(tmf_model_get_info(model, &info) == TMF_OK, "tmf_model_info");
+    check(info.precision == TMF_PRECISION_F32, "f32 model");
+    check(tmf_run_state_init(state) == TMF_OK, "tmf_run_state_init");
+    printf("%s: %s model, %u tokens, %u parameters\n", blob_path,
+           info.modalities == TMF_MODALITIES_FUSION ? "fusion" : "visual", (unsigned)info.tokens,
+           (unsigned)info.parameters);
+
+    g = fopen(golden_path, "rb");
+    if (!g) {
+        perror(golden_path);
+        failures++;
+        goto out;
+    }
+    if (fread(magic, 1, sizeof magic, g) != sizeof magic || memcmp(magic, "TMFGOLD", 8) != 0 ||
+        !read_u32(g, &format) || format != 1 || !read_u32(g, &cases) || !read_u32(g, &nwords) ||
+        nwords != WORDS || !read_u32(g, &pixels) || pixels != TMF_PIXELS) {
+        fprintf(stderr, "%s: not a version-1 golden file for this header (or a big-endian host)\n", golden_path);
+        failures++;
+        goto out;
+    }
+    for (c = 0; c < cases; c++) {
+        char name[NAME_BYTES + 1] = {0};
+        uint32_t expected[WORDS], got[WORDS];
+        tmf_frame frame;
+        tmf_estimate est;
+        int w, first = -1;
+        if (fread(name, 1, NAME_BYTES, g) != NAME_BYTES || fread(visible, 1, TMF_PIXELS, g) != TMF_PIXELS ||
+            fread(thermal, sizeof *thermal, TMF_PIXELS, g) != TMF_PIXELS ||
+            fread(&frame.range_m, sizeof frame.range_m, 1, g) != 1 || !read_u32(g, &frame.range_present) ||
+            fread(expected, sizeof expected[0], WORDS, g) != WORDS) {
+            fprintf(stderr, "%s: truncated at case %u\n", golden_path, (unsigned)c);
+            bad++;
+            break;
+        }
+        frame.visible = visible;
+        frame.thermal = thermal;
+        s = tmf_infer(model, state, &frame, &est);
+        if (s != TMF_OK) {
+            fprintf(stderr, "FAIL %s: tmf_infer returned %s\n", name, status_name(s));
+            bad++;
+            continue;
+        }
+        words(&est, got);
+        for (w = 0; w < WORDS; w++) {
+            if (got[w] != expected[w] && first < 0) first = w;
+        }
+        if (first >= 0) {
+            fprintf(stderr, "FAIL %s: word %d is 0x%08lx, frozen 0x%08lx\n", name, first, (unsigned long)got[first],
+                    (unsigned long)expected[first]);
+            bad++;
+        } else {
+            printf("  ok %-24s t = (%+.4f, %+.4f, %+.4f) m  flags 0x%02lx\n", name, est.translation_m[0],
+                   est.translation_m[1], est.translation_m[2], (unsigned long)est.flags);
+        }
+    }
+    printf("%s: %u/%u cases match tier 2 bit-for-bit\n", golden_path, (unsigned)(cases - bad), (unsigned)cases);
+    passes += cases - bad;
+    failures += bad;
+    check_errors(&b, model);
+out:
+    if (g) fclose(g);
+    free(b.raw);
+out_no_blob:
+    free(thermal);
+    free(visible);
+    free(state);
+    free(model);
+}
+
+int main(int argc, char **argv)
+{
+    int i;
+    if (argc < 3 || argc % 2 == 0) {
+        fprintf(stderr, "usage: %s BLOB GOLDEN.bin [BLOB GOLDEN.bin ...]\n", argv[0]);
+        return 2;
+    }
+    printf("libtmf_ffi %s, ABI %u\n", tmf_version(), (unsigned)tmf_abi_version());
+    check(tmf_abi_version() == TMF_ABI_VERSION, "library ABI matches tmf.h");
+    check(tmf_status_name(TMF_ERR_BLOB_CHECKSUM) && strcmp(tmf_status_name(TMF_ERR_BLOB_CHECKSUM), "TMF_ERR_BLOB_CHECKSUM") == 0,
+          "tmf_status_name");
+    check(sizeof(tmf_run_state) == TMF_RUN_STATE_BYTES && sizeof(tmf_model) == TMF_MODEL_BYTES, "storage sizes");
+    for (i = 1; i + 1 < argc; i += 2) {
+        run_pair(argv[i], argv[i + 1]);
+    }
+    printf("%u passed, %u failed\n", passes, failures);
+    return failures == 0 ? 0 : 1;
+}
