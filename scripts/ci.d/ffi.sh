@@ -3,7 +3,8 @@
 #   1. include/tmf.h is what cbindgen generates from tmf-ffi/src/lib.rs (fails if stale);
 #   2. the staticlib builds for the host and for thumbv7em-none-eabihf, exports exactly the
 #      functions the header declares, and its own code references no panic path;
-#   3. the C99 golden test (examples/c, -Wall -Wextra -Werror) matches tier 2 bit-for-bit,
+#   3. the header compiles as C99, C11 and C++17;
+#   4. the C99 golden test (examples/c, -Wall -Wextra -Werror) matches tier 2 bit-for-bit,
 #      natively and under valgrind memcheck with no error and no leak.
 # Takes ~2-3 minutes on 2 cores once the workspace is built (valgrind run ~1 minute).
 set -euo pipefail
@@ -14,7 +15,7 @@ fail() { echo "ffi: $*" >&2; exit 1; }
 
 step "tools"
 missing=()
-for tool in cc:gcc make:make valgrind:valgrind nm:binutils; do
+for tool in cc:gcc c++:g++ make:make valgrind:valgrind nm:binutils; do
   command -v "${tool%%:*}" >/dev/null || missing+=("${tool#*:}")
 done
 if [ ${#missing[@]} -gt 0 ]; then
@@ -48,6 +49,12 @@ for lib in target/release/libtmf_ffi.a target/thumbv7em-none-eabihf/release/libt
   esac
   echo "$lib: exports $(echo "$exported" | wc -l) functions, as declared"
 done
+
+step "header compiles as strict C99 and as C++ (F Prime)"
+for std in c99 c11; do
+  cc -std=$std -Wall -Wextra -Werror -pedantic -fsyntax-only -x c tmf-ffi/include/tmf.h
+done
+c++ -std=c++17 -Wall -Wextra -Werror -pedantic -fsyntax-only -x c++ tmf-ffi/include/tmf.h
 
 step "C golden test"
 make -C examples/c run
