@@ -127,8 +127,8 @@ enum tmf_status
    */
   TMF_ERR_NOT_LOADED = 2,
   /**
-   * `tmf_model`, `tmf_run_state` or `tmf_frame.thermal` is not aligned for its type
-   * (typically a byte buffer cast to the type).
+   * `tmf_model`, `tmf_run_state`, `tmf_frame`, `tmf_estimate` or `tmf_frame.thermal` is not
+   * aligned for its type (typically a byte buffer cast to the type).
    */
   TMF_ERR_MISALIGNED = 3,
   /**

@@ -143,8 +143,8 @@ pub enum tmf_status {
     TMF_ERR_NULL_POINTER = 1,
     /// The `tmf_model` was never loaded successfully, or was unloaded (see [`tmf_model_load`]).
     TMF_ERR_NOT_LOADED = 2,
-    /// `tmf_model`, `tmf_run_state` or `tmf_frame.thermal` is not aligned for its type
-    /// (typically a byte buffer cast to the type).
+    /// `tmf_model`, `tmf_run_state`, `tmf_frame`, `tmf_estimate` or `tmf_frame.thermal` is not
+    /// aligned for its type (typically a byte buffer cast to the type).
     TMF_ERR_MISALIGNED = 3,
     /// `tmf_frame.range_present` is neither 0 nor 1 (likely uninitialised or corrupted).
     TMF_ERR_BAD_RANGE_FLAG = 4,
@@ -810,6 +810,7 @@ mod tests {
     #[test]
     fn model_storage_has_headroom_for_the_int8_views() {
         // The int8 path will add per-channel scale views; keep at least a third free.
+        std::println!("Loaded: {} of {} bytes", size_of::<Loaded>(), TMF_MODEL_BYTES);
         assert!(size_of::<Loaded>() * 3 <= TMF_MODEL_BYTES * 2, "Loaded is {} bytes", size_of::<Loaded>());
     }
 }
