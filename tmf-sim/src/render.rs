@@ -1,8 +1,8 @@
 //! Ray-cast rendering of radiance (visible and 8–14 µm) and the two sensor models.
 
 use crate::camera::{Camera, IMG, NPIX};
-use crate::geometry::{Hit, Material, Tango};
-use crate::thermal::{ElementProps, EarthViewFactor, PlanckLut, R_EARTH};
+use crate::geometry::{Hit, Material, Part, Tango, FACE_GRID};
+use crate::thermal::{EarthViewFactor, ElementProps, PlanckLut, R_EARTH};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rand::RngExt;
@@ -48,7 +48,7 @@ impl VisibleSensor {
             k_nominal: 0.6 * full_well / (0.5 * s / std::f64::consts::PI),
             ae_range: (0.125, 8.0),
             ae_mean: 0.35,
-            ae_highlight_q: 0.97,
+            ae_highlight_q: 0.98,
             bloom_spill: 0.1,
         }
     }
@@ -75,7 +75,11 @@ pub struct TirSensor {
 
 impl Default for TirSensor {
     fn default() -> Self {
-        TirSensor { netd_k: 0.05, offset_counts: 1024.0, t_max_k: 400.0 }
+        TirSensor {
+            netd_k: 0.05,
+            offset_counts: 1024.0,
+            t_max_k: 400.0,
+        }
     }
 }
 
@@ -165,14 +169,21 @@ fn value_noise(p: Vector3<f64>, salt: u64) -> f64 {
 
 /// Cloud cover in [0,1] at an Earth-fixed unit vector (three octaves of value noise).
 fn clouds(m: &Vector3<f64>) -> f64 {
-    let f = 0.5 * value_noise(m * 4.0, 1) + 0.3 * value_noise(m * 9.0, 2) + 0.2 * value_noise(m * 21.0, 3);
+    let f = 0.5 * value_noise(m * 4.0, 1)
+        + 0.3 * value_noise(m * 9.0, 2)
+        + 0.2 * value_noise(m * 21.0, 3);
     ((f - 0.42) / 0.25).clamp(0.0, 1.0)
 }
 
 /// Facet perturbation of crinkled MLI: constant within 4 cm cells.
 fn mli_normal(n: &Vector3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
     let c = p / 0.04;
-    let h = hash3(c.x.floor() as i64, c.y.floor() as i64, c.z.floor() as i64, 77);
+    let h = hash3(
+        c.x.floor() as i64,
+        c.y.floor() as i64,
+        c.z.floor() as i64,
+        77,
+    );
     let d = Vector3::new(
         unit_hash(h) - 0.5,
         unit_hash(h.rotate_left(21)) - 0.5,
@@ -181,23 +192,38 @@ fn mli_normal(n: &Vector3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
     (n + d - n * d.dot(n)).normalize()
 }
 
-/// Optical parameters (diffuse albedo, specular weight, Blinn–Phong exponent) at a hit.
-fn optics(hit: &Hit, props: &ElementProps) -> (f64, f64, f64, Vector3<f64>) {
+/// Fraction of the interval `[x − w/2, x + w/2]` covered by gaps of width `g` at the start of each period `p`:
+/// a box filter over the pixel footprint, so the cell grid neither aliases into dashes nor vanishes.
+fn gap_coverage(x: f64, w: f64, p: f64, g: f64) -> f64 {
+    let cum = |x: f64| {
+        let k = (x / p).floor();
+        k * g + (x - k * p).min(g)
+    };
+    if w < 1e-9 {
+        return if x.rem_euclid(p) < g { 1.0 } else { 0.0 };
+    }
+    ((cum(x + w / 2.0) - cum(x - w / 2.0)) / w).clamp(0.0, 1.0)
+}
+
+/// Optical parameters (diffuse albedo, specular weight, Blinn–Phong exponent, shading normal) at a hit whose
+/// pixel footprint on the surface is `footprint` metres.
+fn optics(hit: &Hit, props: &ElementProps, footprint: f64) -> (f64, f64, f64, Vector3<f64>) {
     match Tango::material(hit.part) {
         Material::Mli => {
             let rho = 1.0 - props.alpha;
-            (0.45 * rho, 0.55 * rho, 30.0, mli_normal(&hit.normal, &hit.point))
+            (
+                0.45 * rho,
+                0.55 * rho,
+                30.0,
+                mli_normal(&hit.normal, &hit.point),
+            )
         }
         Material::SolarCell => {
             // 6 × 8 cells with 1 cm interconnect gaps, the grid the paper's saliency maps pick up.
-            let (cw, ch) = (0.74 / 6.0, 0.77 / 8.0);
-            let gx = (hit.point.x + 0.37).rem_euclid(cw);
-            let gy = (hit.point.y + 0.385).rem_euclid(ch);
-            if gx < 0.01 || gy < 0.01 {
-                (0.35, 0.02, 20.0, hit.normal)
-            } else {
-                (0.02, 0.06, 300.0, hit.normal)
-            }
+            let cx = gap_coverage(hit.point.x + 0.37, footprint, 0.74 / 6.0, 0.01);
+            let cy = gap_coverage(hit.point.y + 0.385, footprint, 0.77 / 8.0, 0.01);
+            let c = cx + cy - cx * cy;
+            (0.04 + (0.25 - 0.04) * c, 0.04 - 0.02 * c, 300.0, hit.normal)
         }
         Material::Aluminium => (0.2, 0.65, 60.0, hit.normal),
     }
@@ -226,7 +252,12 @@ impl Scene<'_> {
             let v = self.cam.f * bc_c.y / bc_c.z + self.cam.cy;
             (u - rad, u + rad, v - rad, v + rad)
         } else {
-            (f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY)
+            (
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+            )
         };
         for row in 0..IMG {
             for col in 0..IMG {
@@ -234,13 +265,17 @@ impl Scene<'_> {
                 let d_c = self.cam.pixel_ray(col, row);
                 let (uc, vc) = (col as f64 + 0.5, row as f64 + 0.5);
                 let inside = uc >= bbox.0 && uc <= bbox.1 && vc >= bbox.2 && vc <= bbox.3;
-                let hit = if inside { self.tango.intersect_body_frame(&o_b, &(qi * d_c), 1e-9) } else { None };
+                let hit = if inside {
+                    self.tango.intersect_body_frame(&o_b, &(qi * d_c), 1e-9)
+                } else {
+                    None
+                };
                 if let Some(h) = hit {
                     mask[i] = true;
                     let e = self.tango.element(&h);
                     let pr = &self.props[e];
                     vis[i] = self.shade(&h, &(qi * d_c), pr) as f32;
-                    tir[i] = (pr.eps * self.planck.radiance(self.temps[e])) as f32;
+                    tir[i] = self.tir_radiance(&h, e) as f32;
                     continue;
                 }
                 // Background: Earth sphere, else the sun disc, else deep space.
@@ -251,7 +286,8 @@ impl Scene<'_> {
                     let m_c = (p - earth_c) / R_EARTH;
                     let cl = clouds(&(r_ic * m_c));
                     let a_loc = 0.08 + 0.62 * cl;
-                    vis[i] = (a_loc / std::f64::consts::PI * self.solar * m_c.dot(&sun_c).max(0.0)) as f32;
+                    vis[i] = (a_loc / std::f64::consts::PI * self.solar * m_c.dot(&sun_c).max(0.0))
+                        as f32;
                     tir[i] = self.planck.radiance(288.0 - 60.0 * cl) as f32;
                     earth_px += 1;
                 } else if d_c.dot(&sun_c) > cos_sun && self.sun_frac > 0.0 {
@@ -259,21 +295,53 @@ impl Scene<'_> {
                 }
             }
         }
-        Radiance { vis, tir, mask, earth_frac: earth_px as f64 / NPIX as f64 }
+        Radiance {
+            vis,
+            tir,
+            mask,
+            earth_frac: earth_px as f64 / NPIX as f64,
+        }
+    }
+
+    /// 8–14 µm radiance at a hit. On body faces the patch radiances are bilinearly interpolated between patch
+    /// centres: the thermal model is per patch, but a real blanket's temperature varies smoothly.
+    fn tir_radiance(&self, h: &Hit, e: usize) -> f64 {
+        let patch = |k: usize| self.props[k].eps * self.planck.radiance(self.temps[k]);
+        let Part::Face(f) = h.part else {
+            return patch(e);
+        };
+        let (s, t) = self.tango.face_uv(f, &h.point);
+        let g = FACE_GRID as f64;
+        let split = |x: f64| {
+            let y = (x * g - 0.5).clamp(0.0, g - 1.0);
+            let i = (y.floor() as usize).min(FACE_GRID - 2);
+            (i, y - i as f64)
+        };
+        let ((i, fi), (j, fj)) = (split(s), split(t));
+        let base = f * FACE_GRID * FACE_GRID;
+        let at = |a: usize, b: usize| patch(base + a * FACE_GRID + b);
+        (1.0 - fi) * ((1.0 - fj) * at(i, j) + fj * at(i, j + 1))
+            + fi * ((1.0 - fj) * at(i + 1, j) + fj * at(i + 1, j + 1))
     }
 
     /// Visible radiance at a hit: direct sun (with shadow ray), Earth albedo as an extended diffuse source.
     fn shade(&self, h: &Hit, d_b: &Vector3<f64>, pr: &ElementProps) -> f64 {
-        let (kd, ks, m, n) = optics(h, pr);
+        // Pixel footprint on the surface, stretched by obliquity (capped at 5×).
+        let footprint = h.dist / self.cam.f / h.normal.dot(d_b).abs().max(0.2);
+        let (kd, ks, m, n) = optics(h, pr, footprint);
         let s = &self.sun_b;
         let mut l = 0.0;
         let cos_i = n.dot(s);
         if self.sun_frac > 0.0 && cos_i > 0.0 && h.normal.dot(s) > 0.0 {
-            let lit = !self.tango.occluded_body_frame(&(h.point + h.normal * 1e-6), s, 1e-6, h.part);
+            let lit =
+                !self
+                    .tango
+                    .occluded_body_frame(&(h.point + h.normal * 1e-6), s, 1e-6, h.part);
             if lit {
                 let e = self.solar * self.sun_frac;
                 let hv = (s - d_b).normalize();
-                let spec = ks * (m + 8.0) / (8.0 * std::f64::consts::PI) * n.dot(&hv).max(0.0).powf(m);
+                let spec =
+                    ks * (m + 8.0) / (8.0 * std::f64::consts::PI) * n.dot(&hv).max(0.0).powf(m);
                 l += e * cos_i * (kd / std::f64::consts::PI + spec);
             }
         }
@@ -381,7 +449,10 @@ pub fn tir_sensor<R: Rng>(rad: &[f32], s: &TirSensor, planck: &PlanckLut, rng: &
 /// Counts per unit radiance and the radiance noise σ of the microbolometer (for tests and docs).
 pub fn tir_gain_sigma(s: &TirSensor, planck: &PlanckLut) -> (f64, f64) {
     let sigma = s.netd_k * (planck.radiance(300.5) - planck.radiance(299.5));
-    ((16383.0 - 256.0 - s.offset_counts) / planck.radiance(s.t_max_k), sigma)
+    (
+        (16383.0 - 256.0 - s.offset_counts) / planck.radiance(s.t_max_k),
+        sigma,
+    )
 }
 
 /// Draw a standard normal (helper shared with the LRF model).
@@ -400,7 +471,17 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
-    fn blooming_conserves_charge_inside_the_column() {
+    fn gap_coverage_box_filter() {
+        // Sharp sampling inside and outside a gap, mean coverage g/p for a footprint of whole periods.
+        assert_eq!(gap_coverage(0.005, 0.0, 0.1, 0.01), 1.0);
+        assert_eq!(gap_coverage(0.05, 0.0, 0.1, 0.01), 0.0);
+        assert!((gap_coverage(0.37, 0.3, 0.1, 0.01) - 0.1).abs() < 1e-12);
+        assert!((gap_coverage(0.005, 0.004, 0.1, 0.01) - 1.0).abs() < 1e-12);
+        assert!((gap_coverage(0.01, 0.004, 0.1, 0.01) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn blooming_spills_locally_symmetrically_within_the_column() {
         let mut e = vec![0.0; NPIX];
         e[64 * IMG + 10] = 41.0 * 1000.0;
         bloom(&mut e, 1000.0, 0.1);
@@ -413,7 +494,29 @@ mod tests {
         assert!(col[54] == 0.0 && col[74] == 0.0);
         // Symmetric spill up and down.
         assert!((col[62] - col[66]).abs() < 1e-9);
-        assert!(e.iter().enumerate().all(|(i, &v)| i % IMG == 10 || v == 0.0));
+        assert!(e
+            .iter()
+            .enumerate()
+            .all(|(i, &v)| i % IMG == 10 || v == 0.0));
+    }
+
+    #[test]
+    fn bright_field_saturates_at_255_and_scales_linearly() {
+        let s = VisibleSensor::new(1361.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let l_half = 0.5 * s.full_well / s.k_nominal;
+        let half = visible_sensor(&vec![l_half as f32; NPIX], s.k_nominal, &s, &mut rng);
+        let m = half.iter().map(|&v| v as f64).sum::<f64>() / NPIX as f64;
+        let want = s.black_dn + 0.5 * (255.0 - s.black_dn);
+        assert!((m - want).abs() < 0.2, "half-well mean {m} vs {want}");
+        assert!(half.iter().all(|&v| v < 255));
+        let over = visible_sensor(
+            &vec![(2.0 * l_half) as f32; NPIX],
+            s.k_nominal * 1.1,
+            &s,
+            &mut rng,
+        );
+        assert!(over.iter().all(|&v| v == 255));
     }
 
     #[test]
@@ -424,6 +527,10 @@ mod tests {
         let m = img.iter().map(|&v| v as f64).sum::<f64>() / NPIX as f64;
         let sd = (img.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / NPIX as f64).sqrt();
         assert!((m - s.black_dn).abs() < 0.05, "mean {m}");
-        assert!((sd - s.noise_floor_dn()).abs() < 0.1, "sd {sd} vs {}", s.noise_floor_dn());
+        assert!(
+            (sd - s.noise_floor_dn()).abs() < 0.1,
+            "sd {sd} vs {}",
+            s.noise_floor_dn()
+        );
     }
 }
