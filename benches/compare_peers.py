@@ -70,8 +70,13 @@ def ort_session(path: Path) -> ort.InferenceSession:
 
 
 def quantise(onnx_f32: Path, cases: list[dict], out: Path) -> Path:
-    """ORT static quantisation (QDQ, int8 weights per output channel, int8 activations,
-    MinMax calibration) of the same ONNX, calibrated on the golden inputs."""
+    """ORT static quantisation of the same ONNX, MinMax-calibrated on the golden inputs.
+
+    Configuration, chosen as the fastest of those tried on this model (docs/perf/README.md):
+    MatMul/Gemm only (every weight matmul and both attention matmuls), QOperator format (fused
+    QLinearMatMul kernels), uint8 activations with int8 per-output-channel weights (ORT's
+    recommended U8S8 for x86-64). Quantising every op, or the QDQ format, leaves this small
+    graph dominated by standalone Quantize/DequantizeLinear nodes and was 2-10x slower."""
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -85,9 +90,41 @@ def quantise(onnx_f32: Path, cases: list[dict], out: Path) -> Path:
     pre = out.with_suffix(".pre.onnx")
     # ORT's recommended pre-processing (shape inference + graph optimisation) before quantising.
     quant_pre_process(str(onnx_f32), str(pre))
-    quantize_static(str(pre), str(out), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
-                    activation_type=QuantType.QInt8, weight_type=QuantType.QInt8)
+    quantize_static(str(pre), str(out), Reader(), quant_format=QuantFormat.QOperator,
+                    op_types_to_quantize=["MatMul", "Gemm"], per_channel=True,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
     pre.unlink()
+    return out
+
+
+def tract_compatible(onnx_f32: Path, out: Path) -> Path:
+    """The same graph with one exact rewrite tract 0.23 needs.
+
+    PyTorch exports `torch.isfinite(r)` for the f32 range as Cast(to=DOUBLE) → IsInf, and
+    tract's IsInf takes only f32/f16 (it rejects the graph: "No super type for F64 and
+    Bool"). Widening f32 to f64 maps ±inf to ±inf and finite to finite, so testing the f32
+    value directly is exact: each Cast-to-DOUBLE of an f32 tensor that feeds only IsInf
+    becomes Cast-to-FLOAT. Any other f64 use is left alone (tract then reports it)."""
+    import onnx
+
+    m = onnx.load(str(onnx_f32))
+    producers = {o: n for n in m.graph.node for o in n.output}
+    consumers: dict[str, list] = {}
+    for n in m.graph.node:
+        for i in n.input:
+            consumers.setdefault(i, []).append(n)
+    f32_casts = {o for n in m.graph.node if n.op_type == "Cast"
+                 for a in n.attribute if a.name == "to" and a.i == onnx.TensorProto.FLOAT for o in n.output}
+    rewritten = 0
+    for n in m.graph.node:
+        to = next((a for a in n.attribute if a.name == "to"), None)
+        if (n.op_type == "Cast" and to is not None and to.i == onnx.TensorProto.DOUBLE and n.input[0] in f32_casts
+                and producers.get(n.input[0]) is not None
+                and all(c.op_type == "IsInf" for c in consumers.get(n.output[0], []))):
+            to.i = onnx.TensorProto.FLOAT
+            rewritten += 1
+    onnx.save(m, str(out))
+    print(f"tract: {rewritten} f64 IsInf input(s) rewritten to f32 in {out}", flush=True)
     return out
 
 
@@ -195,7 +232,8 @@ def main() -> None:
     cases = load_cases(a.inputs)
     n = len(cases)
     print(f"model: {a.label}\ninputs: {a.inputs} ({n} golden cases)", flush=True)
-    rust_args = ["--blob-f32", str(a.blob_f32), "--onnx", str(a.onnx), "--inputs", str(a.inputs)]
+    tract_onnx = tract_compatible(a.onnx, a.out / (a.onnx.stem + ".tract.onnx"))
+    rust_args = ["--blob-f32", str(a.blob_f32), "--onnx", str(tract_onnx), "--inputs", str(a.inputs)]
     if a.blob_int8:
         rust_args += ["--blob-int8", str(a.blob_int8)]
     server = RustEngines(a.peers_bin, rust_args)
@@ -252,7 +290,7 @@ def main() -> None:
     (a.out / "peers.json").write_text(json.dumps({"cpu": cpu, "results": [{k: r[k] for k in keys} for r in rows]},
                                                  indent=2) + "\n")
     detail = {"cpu": cpu, "model": a.label, "blob_f32": str(a.blob_f32), "blob_int8": str(a.blob_int8 or ""),
-              "onnx": str(a.onnx), "ort_int8_onnx": str(int8_onnx), "safetensors": str(a.safetensors),
+              "onnx": str(a.onnx), "ort_int8_onnx": str(int8_onnx), "tract_onnx": str(tract_onnx), "safetensors": str(a.safetensors),
               "inputs": str(a.inputs), "cases": n, "rounds": a.rounds, "iters": a.iters, "warmup": a.warmup,
               "loadavg_before": load_before, "loadavg_after": load_after, "int8_note": a.int8_note,
               "versions": {"onnxruntime": ort.__version__, "torch": torch.__version__, "numpy": np.__version__},

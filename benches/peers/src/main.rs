@@ -126,7 +126,8 @@ impl Engine for Tract {
         let mut o = [0.0; 11];
         let mut at = 0;
         for t in out.iter() {
-            let v = t.as_slice::<f32>()?;
+            let view = t.to_plain_array_view::<f32>()?;
+            let v = view.as_slice().ok_or_else(|| anyhow!("tract: output is not contiguous"))?;
             o.get_mut(at..at + v.len()).ok_or_else(|| anyhow!("tract: unexpected output sizes"))?.copy_from_slice(v);
             at += v.len();
         }
