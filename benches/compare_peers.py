@@ -44,10 +44,18 @@ F32_AGREEMENT = 1e-4
 
 
 def cpu_model() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return "unknown (no `model name` in /proc/cpuinfo)"
+    """`model name` from /proc/cpuinfo, with family/model/stepping, clock, logical CPUs and the
+    widest SIMD (a virtual machine may report only a generic name)."""
+    text = Path("/proc/cpuinfo").read_text()
+    first = text.split("\n\n")[0]
+    f = dict((k.strip(), v.strip()) for k, _, v in (line.partition(":") for line in first.splitlines()))
+    if "model name" not in f:
+        return "unknown (no `model name` in /proc/cpuinfo)"
+    flags = set(f.get("flags", "").split())
+    simd = next((x for x in ("avx512_vnni", "avx512f", "avx2", "avx", "sse4_2") if x in flags), "none listed")
+    cpus = text.count("processor\t:")
+    return (f"{f['model name']} (family {f.get('cpu family', '?')} model {f.get('model', '?')} stepping "
+            f"{f.get('stepping', '?')}, {float(f.get('cpu MHz', 'nan')):.0f} MHz, {cpus} logical CPUs, {simd})")
 
 
 def load_cases(path: Path) -> list[dict[str, np.ndarray]]:

@@ -62,6 +62,7 @@ cargo build --release --locked --quiet --manifest-path benches/peers/Cargo.toml
 . benches/peers/python.sh
 
 echo "== timing =="
-exec "$py" benches/compare_peers.py --peers-bin benches/peers/target/release/tmf-peers \
+# CARGO_TARGET_DIR, when set, is where cargo put the binary.
+exec "$py" benches/compare_peers.py --peers-bin "${CARGO_TARGET_DIR:-benches/peers/target}/release/tmf-peers" \
   --blob-f32 "$blob" "${int8_args[@]}" --onnx "$onnx" --safetensors "$st" --inputs "$inputs" \
   --label "$label" --int8-note "$int8_note" "${py_args[@]}"
