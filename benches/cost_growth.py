@@ -152,9 +152,19 @@ def main() -> None:
     lo, hi = rows[0], rows[-1]
     slope = {k: float(np.log(hi[k] / lo[k]) / np.log(hi["tokens"] / lo["tokens"]))
              for k in ("macs_full", "macs_crate", "pytorch_ms", "onnxruntime_ms")}
+    # Does latency follow the MAC count? Least-squares fit latency = a + b · MACs(full): a is
+    # the per-frame cost that does not scale with work (dispatch, allocation, Python call), b
+    # the cost per MAC; the residuals say how well the straight line holds.
+    fit = {}
+    for k in ("pytorch_ms", "onnxruntime_ms"):
+        x = np.array([r["macs_full"] / 1e6 for r in rows])
+        y = np.array([r[k] for r in rows])
+        b, a0 = np.polyfit(x, y, 1)
+        fit[k] = {"fixed_ms": float(a0), "ps_per_mac": float(b * 1e3),
+                  "max_rel_residual": float(np.max(np.abs(a0 + b * x - y) / y))}
     cpu = cpu_model()
     meta = {"cpu": cpu, "rounds": a.rounds, "iters": a.iters, "loadavg_before": load_before,
-            "loadavg_after": load_after, "slope_vs_tokens": slope, "rows": rows,
+            "loadavg_after": load_after, "slope_vs_tokens": slope, "fit_latency_vs_macs_full": fit, "rows": rows,
             "versions": {"onnxruntime": ort.__version__, "torch": torch.__version__}}
     (out / "cost-growth.json").write_text(json.dumps(meta, indent=2) + "\n")
 
@@ -173,6 +183,10 @@ def main() -> None:
     md.append(f"\nGrowth exponent in N (log-log slope, N = {lo['tokens']} → {hi['tokens']}): "
               f"full MACs {slope['macs_full']:.2f}, crate MACs {slope['macs_crate']:.2f}, "
               f"PyTorch {slope['pytorch_ms']:.2f}, ONNX Runtime {slope['onnxruntime_ms']:.2f}.\n")
+    for k, name in (("onnxruntime_ms", "ONNX Runtime"), ("pytorch_ms", "PyTorch")):
+        f = fit[k]
+        md.append(f"Fit {name}: latency ≈ {f['fixed_ms']:.3f} ms + {f['ps_per_mac']:.1f} ps × MACs(full); "
+                  f"largest residual {100 * f['max_rel_residual']:.1f} % of the measured latency.\n")
     (docs / "cost-growth.md").write_text("\n".join(md))
 
     import matplotlib
@@ -202,6 +216,11 @@ def main() -> None:
     y0, y1 = min(ys) * 0.8, max(ys) * 1.25
     ax.set_ylim(y0, y1)
     ax2.set_ylim(y0 * k, y1 * k)
+    from matplotlib.ticker import LogLocator, NullLocator, ScalarFormatter
+    for axis in (ax.yaxis, ax2.yaxis):
+        axis.set_major_locator(LogLocator(subs=(1, 2, 5)))
+        axis.set_major_formatter(ScalarFormatter())
+        axis.set_minor_locator(NullLocator())
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
