@@ -215,7 +215,7 @@ fn stages(c: &mut Criterion) {
         let mut g = c.benchmark_group("stage");
         g.bench_function(BenchmarkId::new("tokenise", m.name), |b| b.iter(|| tokenise(&m.model, &mut s, black_box(&frame))));
         // Each encoder bench restores the residual stream first so every iteration sees the
-        // same values (the copy is 130 × 256 B, well under 1 % of any stage here).
+        // same values (a 33 KB copy, ~2 µs: a few % of attention_kv, < 1 % of the others).
         g.bench_function(BenchmarkId::new("attention_kv", m.name), |b| {
             b.iter(|| {
                 s.x = x0;
