@@ -3,7 +3,7 @@
     python training/export_onnx.py IN.safetensors OUT.onnx
 
 Inputs: `visible` uint8 [B,128,128], `thermal` int32 [B,128,128] (counts), `range_m` float32
-[B], `range_present` bool [B]. Outputs: `translation` [B,3] (t / range_scale), `rotation`
+[B], `range_present` bool [B] (the visual baseline's graph has only `visible`). Outputs: `translation` [B,3] (t / range_scale), `rotation`
 [B,4], `pointing` [B,4] — the raw heads, as the flight crate's `HeadOutputs`.
 After export the script runs both PyTorch and ONNX Runtime on random inputs and fails if
 they differ by more than ONNX_TOLERANCE.
@@ -51,7 +51,9 @@ def export(src: str, dst: str) -> float:
              "range_m": rng.uniform(3, 20, n).astype(np.float32),
              "range_present": rng.random(n) < 0.7}
     sess = ort.InferenceSession(dst, providers=["CPUExecutionProvider"])
-    got = sess.run(None, feeds)
+    # The visual baseline ignores thermal and range, so the exporter drops those inputs.
+    declared = {i.name for i in sess.get_inputs()}
+    got = sess.run(None, {k: v for k, v in feeds.items() if k in declared})
     with torch.no_grad():
         ref = Wrapped(model)(*(torch.from_numpy(feeds[k]) for k in ["visible", "thermal", "range_m", "range_present"]))
     err = max(float(np.abs(g - r.numpy()).max()) for g, r in zip(got, ref))
