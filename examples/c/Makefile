@@ -1,6 +1,7 @@
 # C golden test of the TMF C ABI (issue 10).
 #
 #   make -C examples/c run        build libtmf_ffi.a, export the golden data, run; exit 0 iff all match
+#                                 (f32 blobs vs tier 2, int8 blobs vs tier 3)
 #   make -C examples/c valgrind   the same under valgrind memcheck (any error fails)
 #   make -C examples/c clean
 #
@@ -24,9 +25,13 @@ CPPFLAGS += -I$(ROOT)/tmf-ffi/include
 # it carries Rust's std runtime, for the panic handler only.
 LDLIBS   += -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
 
-DATA := $(BUILD)/golden-fusion.bin $(BUILD)/golden-visual.bin
+DATA := $(BUILD)/golden-fusion.bin $(BUILD)/golden-visual.bin \
+        $(BUILD)/golden-fusion.int8.bin $(BUILD)/golden-visual.int8.bin
+# f32 blobs against tier 2 (24 words), int8 blobs against tier 3 (11 raw head words).
 PAIRS := $(ROOT)/fixtures/blobs/fusion-random.f32.postcard $(BUILD)/golden-fusion.bin \
-         $(ROOT)/fixtures/blobs/visual-random.f32.postcard $(BUILD)/golden-visual.bin
+         $(ROOT)/fixtures/blobs/visual-random.f32.postcard $(BUILD)/golden-visual.bin \
+         $(ROOT)/fixtures/blobs/fusion-random.int8.postcard $(BUILD)/golden-fusion.int8.bin \
+         $(ROOT)/fixtures/blobs/visual-random.int8.postcard $(BUILD)/golden-visual.int8.bin
 
 .PHONY: all run valgrind clean FORCE
 
@@ -47,7 +52,7 @@ $(BUILD)/golden: golden.c $(ROOT)/tmf-ffi/include/tmf.h $(LIB) | $(BUILD)
 
 # The inputs and frozen bits come from the fixtures through a host step, never by hand.
 $(DATA) &: $(ROOT)/tmf-ffi/examples/export_golden.rs $(wildcard $(ROOT)/fixtures/tier1/*.safetensors) \
-            $(wildcard $(ROOT)/fixtures/tier2/*.json) | $(BUILD)
+            $(wildcard $(ROOT)/fixtures/tier2/*.json) $(wildcard $(ROOT)/fixtures/tier3/*.safetensors) | $(BUILD)
 	$(CARGO) run $(CARGOFLAGS) -q -p tmf-ffi --example export_golden --manifest-path $(ROOT)/Cargo.toml -- $(BUILD)
 
 $(BUILD):

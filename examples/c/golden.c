@@ -1,7 +1,11 @@
 /*
- * C golden test of the TMF C ABI (issue 10): loads each shipped blob, runs every golden input
- * through tmf_infer and compares all 24 output words with the frozen tier-2 bits
- * (fixtures/tier2/SET.json, exported with the inputs by tmf-ffi/examples/export_golden.rs).
+ * C golden test of the TMF C ABI (issue 10): loads each shipped blob, f32 and int8, runs every
+ * golden input through tmf_infer and compares the output words bit-for-bit with the expected
+ * bits exported by tmf-ffi/examples/export_golden.rs:
+ *   - f32 blob + golden-SET.bin: all 24 words against the frozen tier-2 bits (fixtures/tier2);
+ *   - int8 blob + golden-SET.int8.bin: the 11 raw head words against tier 3 (fixtures/tier3,
+ *     the numpy reference's bits).
+ * The golden file's word count (24 or 11) says which precision the blob must load as.
  *
  * usage: golden BLOB GOLDEN.bin [BLOB GOLDEN.bin ...]
  * Exits 0 only if every case of every pair matches bit-for-bit and the error checks pass.
@@ -16,7 +20,8 @@
 
 #include "tmf.h"
 
-#define WORDS 24
+#define WORDS 24      /* tier 2: every word of tmf_estimate */
+#define INT8_WORDS 11 /* tier 3: the raw heads, the first 11 words */
 #define NAME_BYTES 32
 
 static unsigned failures;
@@ -156,11 +161,10 @@ static void run_pair(const char *blob_path, const char *golden_path)
         goto out;
     }
     check(tmf_model_get_info(model, &info) == TMF_OK, "tmf_model_info");
-    check(info.precision == TMF_PRECISION_F32, "f32 model");
     check(tmf_run_state_init(state) == TMF_OK, "tmf_run_state_init");
-    printf("%s: %s model, %u tokens, %u parameters\n", blob_path,
-           info.modalities == TMF_MODALITIES_FUSION ? "fusion" : "visual", (unsigned)info.tokens,
-           (unsigned)info.parameters);
+    printf("%s: %s %s model, %u tokens, %u parameters\n", blob_path,
+           info.modalities == TMF_MODALITIES_FUSION ? "fusion" : "visual",
+           info.precision == TMF_PRECISION_INT8 ? "int8" : "f32", (unsigned)info.tokens, (unsigned)info.parameters);
 
     g = fopen(golden_path, "rb");
     if (!g) {
@@ -170,11 +174,14 @@ static void run_pair(const char *blob_path, const char *golden_path)
     }
     if (fread(magic, 1, sizeof magic, g) != sizeof magic || memcmp(magic, "TMFGOLD", 8) != 0 ||
         !read_u32(g, &format) || format != 1 || !read_u32(g, &cases) || !read_u32(g, &nwords) ||
-        nwords != WORDS || !read_u32(g, &pixels) || pixels != TMF_PIXELS) {
+        (nwords != WORDS && nwords != INT8_WORDS) || !read_u32(g, &pixels) || pixels != TMF_PIXELS) {
         fprintf(stderr, "%s: not a version-1 golden file for this header (or a big-endian host)\n", golden_path);
         failures++;
         goto out;
     }
+    /* 24 words: tier 2, an f32 blob; 11 words: tier 3, an int8 blob (detected by tmf_model_load). */
+    check(info.precision == (nwords == WORDS ? TMF_PRECISION_F32 : TMF_PRECISION_INT8),
+          "the blob loads with the golden file's precision");
     for (c = 0; c < cases; c++) {
         char name[NAME_BYTES + 1] = {0};
         uint32_t expected[WORDS], got[WORDS];
@@ -184,7 +191,7 @@ static void run_pair(const char *blob_path, const char *golden_path)
         if (fread(name, 1, NAME_BYTES, g) != NAME_BYTES || fread(visible, 1, TMF_PIXELS, g) != TMF_PIXELS ||
             fread(thermal, sizeof *thermal, TMF_PIXELS, g) != TMF_PIXELS ||
             fread(&frame.range_m, sizeof frame.range_m, 1, g) != 1 || !read_u32(g, &frame.range_present) ||
-            fread(expected, sizeof expected[0], WORDS, g) != WORDS) {
+            fread(expected, sizeof expected[0], nwords, g) != nwords) {
             fprintf(stderr, "%s: truncated at case %u\n", golden_path, (unsigned)c);
             bad++;
             break;
@@ -198,7 +205,7 @@ static void run_pair(const char *blob_path, const char *golden_path)
             continue;
         }
         words(&est, got);
-        for (w = 0; w < WORDS; w++) {
+        for (w = 0; w < (int)nwords; w++) {
             if (got[w] != expected[w] && first < 0) first = w;
         }
         if (first >= 0) {
@@ -210,7 +217,8 @@ static void run_pair(const char *blob_path, const char *golden_path)
                    est.translation_m[1], est.translation_m[2], (unsigned long)est.flags);
         }
     }
-    printf("%s: %u/%u cases match tier 2 bit-for-bit\n", golden_path, (unsigned)(cases - bad), (unsigned)cases);
+    printf("%s: %u/%u cases match tier %d bit-for-bit\n", golden_path, (unsigned)(cases - bad), (unsigned)cases,
+           nwords == WORDS ? 2 : 3);
     passes += cases - bad;
     failures += bad;
     check_errors(&b, model);

@@ -23,8 +23,11 @@
  * Version of this C ABI: bumped whenever a struct layout, a function signature or the
  * meaning of a code changes. Compare with [`tmf_abi_version`] at start-up to catch a
  * header/library mismatch.
+ *
+ * History: 1 — f32 only; 2 — `tmf_model_load` also accepts int8 blobs (`TMF_PRECISION_INT8`,
+ * status codes 200–201). Layouts and sizes are unchanged from 1.
  */
-#define TMF_ABI_VERSION 1
+#define TMF_ABI_VERSION 2
 
 /**
  * Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
@@ -44,7 +47,8 @@
 #define TMF_BLOB_ALIGN 16
 
 /**
- * Size in bytes of [`tmf_run_state`]: all working memory of one forward pass.
+ * Size in bytes of [`tmf_run_state`]: all working memory of one forward pass, of either
+ * precision (the larger of the two: the f32 run state; an int8 pass uses the first 35 924 B).
  */
 #define TMF_RUN_STATE_BYTES 103816
 
@@ -106,8 +110,8 @@
 /**
  * Result of every fallible call. `TMF_OK` is 0; errors are positive and grouped by range:
  * 1–99 caller errors, 100–199 blob rejected at load (in the order the loader checks, so one
- * corruption always gives the same code), 200–299 reserved for precision errors (int8),
- * 300–399 reserved for weight scrubbing. Codes are never renumbered within an ABI version.
+ * corruption always gives the same code), 200–299 precision errors (an int8 blob's
+ * quantisation), 300–399 reserved for weight scrubbing. Codes are never renumbered within an ABI version.
  */
 enum tmf_status
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
@@ -213,6 +217,18 @@ enum tmf_status
    * The core rejected the blob for a reason newer than this ABI version knows.
    */
   TMF_ERR_BLOB_OTHER = 199,
+  /**
+   * An int8 blob's quantisation parameter (scale, shift, zero point, lookup table) is out of
+   * its specified range (`docs/int8-spec.md` §3), so the integer datapath could overflow
+   * (`detail.tensor`: the tensor's name).
+   */
+  TMF_ERR_BLOB_BAD_QUANTISATION = 200,
+  /**
+   * The blob's precision is not the one the model type expects. Not returned by this
+   * library's `tmf_model_load`, which detects the precision; kept so that every core error
+   * has a code.
+   */
+  TMF_ERR_BLOB_WRONG_PRECISION = 201,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L
@@ -252,8 +268,8 @@ typedef uint32_t tmf_modalities;
 #endif // __cplusplus
 
 /**
- * Arithmetic of a loaded model's forward pass ([`tmf_model_get_info`]). Only f32 exists today;
- * the int8 path will add a value here (and its blobs), not a new function.
+ * Arithmetic of a loaded model's forward pass ([`tmf_model_get_info`]), detected from the blob
+ * by [`tmf_model_load`]. Both run through [`tmf_infer`] with the same `tmf_run_state`.
  */
 enum tmf_precision
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
@@ -261,9 +277,17 @@ enum tmf_precision
 #endif // defined(__cplusplus) || __STDC_VERSION__ >= 202311L
  {
   /**
-   * IEEE-754 single precision; outputs are bit-reproducible across builds and targets.
+   * IEEE-754 single precision; outputs are bit-reproducible across builds and targets
+   * (golden tier 2).
    */
   TMF_PRECISION_F32 = 1,
+  /**
+   * Integer-only int8 (`docs/int8-spec.md`): int8 weights and activations, i16 residual
+   * stream, i32 accumulators, Q16 head outputs (`raw_*` are exactly `q16 / 65536`); outputs
+   * are bit-exact against the numpy reference (golden tier 3). Uses the first
+   * 35 924 bytes of the run state.
+   */
+  TMF_PRECISION_INT8 = 2,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L
@@ -413,8 +437,13 @@ extern "C" {
 
 /**
  * Validate a blob and bind `model` to it: magic, version, layout, every length, shape and
- * alignment, the whole-blob and every per-tensor CRC-32. This is the only step that reads the
- * whole blob (a CRC over ~1 MB); do it once at start-up, not per frame.
+ * alignment, the whole-blob and every per-tensor CRC-32, and for int8 every quantisation
+ * parameter's range. This is the only step that reads the whole blob (a CRC over ~1 MB); do
+ * it once at start-up, not per frame.
+ *
+ * The precision is detected from the blob: an f32 or an int8 blob is accepted (see
+ * `tmf_model_get_info`'s `precision`). An int8 blob is checked structurally twice (the f32
+ * binding is tried first and declines it after the CRCs), so its load reads the blob twice.
  *
  * On success `*model` is loaded. On failure it is left exactly as it was (a previously loaded
  * model stays usable), and the returned code says why.
@@ -423,7 +452,8 @@ extern "C" {
  * failing tensor's index or name, the version found, or the CRCs (see each `TMF_ERR_BLOB_*`).
  *
  * Returns `TMF_OK`, `TMF_ERR_NULL_POINTER` (`model` or `blob`), `TMF_ERR_MISALIGNED`
- * (`model`), `TMF_ERR_BLOB_TOO_LARGE` or a `TMF_ERR_BLOB_*` code.
+ * (`model`), `TMF_ERR_BLOB_TOO_LARGE` or a `TMF_ERR_BLOB_*` code (100–199 for either
+ * precision, `TMF_ERR_BLOB_BAD_QUANTISATION` for int8).
  *
  * # Safety
  * - `model` is NULL or points to writable `tmf_model` storage;
@@ -462,7 +492,7 @@ tmf_status tmf_model_unload(struct tmf_model *model);
 tmf_status tmf_model_get_info(const struct tmf_model *model, struct tmf_model_info *info);
 
 /**
- * Set a run state to its initial (all-zero) contents. Needed once for storage that is not
+ * Set a run state to its initial (all-zero) contents, for either precision. Needed once for storage that is not
  * zero-initialised (e.g. on the stack), so that it never holds indeterminate bytes.
  *
  * Returns `TMF_OK`, `TMF_ERR_NULL_POINTER` or `TMF_ERR_MISALIGNED`.
@@ -474,7 +504,9 @@ tmf_status tmf_run_state_init(struct tmf_run_state *state);
 
 /**
  * Run one forward pass of `model` on `frame`, using `state` as working memory, and write the
- * pose to `*out`. Deterministic: the same model and frame give the same bits on every build
+ * pose to `*out`. The one entry point for both precisions: an f32 or an int8 model (whichever
+ * `tmf_model_load` found), the same `tmf_run_state` (sized for the larger, f32) and the same
+ * `tmf_estimate`. Deterministic: the same model and frame give the same bits on every build
  * and target. Bounded time; no allocation; cannot fail once the arguments pass the checks.
  *
  * Returns `TMF_OK` (and writes `*out`), or — leaving `*out` and `*state` unchanged —

@@ -12,7 +12,17 @@
 //! - a [`tmf_model`] ([`TMF_MODEL_BYTES`] bytes): the validated model, i.e. typed views into
 //!   the blob, written by [`tmf_model_load`];
 //! - a [`tmf_run_state`] ([`TMF_RUN_STATE_BYTES`] bytes, [`TMF_RUN_STATE_ALIGN`]-aligned): all
-//!   working memory of one forward pass.
+//!   working memory of one forward pass. It is sized for the larger of the two precisions
+//!   (f32, 103 816 B; the int8 pass uses only its first 35 924 B), so one storage type serves
+//!   whichever blob is loaded.
+//!
+//! ## Precision
+//!
+//! [`tmf_model_load`] accepts f32 and int8 blobs alike: it detects the precision from the blob
+//! (the dtype of its tensors) and [`tmf_model_get_info`] reports it (`TMF_PRECISION_F32` or
+//! `TMF_PRECISION_INT8`). [`tmf_infer`] is the one entry point for both and returns the same
+//! `tmf_estimate`; an int8 model's outputs are bit-exact against tier 3 of the golden vectors
+//! (the independent numpy reference, `docs/conformance.md`), an f32 model's against tier 2.
 //!
 //! Both storage types are plain C structs of the right size and alignment, so C can place them
 //! in a `static`, on the stack or in a chosen RAM section without casts.
@@ -20,9 +30,9 @@
 //! ## Errors
 //!
 //! Every fallible function returns a [`tmf_status`]: `TMF_OK`, a caller error (1–99), a blob
-//! rejected at load (100–199, one code per [`tmf_nostd::Error`] variant). Ranges 200–299
-//! (precision, for the int8 path) and 300–399 (weight scrubbing) are reserved for functions
-//! that do not exist yet. A failing call changes nothing the caller owns except the optional
+//! rejected at load (100–199, one code per [`tmf_nostd::Error`] variant), an int8 blob's
+//! quantisation rejected at load (200–299). Range 300–399 (weight scrubbing) is reserved for
+//! functions that do not exist yet. A failing call changes nothing the caller owns except the optional
 //! diagnostic output it was given (DESIGN.md §11).
 //!
 //! ## Panics
@@ -62,12 +72,15 @@ extern crate std;
 
 use core::ffi::c_char;
 use core::mem::{align_of, size_of};
-use tmf_nostd::{Estimate, Frame, ModalitySet, Model, RunState, PIXELS};
+use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState, PIXELS};
 
 /// Version of this C ABI: bumped whenever a struct layout, a function signature or the
 /// meaning of a code changes. Compare with [`tmf_abi_version`] at start-up to catch a
 /// header/library mismatch.
-pub const TMF_ABI_VERSION: u32 = 1;
+///
+/// History: 1 — f32 only; 2 — `tmf_model_load` also accepts int8 blobs (`TMF_PRECISION_INT8`,
+/// status codes 200–201). Layouts and sizes are unchanged from 1.
+pub const TMF_ABI_VERSION: u32 = 2;
 
 /// Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
 pub const TMF_IMAGE_SIDE: usize = 128;
@@ -80,7 +93,8 @@ pub const TMF_PIXELS: usize = 16384;
 /// a linker-script section, or round a pointer up).
 pub const TMF_BLOB_ALIGN: usize = 16;
 
-/// Size in bytes of [`tmf_run_state`]: all working memory of one forward pass.
+/// Size in bytes of [`tmf_run_state`]: all working memory of one forward pass, of either
+/// precision (the larger of the two: the f32 run state; an int8 pass uses the first 35 924 B).
 pub const TMF_RUN_STATE_BYTES: usize = 103816;
 
 /// Alignment in bytes of [`tmf_run_state`].
@@ -117,10 +131,12 @@ pub const TMF_FLAGS_VALID: u32 = 28;
 // on every target the crate is built for.
 const _: () = assert!(TMF_IMAGE_SIDE == tmf_nostd::IMAGE && TMF_PIXELS == PIXELS);
 const _: () = assert!(TMF_BLOB_ALIGN == tmf_nostd::blob::TENSOR_ALIGN);
-const _: () = assert!(TMF_RUN_STATE_BYTES == RunState::BYTES);
+const _: () = assert!(TMF_RUN_STATE_BYTES == max(RunState::BYTES, Int8RunState::BYTES));
 const _: () = assert!(size_of::<tmf_run_state>() == size_of::<RunState>());
+const _: () = assert!(size_of::<tmf_run_state>() >= size_of::<Int8RunState>());
 const _: () = assert!(align_of::<tmf_run_state>() == TMF_RUN_STATE_ALIGN);
 const _: () = assert!(align_of::<tmf_run_state>() >= align_of::<RunState>());
+const _: () = assert!(align_of::<tmf_run_state>() >= align_of::<Int8RunState>());
 const _: () = assert!(size_of::<tmf_model>() == TMF_MODEL_BYTES);
 const _: () = assert!(align_of::<tmf_model>() == TMF_MODEL_ALIGN);
 const _: () = assert!(size_of::<Loaded>() <= size_of::<tmf_model>());
@@ -132,8 +148,8 @@ const _: () = assert!(
 
 /// Result of every fallible call. `TMF_OK` is 0; errors are positive and grouped by range:
 /// 1–99 caller errors, 100–199 blob rejected at load (in the order the loader checks, so one
-/// corruption always gives the same code), 200–299 reserved for precision errors (int8),
-/// 300–399 reserved for weight scrubbing. Codes are never renumbered within an ABI version.
+/// corruption always gives the same code), 200–299 precision errors (an int8 blob's
+/// quantisation), 300–399 reserved for weight scrubbing. Codes are never renumbered within an ABI version.
 #[repr(i32)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum tmf_status {
@@ -188,6 +204,14 @@ pub enum tmf_status {
     TMF_ERR_BLOB_UNEXPECTED_TENSOR = 115,
     /// The core rejected the blob for a reason newer than this ABI version knows.
     TMF_ERR_BLOB_OTHER = 199,
+    /// An int8 blob's quantisation parameter (scale, shift, zero point, lookup table) is out of
+    /// its specified range (`docs/int8-spec.md` §3), so the integer datapath could overflow
+    /// (`detail.tensor`: the tensor's name).
+    TMF_ERR_BLOB_BAD_QUANTISATION = 200,
+    /// The blob's precision is not the one the model type expects. Not returned by this
+    /// library's `tmf_model_load`, which detects the precision; kept so that every core error
+    /// has a code.
+    TMF_ERR_BLOB_WRONG_PRECISION = 201,
 }
 
 /// Which sensors a loaded model consumes ([`tmf_model_get_info`]).
@@ -202,13 +226,19 @@ pub enum tmf_modalities {
     TMF_MODALITIES_VISUAL = 2,
 }
 
-/// Arithmetic of a loaded model's forward pass ([`tmf_model_get_info`]). Only f32 exists today;
-/// the int8 path will add a value here (and its blobs), not a new function.
+/// Arithmetic of a loaded model's forward pass ([`tmf_model_get_info`]), detected from the blob
+/// by [`tmf_model_load`]. Both run through [`tmf_infer`] with the same `tmf_run_state`.
 #[repr(u32)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum tmf_precision {
-    /// IEEE-754 single precision; outputs are bit-reproducible across builds and targets.
+    /// IEEE-754 single precision; outputs are bit-reproducible across builds and targets
+    /// (golden tier 2).
     TMF_PRECISION_F32 = 1,
+    /// Integer-only int8 (`docs/int8-spec.md`): int8 weights and activations, i16 residual
+    /// stream, i32 accumulators, Q16 head outputs (`raw_*` are exactly `q16 / 65536`); outputs
+    /// are bit-exact against the numpy reference (golden tier 3). Uses the first
+    /// 35 924 bytes of the run state.
+    TMF_PRECISION_INT8 = 2,
 }
 
 /// Storage for one loaded model: typed views into the caller's blob, nothing else. Opaque;
@@ -304,12 +334,26 @@ impl tmf_load_detail {
 }
 
 /// What `tmf_model` holds once loaded. The magic comes first so that it can be read from any
-/// zero-initialised storage; `Model` is valid only when it is [`LOADED`].
+/// zero-initialised storage; `model` is valid only when it is [`LOADED`].
 #[repr(C)]
 struct Loaded {
     magic: u64,
     // 'static is the caller's promise in `tmf_model_load` (the blob outlives every use).
-    model: Model<'static>,
+    model: Core,
+}
+
+/// A loaded model of either precision.
+enum Core {
+    F32(Model<'static>),
+    Int8(Int8Model<'static>),
+}
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b {
+        a
+    } else {
+        b
+    }
 }
 
 /// "TMF_MODL" in ASCII: unlikely in zeroed or stale memory.
@@ -364,6 +408,11 @@ fn blob_status(e: &tmf_nostd::Error) -> (tmf_status, tmf_load_detail) {
             d.value = u32::from(*index);
             TMF_ERR_BLOB_UNEXPECTED_TENSOR
         }
+        E::BadQuantisation { name } => {
+            copy_name(&mut d.tensor, name.as_bytes());
+            TMF_ERR_BLOB_BAD_QUANTISATION
+        }
+        E::WrongPrecision => TMF_ERR_BLOB_WRONG_PRECISION,
         // `Error` is non_exhaustive: a variant added to the core later maps here until this
         // ABI gives it a code of its own.
         _ => TMF_ERR_BLOB_OTHER,
@@ -407,7 +456,7 @@ fn estimate(e: &Estimate) -> tmf_estimate {
 /// # Safety
 /// `model` is NULL or points to a readable `tmf_model` that is zero-initialised or was last
 /// written by [`tmf_model_load`] / [`tmf_model_unload`].
-unsafe fn loaded<'m>(model: *const tmf_model) -> Result<&'m Model<'static>, tmf_status> {
+unsafe fn loaded<'m>(model: *const tmf_model) -> Result<&'m Core, tmf_status> {
     if model.is_null() {
         return Err(tmf_status::TMF_ERR_NULL_POINTER);
     }
@@ -423,15 +472,20 @@ unsafe fn loaded<'m>(model: *const tmf_model) -> Result<&'m Model<'static>, tmf_
         return Err(tmf_status::TMF_ERR_NOT_LOADED);
     }
     // SAFETY: `magic == LOADED` is written only by `tmf_model_load`, together with a valid
-    // `Model` (one `ptr::write` of the whole `Loaded`); `tmf_model_unload` clears it. The
+    // `Core` (one `ptr::write` of the whole `Loaded`); `tmf_model_unload` clears it. The
     // blob the model views is still valid by `tmf_model_load`'s contract. The reference is
     // shared and nothing in this crate writes the storage while it lives.
     Ok(unsafe { &(*loaded).model })
 }
 
 /// Validate a blob and bind `model` to it: magic, version, layout, every length, shape and
-/// alignment, the whole-blob and every per-tensor CRC-32. This is the only step that reads the
-/// whole blob (a CRC over ~1 MB); do it once at start-up, not per frame.
+/// alignment, the whole-blob and every per-tensor CRC-32, and for int8 every quantisation
+/// parameter's range. This is the only step that reads the whole blob (a CRC over ~1 MB); do
+/// it once at start-up, not per frame.
+///
+/// The precision is detected from the blob: an f32 or an int8 blob is accepted (see
+/// `tmf_model_get_info`'s `precision`). An int8 blob is checked structurally twice (the f32
+/// binding is tried first and declines it after the CRCs), so its load reads the blob twice.
 ///
 /// On success `*model` is loaded. On failure it is left exactly as it was (a previously loaded
 /// model stays usable), and the returned code says why.
@@ -440,7 +494,8 @@ unsafe fn loaded<'m>(model: *const tmf_model) -> Result<&'m Model<'static>, tmf_
 /// failing tensor's index or name, the version found, or the CRCs (see each `TMF_ERR_BLOB_*`).
 ///
 /// Returns `TMF_OK`, `TMF_ERR_NULL_POINTER` (`model` or `blob`), `TMF_ERR_MISALIGNED`
-/// (`model`), `TMF_ERR_BLOB_TOO_LARGE` or a `TMF_ERR_BLOB_*` code.
+/// (`model`), `TMF_ERR_BLOB_TOO_LARGE` or a `TMF_ERR_BLOB_*` code (100–199 for either
+/// precision, `TMF_ERR_BLOB_BAD_QUANTISATION` for int8).
 ///
 /// # Safety
 /// - `model` is NULL or points to writable `tmf_model` storage;
@@ -479,7 +534,14 @@ fn load(model: *mut tmf_model, blob: *const u8, blob_len: usize) -> (tmf_status,
     // the `'static` lifetime stands for here; `u8` needs no alignment and every byte is a
     // valid `u8`; `blob_len <= isize::MAX` (checked).
     let bytes: &'static [u8] = unsafe { core::slice::from_raw_parts(blob, blob_len) };
-    match Model::new_checked(bytes) {
+    // Precision detection: the f32 binding declines an int8 blob with `WrongPrecision` (after
+    // the structural checks, which are the same for both), and only then is int8 tried.
+    let core = match Model::new_checked(bytes) {
+        Ok(m) => Ok(Core::F32(m)),
+        Err(tmf_nostd::Error::WrongPrecision) => Int8Model::new_checked(bytes).map(Core::Int8),
+        Err(e) => Err(e),
+    };
+    match core {
         Ok(m) => {
             // SAFETY: `model` is non-null, aligned (checked) and writable (precondition);
             // `Loaded` fits the storage's size and alignment (const asserts). `write` does
@@ -531,7 +593,10 @@ pub unsafe extern "C" fn tmf_model_get_info(model: *const tmf_model, info: *mut 
         Ok(m) => m,
         Err(s) => return s,
     };
-    let set = m.modalities();
+    let (set, precision) = match m {
+        Core::F32(m) => (m.modalities(), tmf_precision::TMF_PRECISION_F32),
+        Core::Int8(m) => (m.modalities(), tmf_precision::TMF_PRECISION_INT8),
+    };
     let modalities = match set {
         ModalitySet::Fusion => tmf_modalities::TMF_MODALITIES_FUSION,
         ModalitySet::Visual => tmf_modalities::TMF_MODALITIES_VISUAL,
@@ -540,7 +605,7 @@ pub unsafe extern "C" fn tmf_model_get_info(model: *const tmf_model, info: *mut 
     };
     let out = tmf_model_info {
         modalities,
-        precision: tmf_precision::TMF_PRECISION_F32,
+        precision,
         tokens: u32::try_from(set.tokens()).unwrap_or(u32::MAX),
         parameters: u32::try_from(set.parameters()).unwrap_or(u32::MAX),
         macs: u32::try_from(set.macs()).unwrap_or(u32::MAX),
@@ -550,7 +615,7 @@ pub unsafe extern "C" fn tmf_model_get_info(model: *const tmf_model, info: *mut 
     tmf_status::TMF_OK
 }
 
-/// Set a run state to its initial (all-zero) contents. Needed once for storage that is not
+/// Set a run state to its initial (all-zero) contents, for either precision. Needed once for storage that is not
 /// zero-initialised (e.g. on the stack), so that it never holds indeterminate bytes.
 ///
 /// Returns `TMF_OK`, `TMF_ERR_NULL_POINTER` or `TMF_ERR_MISALIGNED`.
@@ -573,7 +638,9 @@ pub unsafe extern "C" fn tmf_run_state_init(state: *mut tmf_run_state) -> tmf_st
 }
 
 /// Run one forward pass of `model` on `frame`, using `state` as working memory, and write the
-/// pose to `*out`. Deterministic: the same model and frame give the same bits on every build
+/// pose to `*out`. The one entry point for both precisions: an f32 or an int8 model (whichever
+/// `tmf_model_load` found), the same `tmf_run_state` (sized for the larger, f32) and the same
+/// `tmf_estimate`. Deterministic: the same model and frame give the same bits on every build
 /// and target. Bounded time; no allocation; cannot fail once the arguments pass the checks.
 ///
 /// Returns `TMF_OK` (and writes `*out`), or — leaving `*out` and `*state` unchanged —
@@ -644,13 +711,25 @@ pub unsafe extern "C" fn tmf_infer(
     // SAFETY: non-null and 2-byte aligned (checked), `PIXELS` readable `u16`s not written
     // during the call (precondition); every bit pattern is a valid `u16`.
     let thermal = unsafe { &*f.thermal.cast::<[u16; PIXELS]>() };
-    // SAFETY: non-null and aligned (checked); same size and sufficient alignment as
-    // `RunState` (const asserts); initialised by `tmf_run_state_init` or zeroed
-    // (precondition), and `RunState` is only f32 arrays, for which any initialised bytes are
-    // valid. Exclusive: no other call uses it (precondition) and it overlaps nothing else
-    // this call touches (checked above).
-    let run_state = unsafe { &mut *state.cast::<RunState>() };
-    let est = m.infer(run_state, &Frame { visible, thermal, range_m });
+    let frame = Frame { visible, thermal, range_m };
+    let est = match m {
+        Core::F32(m) => {
+            // SAFETY: non-null and aligned (checked); same size and sufficient alignment as
+            // `RunState` (const asserts); initialised by `tmf_run_state_init` or zeroed
+            // (precondition), and `RunState` is only f32 arrays, for which any initialised
+            // bytes are valid. Exclusive: no other call uses it (precondition) and it overlaps
+            // nothing else this call touches (checked above).
+            let run_state = unsafe { &mut *state.cast::<RunState>() };
+            m.infer(run_state, &frame)
+        }
+        Core::Int8(m) => {
+            // SAFETY: as above for `Int8RunState`: it is no larger than the storage and needs
+            // no more alignment (const asserts), and it is only i8/i16/i32 arrays, for which
+            // any initialised bytes are valid; exclusive, and overlapping nothing (checked).
+            let run_state = unsafe { &mut *state.cast::<Int8RunState>() };
+            m.infer(run_state, &frame)
+        }
+    };
     // SAFETY: `out` is non-null, aligned (checked) and writable (precondition), and overlaps
     // no reference still alive.
     unsafe { out.write(estimate(&est)) };
@@ -683,7 +762,7 @@ pub extern "C" fn tmf_status_name(code: i32) -> *const c_char {
 }
 
 /// Every code with its NUL-terminated name; also the tests' list of all codes.
-const NAMES: [(tmf_status, &str); 24] = {
+const NAMES: [(tmf_status, &str); 26] = {
     use tmf_status::*;
     [
         (TMF_OK, "TMF_OK\0"),
@@ -710,6 +789,8 @@ const NAMES: [(tmf_status, &str); 24] = {
         (TMF_ERR_BLOB_SHAPE_MISMATCH, "TMF_ERR_BLOB_SHAPE_MISMATCH\0"),
         (TMF_ERR_BLOB_UNEXPECTED_TENSOR, "TMF_ERR_BLOB_UNEXPECTED_TENSOR\0"),
         (TMF_ERR_BLOB_OTHER, "TMF_ERR_BLOB_OTHER\0"),
+        (TMF_ERR_BLOB_BAD_QUANTISATION, "TMF_ERR_BLOB_BAD_QUANTISATION\0"),
+        (TMF_ERR_BLOB_WRONG_PRECISION, "TMF_ERR_BLOB_WRONG_PRECISION\0"),
     ]
 };
 
@@ -775,16 +856,19 @@ mod tests {
                 "layers.3.mlp.fc2.weight_0123456",
             ),
             (E::UnexpectedTensor { index: 127 }, TMF_ERR_BLOB_UNEXPECTED_TENSOR, 127, 0, ""),
+            (E::BadQuantisation { name: name("layers.0.attn.qkv.w") }, TMF_ERR_BLOB_BAD_QUANTISATION, 0, 0, "layers.0.attn.qkv.w"),
+            (E::WrongPrecision, TMF_ERR_BLOB_WRONG_PRECISION, 0, 0, ""),
         ];
         let mut seen = std::vec::Vec::new();
         for (error, code, value, stored, tensor) in cases {
             let (status, d) = blob_status(&error);
             assert_eq!(status, code, "{error:?}");
+            let range = if matches!(error, E::BadQuantisation { .. } | E::WrongPrecision) { 200..300 } else { 100..200 };
+            assert!(range.contains(&(status as i32)), "{error:?}");
             assert_eq!((d.value, d.stored), (value, stored), "{error:?}");
             let bytes: std::vec::Vec<u8> = d.tensor.iter().take_while(|&&c| c != 0).map(|&c| c as u8).collect();
             assert_eq!(bytes, tensor.as_bytes(), "{error:?}");
             assert_eq!(d.tensor[TMF_TENSOR_NAME_BYTES - 1], 0, "always NUL-terminated");
-            assert!((100..200).contains(&(status as i32)));
             assert!(!seen.contains(&status), "{status:?} used twice");
             seen.push(status);
         }
@@ -808,8 +892,8 @@ mod tests {
     }
 
     #[test]
-    fn model_storage_has_headroom_for_the_int8_views() {
-        // The int8 path will add per-channel scale views; keep at least a third free.
+    fn model_storage_has_headroom() {
+        // Either precision's views (int8 adds per-channel quantisation views); keep a third free.
         std::println!("Loaded: {} of {} bytes", size_of::<Loaded>(), TMF_MODEL_BYTES);
         assert!(size_of::<Loaded>() * 3 <= TMF_MODEL_BYTES * 2, "Loaded is {} bytes", size_of::<Loaded>());
     }
