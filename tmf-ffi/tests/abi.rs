@@ -1,5 +1,7 @@
 //! The C ABI exercised from Rust through the exported `extern "C"` functions, exactly as C
-//! calls them: golden tier 2 bit-for-bit for both shipped blobs, and every caller error.
+//! calls them: golden tier 2 bit-for-bit for both shipped f32 blobs, tier 3 bit-for-bit for
+//! both shipped int8 blobs (through the same `tmf_model_load` / `tmf_infer` and run state), and
+//! every caller error.
 
 use std::ffi::CStr;
 use std::path::PathBuf;
@@ -14,6 +16,62 @@ fn root() -> PathBuf {
 
 fn blob(set: &str) -> AlignedBytes {
     AlignedBytes::read(&root().join(format!("fixtures/blobs/{set}-random.f32.postcard"))).unwrap()
+}
+
+fn int8_blob(set: &str) -> AlignedBytes {
+    AlignedBytes::read(&root().join(format!("fixtures/blobs/{set}-random.int8.postcard"))).unwrap()
+}
+
+fn info_of(model: &tmf_model) -> (tmf_status, tmf_model_info) {
+    let mut info = tmf_model_info {
+        modalities: tmf_modalities::TMF_MODALITIES_UNKNOWN,
+        precision: tmf_precision::TMF_PRECISION_F32,
+        tokens: 0,
+        parameters: 0,
+        macs: 0,
+    };
+    // SAFETY: live references.
+    let s = unsafe { tmf_model_get_info(model, &mut info) };
+    (s, info)
+}
+
+/// One case of `fixtures/tier3/SET.safetensors` (docs/conformance.md).
+struct Tier3Case {
+    name: String,
+    visible: Vec<u8>,
+    thermal: Vec<u16>,
+    range_m: Option<f32>,
+    q16: [i32; 11],
+    raw_bits: [u32; 11],
+    range_used: bool,
+}
+
+fn tier3(set: &str) -> (Vec<Tier3Case>, String) {
+    use safetensors::SafeTensors;
+    let bytes = std::fs::read(root().join(format!("fixtures/tier3/{set}.safetensors"))).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
+    let md = meta.metadata().clone().unwrap();
+    let names: Vec<String> = serde_json::from_str(&md["cases"]).unwrap();
+    let t = |n: &str| st.tensor(n).unwrap().data().to_vec();
+    let (vis, tir, rng, present) = (t("visible"), t("thermal"), t("range_m"), t("range_present"));
+    let (q16, raw, used) = (t("expected.q16"), t("expected.raw"), t("expected.range_used"));
+    let word = |b: &[u8], i: usize| u32::from_le_bytes(b[4 * i..4 * i + 4].try_into().unwrap());
+    let p = TMF_PIXELS;
+    let cases = names
+        .into_iter()
+        .enumerate()
+        .map(|(i, name)| Tier3Case {
+            name,
+            visible: vis[i * p..(i + 1) * p].to_vec(),
+            thermal: tir[2 * i * p..2 * (i + 1) * p].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect(),
+            range_m: (present[i] != 0).then(|| f32::from_bits(word(&rng, i))),
+            q16: core::array::from_fn(|k| word(&q16, 11 * i + k) as i32),
+            raw_bits: core::array::from_fn(|k| word(&raw, 11 * i + k)),
+            range_used: used[i] != 0,
+        })
+        .collect();
+    (cases, md["blob_sha256"].clone())
 }
 
 fn zeroed_model() -> Box<tmf_model> {
@@ -67,15 +125,9 @@ fn golden_tier2_bit_for_bit_through_the_c_abi() {
                 .unwrap();
         let mut model = zeroed_model();
         assert_eq!(load(&mut model, bytes.as_bytes()).0, TMF_OK);
-        let mut info = tmf_model_info {
-            modalities: tmf_modalities::TMF_MODALITIES_UNKNOWN,
-            precision: tmf_precision::TMF_PRECISION_F32,
-            tokens: 0,
-            parameters: 0,
-            macs: 0,
-        };
-        // SAFETY: live references.
-        assert_eq!(unsafe { tmf_model_get_info(&*model, &mut info) }, TMF_OK);
+        let (s, info) = info_of(&model);
+        assert_eq!(s, TMF_OK);
+        assert_eq!(info.precision, tmf_precision::TMF_PRECISION_F32);
         let expect = if set == "fusion" { tmf_modalities::TMF_MODALITIES_FUSION } else { tmf_modalities::TMF_MODALITIES_VISUAL };
         assert_eq!(info.modalities, expect);
         assert_eq!(info.tokens, if set == "fusion" { 130 } else { 65 });
@@ -91,6 +143,107 @@ fn golden_tier2_bit_for_bit_through_the_c_abi() {
             assert_eq!(words(&out), frozen.bits, "{set}/{}", case.name);
         }
     }
+}
+
+#[test]
+fn golden_tier3_int8_bit_for_bit_through_the_c_abi() {
+    for set in ["fusion", "visual"] {
+        let bytes = int8_blob(set);
+        let (cases, sha) = tier3(set);
+        assert_eq!(sha, tmf_host::fixtures::sha256_hex(bytes.as_bytes()), "{set}: tier 3 was made for another blob");
+        assert!(cases.len() >= 20, "{set}: {} cases", cases.len());
+        let mut model = zeroed_model();
+        assert_eq!(load(&mut model, bytes.as_bytes()), (TMF_OK, tmf_load_detail { value: 0, stored: 0, tensor: [0; 33] }));
+        let (s, info) = info_of(&model);
+        assert_eq!(s, TMF_OK);
+        assert_eq!(info.precision, tmf_precision::TMF_PRECISION_INT8, "{set}: precision detected");
+        let expect = if set == "fusion" { tmf_modalities::TMF_MODALITIES_FUSION } else { tmf_modalities::TMF_MODALITIES_VISUAL };
+        assert_eq!(info.modalities, expect);
+        assert_eq!(info.tokens, if set == "fusion" { 130 } else { 65 });
+        // The caller's one run-state type, sized for f32, on a dirty (all-NaN) history.
+        let mut state = Box::new(tmf_run_state { _opaque: [0x7fc0_0000; TMF_RUN_STATE_BYTES / 4] });
+        let mut bad = Vec::new();
+        for c in &cases {
+            let f = tmf_frame {
+                visible: c.visible.as_ptr(),
+                thermal: c.thermal.as_ptr(),
+                range_m: c.range_m.unwrap_or(0.0),
+                range_present: u32::from(c.range_m.is_some()),
+            };
+            let mut out = tmf_estimate::default();
+            // SAFETY: live references; the images hold TMF_PIXELS elements and outlive the call.
+            assert_eq!(unsafe { tmf_infer(&*model, &mut *state, &f, &mut out) }, TMF_OK);
+            let raw: Vec<u32> = words(&out)[..11].iter().map(|w| u32::from_str_radix(&w[2..], 16).unwrap()).collect();
+            let q16_exact = out
+                .raw_translation
+                .iter()
+                .chain(&out.raw_rotation)
+                .chain(&out.raw_pointing)
+                .zip(&c.q16)
+                .all(|(&r, &q)| r == q as f32 / 65536.0);
+            let used = out.flags & TMF_FLAG_RANGE_USED != 0;
+            if raw != c.raw_bits || !q16_exact || used != c.range_used || out.flags & TMF_FLAGS_VALID != TMF_FLAGS_VALID {
+                bad.push(c.name.clone());
+            }
+        }
+        assert!(bad.is_empty(), "{set}: int8 bits differ from tier 3 on {bad:?}");
+    }
+}
+
+#[test]
+fn one_model_storage_and_run_state_switch_between_precisions() {
+    let (f32_blob, int8) = (blob("fusion"), int8_blob("fusion"));
+    let mut model = zeroed_model();
+    let mut state = zeroed_state();
+    let visible: Vec<u8> = (0..TMF_PIXELS).map(|i| (i * 7 % 251) as u8).collect();
+    let thermal: Vec<u16> = (0..TMF_PIXELS).map(|i| (i * 13 % 16384) as u16).collect();
+    let f = tmf_frame { visible: visible.as_ptr(), thermal: thermal.as_ptr(), range_m: 9.5, range_present: 1 };
+    let run = |model: &tmf_model, state: &mut tmf_run_state| {
+        let mut out = tmf_estimate::default();
+        // SAFETY: live references and buffers of TMF_PIXELS elements.
+        assert_eq!(unsafe { tmf_infer(model, state, &f, &mut out) }, TMF_OK);
+        words(&out)
+    };
+    assert_eq!(load(&mut model, int8.as_bytes()).0, TMF_OK);
+    let a8 = run(&model, &mut state);
+    assert_eq!(load(&mut model, f32_blob.as_bytes()).0, TMF_OK, "reload over an int8 model");
+    assert_eq!(info_of(&model).1.precision, tmf_precision::TMF_PRECISION_F32);
+    let a32 = run(&model, &mut state);
+    assert_eq!(load(&mut model, int8.as_bytes()).0, TMF_OK);
+    assert_eq!(info_of(&model).1.precision, tmf_precision::TMF_PRECISION_INT8);
+    assert_eq!(run(&model, &mut state), a8, "an f32 pass in the run state does not disturb int8");
+    assert_ne!(a8, a32, "the two precisions are really different passes");
+    // A corrupted int8 blob is refused with the same structural codes, and the model survives.
+    let mut bad = int8.clone();
+    let n = bad.as_bytes().len();
+    bad.as_bytes_mut()[n / 2] ^= 0x10;
+    assert_eq!(load(&mut model, bad.as_bytes()).0, TMF_ERR_BLOB_CHECKSUM);
+    assert_eq!(load(&mut model, &int8.as_bytes()[..n - 1]).0, TMF_ERR_BLOB_TRUNCATED);
+    assert_eq!(info_of(&model).1.precision, tmf_precision::TMF_PRECISION_INT8);
+    assert_eq!(run(&model, &mut state), a8);
+}
+
+#[test]
+fn an_out_of_range_quantisation_parameter_has_its_own_code() {
+    use tmf_host::blob_writer::{assemble, data_section, decode_header};
+    use tmf_nostd::blob::CRC32;
+    // Set a requantisation shift to 63 (> 62, docs/int8-spec.md §3), fixing both CRCs.
+    let (name, at, value) = ("layers.1.attn.q.rq", 2 * 64, 63i32);
+    let good = int8_blob("fusion");
+    let mut header = decode_header(good.as_bytes()).unwrap();
+    let mut data = data_section(good.as_bytes(), &header).unwrap().to_vec();
+    let e = header.tensors.iter_mut().find(|t| t.name == name).unwrap();
+    let pos = e.offset as usize + 4 * at;
+    data[pos..pos + 4].copy_from_slice(&value.to_le_bytes());
+    e.crc32 = CRC32.checksum(&data[e.offset as usize..(e.offset + e.len) as usize]);
+    let edited = AlignedBytes::from_bytes(&assemble(header, &data).unwrap());
+    let mut model = zeroed_model();
+    let (s, d) = load(&mut model, edited.as_bytes());
+    assert_eq!(s, TMF_ERR_BLOB_BAD_QUANTISATION);
+    let tensor: Vec<u8> = d.tensor.iter().take_while(|&&c| c != 0).map(|&c| c as u8).collect();
+    assert_eq!(tensor, name.as_bytes(), "detail names the tensor");
+    assert!((200..300).contains(&(s as i32)));
+    assert_eq!(info_of(&model).0, TMF_ERR_NOT_LOADED, "a failed load leaves the model as it was");
 }
 
 #[test]
@@ -215,8 +368,8 @@ fn versions_and_status_names() {
         assert!(!names.contains(&name));
         names.push(name);
     }
-    assert_eq!(names.len(), 24);
-    for code in [-1, 7, 99, 116, 200, 300, i32::MAX, i32::MIN] {
+    assert_eq!(names.len(), 26);
+    for code in [-1, 7, 99, 116, 202, 299, 300, i32::MAX, i32::MIN] {
         assert!(tmf_status_name(code).is_null(), "{code}");
     }
 }
