@@ -4,7 +4,8 @@
 #   2. the staticlib builds for the host and for thumbv7em-none-eabihf, exports exactly the
 #      functions the header declares, and its own code references no panic path;
 #   3. the header compiles as C99, C11 and C++17;
-#   4. the C99 golden test (examples/c, -Wall -Wextra -Werror) matches tier 2 bit-for-bit,
+#   4. the C99 golden test (examples/c, -Wall -Wextra -Werror) matches tier 2 (f32 blobs) and
+#      tier 3 (int8 blobs) bit-for-bit,
 #      natively and under valgrind memcheck with no error and no leak.
 # Takes ~2-3 minutes on 2 cores once the workspace is built (valgrind run ~1 minute).
 set -euo pipefail
