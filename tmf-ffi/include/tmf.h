@@ -5,8 +5,9 @@
  * On Linux also link: -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc (the host build carries
  * Rust's std runtime for its panic handler); bare-metal builds need nothing else.
  *
- * Usage: load the blob once (tmf_model_load, which validates it), initialise a run state once
- * (tmf_run_state_init), then call tmf_infer per frame and check the returned status and
+ * Usage: load the blob once (tmf_model_load, which validates it and detects its precision,
+ * f32 or int8), initialise a run state once (tmf_run_state_init; one size serves both
+ * precisions), then call tmf_infer per frame and check the returned status and
  * estimate.flags. No allocation, no global state; all memory is the caller's.
  */
 
@@ -58,8 +59,8 @@
 #define TMF_RUN_STATE_ALIGN 4
 
 /**
- * Size in bytes of [`tmf_model`]. The same on 32- and 64-bit targets (sized for 64-bit
- * pointers, with room for the int8 path's extra tensor views) so that one header serves all.
+ * Size in bytes of [`tmf_model`], for a model of either precision. The same on 32- and 64-bit
+ * targets (sized for 64-bit pointers, with headroom) so that one header serves all.
  */
 #define TMF_MODEL_BYTES 2048
 

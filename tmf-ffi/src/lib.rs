@@ -100,8 +100,8 @@ pub const TMF_RUN_STATE_BYTES: usize = 103816;
 /// Alignment in bytes of [`tmf_run_state`].
 pub const TMF_RUN_STATE_ALIGN: usize = 4;
 
-/// Size in bytes of [`tmf_model`]. The same on 32- and 64-bit targets (sized for 64-bit
-/// pointers, with room for the int8 path's extra tensor views) so that one header serves all.
+/// Size in bytes of [`tmf_model`], for a model of either precision. The same on 32- and 64-bit
+/// targets (sized for 64-bit pointers, with headroom) so that one header serves all.
 pub const TMF_MODEL_BYTES: usize = 2048;
 
 /// Alignment in bytes of [`tmf_model`].
