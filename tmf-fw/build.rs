@@ -27,6 +27,20 @@ struct Variant {
     expected: &'static str,
 }
 
+/// Words per case in the expected bits. f32 (tier 2 JSON): 23 f32 outputs + the flags word
+/// (`tmf-host/src/fixtures.rs::bits`). int8 (tier 3 safetensors, what `tests/int8_conformance.rs`
+/// compares): the 11 Q16 head outputs, the 11 raw-head f32 bit patterns, the range_used word.
+fn words(precision: &str) -> usize {
+    if precision == "int8" {
+        INT8_WORDS
+    } else {
+        WORDS
+    }
+}
+const INT8_WORDS: usize = 2 * HEADS + 1;
+/// Head outputs: translation 3, rotation 4, pointing 4.
+const HEADS: usize = 11;
+
 const VARIANTS: &[Variant] = &[
     Variant {
         name: "fusion-f32",
@@ -41,6 +55,21 @@ const VARIANTS: &[Variant] = &[
         blob: "fixtures/blobs/visual-random.f32.postcard",
         inputs: "fixtures/tier1/visual.safetensors",
         expected: "fixtures/tier2/visual.json",
+    },
+    // int8: tier 3 holds its own inputs and expectations in one file (DESIGN.md §5 tier 3).
+    Variant {
+        name: "fusion-int8",
+        precision: "int8",
+        blob: "fixtures/blobs/fusion-random.int8.postcard",
+        inputs: "fixtures/tier3/fusion.safetensors",
+        expected: "fixtures/tier3/fusion.safetensors",
+    },
+    Variant {
+        name: "visual-int8",
+        precision: "int8",
+        blob: "fixtures/blobs/visual-random.int8.postcard",
+        inputs: "fixtures/tier3/visual.safetensors",
+        expected: "fixtures/tier3/visual.safetensors",
     },
 ];
 
@@ -89,7 +118,7 @@ fn run() -> Result<()> {
     let blob_len = std::fs::metadata(&blob).map_err(|e| format!("{}: {e}", blob.display()))?.len();
 
     let cases = read_inputs(&inputs)?;
-    let frozen = read_expected(&expected)?;
+    let frozen = if variant.precision == "int8" { read_tier3(&expected)? } else { read_expected(&expected)? };
     if frozen.len() != cases.len() {
         return Err(format!("{} has {} cases but {} has {}", expected.display(), frozen.len(), inputs.display(), cases.len()));
     }
@@ -109,6 +138,8 @@ fn run() -> Result<()> {
     writeln!(w, "pub const VARIANT: &str = {:?};", variant.name).ok();
     writeln!(w, "pub const PART: usize = {part};\npub const PARTS: usize = {parts};").ok();
     writeln!(w, "pub const FIXTURE_CASES: usize = {total};").ok();
+    writeln!(w, "/// Words per case compiled into this image (see build.rs `words`).").ok();
+    writeln!(w, "pub const WORDS: usize = {};", words(variant.precision)).ok();
     writeln!(w, "#[link_section = \".tmf_weights\"]").ok();
     writeln!(w, "pub static BLOB: Aligned16<[u8; {blob_len}]> = Aligned16(*include_bytes!({:?}));", path_str(&blob)?).ok();
     for (i, c) in cases.iter().enumerate().take(hi).skip(lo) {
@@ -212,6 +243,44 @@ fn read_inputs(path: &Path) -> Result<Vec<Inputs>> {
                 thermal: tir[2 * i * PIXELS..2 * (i + 1) * PIXELS].to_vec(),
                 range,
             }
+        })
+        .collect())
+}
+
+/// Tier-3 expectations: per case `expected.q16` (I32 [n,11]), `expected.raw` (F32 [n,11], bit
+/// patterns), `expected.range_used` (U8 [n]); case names from the `cases` metadata.
+fn read_tier3(path: &Path) -> Result<Vec<(String, Vec<u32>)>> {
+    use safetensors::{Dtype, SafeTensors};
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| format!("{}: not safetensors: {e}", path.display()))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+    let names: Vec<String> = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("cases"))
+        .ok_or_else(|| format!("{}: no `cases` metadata", path.display()))
+        .and_then(|s| serde_json::from_str(s).map_err(|e| format!("{}: `cases` metadata: {e}", path.display())))?;
+    let n = names.len();
+    let get = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<Vec<u8>> {
+        let t = st.tensor(name).map_err(|e| format!("{}: tensor `{name}`: {e}", path.display()))?;
+        if t.dtype() != dtype || t.shape() != shape {
+            return Err(format!("{}: tensor `{name}` is {:?} {:?}, expected {dtype:?} {shape:?}", path.display(), t.dtype(), t.shape()));
+        }
+        Ok(t.data().to_vec())
+    };
+    let q16 = get("expected.q16", Dtype::I32, &[n, HEADS])?;
+    let raw = get("expected.raw", Dtype::F32, &[n, HEADS])?;
+    let used = get("expected.range_used", Dtype::U8, &[n])?;
+    let word = |b: &[u8], i: usize| u32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
+    Ok(names
+        .into_iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let mut bits: Vec<u32> = (0..HEADS).map(|k| word(&q16, HEADS * i + k)).collect();
+            bits.extend((0..HEADS).map(|k| word(&raw, HEADS * i + k)));
+            bits.push(u32::from(used[i] != 0));
+            debug_assert_eq!(bits.len(), INT8_WORDS);
+            (name, bits)
         })
         .collect())
 }

@@ -42,5 +42,19 @@ echo "ok: panic-probe fails to link with panic-never's error"
 echo "-- clippy (firmware)"
 (cd tmf-fw && cargo clippy --locked --release --features panic-never -- -D warnings)
 
-echo "-- firmware images under qemu"
-bash tmf-fw/report.sh
+echo "-- firmware images under qemu (f32 and int8, every slice)"
+# The last line covers every image: passed only if report.sh built (release, panic-never),
+# ran and matched every golden case of every model × precision.
+summary() {
+  python3 - "$1" <<'PY' 2>/dev/null || echo "no report.json"
+import json, sys
+r = json.load(open("out/firmware/report.json"))
+print(", ".join(f"{e['model']}-{e['precision']} {e['fixtures_bit_exact']}/{e['fixtures_total']}" for e in r["entries"]))
+PY
+}
+if bash tmf-fw/report.sh; then
+  echo "firmware: passed (panic-probe rejected, clippy clean, all images bit-exact: $(summary ok))"
+else
+  echo "firmware: FAILED (report.sh: $(summary failed))"
+  exit 1
+fi

@@ -95,13 +95,55 @@ mod engine {
     }
 }
 
-#[cfg(not(tmf_precision = "f32"))]
-compile_error!("build.rs selects the precision; only the f32 engine exists so far");
+/// The integer-only int8 forward pass (docs/int8-spec.md). Its output words are what tier 3
+/// holds and `tests/int8_conformance.rs` compares: the 11 Q16 head outputs (from the run
+/// state), the 11 raw-head f32 bit patterns, and the range_used flag.
+#[cfg(tmf_precision = "int8")]
+mod engine {
+    use crate::fixtures::{BLOB, WORDS};
+    use tmf_nostd::{Estimate, Frame, Int8Model};
+
+    pub type State = tmf_nostd::Int8RunState;
+    pub type Engine = Int8Model<'static>;
+    pub type Error = tmf_nostd::Error;
+
+    /// Validate and bind the blob (out of line, as for f32, so its frame is released before
+    /// inference).
+    #[inline(never)]
+    pub fn load() -> Result<Engine, Error> {
+        Int8Model::new_checked(&BLOB.0)
+    }
+
+    /// One forward pass; the output words, and the estimate for a mismatch report.
+    pub fn infer(model: &Engine, state: &mut State, frame: &Frame<'_>) -> ([u32; WORDS], Estimate) {
+        let estimate = model.infer(state, frame);
+        let q16 = state.head_q16();
+        let r = &estimate.raw;
+        let mut out = [0u32; WORDS];
+        for (o, q) in out.iter_mut().zip(q16.iter()) {
+            *o = *q as u32;
+        }
+        let raw = r.translation.iter().chain(r.rotation.iter()).chain(r.pointing.iter());
+        for (o, v) in out[q16.len()..].iter_mut().zip(raw) {
+            *o = v.to_bits();
+        }
+        out[WORDS - 1] = u32::from(estimate.flags.range_used);
+        (out, estimate)
+    }
+
+    /// Log what the model produced, for a case whose bits differ.
+    pub fn explain(e: &Estimate) {
+        defmt::error!("  raw heads {}, flags {}", e.raw, e.flags);
+    }
+}
+
+#[cfg(not(any(tmf_precision = "f32", tmf_precision = "int8")))]
+compile_error!("build.rs selects the precision (tmf_precision = \"f32\" or \"int8\")");
 
 #[entry]
 fn main() -> ! {
-    // cortex-m-rt turns this into a `&'static mut` handed out once: the run state lives in
-    // .bss, i.e. in DTCM (memory.x), not on the stack.
+    // cortex-m-rt turns this into a `&'static mut` handed out once: the run state (f32 or
+    // int8) lives in .bss, i.e. in DTCM (memory.x), not on the stack.
     static mut STATE: State = State::new();
     let ok = run(STATE);
     debug::exit(if ok { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
