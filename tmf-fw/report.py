@@ -17,7 +17,10 @@ from pathlib import Path
 FLASH = (0x0000_0000, 2 * 1024 * 1024)  # memory.x FLASH
 DTCM = (0x2000_0000, 128 * 1024)  # memory.x RAM
 BUDGETS_KIB = {"f32": {"must": 192, "aim": 128}, "int8": {"must": 64, "aim": 48}}
+# Flash (code + weights): DESIGN.md §10 budgets only the int8 image.
+FLASH_BUDGETS_KIB = {"int8": {"must": 512, "aim": 384}}
 SPREAD_MUST_PCT = 1.0
+SPREAD_AIM_PCT = {"int8": 0.0}
 
 
 def sections(elf):
@@ -167,6 +170,21 @@ def markdown(report):
             f"| {e['instructions_per_inference']:,} | {e['instructions_spread_pct']:.3f} % (≤ {SPREAD_MUST_PCT} %) "
             f"| {e['fixtures_bit_exact']}/{e['fixtures_total']} |"
         )
+    lines += ["", "Against DESIGN.md §10 (must / aim):", ""]
+    for e in report["entries"]:
+        p = e["precision"]
+        b = BUDGETS_KIB.get(p, {"must": 0, "aim": 0})
+        ram = e["static_ram_bytes"] + e["peak_stack_bytes"]
+        verdict = lambda v, must, aim: "meets must and aim" if v <= aim else ("meets must, misses aim" if v <= must else "OVER the must")
+        items = [f"RAM {kib(ram)}: {verdict(ram / 1024, b['must'], b['aim'])} (≤ {b['must']} / {b['aim']} KiB)"]
+        if p in FLASH_BUDGETS_KIB:
+            f = FLASH_BUDGETS_KIB[p]
+            fl = e["flash_code_bytes"] + e["flash_weights_bytes"]
+            items.append(f"flash code+weights {kib(fl)}: {verdict(fl / 1024, f['must'], f['aim'])} (≤ {f['must']} / {f['aim']} KiB)")
+        aim = SPREAD_AIM_PCT.get(p, SPREAD_MUST_PCT)
+        sp = e["instructions_spread_pct"]
+        items.append(f"spread {sp:.3f} %: {verdict(sp, SPREAD_MUST_PCT, aim)} (≤ {SPREAD_MUST_PCT} / {aim} %)")
+        lines.append(f"- {e['model']}-{p}: " + "; ".join(items))
     lines += ["", "Per case (instructions under `-icount shift=0`):", ""]
     for e in report["entries"]:
         lines.append(f"- {e['model']}-{e['precision']}: " + ", ".join(

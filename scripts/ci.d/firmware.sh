@@ -25,6 +25,9 @@ if ! defmt-print --version 2>/dev/null | grep -q '^defmt-print 1\.2\.'; then
 fi
 qemu-system-arm --version | head -1
 
+# Any failure before the images run ends the suite with a failed line too.
+trap 'rc=$?; [ "$rc" -eq 0 ] || [ -n "${line:-}" ] || echo "firmware: 0 passed, 1 failed"' EXIT
+
 echo "-- panic-never probe: a reachable panic must be a link error"
 probe_log=$(mktemp)
 if (cd tmf-fw && cargo build --locked --release --features panic-never,panic-probe) >"$probe_log" 2>&1; then
@@ -43,18 +46,23 @@ echo "-- clippy (firmware)"
 (cd tmf-fw && cargo clippy --locked --release --features panic-never -- -D warnings)
 
 echo "-- firmware images under qemu (f32 and int8, every slice)"
-# The last line covers every image: passed only if report.sh built (release, panic-never),
-# ran and matched every golden case of every model × precision.
-summary() {
-  python3 - "$1" <<'PY' 2>/dev/null || echo "no report.json"
-import json, sys
-r = json.load(open("out/firmware/report.json"))
-print(", ".join(f"{e['model']}-{e['precision']} {e['fixtures_bit_exact']}/{e['fixtures_total']}" for e in r["entries"]))
-PY
-}
-if bash tmf-fw/report.sh; then
-  echo "firmware: passed (panic-probe rejected, clippy clean, all images bit-exact: $(summary ok))"
-else
-  echo "firmware: FAILED (report.sh: $(summary failed))"
-  exit 1
+# The suite's last line is report.py's `firmware: N passed, M failed`, over the golden cases of
+# every image (f32: 2 slices per model, tier 2; int8: 1 image per model, tier 3). If report.sh
+# stops before report.py (a build or tool failure), an explicit failed line is printed instead.
+report_log=$(mktemp)
+set +e
+bash tmf-fw/report.sh 2>&1 | tee "$report_log"
+rc=${PIPESTATUS[0]}
+set -e
+line=$(grep -E '^firmware: [0-9]+ passed, [0-9]+ failed$' "$report_log" | tail -1 || true)
+rm -f "$report_log"
+if [ -z "$line" ]; then
+  echo "firmware.sh: report.sh exited with $rc before the report" >&2
+  line="firmware: 0 passed, 1 failed"
+elif [ "$rc" -ne 0 ] && [[ "$line" == *", 0 failed" ]]; then
+  # Every case matched but something else failed (stack overflow, no calibration, ...).
+  echo "firmware.sh: report.sh exited with $rc (see above)" >&2
+  line="${line%, 0 failed}, 1 failed"
 fi
+echo "$line"
+[ "$rc" -eq 0 ]
