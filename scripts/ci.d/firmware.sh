@@ -42,8 +42,10 @@ fi
 rm -f "$probe_log"
 echo "ok: panic-probe fails to link with panic-never's error"
 
-echo "-- clippy (firmware)"
-(cd tmf-fw && cargo clippy --locked --release --features panic-never -- -D warnings)
+echo "-- clippy (firmware, both engines: the variant picks the cfg(tmf_precision) module)"
+for v in fusion-f32 fusion-int8; do
+  (cd tmf-fw && TMF_FW_VARIANT=$v cargo clippy --locked --release --features panic-never -- -D warnings)
+done
 
 echo "-- firmware images under qemu (f32 and int8, every slice)"
 # The suite's last line is report.py's `firmware: N passed, M failed`, over the golden cases of
