@@ -8,6 +8,7 @@
 //! - [`quantise`]: post-training int8 quantisation and calibration (`tmf convert --int8`);
 //! - [`report`]: the JSON form of an estimate;
 //! - [`engines`], [`eval`], [`plot`]: `tmf eval` (Table I, Fig. 3) on simulator scenarios;
+//! - [`faults`]: the single-bit-flip campaign against the SEU scrubber (`tmf faults`);
 //! - [`saliency`]: attention rollout and the Fig. 2 panels (`tmf saliency`).
 
 pub mod aligned;
@@ -15,6 +16,7 @@ pub mod blob_writer;
 pub mod convert;
 pub mod engines;
 pub mod eval;
+pub mod faults;
 pub mod fixtures;
 pub mod images;
 pub mod plot;

@@ -36,6 +36,8 @@ enum Command {
     Eval(EvalArgs),
     /// Fig. 2: grey | TIR | attention-rollout saliency, one PNG per case.
     Saliency(SaliencyArgs),
+    /// SEU campaign: flip single bits in a RAM copy of a blob and count what the scrubber detects.
+    Faults(FaultsArgs),
     /// Generate a simulated multi-modal Tango dataset (safetensors shards + manifest).
     Simulate(tmf_sim::cli::SimulateArgs),
 }
@@ -67,6 +69,22 @@ struct EvalArgs {
     /// Directory of the shipped blobs.
     #[arg(long, default_value = "weights")]
     weights_dir: PathBuf,
+}
+
+#[derive(Args)]
+struct FaultsArgs {
+    /// Number of single-bit flips (one trial each).
+    #[arg(long, default_value_t = 10_000)]
+    flips: usize,
+    /// Output directory (`faults.json`).
+    #[arg(long, default_value = "out/faults")]
+    out: PathBuf,
+    /// The blob (the int8 one carries scales and tables as well as weights).
+    #[arg(long, default_value = "weights/tmf-net-s.int8.postcard")]
+    weights: PathBuf,
+    /// Seed of the bit positions.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(Args)]
@@ -301,6 +319,16 @@ fn eval(a: &EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
+    let blob = std::fs::read(&a.weights).with_context(|| format!("cannot read {}", a.weights.display()))?;
+    let c = tmf_host::faults::campaign(&blob, a.flips, a.seed).with_context(|| format!("weights {}", a.weights.display()))?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let path = a.out.join("faults.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&c)? + "\n")?;
+    println!("{} flips, {} detected ({:.4} %) by verdict {:?} -> {}", c.flips, c.detected, 100.0 * c.detection_rate, c.by_verdict, path.display());
+    Ok(())
+}
+
 fn saliency(a: &SaliencyArgs) -> anyhow::Result<()> {
     use tmf_host::saliency::{panels, shares, Rollout};
     use tmf_sim::{CaseSel, Config, Simulator};
@@ -351,6 +379,7 @@ fn main() {
         Command::Int8Eval(a) => int8_eval(a),
         Command::Eval(a) => eval(a),
         Command::Saliency(a) => saliency(a),
+        Command::Faults(a) => faults(a),
         Command::Simulate(a) => tmf_sim::cli::run(a),
     };
     if let Err(e) = result {

@@ -177,6 +177,13 @@ pub struct Entries<'a> {
     left: u16,
 }
 
+impl<'a> Entries<'a> {
+    /// The `count` entries encoded in `table` (used by the scrubber on live memory).
+    pub(crate) fn new(table: &'a [u8], count: u16) -> Self {
+        Entries { rest: table, left: count }
+    }
+}
+
 impl Iterator for Entries<'_> {
     type Item = TensorEntry;
 
@@ -190,7 +197,7 @@ impl Iterator for Entries<'_> {
 }
 
 /// A structurally valid blob: every length, offset, alignment and checksum verified.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct Blob<'a> {
     data: &'a [u8],
     info: HeaderInfo,
@@ -198,6 +205,8 @@ pub struct Blob<'a> {
     table: &'a [u8],
     /// Number of entries, ≤ MAX_TENSORS.
     count: u16,
+    /// Length of the postcard header.
+    header_len: usize,
 }
 
 fn read_u32(bytes: &[u8], at: usize) -> Option<u32> {
@@ -292,7 +301,7 @@ impl<'a> Blob<'a> {
                 return Err(Error::TensorChecksumMismatch { index });
             }
         }
-        Ok(Blob { data, info: header, table, count })
+        Ok(Blob { data, info: header, table, count, header_len })
     }
 
     /// The fixed part of the header.
@@ -303,6 +312,12 @@ impl<'a> Blob<'a> {
     /// The tensor table, decoded lazily in table order.
     pub fn entries(&self) -> Entries<'a> {
         Entries { rest: self.table, left: self.count }
+    }
+
+    /// Byte range of the encoded tensor entries within the blob (they end the header).
+    pub(crate) fn table_range(&self) -> core::ops::Range<usize> {
+        let end = PREAMBLE_LEN + self.header_len;
+        end.saturating_sub(self.table.len())..end
     }
 
     /// Number of tensors in the table.

@@ -30,6 +30,7 @@ pub mod int8;
 pub mod kernels;
 mod model;
 mod output;
+pub mod scrub;
 mod state;
 pub mod weights;
 
