@@ -3,11 +3,10 @@
 //! (`training/int8_ref.py`, written from `docs/int8-spec.md`) on every fixture case of both
 //! modality sets; and the int8 path keeps the f32 path's API semantics.
 
-use safetensors::SafeTensors;
 use std::path::PathBuf;
 use tmf_host::aligned::AlignedBytes;
 use tmf_host::fixtures::sha256_hex;
-use tmf_nostd::{Error, Frame, Int8Model, Int8RunState, ModalitySet, Model, ThermalImage, VisibleImage, PIXELS};
+use tmf_nostd::{Error, Frame, Int8Model, Int8RunState, ModalitySet, Model};
 
 const SETS: [(&str, ModalitySet); 2] = [("fusion", ModalitySet::Fusion), ("visual", ModalitySet::Visual)];
 
@@ -15,50 +14,15 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-struct Case {
-    name: String,
-    visible: Box<VisibleImage>,
-    thermal: Box<ThermalImage>,
-    range_m: Option<f32>,
-    q16: [i32; 11],
-    raw_bits: [u32; 11],
-    range_used: bool,
-}
+type Case = tmf_host::fixtures::Tier3Case;
 
 fn blob(set: &str) -> AlignedBytes {
     AlignedBytes::read(&root().join(format!("fixtures/blobs/{set}-random.int8.postcard"))).unwrap()
 }
 
 fn tier3(set: &str) -> (Vec<Case>, String) {
-    let bytes = std::fs::read(root().join(format!("fixtures/tier3/{set}.safetensors"))).unwrap();
-    let st = SafeTensors::deserialize(&bytes).unwrap();
-    let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
-    let md = meta.metadata().clone().unwrap();
-    let names: Vec<String> = serde_json::from_str(&md["cases"]).unwrap();
-    let t = |n: &str| st.tensor(n).unwrap().data().to_vec();
-    let (vis, tir, rng, present) = (t("visible"), t("thermal"), t("range_m"), t("range_present"));
-    let (q16, raw, used) = (t("expected.q16"), t("expected.raw"), t("expected.range_used"));
-    let word = |b: &[u8], i: usize| u32::from_le_bytes(b[4 * i..4 * i + 4].try_into().unwrap());
-    let cases = names
-        .into_iter()
-        .enumerate()
-        .map(|(i, name)| Case {
-            name,
-            visible: vis[i * PIXELS..(i + 1) * PIXELS].to_vec().into_boxed_slice().try_into().unwrap(),
-            thermal: tir[2 * i * PIXELS..2 * (i + 1) * PIXELS]
-                .chunks_exact(2)
-                .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                .collect::<Vec<_>>()
-                .into_boxed_slice()
-                .try_into()
-                .unwrap(),
-            range_m: (present[i] != 0).then(|| f32::from_bits(word(&rng, i))),
-            q16: core::array::from_fn(|k| word(&q16, 11 * i + k) as i32),
-            raw_bits: core::array::from_fn(|k| word(&raw, 11 * i + k)),
-            range_used: used[i] != 0,
-        })
-        .collect();
-    (cases, md["blob_sha256"].clone())
+    let t = tmf_host::fixtures::Tier3::read(&root().join(format!("fixtures/tier3/{set}.safetensors"))).unwrap();
+    (t.cases, t.blob_sha256)
 }
 
 fn frame(c: &Case) -> Frame<'_> {

@@ -36,42 +36,11 @@ fn info_of(model: &tmf_model) -> (tmf_status, tmf_model_info) {
 }
 
 /// One case of `fixtures/tier3/SET.safetensors` (docs/conformance.md).
-struct Tier3Case {
-    name: String,
-    visible: Vec<u8>,
-    thermal: Vec<u16>,
-    range_m: Option<f32>,
-    q16: [i32; 11],
-    raw_bits: [u32; 11],
-    range_used: bool,
-}
+use tmf_host::fixtures::Tier3Case;
 
 fn tier3(set: &str) -> (Vec<Tier3Case>, String) {
-    use safetensors::SafeTensors;
-    let bytes = std::fs::read(root().join(format!("fixtures/tier3/{set}.safetensors"))).unwrap();
-    let st = SafeTensors::deserialize(&bytes).unwrap();
-    let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
-    let md = meta.metadata().clone().unwrap();
-    let names: Vec<String> = serde_json::from_str(&md["cases"]).unwrap();
-    let t = |n: &str| st.tensor(n).unwrap().data().to_vec();
-    let (vis, tir, rng, present) = (t("visible"), t("thermal"), t("range_m"), t("range_present"));
-    let (q16, raw, used) = (t("expected.q16"), t("expected.raw"), t("expected.range_used"));
-    let word = |b: &[u8], i: usize| u32::from_le_bytes(b[4 * i..4 * i + 4].try_into().unwrap());
-    let p = TMF_PIXELS;
-    let cases = names
-        .into_iter()
-        .enumerate()
-        .map(|(i, name)| Tier3Case {
-            name,
-            visible: vis[i * p..(i + 1) * p].to_vec(),
-            thermal: tir[2 * i * p..2 * (i + 1) * p].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect(),
-            range_m: (present[i] != 0).then(|| f32::from_bits(word(&rng, i))),
-            q16: core::array::from_fn(|k| word(&q16, 11 * i + k) as i32),
-            raw_bits: core::array::from_fn(|k| word(&raw, 11 * i + k)),
-            range_used: used[i] != 0,
-        })
-        .collect();
-    (cases, md["blob_sha256"].clone())
+    let t = tmf_host::fixtures::Tier3::read(&root().join(format!("fixtures/tier3/{set}.safetensors"))).unwrap();
+    (t.cases, t.blob_sha256)
 }
 
 fn zeroed_model() -> Box<tmf_model> {

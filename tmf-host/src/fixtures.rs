@@ -253,3 +253,65 @@ pub fn tier2_mismatches(model: &Model<'_>, fixture: &Tier1, frozen: &Tier2) -> a
     let now = freeze(model, fixture, frozen.provenance.clone());
     Ok(now.cases.iter().zip(&frozen.cases).filter(|(a, b)| a != b).map(|(a, _)| a.name.clone()).collect())
 }
+
+/// One tier-3 (int8) golden case: inputs and the numpy reference's outputs.
+#[derive(Clone, Debug)]
+pub struct Tier3Case {
+    /// Case name.
+    pub name: String,
+    /// Visible image.
+    pub visible: Box<VisibleImage>,
+    /// Thermal image.
+    pub thermal: Box<ThermalImage>,
+    /// Range input as the crate receives it.
+    pub range_m: Option<f32>,
+    /// Q16 head outputs (raw translation 3, rotation 4, pointing 4).
+    pub q16: [i32; 11],
+    /// Bits of the same outputs as f32 (`q16 × 2^-16`).
+    pub raw_bits: [u32; 11],
+    /// Whether the range token came from the measured range.
+    pub range_used: bool,
+}
+
+/// A tier-3 fixture file (`fixtures/tier3/M.safetensors`, written by `training/int8_ref.py`).
+#[derive(Clone, Debug)]
+pub struct Tier3 {
+    /// The cases.
+    pub cases: Vec<Tier3Case>,
+    /// SHA-256 of the int8 blob the expectations were computed for.
+    pub blob_sha256: String,
+}
+
+impl Tier3 {
+    /// Read a tier-3 fixture.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let st = SafeTensors::deserialize(&bytes).context("tier-3 fixture is not safetensors")?;
+        let (_, meta) = SafeTensors::read_metadata(&bytes)?;
+        let md = meta.metadata().clone().unwrap_or_default();
+        let get = |k: &str| md.get(k).cloned().ok_or_else(|| anyhow!("tier-3 fixture lacks `{k}` metadata"));
+        let names: Vec<String> = serde_json::from_str(&get("cases")?)?;
+        let t = |n: &str| tensor(&st, n).map(|v| v.data().to_vec());
+        let (vis, tir, rng, present) = (t("visible")?, t("thermal")?, t("range_m")?, t("range_present")?);
+        let (q16, raw, used) = (t("expected.q16")?, t("expected.raw")?, t("expected.range_used")?);
+        let n = names.len();
+        if vis.len() != n * PIXELS || tir.len() != 2 * n * PIXELS || q16.len() != 44 * n || raw.len() != 44 * n {
+            bail!("tier-3 fixture tensors do not match {n} cases");
+        }
+        let word = |b: &[u8], i: usize| u32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
+        let mut cases = Vec::with_capacity(n);
+        for (i, name) in names.into_iter().enumerate() {
+            let thermal: Vec<u16> = tir[2 * i * PIXELS..2 * (i + 1) * PIXELS].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+            cases.push(Tier3Case {
+                name,
+                visible: vis[i * PIXELS..(i + 1) * PIXELS].to_vec().into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?,
+                thermal: thermal.into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?,
+                range_m: (present[i] != 0).then(|| f32::from_bits(word(&rng, i))),
+                q16: core::array::from_fn(|k| word(&q16, 11 * i + k) as i32),
+                raw_bits: core::array::from_fn(|k| word(&raw, 11 * i + k)),
+                range_used: used[i] != 0,
+            });
+        }
+        Ok(Tier3 { cases, blob_sha256: get("blob_sha256")? })
+    }
+}
