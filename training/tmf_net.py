@@ -71,15 +71,19 @@ class EncoderLayer(nn.Module):
         self.fc1 = Linear(d, cfg.mlp_hidden)
         self.fc2 = Linear(cfg.mlp_hidden, d)
 
-    def forward(self, x: torch.Tensor, attn_out: list | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, attn_out: list | None = None, queries: int | None = None) -> torch.Tensor:
+        """With `queries`, only the first `queries` tokens are updated and returned (the
+        crate's last layer computes only CLS; training uses this to skip the rest)."""
         b, n, d = x.shape
         hd = d // self.heads
         h = self.ln1(x)
 
         def split(t):
-            return t.view(b, n, self.heads, hd).transpose(1, 2)  # [B, H, N, hd]
+            return t.view(b, t.shape[1], self.heads, hd).transpose(1, 2)  # [B, H, N, hd]
 
-        q, k, v = split(self.q(h)), split(self.k(h)), split(self.v(h))
+        if queries is not None:
+            x = x[:, :queries]
+        q, k, v = split(self.q(h[:, :x.shape[1]])), split(self.k(h)), split(self.v(h))
         if self.training and attn_out is None:
             # Training only: the fused kernel, same mathematics, fewer copies.
             ctx = F.scaled_dot_product_attention(q, k, v)
@@ -89,7 +93,7 @@ class EncoderLayer(nn.Module):
             if attn_out is not None:
                 attn_out.append(p)
             ctx = p @ v
-        ctx = ctx.transpose(1, 2).reshape(b, n, d)
+        ctx = ctx.transpose(1, 2).reshape(b, x.shape[1], d)
         x = x + self.out(ctx)
         x = x + self.fc2(F.gelu(self.fc1(self.ln2(x))))
         return x
@@ -154,12 +158,15 @@ class TMFNet(nn.Module):
 
     def forward(self, visible: torch.Tensor, thermal: torch.Tensor | None = None,
                 range_m: torch.Tensor | None = None, range_present: torch.Tensor | None = None,
-                attn_out: list | None = None, patched: bool = False):
+                attn_out: list | None = None, patched: bool = False,
+                features_out: list | None = None, cls_only_last: bool = False):
         """visible: [B,H,W] u8; thermal: [B,H,W] counts; range_m: [B] metres;
         range_present: [B] bool (False = null return). With `patched`, the images come
         already patchified ([B, N, P*P], see `patchify`; training does it once per dataset).
         Returns raw head outputs (t / range_scale [B,3], q [B,4], Δq [B,4]) and the mask of
-        ranges used."""
+        ranges used. With `features_out`, the token states entering the last layer are appended
+        to it (training's auxiliary keypoint head reads them; the crate never does). With
+        `cls_only_last`, the last layer updates only CLS, as the crate does (same heads output)."""
         patchify = (lambda x: x) if patched else self.patchify
         n = self.norm
         dt = self.cls.dtype
@@ -178,8 +185,11 @@ class TMFNet(nn.Module):
             rt = torch.where(used[:, None], enc, self.range_null.expand_as(enc))
             toks.append((rt + self.pos[-1] + self.modality[3])[:, None, :])
         x = torch.cat(toks, dim=1)
-        for layer in self.layers:
-            x = layer(x, attn_out)
+        for i, layer in enumerate(self.layers):
+            if features_out is not None and i == len(self.layers) - 1:
+                features_out.append(x)
+            last = i == len(self.layers) - 1
+            x = layer(x, attn_out, 1 if (last and cls_only_last) else None)
         c = self.norm_f(x[:, 0])
         return self.translation(c), self.rotation(c), self.pointing(c), used
 

@@ -21,11 +21,69 @@ import time
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
+from torch import nn
 
 from data import load_dir, stats
 from tmf_net import Config, Normalisation, TMFNet, export_safetensors, postprocess
 
 R_SCALE = 20.0
+
+# Tango keypoints (body frame, metres; ../shared/data/tango_keypoints.csv, embedded in tmf-sim).
+KEYPOINTS = torch.tensor([
+    [-0.370, -0.385, 0.3215], [-0.370, 0.385, 0.3215], [0.370, 0.385, 0.3215], [0.370, -0.385, 0.3215],
+    [-0.370, -0.264, 0.0], [-0.370, 0.304, 0.0], [0.370, 0.304, 0.0], [0.370, -0.264, 0.0],
+    [-0.5427, 0.4877, 0.2535], [0.5427, 0.4877, 0.2591], [0.305, -0.579, 0.2515]])
+FOCAL_PX = 64.0 / math.tan(math.radians(15.0))  # tmf-sim Camera: 128 px, 30° field of view
+GRID = 8  # patch grid side (128 / 16)
+
+
+def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """[B,4] scalar-first (need not be unit) → [B,3,3] rotation matrices."""
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).view(-1, 3, 3)
+
+
+def keypoint_rotation_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Mean distance (m) between the keypoints rotated by q̂ and by q: the pose error as it
+    shows in the image, well conditioned at every angle (unlike 1 - |<q̂, q>| near 180°)."""
+    d = (quat_to_matrix(pred) - quat_to_matrix(gt)) @ KEYPOINTS.T  # [B,3,11]
+    return d.norm(dim=1).mean(-1)
+
+
+def keypoint_targets(q: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Per patch, the offsets of the 11 projected keypoints from the patch centre, in units
+    of half an image: [B, 64, 22]. Dense supervision for the auxiliary head."""
+    pc = quat_to_matrix(q) @ KEYPOINTS.T + t[:, :, None]  # [B,3,11]
+    uv = FOCAL_PX * pc[:, :2] / pc[:, 2:].clamp_min(0.1) + 64.0  # [B,2,11] pixels
+    c = (torch.arange(GRID, dtype=torch.float32) + 0.5) * 16.0
+    cy, cx = torch.meshgrid(c, c, indexing="ij")
+    centre = torch.stack([cx.reshape(-1), cy.reshape(-1)], -1)  # [64,2] (u, v), row-major grid
+    off = (uv[:, None, :, :] - centre[None, :, :, None]) / 64.0  # [B,64,2,11]
+    return off.reshape(off.shape[0], GRID * GRID, 22)
+
+
+class Trainee(nn.Module):
+    """The exported network plus the training-only auxiliary keypoint head (never exported):
+    from each image token entering the last layer, regress where every keypoint projects.
+    Only the CLS query is computed in the crate's last layer, and it attends to exactly these
+    token states, so the head shapes the features the pose heads read."""
+
+    def __init__(self, net: TMFNet):
+        super().__init__()
+        self.net = net
+        self.aux = nn.Linear(net.cfg.dim, 22)
+
+    def forward(self, vis, tir, rng, valid):
+        feats = []
+        out = self.net(vis, tir, rng, valid, patched=True, features_out=feats, cls_only_last=True)
+        p = self.net.cfg.patches
+        img = feats[0][:, 1:1 + p] if not self.net.fused else torch.cat(
+            [feats[0][:, 1:1 + p], feats[0][:, 1 + p:1 + 2 * p]], 1)
+        return out, self.aux(img)
 
 
 def quat_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
@@ -45,23 +103,29 @@ def losses(model, batch, cfg, train: bool, gen: torch.Generator | None = None):
         tir = torch.where(drop_t[:, None, None], torch.zeros_like(tir), tir)
         valid = valid & ~drop_r
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.get("bf16", False)):
-        t_raw, q_raw, dq_raw, _ = model(vis, tir, rng, valid, patched=True)
+        (t_raw, q_raw, dq_raw, _), kp_pred = model(vis, tir, rng, valid)
     t_raw, q_raw, dq_raw = t_raw.float(), q_raw.float(), dq_raw.float()
     t_gt = batch["t"]
     l_t = F.smooth_l1_loss(t_raw, t_gt / R_SCALE, beta=0.01, reduction="none").sum(-1)
-    l_q = quat_loss(q_raw, batch["q"])
+    l_q = quat_loss(q_raw, batch["q"]) + cfg.get("lambda_rot_keypoints", 0.0) * keypoint_rotation_loss(q_raw, batch["q"])
+    l_aux = torch.zeros(())
+    if cfg.get("lambda_aux_keypoints", 0.0) > 0:
+        kt = keypoint_targets(batch["q"], t_gt)
+        kt = kt.repeat(1, kp_pred.shape[1] // kt.shape[1], 1)  # visible and thermal share the grid
+        l_aux = F.smooth_l1_loss(kp_pred.float(), kt, beta=0.05)
     # Pointing: scaled by 1 / r_gt, with r_gt clamped from below (the paper's close-range
     # gradient blow-up), normalised so that the weight is 1 at the clamp... then divided by its
     # batch mean so λ3 keeps its meaning.
     r_gt = batch["centroid_c"].norm(dim=-1).clamp_min(cfg["point_range_clamp_m"])
     w = 1.0 / r_gt
     l_p = quat_loss(dq_raw, batch["dq"]) * (w / w.mean())
-    total = cfg["lambda_trans"] * l_t.mean() + cfg["lambda_rot"] * l_q.mean() + cfg["lambda_point"] * l_p.mean()
+    total = (cfg["lambda_trans"] * l_t.mean() + cfg["lambda_rot"] * l_q.mean() + cfg["lambda_point"] * l_p.mean()
+             + cfg.get("lambda_aux_keypoints", 0.0) * l_aux)
     return total, (t_raw, q_raw, dq_raw)
 
 
 def model_fused(model) -> bool:
-    return getattr(model, "module", model).fused
+    return getattr(model, "module", model).net.fused
 
 
 def metrics(model, data, batch=256):
@@ -132,7 +196,8 @@ def main():
     torch.manual_seed(cfg["seed"])
     g = torch.Generator().manual_seed(cfg["seed"])
     model = TMFNet(Config(), cfg["modalities"], norm, fourier_sigma=cfg["fourier_sigma"], generator=g)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+    trainee = Trainee(model)  # the aux head is created after the model: the model's init is unchanged
+    opt = torch.optim.AdamW(trainee.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     n = len(train["t"])
     steps_per_epoch = n // (cfg["batch"] * world)
     total_steps = steps_per_epoch * cfg["epochs"]
@@ -144,7 +209,7 @@ def main():
     budget = cfg["time_budget_min"] * 60
     if os.path.exists(ckpt_path):
         ck = torch.load(ckpt_path, weights_only=False)
-        model.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"])
+        trainee.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"])
         step, best, elapsed = ck["step"], ck["best"], ck["elapsed"]
         g.set_state(ck["gen"])
         if rank == 0:
@@ -152,7 +217,7 @@ def main():
     elif rank == 0:
         with open(log_path, "w") as f:
             f.write("step,epoch,lr,train_loss,val_t_err_m,val_rot_err_deg,elapsed_s\n")
-    net = torch.nn.parallel.DistributedDataParallel(model) if ddp else model
+    net = torch.nn.parallel.DistributedDataParallel(trainee) if ddp else trainee
     net.train()
 
     def lr_at(s):
@@ -165,7 +230,7 @@ def main():
         return cfg["min_lr"] + 0.5 * (cfg["lr"] - cfg["min_lr"]) * (1 + math.cos(math.pi * p))
 
     def save(path):
-        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "best": best,
+        torch.save({"model": trainee.state_dict(), "opt": opt.state_dict(), "step": step, "best": best,
                     "elapsed": elapsed, "gen": g.get_state(), "config": cfg}, path + ".tmp")
         os.replace(path + ".tmp", path)
 
@@ -185,7 +250,7 @@ def main():
             loss, _ = losses(net, batch, cfg, True, g)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            torch.nn.utils.clip_grad_norm_(trainee.parameters(), 1.0)
             opt.step()
             step += 1
             run_loss += loss.item(); run_n += 1
@@ -212,7 +277,7 @@ def main():
     if rank == 0:
         plot(log_path, os.path.join(args.out, "curve.png"), f"TMF-Net-S {cfg['modalities']}")
         ck = torch.load(best_path if os.path.exists(best_path) else ckpt_path, weights_only=False)
-        model.load_state_dict(ck["model"])
+        trainee.load_state_dict(ck["model"])
         export_safetensors(model.eval(), os.path.join(args.out, "model.safetensors"))
         print(f"exported {args.out}/model.safetensors (best val score {best:.3f}) after {elapsed / 60:.1f} min")
     if ddp:

@@ -5,6 +5,7 @@ use crate::aligned::AlignedBytes;
 use crate::fixtures::sha256_hex;
 use anyhow::{anyhow, bail};
 use std::path::{Path, PathBuf};
+use tmf_nostd::guard::RangeGuard;
 use tmf_nostd::{AttentionObserver, Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState};
 
 /// The two shipped models: (report name, file stem).
@@ -46,6 +47,14 @@ impl Engine {
     /// Run one frame (a fresh run state per call keeps engines shareable across threads).
     pub fn estimate(&self, frame: &Frame<'_>) -> Estimate {
         self.estimate_observed(frame, &mut ())
+    }
+
+    /// Run one frame behind the modality-contention guard (`tmf_nostd::guard`).
+    pub fn estimate_guarded(&self, frame: &Frame<'_>, guard: &RangeGuard) -> Estimate {
+        match &self.net {
+            Net::F32(m) => m.infer_guarded(&mut Box::new(RunState::new()), frame, guard),
+            Net::Int8(m) => m.infer_guarded(&mut Box::new(Int8RunState::new()), frame, guard),
+        }
     }
 
     /// Run one frame, reporting attention to `observer`.

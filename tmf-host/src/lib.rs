@@ -18,6 +18,7 @@ pub mod engines;
 pub mod eval;
 pub mod faults;
 pub mod fixtures;
+pub mod guard_eval;
 pub mod images;
 pub mod plot;
 pub mod quantise;

@@ -38,6 +38,9 @@ enum Command {
     Saliency(SaliencyArgs),
     /// SEU campaign: flip single bits in a RAM copy of a blob and count what the scrubber detects.
     Faults(FaultsArgs),
+    /// Modality-contention guard: translation error on injected short LRF outliers with and
+    /// without the guard, and its false-rejection rate on clean frames.
+    GuardEval(GuardEvalArgs),
     /// Generate a simulated multi-modal Tango dataset (safetensors shards + manifest).
     Simulate(tmf_sim::cli::SimulateArgs),
 }
@@ -85,6 +88,35 @@ struct FaultsArgs {
     /// Seed of the bit positions.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// With scrubbing disabled: flips per tensor class for the pose-error impact
+    /// (`impact.json`, `impact.png`); 0 skips it.
+    #[arg(long, default_value_t = 0)]
+    impact_flips: usize,
+    /// Simulator frames each corrupted model runs on (impact only).
+    #[arg(long, default_value_t = 8)]
+    impact_frames: usize,
+}
+
+#[derive(Args)]
+struct GuardEvalArgs {
+    /// The fusion blob (f32 or int8).
+    #[arg(long, default_value = "weights/tmf-net-s.f32.postcard")]
+    weights: PathBuf,
+    /// Frames drawn per set (clean, injected).
+    #[arg(long, default_value_t = 1000)]
+    frames: usize,
+    /// Scenario seed (a seed of its own: not the training, validation or Table I set).
+    #[arg(long, default_value_t = 31_337)]
+    seed: u64,
+    /// Absolute tolerance (m); default: the crate's `RangeGuard::DEFAULT`.
+    #[arg(long)]
+    tolerance_m: Option<f32>,
+    /// Relative tolerance (fraction of the image-only range); default: `RangeGuard::DEFAULT`.
+    #[arg(long)]
+    tolerance_frac: Option<f32>,
+    /// Output directory (`guard.json`, `guard.md`, `guard.png`).
+    #[arg(long, default_value = "out/guard")]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -326,6 +358,38 @@ fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
     let path = a.out.join("faults.json");
     std::fs::write(&path, serde_json::to_string_pretty(&c)? + "\n")?;
     println!("{} flips, {} detected ({:.4} %) by verdict {:?} -> {}", c.flips, c.detected, 100.0 * c.detection_rate, c.by_verdict, path.display());
+    if a.impact_flips > 0 {
+        if a.impact_frames == 0 {
+            bail!("--impact-frames must be at least 1");
+        }
+        let imp = tmf_host::faults::impact(&blob, a.impact_flips, a.impact_frames, a.seed).with_context(|| format!("weights {}", a.weights.display()))?;
+        std::fs::write(a.out.join("impact.json"), serde_json::to_string_pretty(&imp)? + "\n")?;
+        let name = a.weights.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        tmf_host::faults::plot_impact(&imp, &a.out.join("impact.png"), &format!("Undetected single-bit flips (scrubbing off): {name}"))?;
+        println!("| class | bytes | flips | median |Δt̂| m | p90 |Δt̂| m | max m | moved > 0.1 m | invalid |");
+        for c in &imp.classes {
+            println!("| {} | {} | {} | {:.2e} | {:.2e} | {:.2e} | {} | {} |", c.class, c.bytes, c.flips, c.median_dt_m, c.p90_dt_m, c.max_dt_m, c.harmful, c.invalid);
+        }
+        println!("wrote {0}/impact.json, {0}/impact.png", a.out.display());
+    }
+    Ok(())
+}
+
+fn guard_eval(a: &GuardEvalArgs) -> anyhow::Result<()> {
+    use tmf_nostd::guard::RangeGuard;
+    if a.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    let d = RangeGuard::DEFAULT;
+    let guard = RangeGuard::new_checked(a.tolerance_m.unwrap_or(d.tolerance_m()), a.tolerance_frac.unwrap_or(d.tolerance_frac()))
+        .map_err(|e| anyhow::anyhow!("--tolerance-m / --tolerance-frac: {e}"))?;
+    use tmf_host::engines::Engine;
+    // Either precision: an f32 blob fails the int8 loader and vice versa.
+    let engine = Engine::load("fusion", "f32", &a.weights)
+        .or_else(|f32_err| Engine::load("fusion", "int8", &a.weights).map_err(|i8_err| anyhow::anyhow!("{f32_err} (as int8: {i8_err})")))?;
+    let r = tmf_host::guard_eval::guard_eval(&engine, &guard, a.seed, a.frames, &a.out)?;
+    print!("{}", tmf_host::guard_eval::markdown(&r));
+    println!("wrote {0}/guard.json, {0}/guard.md, {0}/guard.png", a.out.display());
     Ok(())
 }
 
@@ -380,6 +444,7 @@ fn main() {
         Command::Eval(a) => eval(a),
         Command::Saliency(a) => saliency(a),
         Command::Faults(a) => faults(a),
+        Command::GuardEval(a) => guard_eval(a),
         Command::Simulate(a) => tmf_sim::cli::run(a),
     };
     if let Err(e) = result {

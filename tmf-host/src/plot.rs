@@ -45,3 +45,50 @@ pub fn lines(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[(St
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
+
+/// Draw grouped bars: one group per category, one bar per named series, on a log10 y axis
+/// (values ≤ 0 are drawn at the axis floor `y_min`).
+pub fn bars_log(path: &Path, title: &str, ylabel: &str, categories: &[String], series: &[(String, Vec<f64>)], y_min: f64) -> anyhow::Result<()> {
+    register_font();
+    let err = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
+    let y_max = series.iter().flat_map(|(_, v)| v.iter().copied()).fold(y_min * 10.0, f64::max) * 3.0;
+    let root = BitMapBackend::new(path, (1500, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let n = categories.len();
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(70)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..n as f64, (y_min..y_max).log_scale())
+        .map_err(|e| err(&e))?;
+    let cats = categories.to_vec();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(n * 2 + 1)
+        .x_label_formatter(&move |x| {
+            let i = x.floor() as usize;
+            if (x - x.floor() - 0.5).abs() < 0.05 { cats.get(i).cloned().unwrap_or_default() } else { String::new() }
+        })
+        .x_label_style(("sans-serif", 12))
+        .y_desc(ylabel)
+        .draw()
+        .map_err(|e| err(&e))?;
+    let k = series.len().max(1) as f64;
+    for (s, (name, values)) in series.iter().enumerate() {
+        let c = COLOURS[s % COLOURS.len()];
+        let w = 0.8 / k;
+        chart
+            .draw_series(values.iter().enumerate().map(|(i, &v)| {
+                let x0 = i as f64 + 0.1 + w * s as f64;
+                Rectangle::new([(x0, y_min), (x0 + w * 0.9, v.max(y_min))], c.filled())
+            }))
+            .map_err(|e| err(&e))?
+            .label(name.as_str())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], c.filled()));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).position(SeriesLabelPosition::UpperRight).draw().map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}

@@ -25,6 +25,7 @@ compile_error!("the blob stores little-endian tensors that are viewed in place")
 
 pub mod blob;
 pub mod config;
+pub mod guard;
 mod error;
 pub mod int8;
 pub mod kernels;

@@ -3,6 +3,7 @@
 use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
+use crate::guard::{forward_guarded, RangeGuard};
 use crate::kernels::{add_assign, dot, gelu, layer_norm, linear, softmax};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
@@ -173,6 +174,12 @@ impl<'a> Model<'a> {
     /// Run one forward pass.
     pub fn infer(&self, state: &mut RunState, frame: &Frame<'_>) -> Estimate {
         self.infer_observed(state, frame, &mut ())
+    }
+
+    /// Run the model behind the modality-contention guard ([`crate::guard`]): two passes
+    /// when a usable range is present, and the range is dropped if it contradicts the images.
+    pub fn infer_guarded(&self, state: &mut RunState, frame: &Frame<'_>, guard: &RangeGuard) -> Estimate {
+        forward_guarded(self, state, frame, guard)
     }
 
     /// Run one forward pass, reporting every attention row to `observer`.

@@ -23,6 +23,9 @@ pub struct Flags {
     pub range_used: bool,
     /// A range was given but was NaN, infinite or not positive, and was replaced by the null token.
     pub range_rejected: bool,
+    /// A usable range was dropped by the contention guard ([`crate::guard`]) because it
+    /// contradicted the image-only estimate; the estimate is the image-only one.
+    pub range_contended: bool,
     /// Every translation component is finite.
     pub translation_valid: bool,
     /// The rotation quaternion had a finite, non-negligible norm (otherwise identity is returned).

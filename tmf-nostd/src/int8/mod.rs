@@ -18,6 +18,7 @@ pub use weights::Int8Weights;
 use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
+use crate::guard::{forward_guarded, RangeGuard};
 use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
 use kernels::{gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax};
@@ -89,6 +90,11 @@ impl<'a> Int8Model<'a> {
     /// Run one forward pass.
     pub fn infer(&self, state: &mut Int8RunState, frame: &Frame<'_>) -> Estimate {
         self.infer_observed(state, frame, &mut ())
+    }
+
+    /// Run the model behind the modality-contention guard ([`crate::guard`]).
+    pub fn infer_guarded(&self, state: &mut Int8RunState, frame: &Frame<'_>, guard: &RangeGuard) -> Estimate {
+        forward_guarded(&Run { m: self }, state, frame, guard)
     }
 
     /// Run one forward pass, reporting every attention row to `observer` (the Q15
