@@ -41,17 +41,70 @@ pub fn gelu(x: &mut [f32]) {
     }
 }
 
-/// Softmax in place: subtract the maximum, `expf`, divide by the running sum.
+/// Softmax in place: subtract the maximum, [`expf`], divide by the running sum.
+///
+/// The exponentials are computed in one pass (no dependency between elements, so it
+/// vectorises) and summed in a second, in increasing index order.
 #[inline]
 pub fn softmax(x: &mut [f32]) {
     let max = x.iter().fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
-    let mut sum = 0.0f32;
     for v in x.iter_mut() {
-        *v = libm::expf(*v - max);
-        sum += *v;
+        *v = expf(*v - max);
     }
+    let sum = x.iter().fold(0.0f32, |s, &v| s + v);
     for v in x.iter_mut() {
         *v /= sum;
+    }
+}
+
+/// `e^x`, bit-identical to `libm::expf` for every `f32` (FreeBSD `e_expf.c`: the same
+/// constants and the same operations in the same order), with the branches turned into
+/// selects: no call, no data-dependent control flow, so a loop over it vectorises and its
+/// cost does not depend on the input. `tests/expf.rs` compares all 2^32 inputs.
+#[inline(always)]
+pub fn expf(x: f32) -> f32 {
+    // The bit patterns of libm's constants (ln 2 split hi/lo, 1/ln 2, the rational-approximation
+    // coefficients).
+    const LN2_HI: f32 = f32::from_bits(0x3f31_7200);
+    const LN2_LO: f32 = f32::from_bits(0x35bf_be8e);
+    const INV_LN2: f32 = f32::from_bits(0x3fb8_aa3b);
+    const P1: f32 = f32::from_bits(0x3e2a_aa8f); // 0xaaaa8f.0p-26
+    const P2: f32 = f32::from_bits(0xbb35_5215); // -0xb55215.0p-32
+    let bits = x.to_bits();
+    let negative = bits >> 31 != 0;
+    let hx = bits & 0x7fff_ffff;
+    // Argument reduction x = k ln2 + r, |r| ≤ ln2 / 2 (k = 0 near zero gives hi = x, lo = 0).
+    let half = if negative { -0.5 } else { 0.5 };
+    let k_far = (INV_LN2 * x + half) as i32; // |x| > 1.5 ln2 (saturating cast; NaN → 0)
+    let k_near = if negative { -1 } else { 1 }; // 0.5 ln2 < |x| ≤ 1.5 ln2
+    let k = if hx > 0x3f85_1592 { k_far } else if hx > 0x3eb1_7218 { k_near } else { 0 };
+    let kf = k as f32;
+    let hi = x - kf * LN2_HI;
+    let lo = kf * LN2_LO;
+    let r = hi - lo;
+    let xx = r * r;
+    let c = r - xx * (P1 + xx * P2);
+    let y = 1.0 + (r * c / (2.0 - c) - lo + hi);
+    // scalbnf(y, k): a pre-scale when 2^k is not a normal f32, then one multiply (as libm).
+    let pow2 = |n: i32| f32::from_bits(((0x7f + n.clamp(-126, 127)) as u32) << 23);
+    let (pre, n) = if k < -126 {
+        (f32::from_bits(0x0c80_0000), k + 102) // 2^-102
+    } else if k > 127 {
+        (f32::from_bits(0x7f00_0000), k - 127) // 2^127
+    } else {
+        (1.0, k)
+    };
+    let scaled = if k == 0 { y } else { (y * pre) * pow2(n) };
+    if hx > 0x7f80_0000 {
+        x // NaN
+    } else if hx >= 0x42b1_7218 && !negative {
+        x * f32::from_bits(0x7f00_0000) // overflow: +inf
+    } else if hx >= 0x42cf_f1b5 && negative {
+        0.0 // underflow to zero
+    } else if hx <= 0x3900_0000 {
+        1.0 + x // |x| ≤ 2^-14
+    } else {
+        scaled
     }
 }
 

@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, dot, gelu, layer_norm, linear, softmax};
+use crate::kernels::{add_assign, gelu, layer_norm, linear, softmax};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -251,10 +251,16 @@ impl<'a> Model<'a> {
         observer: &mut O,
     ) {
         let eps = self.norm.layernorm_eps;
-        let RunState { x, k, v, scores, h, q, ctx, proj, hidden, .. } = s;
-        for ((xj, kj), vj) in x.iter().zip(k.iter_mut()).zip(v.iter_mut()).take(tokens) {
+        let RunState { x, kt, v, scores, h, q, ctx, proj, hidden, .. } = s;
+        for (j, (xj, vj)) in x.iter().zip(v.iter_mut()).enumerate().take(tokens) {
             layer_norm(&layer.ln1, eps, xj, h);
-            linear(&layer.k, h, kj);
+            // `proj` is free until the queries start: it holds this token's key on its way into `kt`.
+            linear(&layer.k, h, proj);
+            for (row, kd) in kt.iter_mut().zip(proj.iter()) {
+                if let Some(slot) = row.get_mut(j) {
+                    *slot = *kd;
+                }
+            }
             linear(&layer.v, h, vj);
         }
         // Each query reads only its own row of x (plus K, V computed above), so the
@@ -265,10 +271,17 @@ impl<'a> Model<'a> {
             *ctx = [0.0; DIM];
             for (head, (qh, ch)) in q.chunks_exact(HEAD_DIM).zip(ctx.chunks_exact_mut(HEAD_DIM)).enumerate() {
                 let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-                for (sj, kj) in scores.iter_mut().zip(k.iter()).take(tokens) {
-                    *sj = dot(qh, kj.get(cols.clone()).unwrap_or(&[])) * SCALE;
-                }
                 let row = scores.get_mut(..tokens).unwrap_or(&mut []);
+                // score_j = (Σ_d q_d k_jd, d increasing) · SCALE, all j at once.
+                row.fill(0.0);
+                for (qd, kd) in qh.iter().zip(kt.iter().skip(head * HEAD_DIM)) {
+                    for (sj, k) in row.iter_mut().zip(kd.iter()) {
+                        *sj += qd * k;
+                    }
+                }
+                for sj in row.iter_mut() {
+                    *sj *= SCALE;
+                }
                 softmax(row);
                 observer.attention(l, head, i, row);
                 for (p, vj) in row.iter().zip(v.iter()) {

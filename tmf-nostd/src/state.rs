@@ -14,8 +14,10 @@ use crate::config::*;
 pub struct RunState {
     /// `[tokens, DIM]` the residual stream.
     pub(crate) x: [[f32; DIM]; MAX_TOKENS],
-    /// `[tokens, DIM]` keys of the current layer (heads side by side).
-    pub(crate) k: [[f32; DIM]; MAX_TOKENS],
+    /// `[DIM, tokens]` keys of the current layer, transposed: row `d` holds feature `d` of
+    /// every token, so one query's scores accumulate across tokens in SIMD lanes while each
+    /// score is still summed over `d` in increasing order (the bits of a plain dot product).
+    pub(crate) kt: [[f32; MAX_TOKENS]; DIM],
     /// `[tokens, DIM]` values of the current layer.
     pub(crate) v: [[f32; DIM]; MAX_TOKENS],
     /// `[tokens]` attention scores, then weights, of one query and head.
@@ -48,7 +50,7 @@ impl RunState {
     pub const fn new() -> Self {
         RunState {
             x: [[0.0; DIM]; MAX_TOKENS],
-            k: [[0.0; DIM]; MAX_TOKENS],
+            kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
             scores: [0.0; MAX_TOKENS],
             patch: [0.0; PATCH_DIM],
