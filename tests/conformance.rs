@@ -3,31 +3,42 @@
 //! Tier 1: the crate agrees with the float64 PyTorch reference within
 //! `tmf_host::fixtures::TIER1_TOLERANCE` on every output. Tier 2: the crate reproduces the
 //! frozen f32 bits exactly (run this test in debug, release and `-C target-cpu=native`).
+//!
+//! Sets: the fixed-seed random-init models (`fusion`, `visual`; also the basis of the
+//! firmware, C ABI and int8 suites) and the shipped trained weights (`trained-fusion`,
+//! `trained-visual`: trained activation ranges, real simulator frames among the cases).
 
 use std::path::PathBuf;
 use tmf_host::aligned::AlignedBytes;
 use tmf_host::fixtures::{self, Tier1, Tier2, TIER1_TOLERANCE};
 use tmf_nostd::{ModalitySet, Model};
 
-const SETS: [(&str, ModalitySet); 2] = [("fusion", ModalitySet::Fusion), ("visual", ModalitySet::Visual)];
+/// (set, blob, modalities).
+const SETS: [(&str, &str, ModalitySet); 4] = [
+    ("fusion", "fixtures/blobs/fusion-random.f32.postcard", ModalitySet::Fusion),
+    ("visual", "fixtures/blobs/visual-random.f32.postcard", ModalitySet::Visual),
+    ("trained-fusion", "weights/tmf-net-s.f32.postcard", ModalitySet::Fusion),
+    ("trained-visual", "weights/visual-baseline.f32.postcard", ModalitySet::Visual),
+];
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
 fn load(set: &str) -> (AlignedBytes, Tier1) {
-    let blob = AlignedBytes::read(&root().join(format!("fixtures/blobs/{set}-random.f32.postcard"))).unwrap();
+    let (_, path, _) = SETS.iter().find(|s| s.0 == set).unwrap();
+    let blob = AlignedBytes::read(&root().join(path)).unwrap();
     let tier1 = Tier1::read(&root().join(format!("fixtures/tier1/{set}.safetensors"))).unwrap();
     (blob, tier1)
 }
 
 #[test]
 fn tier1_matches_pytorch_within_tolerance() {
-    for (set, modalities) in SETS {
+    for (set, _, modalities) in SETS {
         let (blob, tier1) = load(set);
         let model = Model::new_checked(blob.as_bytes()).unwrap();
         assert_eq!(model.modalities(), modalities);
-        assert_eq!(tier1.modalities, set);
+        assert_eq!(tier1.modalities, set.trim_start_matches("trained-"));
         assert!(tier1.cases.len() >= 16, "{set}: only {} cases", tier1.cases.len());
         let e = fixtures::tier1_errors(&model, &tier1).unwrap();
         println!("{set}: {e:?}");
@@ -49,7 +60,7 @@ fn tier1_covers_the_edge_cases() {
 
 #[test]
 fn tier2_reproduces_frozen_bits() {
-    for (set, _) in SETS {
+    for (set, _, _) in SETS {
         let (blob, tier1) = load(set);
         let model = Model::new_checked(blob.as_bytes()).unwrap();
         let text = std::fs::read_to_string(root().join(format!("fixtures/tier2/{set}.json"))).unwrap();
@@ -75,7 +86,7 @@ fn tier2_detects_a_one_ulp_change() {
 
 #[test]
 fn parameter_count_matches_the_blob() {
-    for (set, modalities) in SETS {
+    for (set, _, modalities) in SETS {
         let (blob, _) = load(set);
         let parsed = tmf_nostd::blob::Blob::parse(blob.as_bytes()).unwrap();
         let stored: usize = parsed.entries().filter(|t| t.name != "fourier.b").map(|t| t.elements().unwrap()).sum();

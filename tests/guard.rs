@@ -11,7 +11,9 @@ fn blob(set: &str, precision: &str) -> AlignedBytes {
 }
 
 /// Both precisions behind one signature: (plain, guarded).
-fn runners(set: &str, precision: &str) -> Box<dyn Fn(&Frame<'_>, &RangeGuard) -> (Estimate, Estimate)> {
+type Runner = Box<dyn Fn(&Frame<'_>, &RangeGuard) -> (Estimate, Estimate)>;
+
+fn runners(set: &str, precision: &str) -> Runner {
     let b: &'static AlignedBytes = Box::leak(Box::new(blob(set, precision)));
     if precision == "f32" {
         let m = Model::new_checked(b.as_bytes()).unwrap();
@@ -78,7 +80,7 @@ fn guard_tolerances_are_checked() {
         assert_eq!(RangeGuard::new_checked(a, b), Err(Error::BadGuard), "{a} {b}");
     }
     let g = RangeGuard::new_checked(0.5, 0.1).unwrap();
-    assert!(g.admits(10.0, 11.5) && g.admits(10.0, 8.5));
-    assert!(!g.admits(10.0, 11.51) && !g.admits(10.0, 8.49));
+    assert!(g.admits(10.0, 8.5) && !g.admits(10.0, 8.49));
+    assert!(g.admits(10.0, 11.51) && g.admits(10.0, 1e6), "long returns are never contended");
     assert!(!g.admits(f32::NAN, 10.0) && !g.admits(10.0, f32::NAN));
 }

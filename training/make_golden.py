@@ -7,6 +7,13 @@ the same (f32) weights, so the expectation carries no f32 rounding of its own.
 writes, per modality set M in {fusion, visual}:
     fixtures/models/M-random.safetensors   the weights (convert with `tmf convert`)
     fixtures/tier1/M.safetensors           inputs and float64 expected outputs
+
+The same for the shipped, trained weights (their activations have the trained ranges that
+random weights do not reach), on the synthetic cases plus real simulator frames:
+
+    python training/make_golden.py --trained weights --frames SHARD.safetensors --out fixtures
+
+writes fixtures/tier1/trained-{fusion,visual}.safetensors for weights/{tmf-net-s,visual-baseline}.
 """
 from __future__ import annotations
 
@@ -84,37 +91,72 @@ def cases():
     return out
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="fixtures")
-    args = ap.parse_args()
-    os.makedirs(f"{args.out}/models", exist_ok=True)
-    os.makedirs(f"{args.out}/tier1", exist_ok=True)
-    cs = cases()
+TRAINED = {"fusion": "tmf-net-s", "visual": "visual-baseline"}
+# Simulator frames added to the trained tiers: the first frame of each case code
+# (0 A, 1 B, 2 C, 3 cycle) in the shard, with its LRF reading as recorded.
+FRAME_CASES = (0, 1, 2, 3)
+
+
+def sim_frames(path: str):
+    from safetensors.numpy import load_file
+    d = load_file(path)
+    out = []
+    for code in FRAME_CASES:
+        i = int(np.flatnonzero(d["case"] == code)[0])
+        present = bool(d["range_valid"][i])
+        out.append((f"sim-case{code}-frame{int(d['frame_index'][i])}", d["visible"][i], d["thermal"][i],
+                    float(d["range_m"][i]) if present else math.nan, present))
+    return out
+
+
+def write_tier1(model, modalities, cs, path, model_ref, seed):
     vis = np.stack([c[1] for c in cs])
     tir = np.stack([c[2] for c in cs])
     rng_m = np.array([c[3] for c in cs], np.float32)
     present = np.array([c[4] for c in cs], bool)
+    ref = model.double()
+    with torch.no_grad():
+        t_raw, q_raw, dq_raw, used = ref(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
+                                         torch.from_numpy(rng_m.astype(np.float64)), torch.from_numpy(present))
+        t, q, dq, err, q_ok, dq_ok = postprocess(t_raw, q_raw, dq_raw, model.norm.range_scale_m)
+    tensors = {
+        "visible": vis, "thermal": tir, "range_m": rng_m, "range_present": present.astype(np.uint8),
+        "expected.raw.translation": t_raw.numpy(), "expected.raw.rotation": q_raw.numpy(),
+        "expected.raw.pointing": dq_raw.numpy(), "expected.translation_m": t.numpy(),
+        "expected.rotation": q.numpy(), "expected.pointing": dq.numpy(),
+        "expected.pointing_error_rad": err.numpy(), "expected.range_used": used.numpy().astype(np.uint8),
+    }
+    meta = {"cases": json.dumps([c[0] for c in cs]), "modalities": modalities, "model": model_ref, "seed": seed,
+            "reference": f"training/tmf_net.py in float64, torch {torch.__version__}"}
+    save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, path, metadata=meta)
+    return ref, vis, tir, rng_m, present
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="fixtures")
+    ap.add_argument("--trained", help="directory of the shipped safetensors: write the trained tiers instead")
+    ap.add_argument("--frames", help="simulator shard whose frames join the trained tiers")
+    args = ap.parse_args()
+    os.makedirs(f"{args.out}/models", exist_ok=True)
+    os.makedirs(f"{args.out}/tier1", exist_ok=True)
+    cs = cases()
+    if args.trained:
+        from tmf_net import load_safetensors
+        if not args.frames:
+            raise SystemExit("--trained needs --frames SHARD.safetensors")
+        cs = cs + sim_frames(args.frames)
+        for modalities, stem in TRAINED.items():
+            model = load_safetensors(f"{args.trained}/{stem}.safetensors").eval()
+            write_tier1(model, modalities, cs, f"{args.out}/tier1/trained-{modalities}.safetensors",
+                        f"weights/{stem}.safetensors", "trained")
+            print(f"trained-{modalities}: cases {len(cs)}")
+        return
     for modalities in SEEDS:
         model = random_model(modalities)
         export_safetensors(model, f"{args.out}/models/{modalities}-random.safetensors")
-        ref = model.double()
-        with torch.no_grad():
-            t_raw, q_raw, dq_raw, used = ref(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
-                                             torch.from_numpy(rng_m.astype(np.float64)), torch.from_numpy(present))
-            t, q, dq, err, q_ok, dq_ok = postprocess(t_raw, q_raw, dq_raw, NORM.range_scale_m)
-        tensors = {
-            "visible": vis, "thermal": tir, "range_m": rng_m, "range_present": present.astype(np.uint8),
-            "expected.raw.translation": t_raw.numpy(), "expected.raw.rotation": q_raw.numpy(),
-            "expected.raw.pointing": dq_raw.numpy(), "expected.translation_m": t.numpy(),
-            "expected.rotation": q.numpy(), "expected.pointing": dq.numpy(),
-            "expected.pointing_error_rad": err.numpy(), "expected.range_used": used.numpy().astype(np.uint8),
-        }
-        meta = {"cases": json.dumps([c[0] for c in cs]), "modalities": modalities,
-                "model": f"models/{modalities}-random.safetensors", "seed": str(SEEDS[modalities]),
-                "reference": f"training/tmf_net.py in float64, torch {torch.__version__}"}
-        save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()},
-                  f"{args.out}/tier1/{modalities}.safetensors", metadata=meta)
+        ref, vis, tir, rng_m, present = write_tier1(model, modalities, cs, f"{args.out}/tier1/{modalities}.safetensors",
+                                                    f"models/{modalities}-random.safetensors", str(SEEDS[modalities]))
         print(modalities, "cases", len(cs), "params", sum(p.numel() for p in model.parameters()))
         if modalities == "fusion":
             write_rollout(ref, vis, tir, rng_m, present, f"{args.out}/tier1/rollout-fusion.safetensors")

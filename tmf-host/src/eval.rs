@@ -219,6 +219,18 @@ pub fn table1(engines: &[Engine], r: &Results, opt: &Options) -> String {
             s.push_str(&format!("| {lo:.0}–{:.0} | {} | {} | {:.3} | {:.2} | {} |\n", hi.floor(), e.model, e.precision, m.t_err_m, m.rot_err_deg, m.frames));
         }
     }
+    let diffs = paired_differences(engines, r);
+    if !diffs.is_empty() {
+        s.push_str("\n### Fusion − baseline on the same frames (mean, 95 % paired-bootstrap interval)\n\n");
+        s.push_str("| case | precision | Δ t_err (m) | Δ φ_err (°) |\n|---|---|---|---|\n");
+        for d in &diffs {
+            s.push_str(&format!(
+                "| {} | {} | {:+.3} [{:+.3}, {:+.3}] | {:+.2} [{:+.2}, {:+.2}] |\n",
+                d.case, d.precision, d.t_err_m[0], d.t_err_m[1], d.t_err_m[2], d.rot_err_deg[0], d.rot_err_deg[1], d.rot_err_deg[2]
+            ));
+        }
+        s.push_str("\nAn interval that contains 0 means the case does not separate the two models.\n");
+    }
     s.push_str("\n## Table I — paper (TMF-Net, Blender/MATLAB data)\n\n");
     s.push_str("| case | baseline t_err (m) | baseline φ_err (°) | fusion t_err (m) | fusion φ_err (°) |\n|---|---:|---:|---:|---:|\n");
     for (case, bt, bp, ft, fp) in PAPER {
@@ -226,6 +238,53 @@ pub fn table1(engines: &[Engine], r: &Results, opt: &Options) -> String {
     }
     s.push_str("\nThe paper reports an 89.3 % sensor-lock success rate (fusion).\n");
     s
+}
+
+/// Fusion − baseline per case and precision, frame by frame (both models see the same frames).
+#[derive(Clone, Debug, Serialize)]
+pub struct PairedDifference {
+    /// Lighting case.
+    pub case: String,
+    /// Precision of both engines.
+    pub precision: &'static str,
+    /// Mean Δ t_err (m) and its 95 % bootstrap interval `[mean, lo, hi]`.
+    pub t_err_m: [f64; 3],
+    /// Mean Δ φ_err (deg) and its 95 % bootstrap interval `[mean, lo, hi]`.
+    pub rot_err_deg: [f64; 3],
+}
+
+/// Bootstrap resamples of [`paired_differences`] (fixed seed: the table is reproducible).
+pub const BOOTSTRAP_RESAMPLES: usize = 2000;
+
+/// `[mean, 2.5 %, 97.5 %]` of the mean of `d` under resampling with replacement.
+fn bootstrap_mean(d: &[f64], seed: u64) -> [f64; 3] {
+    use rand::{RngExt, SeedableRng};
+    let n = d.len();
+    if n == 0 {
+        return [f64::NAN; 3];
+    }
+    let mean = d.iter().sum::<f64>() / n as f64;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut means: Vec<f64> = (0..BOOTSTRAP_RESAMPLES).map(|_| (0..n).map(|_| d[rng.random_range(0..n)]).sum::<f64>() / n as f64).collect();
+    means.sort_by(f64::total_cmp);
+    let at = |q: f64| means[((BOOTSTRAP_RESAMPLES - 1) as f64 * q).round() as usize];
+    [mean, at(0.025), at(0.975)]
+}
+
+/// Paired differences for every precision that has both a fusion and a baseline engine.
+pub fn paired_differences(engines: &[Engine], r: &Results) -> Vec<PairedDifference> {
+    let mut out = Vec::new();
+    for (case, per_engine) in &r.cases {
+        for precision in crate::engines::PRECISIONS {
+            let find = |m: &str| engines.iter().position(|e| e.model == m && e.precision == precision);
+            let (Some(f), Some(b)) = (find("fusion"), find("baseline")) else { continue };
+            let pairs = per_engine[f].iter().zip(&per_engine[b]);
+            let dt: Vec<f64> = pairs.clone().map(|(x, y)| x.t_err_m - y.t_err_m).collect();
+            let dr: Vec<f64> = pairs.map(|(x, y)| x.rot_err_deg - y.rot_err_deg).collect();
+            out.push(PairedDifference { case: case.clone(), precision, t_err_m: bootstrap_mean(&dt, 1), rot_err_deg: bootstrap_mean(&dr, 2) });
+        }
+    }
+    out
 }
 
 /// `eval.json`: `cases.<case>.<model>.<precision>.{…}`, `range_bins`, `cycle`, seed, frames, blob hashes.
@@ -269,6 +328,7 @@ pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
         "cases": cases,
         "range_bins": bins,
         "cycle": cycle,
+        "fusion_minus_baseline": serde_json::to_value(paired_differences(engines, r)).unwrap_or(Value::Null),
         "weights_sha256": weights,
         "generator": tmf_sim::GENERATOR_VERSION,
     })

@@ -90,8 +90,14 @@ pub struct ClassImpact {
     pub median_drot_deg: f64,
     /// Flips that move the translation by more than 0.1 m on average.
     pub harmful: usize,
+    /// Flips that turn the attitude by more than 1° on average.
+    pub harmful_rot: usize,
     /// Flips after which some estimate is flagged invalid (or not finite).
     pub invalid: usize,
+    /// Flips the loader's own validation rejects even with the checksums re-sealed (int8
+    /// quantisation parameters pushed out of their legal range): their after-load effect
+    /// cannot be run through the public API, and they are not in the statistics above.
+    pub rejected_by_loader: usize,
 }
 
 /// The class a tensor belongs to for the impact plot: `layers.N.attn.q.w` → `attn.q/k/v`,
@@ -152,9 +158,9 @@ pub fn impact(blob: &[u8], per_class: usize, frames: usize, seed: u64) -> anyhow
     let mut out = Vec::new();
     for (ci, (class, members)) in classes.iter().enumerate() {
         let bytes: usize = members.iter().map(|&i| header.tensors[i].len as usize).sum();
-        let trials: Vec<(f64, f64, bool)> = (0..per_class)
+        let trials: Vec<Option<(f64, f64, bool)>> = (0..per_class)
             .into_par_iter()
-            .map(|trial| -> anyhow::Result<(f64, f64, bool)> {
+            .map(|trial| -> anyhow::Result<Option<(f64, f64, bool)>> {
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ ((ci as u64) << 32) ^ trial as u64);
                 let mut pick = rng.random_range(0..bytes * 8);
                 let mut h = header.clone();
@@ -170,7 +176,10 @@ pub fn impact(blob: &[u8], per_class: usize, frames: usize, seed: u64) -> anyhow
                     pick -= bits;
                 }
                 let corrupted = AlignedBytes::from_bytes(&assemble(h, &d)?);
-                let est = estimates(corrupted.as_bytes(), &frames)?;
+                let Ok(est) = estimates(corrupted.as_bytes(), &frames) else {
+                    bar.inc(1);
+                    return Ok(None);
+                };
                 let mut dt = 0.0;
                 let mut dr = 0.0;
                 let mut invalid = false;
@@ -181,9 +190,11 @@ pub fn impact(blob: &[u8], per_class: usize, frames: usize, seed: u64) -> anyhow
                 }
                 bar.inc(1);
                 let n = frames.len().max(1) as f64;
-                Ok((dt / n, dr / n, invalid || !dt.is_finite()))
+                Ok(Some((dt / n, dr / n, invalid || !dt.is_finite())))
             })
             .collect::<anyhow::Result<_>>()?;
+        let rejected_by_loader = trials.iter().filter(|t| t.is_none()).count();
+        let trials: Vec<(f64, f64, bool)> = trials.into_iter().flatten().collect();
         let mut dts: Vec<f64> = trials.iter().map(|t| if t.0.is_finite() { t.0 } else { f64::INFINITY }).collect();
         dts.sort_by(f64::total_cmp);
         let mut drs: Vec<f64> = trials.iter().map(|t| t.1).collect();
@@ -192,13 +203,15 @@ pub fn impact(blob: &[u8], per_class: usize, frames: usize, seed: u64) -> anyhow
         out.push(ClassImpact {
             class: class.clone(),
             bytes,
-            flips: per_class,
+            flips: trials.len(),
             median_dt_m: q(&dts, 0.5),
             p90_dt_m: q(&dts, 0.9),
             max_dt_m: dts.iter().copied().filter(|v| v.is_finite()).fold(0.0, f64::max),
             median_drot_deg: q(&drs, 0.5),
-            harmful: trials.iter().filter(|t| !(t.0 <= 0.1)).count(),
+            harmful: trials.iter().filter(|t| t.0 > 0.1 || t.0.is_nan()).count(),
+            harmful_rot: trials.iter().filter(|t| t.1 > 1.0 || t.1.is_nan()).count(),
             invalid: trials.iter().filter(|t| t.2).count(),
+            rejected_by_loader,
         });
     }
     bar.finish_and_clear();
@@ -210,6 +223,7 @@ pub fn plot_impact(imp: &Impact, path: &std::path::Path, title: &str) -> anyhow:
     let cats: Vec<String> = imp.classes.iter().map(|c| c.class.clone()).collect();
     let series = vec![
         ("flips moving the translation > 0.1 m (%)".to_string(), imp.classes.iter().map(|c| 100.0 * c.harmful as f64 / c.flips.max(1) as f64).collect()),
+        ("flips turning the attitude > 1° (%)".to_string(), imp.classes.iter().map(|c| 100.0 * c.harmful_rot as f64 / c.flips.max(1) as f64).collect()),
         ("flips making an output invalid (%)".to_string(), imp.classes.iter().map(|c| 100.0 * c.invalid as f64 / c.flips.max(1) as f64).collect()),
         ("90th-percentile translation shift (m)".to_string(), imp.classes.iter().map(|c| c.p90_dt_m.min(1e6)).collect()),
     ];

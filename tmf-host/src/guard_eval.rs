@@ -33,7 +33,7 @@ struct Pair {
     contended: bool,
     /// Measured / true range along the beam.
     frac: f32,
-    /// |LRF − |t̂_image||: the statistic the guard thresholds, relative to |t̂_image|.
+    /// (LRF − |t̂_image|) / |t̂_image|: the statistic the guard thresholds (short side).
     rel_residual: f64,
 }
 
@@ -92,8 +92,9 @@ pub struct Report {
     pub injected: SetSummary,
     /// Injected set by severity bin `[lo, hi)` of measured / true range.
     pub injected_by_severity: Vec<(f32, f32, SetSummary)>,
-    /// Clean set: quantiles (50, 90, 95, 99 %) of `|r − |t̂_image|| / |t̂_image|`.
-    pub clean_rel_residual_quantiles: [f64; 4],
+    /// Clean set: quantiles (0.5, 1, 2, 5, 50 %) of `(r − |t̂_image|) / |t̂_image|` (negative: the
+    /// LRF reads shorter than the images suggest; the guard's tolerance sits below these).
+    pub clean_rel_residual_quantiles: [f64; 5],
 }
 
 fn evaluate(engine: &Engine, sim: &Simulator, seed: u64, frames: usize, guard: &RangeGuard, bar: &ProgressBar) -> Vec<Pair> {
@@ -119,7 +120,7 @@ fn evaluate(engine: &Engine, sim: &Simulator, seed: u64, frames: usize, guard: &
                 rot_guarded: b.rot_err_deg,
                 contended: guarded.flags.range_contended,
                 frac: f.labels.range_m / f.labels.range_true_m,
-                rel_residual: (f64::from(f.labels.range_m) - rho).abs() / rho.max(1e-6),
+                rel_residual: (f64::from(f.labels.range_m) - rho) / rho.max(1e-6),
             })
         })
         .collect()
@@ -157,7 +158,7 @@ pub fn guard_eval(engine: &Engine, guard: &RangeGuard, seed: u64, frames: usize,
         clean: summarise(&clean),
         injected: summarise(&injected),
         injected_by_severity: SEVERITY_BINS.iter().map(|&(lo, hi)| (lo, hi, summarise(injected.iter().filter(|p| p.frac >= lo && p.frac < hi)))).collect(),
-        clean_rel_residual_quantiles: [0.5, 0.9, 0.95, 0.99].map(|q| quantile(&rel, q)),
+        clean_rel_residual_quantiles: [0.005, 0.01, 0.02, 0.05, 0.5].map(|q| quantile(&rel, q)),
     };
     std::fs::write(out.join("guard.json"), serde_json::to_string_pretty(&report)? + "\n")?;
     std::fs::write(out.join("guard.md"), markdown(&report))?;
@@ -174,7 +175,7 @@ pub fn guard_eval(engine: &Engine, guard: &RangeGuard, seed: u64, frames: usize,
 /// The report as a markdown table.
 pub fn markdown(r: &Report) -> String {
     let mut s = format!(
-        "Guard tolerance: {} m + {:.0} % of the image-only range. Seed {}, {} frames drawn per set (frames with an LRF return count).\n\n\
+        "Guard: the range is dropped when it is shorter than the image-only range by more than {} m + {:.0} % of it. Seed {}, {} frames drawn per set (frames with an LRF return count).\n\n\
          | set | frames | t_err no guard (m) | t_err guard (m) | φ no guard (°) | φ guard (°) | range dropped |\n|---|---|---|---|---|---|---|\n",
         r.tolerance_m, 100.0 * r.tolerance_frac, r.seed, r.frames_drawn
     );
@@ -190,6 +191,9 @@ pub fn markdown(r: &Report) -> String {
         s += &row(&format!("injected, r/r_true in [{lo:.2}, {:.2})", hi.min(0.95)), x);
     }
     let q = r.clean_rel_residual_quantiles;
-    s += &format!("\nClean frames, |r − |t̂_image|| / |t̂_image|: median {:.3}, 90 % {:.3}, 95 % {:.3}, 99 % {:.3}.\n", q[0], q[1], q[2], q[3]);
+    s += &format!(
+        "\nClean frames, (r − |t̂_image|) / |t̂_image| quantiles: 0.5 % {:.3}, 1 % {:.3}, 2 % {:.3}, 5 % {:.3}, median {:.3}.\n",
+        q[0], q[1], q[2], q[3], q[4]
+    );
     s
 }

@@ -366,9 +366,12 @@ fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
         std::fs::write(a.out.join("impact.json"), serde_json::to_string_pretty(&imp)? + "\n")?;
         let name = a.weights.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         tmf_host::faults::plot_impact(&imp, &a.out.join("impact.png"), &format!("Undetected single-bit flips (scrubbing off): {name}"))?;
-        println!("| class | bytes | flips | median |Δt̂| m | p90 |Δt̂| m | max m | moved > 0.1 m | invalid |");
+        println!("| class | bytes | flips | median |Δt̂| m | p90 |Δt̂| m | max m | t moved > 0.1 m | q turned > 1° | invalid | rejected by loader |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for c in &imp.classes {
-            println!("| {} | {} | {} | {:.2e} | {:.2e} | {:.2e} | {} | {} |", c.class, c.bytes, c.flips, c.median_dt_m, c.p90_dt_m, c.max_dt_m, c.harmful, c.invalid);
+            println!(
+                "| {} | {} | {} | {:.1e} | {:.1e} | {:.1e} | {} | {} | {} | {} |",
+                c.class, c.bytes, c.flips, c.median_dt_m, c.p90_dt_m, c.max_dt_m, c.harmful, c.harmful_rot, c.invalid, c.rejected_by_loader
+            );
         }
         println!("wrote {0}/impact.json, {0}/impact.png", a.out.display());
     }

@@ -5,8 +5,10 @@
 //! positive and wrong (typically short). The transformer cannot tell, and averages it with
 //! the silhouette into a pose that is neither. The guard runs the model first with the
 //! null-range token, which gives an image-only range `ρ = |t̂|`; it admits the LRF range `r`
-//! only when `|r − ρ| ≤ tolerance_m + tolerance_frac · ρ`, and then runs the model again with
-//! it. A contended range is dropped: the image-only estimate is returned, flagged
+//! unless `r < ρ − (tolerance_m + tolerance_frac · ρ)`, and then runs the model again with it.
+//! The test is one-sided: the failure it guards against (multipath off a nearer part of the
+//! target, debris in the beam) returns short; a return longer than the images suggest is let
+//! through, so the image-only range's long-side errors cost no false rejections. A contended range is dropped: the image-only estimate is returned, flagged
 //! [`Flags::range_contended`](crate::Flags::range_contended).
 //!
 //! Cost: two forward passes when a usable range is present (one otherwise). The work is
@@ -18,6 +20,7 @@
 //! let g = RangeGuard::new_checked(1.0, 0.1).unwrap();
 //! assert!(g.admits(10.0, 9.0));  // 1 m short of 10 m: within 1 m + 10 %
 //! assert!(!g.admits(10.0, 6.0)); // 4 m short: contended
+//! assert!(g.admits(10.0, 16.0)); // long returns are not contended
 //! assert!(RangeGuard::new_checked(f32::NAN, 0.1).is_err());
 //! ```
 
@@ -33,11 +36,12 @@ pub struct RangeGuard {
 }
 
 impl RangeGuard {
-    /// The shipped tolerances, calibrated on clean simulator frames with the shipped fusion
-    /// weights (`tmf guard-eval`, see `docs/reliability/guard.md`).
-    pub const DEFAULT: RangeGuard = RangeGuard { tolerance_m: 1.0, tolerance_frac: 0.15 };
+    /// The shipped tolerances: about 1 % false rejections on clean simulator frames of a
+    /// calibration seed with the shipped fusion weights (`tmf guard-eval`, see
+    /// `docs/reliability/README.md`). Recalibrate with new weights.
+    pub const DEFAULT: RangeGuard = RangeGuard { tolerance_m: 0.0, tolerance_frac: 0.6 };
 
-    /// A guard admitting `|r − ρ| ≤ tolerance_m + tolerance_frac · ρ`. Both tolerances must be
+    /// A guard admitting `r ≥ ρ − (tolerance_m + tolerance_frac · ρ)`. Both tolerances must be
     /// finite and non-negative ([`Error::BadGuard`] otherwise).
     pub fn new_checked(tolerance_m: f32, tolerance_frac: f32) -> Result<Self, Error> {
         let ok = |v: f32| v.is_finite() && v >= 0.0;
@@ -58,12 +62,12 @@ impl RangeGuard {
         self.tolerance_frac
     }
 
-    /// Whether the LRF range `lrf_m` is consistent with the image-only range `image_m`.
+    /// Whether the LRF range `lrf_m` is consistent with the image-only range `image_m`: not
+    /// shorter than it by more than the tolerance.
     pub fn admits(&self, image_m: f32, lrf_m: f32) -> bool {
-        let d = lrf_m - image_m;
         let tol = self.tolerance_m + self.tolerance_frac * image_m;
         // Written so that a NaN anywhere admits nothing.
-        d <= tol && -d <= tol
+        image_m - lrf_m <= tol
     }
 }
 

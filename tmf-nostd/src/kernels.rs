@@ -4,19 +4,38 @@
 use crate::config::DIM;
 use crate::weights::{Linear, Norm};
 
-/// `y = x W + b`, accumulating input `i = 0, 1, …` into every output, then adding the bias.
+/// `y = x W + b`: every output is `((0 + x_0 w_0o) + x_1 w_1o) + … + b_o`, inputs in
+/// increasing order, then the bias.
+///
+/// Outputs are produced [`TILE`] at a time with their accumulators in registers for the whole
+/// pass over the inputs (one weight load per multiply-add; the `[in, out]` layout makes each
+/// tile row contiguous). The order of operations per output is the plain loop's, so the bits
+/// are too.
 #[inline]
 pub fn linear<const I: usize, const O: usize>(l: &Linear<'_, I, O>, x: &[f32; I], y: &mut [f32; O]) {
-    *y = [0.0; O];
-    for (xi, row) in x.iter().zip(l.w.iter()) {
-        for (yo, w) in y.iter_mut().zip(row.iter()) {
-            *yo += xi * w;
+    let tiles = O / TILE;
+    for (t, yt) in y.chunks_exact_mut(TILE).enumerate().take(tiles) {
+        let cols = t * TILE..(t + 1) * TILE;
+        let mut acc = [0.0f32; TILE];
+        for (xi, row) in x.iter().zip(l.w.iter()) {
+            for (a, w) in acc.iter_mut().zip(row.get(cols.clone()).unwrap_or(&[])) {
+                *a += xi * w;
+            }
         }
+        yt.copy_from_slice(&acc);
+    }
+    // Outputs past the last whole tile (the 3- and 4-wide heads): the plain loop.
+    let done = tiles * TILE;
+    for (o, yo) in y.iter_mut().enumerate().skip(done) {
+        *yo = x.iter().zip(l.w.iter()).fold(0.0f32, |s, (xi, row)| s + xi * row.get(o).copied().unwrap_or(0.0));
     }
     for (yo, b) in y.iter_mut().zip(l.b.iter()) {
         *yo += b;
     }
 }
+
+/// Outputs per register tile of [`linear`]: 16 f32 accumulators (four SSE or two AVX registers).
+pub const TILE: usize = 16;
 
 /// LayerNorm over one token: biased variance, `((x - mean) * rstd) * g + b`.
 #[inline]
