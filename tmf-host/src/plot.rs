@@ -51,7 +51,8 @@ pub fn lines(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[(St
 pub fn bars_log(path: &Path, title: &str, ylabel: &str, categories: &[String], series: &[(String, Vec<f64>)], y_min: f64) -> anyhow::Result<()> {
     register_font();
     let err = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
-    let y_max = series.iter().flat_map(|(_, v)| v.iter().copied()).fold(y_min * 10.0, f64::max) * 3.0;
+    // Head-room above the tallest bar for the legend.
+    let y_max = series.iter().flat_map(|(_, v)| v.iter().copied()).fold(y_min * 10.0, f64::max) * 60.0;
     let root = BitMapBackend::new(path, (1500, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let n = categories.len();
