@@ -23,7 +23,7 @@ use tmf_nostd::config::{
     DIM, FOURIER, FOURIER_FEATURES, GRID, HEAD_DIM, HEAD_HIDDEN, IMAGE, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH,
     PATCHES, PATCH_DIM, RANGE_HIDDEN,
 };
-use tmf_nostd::kernels::{add_assign, dot, gelu, layer_norm, linear, softmax};
+use tmf_nostd::kernels::{add_assign, attention_scores, dot, gelu, layer_norm, linear, softmax, store_key_column};
 use tmf_nostd::weights::{Head, Layer, Linear};
 use tmf_nostd::{Frame, Model, PIXELS};
 
@@ -34,7 +34,7 @@ const _: () = assert!(HEAD_DIM == 16, "SCALE above assumes HEAD_DIM = 16");
 /// The same working memory as `tmf_nostd::RunState` (whose fields are private to the crate).
 struct Scratch {
     x: [[f32; DIM]; MAX_TOKENS],
-    k: [[f32; DIM]; MAX_TOKENS],
+    kt: [[f32; MAX_TOKENS]; DIM],
     v: [[f32; DIM]; MAX_TOKENS],
     scores: [f32; MAX_TOKENS],
     patch: [f32; PATCH_DIM],
@@ -51,7 +51,7 @@ impl Scratch {
     fn new() -> Box<Self> {
         Box::new(Scratch {
             x: [[0.0; DIM]; MAX_TOKENS],
-            k: [[0.0; DIM]; MAX_TOKENS],
+            kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
             scores: [0.0; MAX_TOKENS],
             patch: [0.0; PATCH_DIM],
@@ -122,7 +122,8 @@ fn tokenise(model: &Model<'_>, s: &mut Scratch, frame: &Frame<'_>) {
 fn attention_kv(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize) {
     for j in 0..tokens {
         layer_norm(&layer.ln1, eps, &s.x[j], &mut s.h);
-        linear(&layer.k, &s.h, &mut s.k[j]);
+        linear(&layer.k, &s.h, &mut s.proj);
+        store_key_column(&mut s.kt, j, &s.proj);
         linear(&layer.v, &s.h, &mut s.v[j]);
     }
 }
@@ -137,10 +138,8 @@ fn attention_queries(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize
         for head in 0..DIM / HEAD_DIM {
             let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
             let qh = &s.q[cols.clone()];
-            for j in 0..tokens {
-                s.scores[j] = dot(qh, &s.k[j][cols.clone()]) * SCALE;
-            }
             let row = &mut s.scores[..tokens];
+            attention_scores(qh, &s.kt[cols.clone()], SCALE, row);
             softmax(row);
             let ch = &mut s.ctx[cols.clone()];
             for (p, vj) in row.iter().zip(s.v.iter()) {

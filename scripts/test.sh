@@ -4,7 +4,8 @@
 #   2. the golden conformance tests again in release and with -C target-cpu=native (tier 2
 #      must be bit-identical in every build, DESIGN.md §5);
 #   3. the flight crate for thumbv7em-none-eabihf (Cortex-M7);
-#   4. clippy -D warnings and rustdoc without warnings.
+#   4. clippy -D warnings and rustdoc without warnings;
+#   5. the suites in scripts/ci.d/ (bench, ffi, firmware, fuzz smoke, int8, onnx).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,9 +23,9 @@ cargo test --workspace --locked
 step "golden tiers, release"
 cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance
 
-step "golden tiers, release + target-cpu=native"
+step "golden tiers, release + target-cpu=native (and expf = libm with the wider vectors)"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
-  cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance
+  cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test expf
 
 step "flight crate for Cortex-M7"
 cargo build --locked -p tmf-nostd --target thumbv7em-none-eabihf --release

@@ -1,7 +1,7 @@
 //! The f32 kernels. Each fixes its operation order (DESIGN.md §5, tier 2): sums run in
 //! increasing index order, no fused multiply-add, transcendental functions from `libm`.
 
-use crate::config::DIM;
+use crate::config::{DIM, MAX_TOKENS};
 use crate::weights::{Linear, Norm};
 
 /// `y = x W + b`: every output is `((0 + x_0 w_0o) + x_1 w_1o) + … + b_o`, inputs in
@@ -124,6 +124,33 @@ pub fn expf(x: f32) -> f32 {
         1.0 + x // |x| ≤ 2^-14
     } else {
         scaled
+    }
+}
+
+/// Store `key` as column `token` of the transposed key table `kt` (`[DIM, tokens]`).
+#[inline]
+pub fn store_key_column(kt: &mut [[f32; MAX_TOKENS]; DIM], token: usize, key: &[f32; DIM]) {
+    for (row, kd) in kt.iter_mut().zip(key.iter()) {
+        if let Some(slot) = row.get_mut(token) {
+            *slot = *kd;
+        }
+    }
+}
+
+/// Attention scores of one query head against every token: `row[j] = (Σ_d q_d kt[d][j]) · scale`,
+/// `d` increasing from 0 — a dot product per token, bit for bit — computed for all `j` at once
+/// so the accumulation runs across tokens in SIMD lanes. `kt_head` is the head's `HEAD_DIM`
+/// rows of the transposed key table; `row.len()` is the token count.
+#[inline]
+pub fn attention_scores(q_head: &[f32], kt_head: &[[f32; MAX_TOKENS]], scale: f32, row: &mut [f32]) {
+    row.fill(0.0);
+    for (qd, kd) in q_head.iter().zip(kt_head) {
+        for (sj, k) in row.iter_mut().zip(kd.iter()) {
+            *sj += qd * k;
+        }
+    }
+    for sj in row.iter_mut() {
+        *sj *= scale;
     }
 }
 

@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, gelu, layer_norm, linear, softmax};
+use crate::kernels::{add_assign, attention_scores, gelu, layer_norm, linear, softmax, store_key_column};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -256,11 +256,7 @@ impl<'a> Model<'a> {
             layer_norm(&layer.ln1, eps, xj, h);
             // `proj` is free until the queries start: it holds this token's key on its way into `kt`.
             linear(&layer.k, h, proj);
-            for (row, kd) in kt.iter_mut().zip(proj.iter()) {
-                if let Some(slot) = row.get_mut(j) {
-                    *slot = *kd;
-                }
-            }
+            store_key_column(kt, j, proj);
             linear(&layer.v, h, vj);
         }
         // Each query reads only its own row of x (plus K, V computed above), so the
@@ -272,16 +268,7 @@ impl<'a> Model<'a> {
             for (head, (qh, ch)) in q.chunks_exact(HEAD_DIM).zip(ctx.chunks_exact_mut(HEAD_DIM)).enumerate() {
                 let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
                 let row = scores.get_mut(..tokens).unwrap_or(&mut []);
-                // score_j = (Σ_d q_d k_jd, d increasing) · SCALE, all j at once.
-                row.fill(0.0);
-                for (qd, kd) in qh.iter().zip(kt.iter().skip(head * HEAD_DIM)) {
-                    for (sj, k) in row.iter_mut().zip(kd.iter()) {
-                        *sj += qd * k;
-                    }
-                }
-                for sj in row.iter_mut() {
-                    *sj *= SCALE;
-                }
+                attention_scores(qh, kt.get(cols.clone()).unwrap_or(&[]), SCALE, row);
                 softmax(row);
                 observer.attention(l, head, i, row);
                 for (p, vj) in row.iter().zip(v.iter()) {
