@@ -134,6 +134,44 @@ fn tensor_checksum_mismatch() {
 }
 
 #[test]
+fn tensor_overlap() {
+    // Tensor 6 pointed at tensor 5's bytes (its CRC updated so only the layout is wrong).
+    let blob = fusion_blob();
+    let blob = with_header(&blob.clone(), |h| {
+        let (prev, t) = (h.tensors[5].clone(), &mut h.tensors[6]);
+        t.offset = prev.offset;
+        let data = data_section(&blob, &decode_header(&blob).unwrap()).unwrap().to_vec();
+        t.crc32 = tmf_nostd::blob::CRC32.checksum(&data[t.offset as usize..(t.offset + t.len) as usize]);
+    });
+    assert_eq!(parse(&blob), Err(Error::TensorOverlap { index: 6 }));
+}
+
+#[test]
+fn non_zero_padding() {
+    // `a` (3 floats = 12 bytes) is followed by 4 bytes of alignment padding; a 1 there, with
+    // the whole-blob CRC re-sealed, is still refused.
+    let blob = small_blob();
+    let header = decode_header(&blob).unwrap();
+    let mut data = data_section(&blob, &header).unwrap().to_vec();
+    data[12] = 1;
+    assert_eq!(parse(&assemble(header.clone(), &data).unwrap()), Err(Error::NonZeroPadding { index: 1 }));
+    // And after the last tensor, up to the end of the data section.
+    let mut data = data_section(&blob, &header).unwrap().to_vec();
+    data.extend_from_slice(&[0, 0, 0, 9]);
+    assert_eq!(parse(&assemble(header.clone(), &data).unwrap()), Err(Error::NonZeroPadding { index: 3 }));
+    data.truncate(data.len() - 4);
+    data.extend_from_slice(&[0; 4]);
+    assert_eq!(parse(&assemble(header, &data).unwrap()), Ok(()), "zero tail padding is fine");
+}
+
+#[test]
+fn a_blob_without_tensors_is_refused() {
+    let header = decode_header(&small_blob()).unwrap();
+    let empty = Header { info: header.info, tensors: Default::default() };
+    assert_eq!(parse(&assemble(empty, &[]).unwrap()), Err(Error::MalformedHeader));
+}
+
+#[test]
 fn config_mismatch() {
     let blob = with_header(&fusion_blob(), |h| h.info.config.layers = 6);
     assert_eq!(load(&blob), Err(Error::ConfigMismatch));
@@ -149,11 +187,14 @@ fn bad_normalisation() {
 
 #[test]
 fn missing_tensor() {
-    let blob = with_header(&fusion_blob(), |h| {
-        let i = h.tensors.iter().position(|t| t.name == "cls").unwrap();
-        h.tensors.remove(i);
-    });
-    assert_eq!(load(&blob), Err(Error::MissingTensor { name: name("cls") }));
+    // Drop `cls` from the table and zero its bytes (now padding, which must be zero).
+    let blob = fusion_blob();
+    let mut header = decode_header(&blob).unwrap();
+    let mut data = data_section(&blob, &header).unwrap().to_vec();
+    let i = header.tensors.iter().position(|t| t.name == "cls").unwrap();
+    let t = header.tensors.remove(i);
+    data[t.offset as usize..(t.offset + t.len) as usize].fill(0);
+    assert_eq!(load(&assemble(header, &data).unwrap()), Err(Error::MissingTensor { name: name("cls") }));
     // A fusion blob relabelled as visual lacks nothing but has thermal/range tensors to spare
     // and the wrong positional table.
     let blob = with_header(&fusion_blob(), |h| h.info.modalities = ModalitySet::Visual);
@@ -171,12 +212,19 @@ fn shape_mismatch() {
 
 #[test]
 fn unexpected_tensor() {
-    let blob = with_header(&fusion_blob(), |h| {
-        let dup = h.tensors[0].clone();
-        h.tensors.push(dup).unwrap();
-    });
-    let n = decode_header(&blob).unwrap().tensors.len() as u16;
-    assert_eq!(load(&blob), Err(Error::UnexpectedTensor { index: n - 1 }));
+    // A copy of tensor 0 under a name the model does not know, stored after the last tensor.
+    let blob = fusion_blob();
+    let mut header = decode_header(&blob).unwrap();
+    let mut data = data_section(&blob, &header).unwrap().to_vec();
+    let mut extra = header.tensors[0].clone();
+    let bytes = data[extra.offset as usize..(extra.offset + extra.len) as usize].to_vec();
+    data.resize(data.len().next_multiple_of(16), 0);
+    extra.offset = data.len() as u32;
+    extra.name = name("extra.w");
+    data.extend_from_slice(&bytes);
+    header.tensors.push(extra).unwrap();
+    let n = header.tensors.len() as u16;
+    assert_eq!(load(&assemble(header, &data).unwrap()), Err(Error::UnexpectedTensor { index: n - 1 }));
 }
 
 #[test]

@@ -283,6 +283,13 @@ impl<'a> Blob<'a> {
         let data = bytes
             .get(data_offset..body_len)
             .ok_or(Error::Truncated)?;
+        if count == 0 {
+            return Err(Error::MalformedHeader);
+        }
+        // Every byte of the data section is a tensor's or zero padding, tensors in increasing
+        // offset order: the scrubber relies on it to cover the whole section block by block.
+        let zero = |range: core::ops::Range<usize>| data.get(range).is_some_and(|g| g.iter().all(|&b| b == 0));
+        let mut covered = 0usize;
         for (index, t) in (Entries { rest: table, left: count }).enumerate() {
             let index = index as u16;
             if !(t.offset as usize).is_multiple_of(TENSOR_ALIGN) {
@@ -297,9 +304,19 @@ impl<'a> Blob<'a> {
                 _ => None,
             }
             .ok_or(Error::TensorOutOfBounds { index })?;
+            if start < covered {
+                return Err(Error::TensorOverlap { index });
+            }
+            if !zero(covered..start) {
+                return Err(Error::NonZeroPadding { index });
+            }
             if CRC32.checksum(tensor) != t.crc32 {
                 return Err(Error::TensorChecksumMismatch { index });
             }
+            covered = start + tensor.len();
+        }
+        if !zero(covered..data.len()) {
+            return Err(Error::NonZeroPadding { index: count });
         }
         Ok(Blob { data, info: header, table, count, header_len })
     }

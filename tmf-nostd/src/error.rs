@@ -50,6 +50,18 @@ pub enum Error {
         /// Index in the tensor table.
         index: u16,
     },
+    /// A tensor starts before the previous one (in table order) ends: tensors must be stored
+    /// in table order without overlap.
+    TensorOverlap {
+        /// Index in the tensor table.
+        index: u16,
+    },
+    /// The padding before tensor `index` (or, with `index` = tensor count, after the last
+    /// tensor) is not all zero.
+    NonZeroPadding {
+        /// Index of the tensor the padding precedes.
+        index: u16,
+    },
     /// The blob was made for another model configuration than the compiled one.
     ConfigMismatch,
     /// The blob's input normalisation is not finite and positive where it must be.
@@ -103,6 +115,8 @@ impl core::fmt::Display for Error {
             Error::TensorChecksumMismatch { index } => {
                 write!(f, "tensor #{index} checksum mismatch")
             }
+            Error::TensorOverlap { index } => write!(f, "tensor #{index} overlaps or precedes the previous tensor"),
+            Error::NonZeroPadding { index } => write!(f, "padding before tensor #{index} is not zero"),
             Error::ConfigMismatch => {
                 f.write_str("blob model configuration differs from the compiled one")
             }

@@ -29,7 +29,7 @@ pub enum ScrubError {
         /// The tensor's name.
         name: TensorName,
     },
-    /// Alignment padding after a tensor is no longer zero.
+    /// Alignment padding after a tensor (for the first tensor, also before it) is no longer zero.
     Padding {
         /// The tensor the padding follows.
         after: TensorName,
@@ -129,6 +129,10 @@ impl Scrubber {
             return Err(ScrubError::Tensor { name: t.name });
         }
         if bytes.get(stop..end).is_none_or(|pad| pad.iter().any(|&b| b != 0)) {
+            return Err(ScrubError::Padding { after: t.name });
+        }
+        // The first tensor's block also owns any padding between the data start and it.
+        if step == 1 && bytes.get(self.data.start..start).is_none_or(|pad| pad.iter().any(|&b| b != 0)) {
             return Err(ScrubError::Padding { after: t.name });
         }
         Ok(progress)
