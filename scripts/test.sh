@@ -23,9 +23,9 @@ cargo test --workspace --locked
 step "golden tiers, release"
 cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance
 
-step "golden tiers, release + target-cpu=native"
+step "golden tiers, release + target-cpu=native (and expf = libm with the wider vectors)"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
-  cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance
+  cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test expf
 
 step "flight crate for Cortex-M7"
 cargo build --locked -p tmf-nostd --target thumbv7em-none-eabihf --release

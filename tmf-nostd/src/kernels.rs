@@ -56,7 +56,7 @@ pub fn layer_norm(n: &Norm<'_>, eps: f32, x: &[f32; DIM], y: &mut [f32; DIM]) {
 #[inline]
 pub fn gelu(x: &mut [f32]) {
     for v in x.iter_mut() {
-        *v = *v * 0.5 * (1.0 + erff(*v * core::f32::consts::FRAC_1_SQRT_2));
+        *v = *v * 0.5 * (1.0 + libm::erff(*v * core::f32::consts::FRAC_1_SQRT_2));
     }
 }
 
@@ -125,108 +125,6 @@ pub fn expf(x: f32) -> f32 {
     } else {
         scaled
     }
-}
-
-/// `erf(x)`, bit-identical to `libm::erff` for every `f32` (FreeBSD `s_erff.c`: the same
-/// constants, the same operations in the same order), branch-free like [`expf`]: both rational
-/// approximations that a region could need are evaluated and the region's result is selected.
-/// The two near regions (|x| < 0.84375 in x², [0.84375, 1.25) in |x| − 1) share one evaluation,
-/// as do the two tail regions (below and above 1/0.35 in 1/x²), by selecting the coefficients;
-/// the shorter polynomials are padded with zero coefficients, which adds exact zeros and changes
-/// no bit. `tests/erff.rs` compares all 2^32 inputs.
-#[inline(always)]
-pub fn erff(x: f32) -> f32 {
-    const ERX: f32 = f32::from_bits(0x3f58_560b);
-    const EFX8: f32 = f32::from_bits(0x3f83_75d4);
-    // Near: numerator N0..N6 and denominator 1 + v·(D1..D6); |x| < 0.84375 uses PP/QQ (padded).
-    const PP: [f32; 7] = [
-        f32::from_bits(0x3e03_75d4), f32::from_bits(0xbea6_6beb), f32::from_bits(0xbce9_528f),
-        f32::from_bits(0xbbbd_1489), f32::from_bits(0xb7c7_56b1), 0.0, 0.0,
-    ];
-    const QQ: [f32; 6] = [
-        f32::from_bits(0x3ecb_bbce), f32::from_bits(0x3d85_2a63), f32::from_bits(0x3ba6_8116),
-        f32::from_bits(0x390a_ee49), f32::from_bits(0xb684_e21a), 0.0,
-    ];
-    const PA: [f32; 7] = [
-        f32::from_bits(0xbb1a_cdc6), f32::from_bits(0x3ed4_6805), f32::from_bits(0xbebe_9208),
-        f32::from_bits(0x3ea2_fe54), f32::from_bits(0xbde3_1cc2), f32::from_bits(0x3d11_51b3),
-        f32::from_bits(0xbb0d_f9c0),
-    ];
-    const QA: [f32; 6] = [
-        f32::from_bits(0x3dd9_f331), f32::from_bits(0x3f0a_5785), f32::from_bits(0x3d93_1ae7),
-        f32::from_bits(0x3e01_3307), f32::from_bits(0x3c5f_6e13), f32::from_bits(0x3c44_5aa3),
-    ];
-    // Tail: R0..R7 and 1 + s·(S1..S8), s = 1/x²; |x| ≥ 1/0.35 uses RB/SB (padded).
-    const RA: [f32; 8] = [
-        f32::from_bits(0xbc21_a093), f32::from_bits(0xbf31_a0b7), f32::from_bits(0xc128_f022),
-        f32::from_bits(0xc279_8057), f32::from_bits(0xc322_658c), f32::from_bits(0xc338_9ae7),
-        f32::from_bits(0xc2a2_932b), f32::from_bits(0xc11d_077e),
-    ];
-    const SA: [f32; 8] = [
-        f32::from_bits(0x419d_35ce), f32::from_bits(0x4309_a863), f32::from_bits(0x43d9_486f),
-        f32::from_bits(0x4421_58c9), f32::from_bits(0x43d6_810b), f32::from_bits(0x42d9_451f),
-        f32::from_bits(0x40d2_3f7c), f32::from_bits(0xbd77_7f97),
-    ];
-    const RB: [f32; 8] = [
-        f32::from_bits(0xbc21_a092), f32::from_bits(0xbf4c_9dd4), f32::from_bits(0xc18e_104b),
-        f32::from_bits(0xc320_a2ea), f32::from_bits(0xc41f_6441), f32::from_bits(0xc480_230b),
-        f32::from_bits(0xc3f1_c275), 0.0,
-    ];
-    const SB: [f32; 8] = [
-        f32::from_bits(0x41f2_b459), f32::from_bits(0x43a2_e571), f32::from_bits(0x44c0_1759),
-        f32::from_bits(0x4547_fdbb), f32::from_bits(0x451f_90ce), f32::from_bits(0x43ed_43a7),
-        f32::from_bits(0xc1b3_8712), 0.0,
-    ];
-    let bits = x.to_bits();
-    let negative = bits >> 31 != 0;
-    let ix = bits & 0x7fff_ffff;
-    let ax = f32::from_bits(ix);
-
-    // Near regions: one rational in v.
-    let tiny_side = ix < 0x3f58_0000; // |x| < 0.84375
-    let v = if tiny_side { x * x } else { ax - 1.0 };
-    let [n0, n1, n2, n3, n4, n5, n6] = select(tiny_side, PP, PA);
-    let [d1, d2, d3, d4, d5, d6] = select(tiny_side, QQ, QA);
-    let num = n0 + v * (n1 + v * (n2 + v * (n3 + v * (n4 + v * (n5 + v * n6)))));
-    let den = 1.0 + v * (d1 + v * (d2 + v * (d3 + v * (d4 + v * (d5 + v * d6)))));
-    let small = x + x * (num / den); // |x| < 0.84375
-    let mid = 1.0 - (1.0 - ERX - num / den); // [0.84375, 1.25): 1 − erfc1
-
-    // Tail regions: one rational in s = 1/x², then erfc2's two exponentials.
-    let near_tail = ix < 0x4036_db6d; // |x| < 1/0.35
-    let s = 1.0 / (ax * ax);
-    let [r0, r1, r2, r3, r4, r5, r6, r7] = select(near_tail, RA, RB);
-    let [q1, q2, q3, q4, q5, q6, q7, q8] = select(near_tail, SA, SB);
-    let rr = r0 + s * (r1 + s * (r2 + s * (r3 + s * (r4 + s * (r5 + s * (r6 + s * r7))))));
-    let big_s = 1.0 + s * (q1 + s * (q2 + s * (q3 + s * (q4 + s * (q5 + s * (q6 + s * (q7 + s * q8)))))));
-    let z = f32::from_bits(ix & 0xffff_e000);
-    let tail = 1.0 - expf(-z * z - 0.5625) * expf((z - ax) * (z + ax) + rr / big_s) / ax;
-
-    let far = 1.0 - f32::from_bits(0x0380_0000); // |x| ≥ 6: 1 − 2^-120
-    let signed = |y: f32| if negative { -y } else { y };
-    if ix >= 0x7f80_0000 {
-        1.0 - 2.0 * f32::from(u8::from(negative)) + 1.0 / x // NaN, ±inf
-    } else if ix < 0x3180_0000 {
-        0.125 * (8.0 * x + EFX8 * x) // |x| < 2^-28
-    } else if tiny_side {
-        small
-    } else if ix < 0x3fa0_0000 {
-        signed(mid)
-    } else if ix < 0x40c0_0000 {
-        signed(tail)
-    } else {
-        signed(far)
-    }
-}
-
-/// `a` where `c`, else `b`, element by element (a select per coefficient, so it vectorises).
-#[inline(always)]
-fn select<const N: usize>(c: bool, a: [f32; N], b: [f32; N]) -> [f32; N] {
-    let mut out = b;
-    for (o, x) in out.iter_mut().zip(a) {
-        *o = if c { x } else { *o };
-    }
-    out
 }
 
 /// Store `key` as column `token` of the transposed key table `kt` (`[DIM, tokens]`).
