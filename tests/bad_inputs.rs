@@ -4,18 +4,12 @@
 
 use std::path::PathBuf;
 use tmf_host::aligned::AlignedBytes;
-use tmf_nostd::{Estimate, Frame, Model, RunState, PIXELS};
+use tmf_nostd::{Frame, Model, RunState, PIXELS};
 
 fn blob(set: &str) -> AlignedBytes {
     AlignedBytes::read(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(format!("fixtures/blobs/{set}-random.f32.postcard"))).unwrap()
 }
 
-fn finite_or_flagged(e: &Estimate) -> bool {
-    let t = e.translation_m.iter().all(|v| v.is_finite());
-    let q = [e.rotation.w, e.rotation.i, e.rotation.j, e.rotation.k].iter().all(|v| v.is_finite());
-    let p = [e.pointing.w, e.pointing.i, e.pointing.j, e.pointing.k].iter().all(|v| v.is_finite());
-    (t || !e.flags.translation_valid) && (q || !e.flags.rotation_valid) && (p || !e.flags.pointing_valid) && e.pointing_error_rad.is_finite()
-}
 
 #[test]
 fn bad_input_matrix() {
@@ -45,7 +39,7 @@ fn bad_input_matrix() {
                     let frame = Frame { visible: v.as_slice().try_into().unwrap(), thermal: t.as_slice().try_into().unwrap(), range_m: range };
                     let e = model.infer(&mut state, &frame);
                     let ctx = format!("{set}, range {rn}, visible {vn}, thermal {tn}: {e:?}");
-                    assert!(finite_or_flagged(&e), "{ctx}");
+                    assert!(e.finite_or_flagged(), "{ctx}");
                     if set == "fusion" {
                         assert_eq!(e.flags.range_used, usable, "{ctx}");
                         assert_eq!(e.flags.range_rejected, range.is_some() && !usable, "{ctx}");

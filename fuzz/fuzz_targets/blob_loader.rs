@@ -12,14 +12,8 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use tmf_nostd::{blob::Blob, scrub::Scrubber, Estimate, Frame, Int8Model, Int8RunState, Model, RunState, PIXELS};
+use tmf_nostd::{blob::Blob, scrub::Scrubber, Frame, Int8Model, Int8RunState, Model, RunState, PIXELS};
 
-fn finite_or_flagged(e: &Estimate) -> bool {
-    let t = e.translation_m.iter().all(|v| v.is_finite());
-    let q = e.rotation.coords.iter().all(|v| v.is_finite());
-    let p = e.pointing.coords.iter().all(|v| v.is_finite());
-    (t || !e.flags.translation_valid) && (q || !e.flags.rotation_valid) && (p || !e.flags.pointing_valid)
-}
 
 fuzz_target!(|data: &[u8]| {
     let Some((&mode, body)) = data.split_first() else { return };
@@ -48,12 +42,12 @@ fuzz_target!(|data: &[u8]| {
     if let Ok(model) = Model::new_checked(bytes) {
         accepted = true;
         let mut state = Box::new(RunState::new());
-        assert!(finite_or_flagged(&model.infer(&mut state, &frame)));
+        assert!(model.infer(&mut state, &frame).finite_or_flagged());
     }
     if let Ok(model) = Int8Model::new_checked(bytes) {
         accepted = true;
         let mut state = Box::new(Int8RunState::new());
-        assert!(finite_or_flagged(&model.infer(&mut state, &frame)));
+        assert!(model.infer(&mut state, &frame).finite_or_flagged());
     }
     match Scrubber::new(bytes) {
         Ok(mut scrub) => assert!(scrub.cycle(bytes).is_ok(), "scrubber rejects the blob it accepted"),

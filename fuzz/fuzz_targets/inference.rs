@@ -12,7 +12,7 @@
 use std::sync::OnceLock;
 
 use libfuzzer_sys::fuzz_target;
-use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, Model, RunState, PIXELS};
+use tmf_nostd::{Frame, Int8Model, Int8RunState, Model, RunState, PIXELS};
 
 const BLOBS: [&[u8]; 4] = [
     include_bytes!("../../fixtures/blobs/fusion-random.f32.postcard"),
@@ -38,12 +38,6 @@ fn blob(i: usize) -> &'static [u8] {
     &bytemuck::cast_slice::<u128, u8>(v)[..BLOBS[i].len()]
 }
 
-fn finite_or_flagged(e: &Estimate) -> bool {
-    let t = e.translation_m.iter().all(|v| v.is_finite());
-    let q = e.rotation.coords.iter().all(|v| v.is_finite());
-    let p = e.pointing.coords.iter().all(|v| v.is_finite());
-    (t || !e.flags.translation_valid) && (q || !e.flags.rotation_valid) && (p || !e.flags.pointing_valid)
-}
 
 fuzz_target!(|data: &[u8]| {
     if data.len() < 7 {
@@ -72,7 +66,7 @@ fuzz_target!(|data: &[u8]| {
         let mut state = Box::new(Int8RunState::new());
         (model.infer(&mut state, &frame), model.infer(&mut state, &frame))
     };
-    assert!(finite_or_flagged(&a), "{a:?}");
+    assert!(a.finite_or_flagged(), "{a:?}");
     assert_eq!(format!("{a:?}"), format!("{b:?}"), "not deterministic");
     let usable = range_m.is_some_and(|r| r.is_finite() && r > 0.0);
     if which % 2 == 0 {

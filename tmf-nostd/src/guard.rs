@@ -17,11 +17,12 @@
 //!
 //! ```
 //! use tmf_nostd::guard::RangeGuard;
-//! let g = RangeGuard::new_checked(1.0, 0.1).unwrap();
+//! let g = RangeGuard::new_checked(1.0, 0.1)?;
 //! assert!(g.admits(10.0, 9.0));  // 1 m short of 10 m: within 1 m + 10 %
 //! assert!(!g.admits(10.0, 6.0)); // 4 m short: contended
 //! assert!(g.admits(10.0, 16.0)); // long returns are not contended
 //! assert!(RangeGuard::new_checked(f32::NAN, 0.1).is_err());
+//! # Ok::<(), tmf_nostd::Error>(())
 //! ```
 
 use crate::model::{forward, Walk};

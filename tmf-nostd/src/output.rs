@@ -57,3 +57,20 @@ pub struct Estimate {
     /// Validity flags.
     pub flags: Flags,
 }
+
+impl Estimate {
+    /// The output contract of every inference (DESIGN.md §11): each output is finite or its
+    /// validity flag is clear, and the pointing error is finite.
+    ///
+    /// ```
+    /// fn usable(e: &tmf_nostd::Estimate) -> bool {
+    ///     e.finite_or_flagged() && e.flags.valid()
+    /// }
+    /// ```
+    pub fn finite_or_flagged(&self) -> bool {
+        let t = self.translation_m.iter().all(|v| v.is_finite());
+        let q = self.rotation.coords.iter().all(|v| v.is_finite());
+        let p = self.pointing.coords.iter().all(|v| v.is_finite());
+        (t || !self.flags.translation_valid) && (q || !self.flags.rotation_valid) && (p || !self.flags.pointing_valid) && self.pointing_error_rad.is_finite()
+    }
+}
