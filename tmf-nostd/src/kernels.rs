@@ -5,37 +5,70 @@ use crate::config::{DIM, MAX_TOKENS};
 use crate::weights::{Linear, Norm};
 
 /// `y = x W + b`: every output is `((0 + x_0 w_0o) + x_1 w_1o) + … + b_o`, inputs in
-/// increasing order, then the bias.
-///
-/// Outputs are produced [`TILE`] at a time with their accumulators in registers for the whole
-/// pass over the inputs (one weight load per multiply-add; the `[in, out]` layout makes each
-/// tile row contiguous). The order of operations per output is the plain loop's, so the bits
-/// are too.
+/// increasing order, then the bias. One row of [`linear_rows`].
 #[inline]
 pub fn linear<const I: usize, const O: usize>(l: &Linear<'_, I, O>, x: &[f32; I], y: &mut [f32; O]) {
+    linear_rows(l, core::array::from_ref(x), core::array::from_mut(y));
+}
+
+/// `y[r] = x[r] W + b` for `R` rows (tokens) at once, each output summed exactly as
+/// [`linear`] sums it.
+///
+/// Outputs are produced [`TILE`] at a time for all `R` rows, with the `R × TILE` accumulators
+/// in registers for the whole pass over the inputs: each weight is loaded once per `R` rows
+/// (the `[in, out]` layout makes each tile row contiguous) and the `R × TILE` sums are
+/// independent chains. The order of operations per output is the plain loop's, so the bits are
+/// the same for any `R` and `TILE`.
+#[inline]
+pub fn linear_rows<const I: usize, const O: usize, const R: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
     let tiles = O / TILE;
-    for (t, yt) in y.chunks_exact_mut(TILE).enumerate().take(tiles) {
+    for t in 0..tiles {
         let cols = t * TILE..(t + 1) * TILE;
-        let mut acc = [0.0f32; TILE];
-        for (xi, row) in x.iter().zip(l.w.iter()) {
-            for (a, w) in acc.iter_mut().zip(row.get(cols.clone()).unwrap_or(&[])) {
-                *a += xi * w;
+        let mut acc = [[0.0f32; TILE]; R];
+        for (i, row) in l.w.iter().enumerate() {
+            let w = row.get(cols.clone()).unwrap_or(&[]);
+            for (a, xr) in acc.iter_mut().zip(x.iter()) {
+                let xi = xr.get(i).copied().unwrap_or(0.0);
+                for (a, w) in a.iter_mut().zip(w) {
+                    *a += xi * w;
+                }
             }
         }
-        yt.copy_from_slice(&acc);
+        for (yr, a) in y.iter_mut().zip(acc.iter()) {
+            for (d, a) in yr.iter_mut().skip(t * TILE).zip(a.iter()) {
+                *d = *a;
+            }
+        }
     }
-    // Outputs past the last whole tile (the 3- and 4-wide heads): the plain loop.
-    let done = tiles * TILE;
-    for (o, yo) in y.iter_mut().enumerate().skip(done) {
-        *yo = x.iter().zip(l.w.iter()).fold(0.0f32, |s, (xi, row)| s + xi * row.get(o).copied().unwrap_or(0.0));
-    }
-    for (yo, b) in y.iter_mut().zip(l.b.iter()) {
-        *yo += b;
+    for (yr, xr) in y.iter_mut().zip(x.iter()) {
+        // Outputs past the last whole tile (the 3- and 4-wide heads): the plain loop.
+        for (o, yo) in yr.iter_mut().enumerate().skip(tiles * TILE) {
+            *yo = xr.iter().zip(l.w.iter()).fold(0.0f32, |s, (xi, row)| s + xi * row.get(o).copied().unwrap_or(0.0));
+        }
+        for (yo, b) in yr.iter_mut().zip(l.b.iter()) {
+            *yo += b;
+        }
     }
 }
 
-/// Outputs per register tile of [`linear`]: 16 f32 accumulators (four SSE or two AVX registers).
+/// Outputs per register tile of [`linear_rows`], chosen per target so that the
+/// `ROWS × TILE` accumulators fill the vector registers without spilling: four AVX-512
+/// registers per row, two AVX, two SSE, and four scalar FPU registers elsewhere (Cortex-M7).
+/// The bits do not depend on it.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+pub const TILE: usize = 64;
+/// See the AVX-512 definition.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx", not(target_feature = "avx512f")))]
 pub const TILE: usize = 16;
+/// See the AVX-512 definition.
+#[cfg(all(target_arch = "x86_64", not(target_feature = "avx")))]
+pub const TILE: usize = 8;
+/// See the AVX-512 definition.
+#[cfg(not(target_arch = "x86_64"))]
+pub const TILE: usize = 4;
+
+/// Tokens per block of [`linear_rows`] in the encoder and the patch embedding.
+pub const ROWS: usize = 4;
 
 /// LayerNorm over one token: biased variance, `((x - mean) * rstd) * g + b`.
 #[inline]

@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, attention_scores, gelu, layer_norm, linear, softmax, store_key_column};
+use crate::kernels::{add_assign, attention_scores, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -196,41 +196,34 @@ impl<'a> Model<'a> {
     fn embed_tokens(&self, s: &mut RunState, frame: &Frame<'_>, range: Option<f32>) {
         let w = &self.weights;
         let n = &self.norm;
-        let mut slots = s.x.iter_mut().zip(w.pos.iter());
+        let RunState { x, patch, gamma, small, .. } = s;
         let mut modality = w.modality.iter();
-        if let (Some((x, pos)), Some(m)) = (slots.next(), modality.next()) {
-            *x = *w.cls;
-            add_assign(x, pos);
-            add_assign(x, m);
+        if let (Some(x0), Some(pos), Some(m)) = (x.first_mut(), w.pos.first(), modality.next()) {
+            *x0 = *w.cls;
+            add_assign(x0, pos);
+            add_assign(x0, m);
         }
-        let visible_mod = modality.next();
-        for (gy, (x, pos)) in (0..PATCHES).zip(slots.by_ref()) {
-            gather_patch(&mut s.patch, frame.visible, gy, |p| (p as f32 / 255.0 - n.visible_mean) / n.visible_std);
-            embed_token(&w.visible, &s.patch, x, pos, visible_mod);
-        }
+        let visible = |p: u8| (p as f32 / 255.0 - n.visible_mean) / n.visible_std;
+        embed_image(&w.visible, frame.visible, visible, modality.next(), w.pos, patch, x, 1);
         let Some(fusion) = &w.fusion else { return };
-        let thermal_mod = modality.next();
-        for (gy, (x, pos)) in (0..PATCHES).zip(slots.by_ref()) {
-            gather_patch(&mut s.patch, frame.thermal, gy, |c| {
-                (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std
-            });
-            embed_token(&fusion.thermal, &s.patch, x, pos, thermal_mod);
-        }
+        let thermal = |c: u16| (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std;
+        embed_image(&fusion.thermal, frame.thermal, thermal, modality.next(), w.pos, patch, x, 1 + PATCHES);
         let range_mod = modality.next();
-        if let Some((x, pos)) = slots.next() {
+        let slot = 1 + 2 * PATCHES;
+        if let (Some(x), Some(pos)) = (x.get_mut(slot), w.pos.get(slot)) {
             let enc = &fusion.range;
             match range {
                 Some(r) => {
                     let r = r / n.range_scale_m;
-                    let (cos, sin) = s.gamma.split_at_mut(FOURIER);
+                    let (cos, sin) = gamma.split_at_mut(FOURIER);
                     for ((b, c), si) in enc.b.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
                         let arg = core::f32::consts::TAU * b * r;
                         *c = libm::cosf(arg);
                         *si = libm::sinf(arg);
                     }
-                    linear(&enc.fc1, &s.gamma, &mut s.small);
-                    gelu(&mut s.small);
-                    linear(&enc.fc2, &s.small, x);
+                    linear(&enc.fc1, gamma, small);
+                    gelu(small);
+                    linear(&enc.fc2, small, x);
                 }
                 None => *x = *enc.null,
             }
@@ -251,45 +244,33 @@ impl<'a> Model<'a> {
         observer: &mut O,
     ) {
         let eps = self.norm.layernorm_eps;
-        let RunState { x, kt, v, scores, h, q, ctx, proj, hidden, .. } = s;
-        for (j, (xj, vj)) in x.iter().zip(v.iter_mut()).enumerate().take(tokens) {
-            layer_norm(&layer.ln1, eps, xj, h);
-            // `proj` is free until the queries start: it holds this token's key on its way into `kt`.
-            linear(&layer.k, h, proj);
-            store_key_column(kt, j, proj);
-            linear(&layer.v, h, vj);
-        }
-        // Each query reads only its own row of x (plus K, V computed above), so the
-        // residual stream can be updated in place, one token at a time.
-        for (i, xi) in x.iter_mut().enumerate().take(queries) {
-            layer_norm(&layer.ln1, eps, xi, h);
-            linear(&layer.q, h, q);
-            *ctx = [0.0; DIM];
-            for (head, (qh, ch)) in q.chunks_exact(HEAD_DIM).zip(ctx.chunks_exact_mut(HEAD_DIM)).enumerate() {
-                let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-                let row = scores.get_mut(..tokens).unwrap_or(&mut []);
-                attention_scores(qh, kt.get(cols.clone()).unwrap_or(&[]), SCALE, row);
-                softmax(row);
-                observer.attention(l, head, i, row);
-                for (p, vj) in row.iter().zip(v.iter()) {
-                    for (c, vv) in ch.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
-                        *c += p * vv;
-                    }
+        // Keys and values of every token, then the queries, each `ROWS` tokens at a time
+        // (the rest one by one): a block shares every weight load, and no output's operations
+        // change. Each query reads only its own row of x (plus K, V computed first), so the
+        // residual stream is updated in place, block by block.
+        for start in (0..tokens).step_by(ROWS) {
+            if start + ROWS <= tokens {
+                key_values::<ROWS>(layer, eps, s, start);
+            } else {
+                for j in start..tokens {
+                    key_values::<1>(layer, eps, s, j);
                 }
             }
-            linear(&layer.out, ctx, proj);
-            add_assign(xi, proj);
-            layer_norm(&layer.ln2, eps, xi, h);
-            linear(&layer.fc1, h, hidden);
-            gelu(hidden);
-            linear(&layer.fc2, hidden, proj);
-            add_assign(xi, proj);
+        }
+        for start in (0..queries).step_by(ROWS) {
+            if start + ROWS <= queries {
+                query_block::<ROWS, O>(layer, eps, l, tokens, s, start, observer);
+            } else {
+                for i in start..queries {
+                    query_block::<1, O>(layer, eps, l, tokens, s, i, observer);
+                }
+            }
         }
     }
 
     fn raw_heads(&self, s: &mut RunState) -> HeadOutputs {
         let w = &self.weights;
-        let RunState { x, h, small, .. } = s;
+        let RunState { x, h: [h, ..], small, .. } = s;
         if let Some(cls) = x.first() {
             layer_norm(&w.norm, self.norm.layernorm_eps, cls, h);
         }
@@ -340,12 +321,111 @@ pub(crate) fn gather_patch<T: Copy, U>(patch: &mut [U; PATCH_DIM], image: &[T; P
     }
 }
 
+/// Tokens `first .. first + PATCHES`: the patch projection of `image` (each pixel mapped by
+/// `pixel`) plus positional and modality embeddings, `ROWS` patches at a time.
+#[allow(clippy::too_many_arguments)]
+fn embed_image<T: Copy>(
+    proj: &Linear<'_, PATCH_DIM, DIM>,
+    image: &[T; PIXELS],
+    pixel: impl Fn(T) -> f32,
+    modality: Option<&[f32; DIM]>,
+    pos: &[[f32; DIM]],
+    patch: &mut [[f32; PATCH_DIM]; ROWS],
+    x: &mut [[f32; DIM]; MAX_TOKENS],
+    first: usize,
+) {
+    let xs = x.get_mut(first..first + PATCHES).unwrap_or(&mut []);
+    let ps = pos.get(first..first + PATCHES).unwrap_or(&[]);
+    for (b, (xb, pb)) in xs.chunks_exact_mut(ROWS).zip(ps.chunks_exact(ROWS)).enumerate() {
+        for (r, pr) in patch.iter_mut().enumerate() {
+            gather_patch(pr, image, b * ROWS + r, &pixel);
+        }
+        if let Ok(xb) = <&mut [[f32; DIM]; ROWS]>::try_from(xb) {
+            linear_rows(proj, patch, xb);
+            for (xr, p) in xb.iter_mut().zip(pb) {
+                add_assign(xr, p);
+                if let Some(m) = modality {
+                    add_assign(xr, m);
+                }
+            }
+        }
+    }
+}
+
+const _: () = assert!(PATCHES.is_multiple_of(ROWS), "image tokens come in whole blocks");
+
+/// LayerNorm 1, key and value of the `R` tokens from `start` into `kt` and `v`.
 #[inline]
-fn embed_token(proj: &Linear<'_, PATCH_DIM, DIM>, patch: &[f32; PATCH_DIM], x: &mut [f32; DIM], pos: &[f32; DIM], m: Option<&[f32; DIM]>) {
-    linear(proj, patch, x);
-    add_assign(x, pos);
-    if let Some(m) = m {
-        add_assign(x, m);
+fn key_values<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut RunState, start: usize) {
+    let RunState { x, kt, v, h, proj, .. } = s;
+    let (Some(hb), Some(pb)) = (h.first_chunk_mut::<R>(), proj.first_chunk_mut::<R>()) else { return };
+    let Some(Ok(vb)) = v.get_mut(start..start + R).map(<&mut [[f32; DIM]; R]>::try_from) else { return };
+    for (xj, hj) in x.iter().skip(start).zip(hb.iter_mut()) {
+        layer_norm(&layer.ln1, eps, xj, hj);
+    }
+    // `proj` is free until the queries start: it holds the keys on their way into `kt`.
+    linear_rows(&layer.k, hb, pb);
+    for (j, key) in pb.iter().enumerate() {
+        store_key_column(kt, start + j, key);
+    }
+    linear_rows(&layer.v, hb, vb);
+}
+
+/// Attention and MLP of the `R` query tokens from `start`, updating their rows of `x`.
+#[inline]
+fn query_block<const R: usize, O: AttentionObserver>(
+    layer: &Layer<'_>,
+    eps: f32,
+    l: usize,
+    tokens: usize,
+    s: &mut RunState,
+    start: usize,
+    observer: &mut O,
+) {
+    let RunState { x, kt, v, scores, h, q, ctx, proj, hidden, .. } = s;
+    let (Some(hb), Some(qb), Some(cb), Some(pb), Some(fb)) = (
+        h.first_chunk_mut::<R>(),
+        q.first_chunk_mut::<R>(),
+        ctx.first_chunk_mut::<R>(),
+        proj.first_chunk_mut::<R>(),
+        hidden.first_chunk_mut::<R>(),
+    ) else {
+        return;
+    };
+    let Some(Ok(xb)) = x.get_mut(start..start + R).map(<&mut [[f32; DIM]; R]>::try_from) else { return };
+    for (xi, hi) in xb.iter().zip(hb.iter_mut()) {
+        layer_norm(&layer.ln1, eps, xi, hi);
+    }
+    linear_rows(&layer.q, hb, qb);
+    for (r, (qi, ci)) in qb.iter().zip(cb.iter_mut()).enumerate() {
+        *ci = [0.0; DIM];
+        for (head, (qh, ch)) in qi.chunks_exact(HEAD_DIM).zip(ci.chunks_exact_mut(HEAD_DIM)).enumerate() {
+            let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+            let row = scores.get_mut(..tokens).unwrap_or(&mut []);
+            attention_scores(qh, kt.get(cols.clone()).unwrap_or(&[]), SCALE, row);
+            softmax(row);
+            observer.attention(l, head, start + r, row);
+            for (p, vj) in row.iter().zip(v.iter()) {
+                for (c, vv) in ch.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
+                    *c += p * vv;
+                }
+            }
+        }
+    }
+    linear_rows(&layer.out, cb, pb);
+    for (xi, pi) in xb.iter_mut().zip(pb.iter()) {
+        add_assign(xi, pi);
+    }
+    for (xi, hi) in xb.iter().zip(hb.iter_mut()) {
+        layer_norm(&layer.ln2, eps, xi, hi);
+    }
+    linear_rows(&layer.fc1, hb, fb);
+    for fi in fb.iter_mut() {
+        gelu(fi);
+    }
+    linear_rows(&layer.fc2, fb, pb);
+    for (xi, pi) in xb.iter_mut().zip(pb.iter()) {
+        add_assign(xi, pi);
     }
 }
 

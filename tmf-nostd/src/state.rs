@@ -1,6 +1,7 @@
 //! The mutable working memory of one forward pass (the weights are elsewhere, immutable).
 
 use crate::config::*;
+use crate::kernels::ROWS;
 
 /// All working memory of a forward pass, owned by the caller so that flight software
 /// decides where it lives (a `static`, the stack, a particular RAM region).
@@ -22,18 +23,19 @@ pub struct RunState {
     pub(crate) v: [[f32; DIM]; MAX_TOKENS],
     /// `[tokens]` attention scores, then weights, of one query and head.
     pub(crate) scores: [f32; MAX_TOKENS],
-    /// `[PATCH_DIM]` one normalised image patch.
-    pub(crate) patch: [f32; PATCH_DIM],
-    /// `[DIM]` a normalised token.
-    pub(crate) h: [f32; DIM],
-    /// `[DIM]` the query of one token.
-    pub(crate) q: [f32; DIM],
-    /// `[DIM]` the attention context of one token (heads side by side).
-    pub(crate) ctx: [f32; DIM],
-    /// `[DIM]` an output projection before it joins the residual stream.
-    pub(crate) proj: [f32; DIM],
-    /// `[MLP_HIDDEN]` the MLP hidden activation of one token.
-    pub(crate) hidden: [f32; MLP_HIDDEN],
+    /// `[ROWS, PATCH_DIM]` normalised image patches of one block of tokens.
+    pub(crate) patch: [[f32; PATCH_DIM]; ROWS],
+    /// `[ROWS, DIM]` normalised tokens of one block (row 0 also the final CLS state).
+    pub(crate) h: [[f32; DIM]; ROWS],
+    /// `[ROWS, DIM]` queries of one block.
+    pub(crate) q: [[f32; DIM]; ROWS],
+    /// `[ROWS, DIM]` attention contexts of one block (heads side by side).
+    pub(crate) ctx: [[f32; DIM]; ROWS],
+    /// `[ROWS, DIM]` keys on their way into `kt`, then output projections before they join
+    /// the residual stream.
+    pub(crate) proj: [[f32; DIM]; ROWS],
+    /// `[ROWS, MLP_HIDDEN]` MLP hidden activations of one block.
+    pub(crate) hidden: [[f32; MLP_HIDDEN]; ROWS],
     /// `[FOURIER_FEATURES]` the Fourier features `γ(r)`.
     pub(crate) gamma: [f32; FOURIER_FEATURES],
     /// `[RANGE_HIDDEN]` the range MLP's hidden activation; also the output heads' (same width).
@@ -53,12 +55,12 @@ impl RunState {
             kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
             scores: [0.0; MAX_TOKENS],
-            patch: [0.0; PATCH_DIM],
-            h: [0.0; DIM],
-            q: [0.0; DIM],
-            ctx: [0.0; DIM],
-            proj: [0.0; DIM],
-            hidden: [0.0; MLP_HIDDEN],
+            patch: [[0.0; PATCH_DIM]; ROWS],
+            h: [[0.0; DIM]; ROWS],
+            q: [[0.0; DIM]; ROWS],
+            ctx: [[0.0; DIM]; ROWS],
+            proj: [[0.0; DIM]; ROWS],
+            hidden: [[0.0; MLP_HIDDEN]; ROWS],
             gamma: [0.0; FOURIER_FEATURES],
             small: [0.0; RANGE_HIDDEN],
         }

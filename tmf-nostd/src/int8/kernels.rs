@@ -35,17 +35,39 @@ pub fn sat16(v: i64) -> i16 {
     v.clamp(i16::MIN as i64, i16::MAX as i64) as i16
 }
 
+/// Outputs per register tile of [`accumulate`]: 64 `i32` accumulators on x86_64 (the vector
+/// registers hold them; 64 measured faster than 16 or 32 with SSE2 and AVX-512 alike), 4 on
+/// scalar cores such as the Cortex-M7 (general registers, no spills). The bits do not depend on it.
+#[cfg(target_arch = "x86_64")]
+pub const TILE: usize = 64;
+/// See the x86_64 definition.
+#[cfg(not(target_arch = "x86_64"))]
+pub const TILE: usize = 4;
+
 /// `acc_o = bias_o + Σ_i x_i · w[i][o]` (exact; order irrelevant), into `acc[..O]`.
+///
+/// Outputs are produced [`TILE`] at a time with their accumulators in registers for the whole
+/// pass over the inputs (the `[in, out]` layout makes each tile row contiguous), as the f32
+/// `linear` does; integer sums are exact, so any order gives the same bits.
 #[inline]
 pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i32>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
-    for (a, b) in acc.iter_mut().zip(l.rq[0].iter()) {
-        *a = *b;
-    }
-    for (xi, row) in x.iter().zip(l.w.iter()) {
-        let xi: i32 = (*xi).into();
-        for (a, w) in acc.iter_mut().zip(row.iter()) {
-            *a = a.wrapping_add(xi.wrapping_mul(*w as i32));
+    let tiles = O / TILE;
+    for (t, at) in acc.chunks_exact_mut(TILE).enumerate().take(tiles) {
+        let cols = t * TILE..(t + 1) * TILE;
+        let mut a = [0i32; TILE];
+        for (xi, row) in x.iter().zip(l.w.iter()) {
+            for (a, w) in a.iter_mut().zip(row.get(cols.clone()).unwrap_or(&[])) {
+                *a = a.wrapping_add(Into::<i32>::into(*xi).wrapping_mul(*w as i32));
+            }
         }
+        for ((d, a), b) in at.iter_mut().zip(a.iter()).zip(l.rq[0].get(cols).unwrap_or(&[])) {
+            *d = a.wrapping_add(*b);
+        }
+    }
+    // Outputs past the last whole tile (the 3- and 4-wide heads): the plain loop.
+    for (o, a) in acc.iter_mut().enumerate().take(O).skip(tiles * TILE) {
+        let bias = l.rq[0].get(o).copied().unwrap_or(0);
+        *a = x.iter().zip(l.w.iter()).fold(bias, |s, (xi, row)| s.wrapping_add(Into::<i32>::into(*xi).wrapping_mul(row.get(o).copied().unwrap_or(0) as i32)));
     }
 }
 
@@ -147,20 +169,32 @@ const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
 /// products in, Q15 probabilities out.
 #[inline]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v)) as i64;
+    let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v));
     let mut sum = 0i64;
     for v in scores.iter_mut() {
-        let delta = max.wrapping_sub(*v as i64);
-        let u = requant(delta, m, s);
+        // 0 ≤ Δ ≤ 2^19 (|q·k| ≤ 16 · 2^14) and 0 ≤ M < 2^31: both fit u32, so the exact
+        // 64-bit product is an unsigned 32 × 32 multiply.
+        let delta = max.wrapping_sub(*v) as u32 as u64;
+        let u = round_shift_u(delta.wrapping_mul(m as u32 as u64), s as u32);
         let k = u >> 6;
-        let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as i64;
-        let e = if k > 31 { 0 } else { round_shift(t, k as u32) };
+        let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as u64;
+        let e = if k > 31 { 0 } else { round_shift_u(t, k as u32) };
         *v = e as i32;
-        sum = sum.wrapping_add(e);
+        sum = sum.wrapping_add(e as i64);
     }
     let recip = (1i64 << 46).checked_div(sum).unwrap_or(0);
     for v in scores.iter_mut() {
         *v = round_shift((*v as i64).wrapping_mul(recip), 31) as i32;
+    }
+}
+
+/// [`round_shift`] of a non-negative value (the same result; logical shifts).
+#[inline(always)]
+fn round_shift_u(x: u64, s: u32) -> u64 {
+    if s == 0 {
+        x
+    } else {
+        x.wrapping_add(1u64.wrapping_shl(s - 1)).wrapping_shr(s)
     }
 }
 

@@ -225,12 +225,17 @@ fn encoder_layer<O: AttentionObserver>(
             let row = scores.get_mut(..tokens).unwrap_or(&mut []);
             softmax(exp2, m_sm, s_sm, row);
             observer.attention_q15(l, head, i, row);
-            for (d, c) in ch.iter_mut().enumerate() {
-                let col = head * HEAD_DIM + d;
-                let sum = row.iter().zip(v.iter()).fold(0i64, |a, (&p, vj)| {
-                    a.wrapping_add((p as i64).wrapping_mul(vj.get(col).copied().unwrap_or(0) as i64))
-                });
-                *c = sat8(requant(sum, m_ctx, s_ctx));
+            // Σ_j P_j · v_{j,c} for the head's columns at once, token by token (contiguous
+            // in `v`). i32 is exact here: P_j ≥ 0 and Σ_j P_j ≤ 2^15 + tokens/2 (each P_j is
+            // e_j·⌊2^46/Σe⌋/2^31 rounded), so |sum| ≤ 128 · (2^15 + 65) < 2^23.
+            let mut sums = [0i32; HEAD_DIM];
+            for (&p, vj) in row.iter().zip(v.iter()) {
+                for (sc, &vc) in sums.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
+                    *sc = sc.wrapping_add(p.wrapping_mul(vc as i32));
+                }
+            }
+            for (c, &sc) in ch.iter_mut().zip(sums.iter()) {
+                *c = sat8(requant(sc as i64, m_ctx, s_ctx));
             }
         }
         linear_residual(&layer.out, ctx, acc, xi);
