@@ -198,8 +198,8 @@ class RustEngines:
             raise SystemExit(f"tmf-peers died on `{command}` (exit {self.proc.returncode}); see its error above")
         return line.split()
 
-    def engine(self, name: str) -> "RustEngine":
-        return RustEngine(self, name)
+    def engine(self, name: str, build: str = "") -> "RustEngine":
+        return RustEngine(self, name, build)
 
     def close(self):
         self.proc.stdin.close()
@@ -207,10 +207,10 @@ class RustEngines:
 
 
 class RustEngine:
-    def __init__(self, server: RustEngines, name: str):
+    def __init__(self, server: RustEngines, name: str, build: str = ""):
         self.server, self.remote = server, name
         engine, precision = name.split("-")
-        self.name = {"crate": "tmf-nostd", "tract": "tract"}[engine]
+        self.name = {"crate": "tmf-nostd", "tract": "tract"}[engine] + build
         self.precision = precision
 
     def outputs(self, n: int) -> np.ndarray:
@@ -223,6 +223,8 @@ class RustEngine:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--peers-bin", type=Path, required=True, help="benches/peers/target/release/tmf-peers")
+    ap.add_argument("--peers-bin-native", type=Path,
+                    help="the same harness built with -C target-cpu=native: adds the crate rows of that build")
     ap.add_argument("--blob-f32", type=Path, required=True)
     ap.add_argument("--blob-int8", type=Path, help="the crate's int8 blob (only when the crate has Int8Model)")
     ap.add_argument("--onnx", type=Path, required=True)
@@ -248,6 +250,12 @@ def main() -> None:
     int8_onnx = quantise(a.onnx, cases, a.out / (a.onnx.stem + ".ort-int8.onnx"))
     crate = [server.engine(name) for name in server.names if name.startswith("crate-")]
     others = [server.engine(name) for name in server.names if not name.startswith("crate-")]
+    # The crate built for this CPU (AVX-512 here, as ONNX Runtime picks its kernels at run time):
+    # the same bits (tier 2 runs in that build too), wider vectors.
+    native_server = RustEngines(a.peers_bin_native, rust_args) if a.peers_bin_native else None
+    if native_server:
+        crate += [native_server.engine(name, " (target-cpu=native)") for name in native_server.names
+                  if name.startswith("crate-")]
     # Report order: the crate (reference of the output check), ONNX Runtime, tract, PyTorch.
     engines = [*crate, ort_engine("onnxruntime", "f32", a.onnx, cases),
                ort_engine("onnxruntime", "int8", int8_onnx, cases), *others, torch_engine(a.safetensors, cases)]
@@ -274,6 +282,8 @@ def main() -> None:
             times[i] += engines[i].run(a.iters, n)
     load_after = os.getloadavg()
     server.close()
+    if native_server:
+        native_server.close()
 
     med = {i: float(np.median(t)) / 1e6 for i, t in times.items()}
     ort_ix = next(i for i, e in enumerate(engines) if (e.name, e.precision) == ("onnxruntime", "f32"))

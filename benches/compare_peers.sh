@@ -5,7 +5,10 @@
 # eager f32. Interleaved rounds; prints medians and ratios to ONNX Runtime f32 and writes
 # out/peers/peers.json (+ peers-detail.json). Method: benches/compare_peers.py.
 #
-#   benches/compare_peers.sh [--model auto|shipped|fixture] [--rounds N] [--iters N] [--warmup N]
+#   benches/compare_peers.sh [--model auto|shipped|fixture] [--native] [--rounds N] [--iters N] [--warmup N]
+#
+# --native also builds the harness with -C target-cpu=native (benches/peers/target-native; a
+# second tract build the first time) and adds the crate's rows for that build.
 #
 # --model auto (default) uses the shipped weights/tmf-net-s.* when all three f32 files
 # are there, else the fixture model (fixtures/blobs|models/fusion-random.*).
@@ -17,12 +20,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 model=auto
+native=no
 py_args=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --model) model=${2:?--model needs auto, shipped or fixture}; shift 2 ;;
+    --native) native=yes; shift ;;
     --rounds|--iters|--warmup) py_args+=("$1" "${2:?$1 needs a number}"); shift 2 ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
     *) echo "compare_peers.sh: unknown argument $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -58,11 +63,18 @@ fi
 
 echo "== building the Rust engines (benches/peers: tmf-nostd + tract-onnx, release) =="
 cargo build --release --locked --quiet --manifest-path benches/peers/Cargo.toml
+native_args=()
+if [ "$native" = yes ]; then
+  echo "== building the same harness with -C target-cpu=native (benches/peers/target-native) =="
+  CARGO_TARGET_DIR=benches/peers/target-native RUSTFLAGS="-C target-cpu=native" \
+    cargo build --release --locked --quiet --manifest-path benches/peers/Cargo.toml
+  native_args=(--peers-bin-native benches/peers/target-native/release/tmf-peers)
+fi
 
 . benches/peers/python.sh
 
 echo "== timing =="
 # CARGO_TARGET_DIR, when set, is where cargo put the binary.
 exec "$py" benches/compare_peers.py --peers-bin "${CARGO_TARGET_DIR:-benches/peers/target}/release/tmf-peers" \
-  --blob-f32 "$blob" "${int8_args[@]}" --onnx "$onnx" --safetensors "$st" --inputs "$inputs" \
+  "${native_args[@]}" --blob-f32 "$blob" "${int8_args[@]}" --onnx "$onnx" --safetensors "$st" --inputs "$inputs" \
   --label "$label" --int8-note "$int8_note" "${py_args[@]}"

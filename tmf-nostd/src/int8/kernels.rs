@@ -123,7 +123,7 @@ pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
     }
 }
 
-/// `⌊√n⌋`, bit by bit in a fixed 32 iterations (exact for every `n < 2^62`).
+/// `⌊√n⌋`, bit by bit in a fixed 32 iterations without branches (exact for every `n < 2^62`).
 #[inline]
 pub fn isqrt(n: u64) -> u64 {
     let mut rem = n;
@@ -131,15 +131,31 @@ pub fn isqrt(n: u64) -> u64 {
     let mut bit = 1u64 << 62;
     for _ in 0..32 {
         let trial = root.wrapping_add(bit);
-        if rem >= trial {
-            rem = rem.wrapping_sub(trial);
-            root = (root >> 1).wrapping_add(bit);
-        } else {
-            root >>= 1;
-        }
+        // Taken or not, the same instructions run (a mask, not a branch).
+        let take = 0u64.wrapping_sub(u64::from(rem >= trial));
+        rem = rem.wrapping_sub(trial & take);
+        root = (root >> 1).wrapping_add(bit & take);
         bit >>= 2;
     }
     root
+}
+
+/// `⌊n / d⌋` for `n < 2^48` and `1 ≤ d < 2^24`: long division in base 2^8 with 32-bit
+/// divisions, a fixed six steps (each remainder is below `d`, so `remainder · 2^8 + digit` fits
+/// 32 bits). A 64-bit `/` is a library loop on 32-bit cores whose length depends on the
+/// operands; this keeps the instruction count of the integer LayerNorm and softmax independent
+/// of the data. (`d = 0` gives a meaningless value, never a panic; the callers' bounds exclude it.)
+#[inline]
+pub fn div_u48(n: u64, d: u32) -> u64 {
+    let mut q = 0u64;
+    let mut r = 0u32;
+    for i in (0..6u32).rev() {
+        let t = r.wrapping_shl(8) | ((n >> (8 * i)) & 0xff) as u32;
+        let digit = t.checked_div(d).unwrap_or(0);
+        r = t.wrapping_sub(digit.wrapping_mul(d));
+        q = (q << 8) | u64::from(digit);
+    }
+    q
 }
 
 /// Integer LayerNorm of one residual token (`docs/int8-spec.md` §6).
@@ -156,7 +172,8 @@ pub fn layer_norm(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
         s.wrapping_add(d.wrapping_mul(d))
     });
     let den = isqrt(((var >> 6).wrapping_add(e)) as u64).max(1) as i64;
-    let r = (1i64 << 40).checked_div(den).unwrap_or(0);
+    // den < 2^23: ⌊V/64⌋ + E < 2^46 (V < 2^51, E < 2^31).
+    let r = div_u48(1 << 40, den as u32) as i64;
     for (((yo, &xi), &gi), &bi) in y.iter_mut().zip(x.iter()).zip(g.iter()).zip(b.iter()) {
         let nq = round_shift(dev(xi).wrapping_mul(r), 24);
         *yo = sat8(round_shift(nq.wrapping_mul(gi as i64).wrapping_add(bi as i64), q));
@@ -177,12 +194,17 @@ pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
         let delta = max.wrapping_sub(*v) as u32 as u64;
         let u = round_shift_u(delta.wrapping_mul(m as u32 as u64), s as u32);
         let k = u >> 6;
-        let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as u64;
-        let e = if k > 31 { 0 } else { round_shift_u(t, k as u32) };
+        let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as u32;
+        // e = rs(t, k) for k ≤ 31, else 0, evaluated the same way for every k (32-bit: t ≤ 2^15,
+        // so t + 2^30 fits), so that the cost of a row does not depend on its scores.
+        let kk = (k as u32) & 31;
+        let keep = 0u32.wrapping_sub(u32::from(k <= 31));
+        let e = (t.wrapping_add(1u32.wrapping_shl(kk) >> 1).wrapping_shr(kk)) & keep;
         *v = e as i32;
         sum = sum.wrapping_add(e as i64);
     }
-    let recip = (1i64 << 46).checked_div(sum).unwrap_or(0);
+    // 1 ≤ Σe ≤ tokens · 2^15 < 2^23 (the maximum contributes exp2[0] ≥ 1).
+    let recip = div_u48(1 << 46, sum as u32) as i64;
     for v in scores.iter_mut() {
         *v = round_shift((*v as i64).wrapping_mul(recip), 31) as i32;
     }
@@ -224,6 +246,21 @@ mod tests {
         for n in (0u64..5000).chain([u32::MAX as u64, (1 << 51) - 1, 1 << 51, 999_999_999_999]) {
             let r = isqrt(n);
             assert!(r * r <= n && (r + 1) * (r + 1) > n, "{n}: {r}");
+        }
+    }
+
+    #[test]
+    fn div_u48_is_exact_floor_division() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let edges = [(1u64 << 46, 1u32), (1 << 46, (1 << 24) - 1), (1 << 40, 1), ((1 << 48) - 1, 1), ((1 << 48) - 1, (1 << 24) - 1), (0, 7)];
+        for (n, d) in edges.into_iter().chain((0..20_000).map(|_| (next() >> 16, (next() % ((1 << 24) - 1)) as u32 + 1))) {
+            assert_eq!(div_u48(n, d), n / d as u64, "{n} / {d}");
         }
     }
 
