@@ -254,6 +254,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn linear_rows_gives_each_row_the_bits_of_linear() {
         // Values with long mantissas, so that any change in the order of the additions shows.
         let w: [[f32; 67]; 5] = core::array::from_fn(|i| core::array::from_fn(|o| 1.0 / (1.0 + (i * 67 + o) as f32) - 0.3));
@@ -272,6 +273,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn attention_context_sums_each_head_over_tokens_in_order() {
         let tokens = 7;
         let p: [[f32; MAX_TOKENS]; HEADS] = core::array::from_fn(|h| core::array::from_fn(|j| 1.0 / (2.0 + (h * 7 + j) as f32)));
