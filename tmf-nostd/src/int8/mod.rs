@@ -141,25 +141,23 @@ impl Walk for Run<'_, '_> {
         }
         if let Some((xt, e)) = slots.next() {
             let enc = &fusion.range;
-            match range {
-                Some(r) => {
-                    let rq = range_fixed(r);
-                    let (cos, sin) = gamma.split_at_mut(FOURIER);
-                    for ((ph, c), si) in enc.phase.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
-                        let phase = (*ph as u32).wrapping_mul(rq);
-                        let idx = (phase.wrapping_add(1 << 21) >> 22) as usize;
-                        *si = enc.sin.get(idx % SIN_TABLE).copied().unwrap_or(0);
-                        *c = enc.sin.get((idx + SIN_TABLE / 4) % SIN_TABLE).copied().unwrap_or(0);
-                    }
-                    linear_i8(&enc.fc1, gamma, acc, small);
-                    gelu(enc.gelu, small);
-                    linear_embed(&enc.fc2, small, acc, e, xt);
-                }
-                None => {
-                    for ((xo, nl), a) in xt.iter_mut().zip(enc.null.iter()).zip(e.iter()) {
-                        *xo = nl.saturating_add(*a);
-                    }
-                }
+            // The range MLP also runs for a null return (on r = 0, then replaced by the null
+            // token), so a frame costs the same instructions with or without a range.
+            let rq = range.map_or(0, range_fixed);
+            let (cos, sin) = gamma.split_at_mut(FOURIER);
+            for ((ph, c), si) in enc.phase.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
+                let phase = (*ph as u32).wrapping_mul(rq);
+                let idx = (phase.wrapping_add(1 << 21) >> 22) as usize;
+                *si = enc.sin.get(idx % SIN_TABLE).copied().unwrap_or(0);
+                *c = enc.sin.get((idx + SIN_TABLE / 4) % SIN_TABLE).copied().unwrap_or(0);
+            }
+            linear_i8(&enc.fc1, gamma, acc, small);
+            gelu(enc.gelu, small);
+            linear_embed(&enc.fc2, small, acc, e, xt);
+            // A mask, not a branch, for the same reason.
+            let measured = 0i16.wrapping_sub(i16::from(range.is_some()));
+            for ((xo, nl), a) in xt.iter_mut().zip(enc.null.iter()).zip(e.iter()) {
+                *xo = (*xo & measured) | (nl.saturating_add(*a) & !measured);
             }
         }
     }
