@@ -8,11 +8,11 @@
  * The regions are never larger than the part's, so an image that links here fits the part.
  *
  * Placement (what an integrator would do):
- * - .data/.bss, hence the run state (a `static` in .bss: f32 RunState 114 592 B, int8
- *   Int8RunState 37 484 B), in DTCM: every
+ * - .data/.bss, hence the run state (a `static` in .bss: f32 RunState 113 032 B, int8
+ *   Int8RunState 35 924 B), in DTCM: every
  *   multiply-accumulate reads the residual stream and K/V rows from it, and DTCM gives zero
  *   wait states with no cache in the way (fast, and timing independent of cache state).
- * - The stack in the first 128 KiB of AXI SRAM: DTCM has only ~16 KiB left beside the run
+ * - The stack in the first 128 KiB of AXI SRAM: DTCM has only ~17 KiB left beside the run
  *   state, and the one-time blob validation at boot (Model::new_checked) needs ~62 KiB of stack
  *   for its tensor-table copies. During inference the stack is small and stays in the L1
  *   D-cache. The firmware measures both peaks (whole run and inference only) by painting.

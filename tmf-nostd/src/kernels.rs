@@ -1,7 +1,7 @@
 //! The f32 kernels. Each fixes its operation order (DESIGN.md §5, tier 2): sums run in
 //! increasing index order, no fused multiply-add, transcendental functions from `libm`.
 
-use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
+use crate::config::{DIM, MAX_TOKENS};
 use crate::weights::{Linear, Norm};
 
 /// `y = x W + b`: every output is `((0 + x_0 w_0o) + x_1 w_1o) + … + b_o`, inputs in
@@ -187,23 +187,6 @@ pub fn attention_scores(q_head: &[f32], kt_head: &[[f32; MAX_TOKENS]], scale: f3
     }
 }
 
-/// The attention context of one query, all heads at once: `ctx[c] = Σ_j p_h[j] · v[j][c]` with
-/// `h` the head of column `c`, `j` increasing from 0 over `tokens` — each column summed as a
-/// per-head loop would sum it, bit for bit — in one pass over the value rows, so the heads'
-/// sums are independent chains and each value row is read once.
-#[inline]
-pub fn attention_context(p: &[[f32; MAX_TOKENS]; HEADS], v: &[[f32; DIM]; MAX_TOKENS], tokens: usize, ctx: &mut [f32; DIM]) {
-    *ctx = [0.0; DIM];
-    for (j, vj) in v.iter().enumerate().take(tokens) {
-        for ((ch, vh), ph) in ctx.chunks_exact_mut(HEAD_DIM).zip(vj.chunks_exact(HEAD_DIM)).zip(p.iter()) {
-            let pj = ph.get(j).copied().unwrap_or(0.0);
-            for (c, vv) in ch.iter_mut().zip(vh) {
-                *c += pj * vv;
-            }
-        }
-    }
-}
-
 /// `Σ a_i b_i` in increasing `i`.
 #[inline]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
@@ -269,21 +252,6 @@ mod tests {
             let plain: [f32; 67] = core::array::from_fn(|o| w.iter().zip(xr).fold(0.0f32, |s, (wi, xi)| s + xi * wi[o]) + b[o]);
             assert_eq!(one.map(f32::to_bits), plain.map(f32::to_bits));
             assert_eq!(yr.map(f32::to_bits), plain.map(f32::to_bits));
-        }
-    }
-
-    #[test]
-    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
-    fn attention_context_sums_each_head_over_tokens_in_order() {
-        let tokens = 7;
-        let p: [[f32; MAX_TOKENS]; HEADS] = core::array::from_fn(|h| core::array::from_fn(|j| 1.0 / (2.0 + (h * 7 + j) as f32)));
-        let v: [[f32; DIM]; MAX_TOKENS] = core::array::from_fn(|j| core::array::from_fn(|c| 0.3 - 1.0 / (1.0 + (j * DIM + c) as f32)));
-        let mut ctx = [9.0f32; DIM];
-        attention_context(&p, &v, tokens, &mut ctx);
-        for (c, got) in ctx.iter().enumerate() {
-            let h = c / HEAD_DIM;
-            let want = (0..tokens).fold(0.0f32, |s, j| s + p[h][j] * v[j][c]);
-            assert_eq!(got.to_bits(), want.to_bits(), "column {c}");
         }
     }
 

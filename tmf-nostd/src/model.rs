@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, attention_context, attention_scores, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
+use crate::kernels::{add_assign, attention_scores, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -398,14 +398,19 @@ fn query_block<const R: usize, O: AttentionObserver>(
     }
     linear_rows(&layer.q, hb, qb);
     for (r, (qi, ci)) in qb.iter().zip(cb.iter_mut()).enumerate() {
-        for (head, (qh, row)) in qi.chunks_exact(HEAD_DIM).zip(scores.iter_mut()).enumerate() {
+        *ci = [0.0; DIM];
+        for (head, (qh, ch)) in qi.chunks_exact(HEAD_DIM).zip(ci.chunks_exact_mut(HEAD_DIM)).enumerate() {
             let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-            let row = row.get_mut(..tokens).unwrap_or(&mut []);
-            attention_scores(qh, kt.get(cols).unwrap_or(&[]), SCALE, row);
+            let row = scores.get_mut(..tokens).unwrap_or(&mut []);
+            attention_scores(qh, kt.get(cols.clone()).unwrap_or(&[]), SCALE, row);
             softmax(row);
             observer.attention(l, head, start + r, row);
+            for (p, vj) in row.iter().zip(v.iter()) {
+                for (c, vv) in ch.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
+                    *c += p * vv;
+                }
+            }
         }
-        attention_context(scores, v, tokens, ci);
     }
     linear_rows(&layer.out, cb, pb);
     for (xi, pi) in xb.iter_mut().zip(pb.iter()) {

@@ -21,8 +21,8 @@ pub struct RunState {
     pub(crate) kt: [[f32; MAX_TOKENS]; DIM],
     /// `[tokens, DIM]` values of the current layer.
     pub(crate) v: [[f32; DIM]; MAX_TOKENS],
-    /// `[HEADS, tokens]` attention scores, then weights, of one query, head by head.
-    pub(crate) scores: [[f32; MAX_TOKENS]; HEADS],
+    /// `[tokens]` attention scores, then weights, of one query and head.
+    pub(crate) scores: [f32; MAX_TOKENS],
     /// `[ROWS, PATCH_DIM]` normalised image patches of one block of tokens.
     pub(crate) patch: [[f32; PATCH_DIM]; ROWS],
     /// `[ROWS, DIM]` normalised tokens of one block (row 0 also the final CLS state).
@@ -54,7 +54,7 @@ impl RunState {
             x: [[0.0; DIM]; MAX_TOKENS],
             kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
-            scores: [[0.0; MAX_TOKENS]; HEADS],
+            scores: [0.0; MAX_TOKENS],
             patch: [[0.0; PATCH_DIM]; ROWS],
             h: [[0.0; DIM]; ROWS],
             q: [[0.0; DIM]; ROWS],

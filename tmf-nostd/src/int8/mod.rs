@@ -214,34 +214,27 @@ fn encoder_layer<O: AttentionObserver>(
     for (i, xi) in x.iter_mut().enumerate().take(queries) {
         layer_norm(&layer.ln1, xi, h);
         linear_i8(&layer.q, h, acc, q);
-        // Every head's scores in one pass over the key rows, then each head's softmax (and
-        // observer call, in head order), then every head's context in one pass over the value
-        // rows. Integer sums are exact, so the grouping changes no bit.
-        for (j, kj) in k.iter().enumerate().take(tokens) {
-            for ((qh, kh), row) in q.chunks_exact(HEAD_DIM).zip(kj.chunks_exact(HEAD_DIM)).zip(scores.iter_mut()) {
-                if let Some(sj) = row.get_mut(j) {
-                    *sj = qh.iter().zip(kh).fold(0i32, |a, (&x, &y)| a.wrapping_add((x as i32).wrapping_mul(y as i32)));
-                }
+        for (head, (qh, ch)) in q.chunks_exact(HEAD_DIM).zip(ctx.chunks_exact_mut(HEAD_DIM)).enumerate() {
+            let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+            for (sj, kj) in scores.iter_mut().zip(k.iter()).take(tokens) {
+                let kh = kj.get(cols.clone()).unwrap_or(&[]);
+                *sj = qh.iter().zip(kh).fold(0i32, |a, (&x, &y)| a.wrapping_add((x as i32).wrapping_mul(y as i32)));
             }
-        }
-        for (head, row) in scores.iter_mut().enumerate() {
-            let row = row.get_mut(..tokens).unwrap_or(&mut []);
+            let row = scores.get_mut(..tokens).unwrap_or(&mut []);
             softmax(exp2, m_sm, s_sm, row);
             observer.attention_q15(l, head, i, row);
-        }
-        // Σ_j P_j · v_{j,c}. i32 is exact here: P_j ≥ 0 and Σ_j P_j ≤ 2^15 + tokens/2 (each P_j
-        // is e_j·⌊2^46/Σe⌋/2^31 rounded), so |sum| ≤ 128 · (2^15 + 65) < 2^23.
-        let mut sums = [0i32; DIM];
-        for (j, vj) in v.iter().enumerate().take(tokens) {
-            for ((sh, vh), row) in sums.chunks_exact_mut(HEAD_DIM).zip(vj.chunks_exact(HEAD_DIM)).zip(scores.iter()) {
-                let p = row.get(j).copied().unwrap_or(0);
-                for (sc, &vc) in sh.iter_mut().zip(vh) {
+            // Σ_j P_j · v_{j,c} for the head's columns at once, token by token (contiguous
+            // in `v`). i32 is exact here: P_j ≥ 0 and Σ_j P_j ≤ 2^15 + tokens/2 (each P_j is
+            // e_j·⌊2^46/Σe⌋/2^31 rounded), so |sum| ≤ 128 · (2^15 + 65) < 2^23.
+            let mut sums = [0i32; HEAD_DIM];
+            for (&p, vj) in row.iter().zip(v.iter()) {
+                for (sc, &vc) in sums.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
                     *sc = sc.wrapping_add(p.wrapping_mul(vc as i32));
                 }
             }
-        }
-        for (c, &sc) in ctx.iter_mut().zip(sums.iter()) {
-            *c = sat8(requant(sc as i64, m_ctx, s_ctx));
+            for (c, &sc) in ch.iter_mut().zip(sums.iter()) {
+                *c = sat8(requant(sc as i64, m_ctx, s_ctx));
+            }
         }
         linear_residual(&layer.out, ctx, acc, xi);
         layer_norm(&layer.ln2, xi, h);

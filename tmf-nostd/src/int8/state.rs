@@ -19,9 +19,8 @@ pub struct Int8RunState {
     pub(crate) k: [[i8; DIM]; MAX_TOKENS],
     /// `[tokens, DIM]` int8 values of the current layer.
     pub(crate) v: [[i8; DIM]; MAX_TOKENS],
-    /// `[HEADS, tokens]` raw scores, then `2^(-u/64)` terms, then Q15 probabilities, of one
-    /// query, head by head.
-    pub(crate) scores: [[i32; MAX_TOKENS]; HEADS],
+    /// `[tokens]` raw scores, then `2^(-u/64)` terms, then Q15 probabilities.
+    pub(crate) scores: [i32; MAX_TOKENS],
     /// `[MLP_HIDDEN]` i32 accumulators of one linear layer.
     pub(crate) acc: [i32; MLP_HIDDEN],
     /// `[PATCH_DIM]` one input patch (pixel − zero point).
@@ -55,7 +54,7 @@ impl Int8RunState {
             x: [[0; DIM]; MAX_TOKENS],
             k: [[0; DIM]; MAX_TOKENS],
             v: [[0; DIM]; MAX_TOKENS],
-            scores: [[0; MAX_TOKENS]; HEADS],
+            scores: [0; MAX_TOKENS],
             acc: [0; MLP_HIDDEN],
             patch: [0; PATCH_DIM],
             h: [0; DIM],
