@@ -8,8 +8,9 @@
 //!
 //! `forward ≈ tokenise + (LAYERS − 1) × (attention + mlp) + last_layer + heads`
 //!
-//! (docs/perf/README.md compares that sum with the `forward` bench, which catches a drift
-//! between this copy and the crate). `kernel/*` benches time single kernel calls at the
+//! Before timing, the stages run once in order and must give the crate's output bits (so this
+//! copy cannot drift from `tmf-nostd/src/model.rs` unnoticed; CI runs that check through
+//! `cargo bench --bench stages -- --test`). `kernel/*` benches time single kernel calls at the
 //! shapes the model uses (what one token costs in each stage).
 //!
 //! Run: `nice -n 19 cargo bench --bench stages` (see docs/perf/README.md).
@@ -23,7 +24,7 @@ use tmf_nostd::config::{
     DIM, FOURIER, FOURIER_FEATURES, GRID, HEAD_DIM, HEAD_HIDDEN, IMAGE, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH,
     PATCHES, PATCH_DIM, RANGE_HIDDEN,
 };
-use tmf_nostd::kernels::{add_assign, attention_scores, dot, gelu, layer_norm, linear, softmax, store_key_column};
+use tmf_nostd::kernels::{add_assign, attention_scores, dot, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
 use tmf_nostd::weights::{Head, Layer, Linear};
 use tmf_nostd::{Frame, Model, PIXELS};
 
@@ -31,18 +32,19 @@ use tmf_nostd::{Frame, Model, PIXELS};
 const SCALE: f32 = 0.25;
 const _: () = assert!(HEAD_DIM == 16, "SCALE above assumes HEAD_DIM = 16");
 
-/// The same working memory as `tmf_nostd::RunState` (whose fields are private to the crate).
+/// The same working memory as `tmf_nostd::RunState` (whose fields are private to the crate):
+/// per-token working rows for blocks of `ROWS` tokens.
 struct Scratch {
     x: [[f32; DIM]; MAX_TOKENS],
     kt: [[f32; MAX_TOKENS]; DIM],
     v: [[f32; DIM]; MAX_TOKENS],
     scores: [f32; MAX_TOKENS],
-    patch: [f32; PATCH_DIM],
-    h: [f32; DIM],
-    q: [f32; DIM],
-    ctx: [f32; DIM],
-    proj: [f32; DIM],
-    hidden: [f32; MLP_HIDDEN],
+    patch: [[f32; PATCH_DIM]; ROWS],
+    h: [[f32; DIM]; ROWS],
+    q: [[f32; DIM]; ROWS],
+    ctx: [[f32; DIM]; ROWS],
+    proj: [[f32; DIM]; ROWS],
+    hidden: [[f32; MLP_HIDDEN]; ROWS],
     gamma: [f32; FOURIER_FEATURES],
     small: [f32; RANGE_HIDDEN],
 }
@@ -54,16 +56,42 @@ impl Scratch {
             kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
             scores: [0.0; MAX_TOKENS],
-            patch: [0.0; PATCH_DIM],
-            h: [0.0; DIM],
-            q: [0.0; DIM],
-            ctx: [0.0; DIM],
-            proj: [0.0; DIM],
-            hidden: [0.0; MLP_HIDDEN],
+            patch: [[0.0; PATCH_DIM]; ROWS],
+            h: [[0.0; DIM]; ROWS],
+            q: [[0.0; DIM]; ROWS],
+            ctx: [[0.0; DIM]; ROWS],
+            proj: [[0.0; DIM]; ROWS],
+            hidden: [[0.0; MLP_HIDDEN]; ROWS],
             gamma: [0.0; FOURIER_FEATURES],
             small: [0.0; RANGE_HIDDEN],
         })
     }
+}
+
+/// `f::<ROWS>(start)` for every whole block of `ROWS` rows in `0..n`, `f::<1>(i)` for the rest:
+/// the crate's blocking.
+macro_rules! in_blocks {
+    ($n:expr, $f:ident($($arg:expr),*)) => {
+        for start in (0..$n).step_by(ROWS) {
+            if start + ROWS <= $n {
+                $f::<ROWS>($($arg,)* start);
+            } else {
+                for i in start..$n {
+                    $f::<1>($($arg,)* i);
+                }
+            }
+        }
+    };
+}
+
+/// The first `R` rows of a block buffer.
+fn rows<T, const R: usize>(b: &mut [T; ROWS]) -> &mut [T; R] {
+    b.first_chunk_mut::<R>().expect("R <= ROWS")
+}
+
+/// Rows `start .. start + R` of a token table.
+fn tokens_at<T, const R: usize>(t: &mut [T], start: usize) -> &mut [T; R] {
+    (&mut t[start..start + R]).try_into().expect("R rows")
 }
 
 fn gather_patch<T: Copy>(patch: &mut [f32; PATCH_DIM], image: &[T; PIXELS], index: usize, pixel: impl Fn(T) -> f32) {
@@ -83,19 +111,26 @@ fn tokenise(model: &Model<'_>, s: &mut Scratch, frame: &Frame<'_>) {
     s.x[0] = *w.cls;
     add_assign(&mut s.x[0], &w.pos[0]);
     add_assign(&mut s.x[0], &w.modality[0]);
-    let embed = |proj: &Linear<'_, PATCH_DIM, DIM>, patch: &[f32; PATCH_DIM], x: &mut [f32; DIM], slot: usize, m: usize| {
-        linear(proj, patch, x);
-        add_assign(x, &w.pos[slot]);
-        add_assign(x, &w.modality[m]);
+    // Image tokens ROWS patches at a time (PATCHES is a multiple of ROWS).
+    let embed = |proj: &Linear<'_, PATCH_DIM, DIM>, patch: &[[f32; PATCH_DIM]; ROWS], x: &mut [[f32; DIM]], first: usize, m: usize| {
+        linear_rows(proj, patch, tokens_at(x, first));
+        for r in 0..ROWS {
+            add_assign(&mut x[first + r], &w.pos[first + r]);
+            add_assign(&mut x[first + r], &w.modality[m]);
+        }
     };
-    for p in 0..PATCHES {
-        gather_patch(&mut s.patch, frame.visible, p, |v| (v as f32 / 255.0 - n.visible_mean) / n.visible_std);
-        embed(&w.visible, &s.patch, &mut s.x[1 + p], 1 + p, 1);
+    for b in (0..PATCHES).step_by(ROWS) {
+        for r in 0..ROWS {
+            gather_patch(&mut s.patch[r], frame.visible, b + r, |v| (v as f32 / 255.0 - n.visible_mean) / n.visible_std);
+        }
+        embed(&w.visible, &s.patch, &mut s.x, 1 + b, 1);
     }
     let Some(fusion) = &w.fusion else { return };
-    for p in 0..PATCHES {
-        gather_patch(&mut s.patch, frame.thermal, p, |c| (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std);
-        embed(&fusion.thermal, &s.patch, &mut s.x[1 + PATCHES + p], 1 + PATCHES + p, 2);
+    for b in (0..PATCHES).step_by(ROWS) {
+        for r in 0..ROWS {
+            gather_patch(&mut s.patch[r], frame.thermal, b + r, |c| (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std);
+        }
+        embed(&fusion.thermal, &s.patch, &mut s.x, 1 + PATCHES + b, 2);
     }
     let slot = 1 + 2 * PATCHES;
     let x = &mut s.x[slot];
@@ -120,47 +155,75 @@ fn tokenise(model: &Model<'_>, s: &mut Scratch, frame: &Frame<'_>) {
 
 /// LN1 and the K, V projections of every token (the part of attention that is linear in N).
 fn attention_kv(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize) {
-    for j in 0..tokens {
-        layer_norm(&layer.ln1, eps, &s.x[j], &mut s.h);
-        linear(&layer.k, &s.h, &mut s.proj);
-        store_key_column(&mut s.kt, j, &s.proj);
-        linear(&layer.v, &s.h, &mut s.v[j]);
+    in_blocks!(tokens, kv_block(layer, eps, s));
+}
+
+fn kv_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, start: usize) {
+    let (h, proj) = (rows::<_, R>(&mut s.h), rows::<_, R>(&mut s.proj));
+    for (r, hr) in h.iter_mut().enumerate() {
+        layer_norm(&layer.ln1, eps, &s.x[start + r], hr);
     }
+    linear_rows(&layer.k, h, proj);
+    for (r, pr) in proj.iter().enumerate() {
+        store_key_column(&mut s.kt, start + r, pr);
+    }
+    linear_rows(&layer.v, h, tokens_at(&mut s.v, start));
 }
 
 /// Attention for the first `queries` tokens, given K and V: LN1, Q, scores, softmax,
-/// weighted values, output projection, residual (the part that is quadratic in N).
+/// weighted values, output projection, residual (the part that is quadratic in N). The crate
+/// runs this and [`mlp`] block by block; splitting them changes no value (each token's MLP
+/// reads only its own row).
 fn attention_queries(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize, queries: usize) {
-    for i in 0..queries {
-        layer_norm(&layer.ln1, eps, &s.x[i], &mut s.h);
-        linear(&layer.q, &s.h, &mut s.q);
-        s.ctx = [0.0; DIM];
+    in_blocks!(queries, query_block(layer, eps, s, tokens));
+}
+
+fn query_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize, start: usize) {
+    let Scratch { x, kt, v, scores, h, q, ctx, proj, .. } = s;
+    let (h, q, ctx, proj) = (rows::<_, R>(h), rows::<_, R>(q), rows::<_, R>(ctx), rows::<_, R>(proj));
+    for r in 0..R {
+        layer_norm(&layer.ln1, eps, &x[start + r], &mut h[r]);
+    }
+    linear_rows(&layer.q, h, q);
+    for r in 0..R {
+        ctx[r] = [0.0; DIM];
         for head in 0..DIM / HEAD_DIM {
             let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-            let qh = &s.q[cols.clone()];
-            let row = &mut s.scores[..tokens];
-            attention_scores(qh, &s.kt[cols.clone()], SCALE, row);
+            let row = &mut scores[..tokens];
+            attention_scores(&q[r][cols.clone()], &kt[cols.clone()], SCALE, row);
             softmax(row);
-            let ch = &mut s.ctx[cols.clone()];
-            for (p, vj) in row.iter().zip(s.v.iter()) {
+            let ch = &mut ctx[r][cols.clone()];
+            for (p, vj) in row.iter().zip(v.iter()) {
                 for (c, vv) in ch.iter_mut().zip(&vj[cols.clone()]) {
                     *c += p * vv;
                 }
             }
         }
-        linear(&layer.out, &s.ctx, &mut s.proj);
-        add_assign(&mut s.x[i], &s.proj);
+    }
+    linear_rows(&layer.out, ctx, proj);
+    for r in 0..R {
+        add_assign(&mut x[start + r], &proj[r]);
     }
 }
 
 /// The MLP sub-layer for the first `queries` tokens: LN2, fc1, GELU, fc2, residual.
 fn mlp(layer: &Layer<'_>, eps: f32, s: &mut Scratch, queries: usize) {
-    for i in 0..queries {
-        layer_norm(&layer.ln2, eps, &s.x[i], &mut s.h);
-        linear(&layer.fc1, &s.h, &mut s.hidden);
-        gelu(&mut s.hidden);
-        linear(&layer.fc2, &s.hidden, &mut s.proj);
-        add_assign(&mut s.x[i], &s.proj);
+    in_blocks!(queries, mlp_block(layer, eps, s));
+}
+
+fn mlp_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, start: usize) {
+    let Scratch { x, h, hidden, proj, .. } = s;
+    let (h, hidden, proj) = (rows::<_, R>(h), rows::<_, R>(hidden), rows::<_, R>(proj));
+    for r in 0..R {
+        layer_norm(&layer.ln2, eps, &x[start + r], &mut h[r]);
+    }
+    linear_rows(&layer.fc1, h, hidden);
+    for hr in hidden.iter_mut() {
+        gelu(hr);
+    }
+    linear_rows(&layer.fc2, hidden, proj);
+    for r in 0..R {
+        add_assign(&mut x[start + r], &proj[r]);
     }
 }
 
@@ -176,8 +239,9 @@ fn head<const K: usize>(h: &Head<'_, K>, cls: &[f32; DIM], hidden: &mut [f32; HE
 /// dozen flops and is left to the full-forward bench).
 fn heads(model: &Model<'_>, s: &mut Scratch) -> ([f32; 3], [f32; 4], [f32; 4]) {
     let w = model.weights();
-    layer_norm(&w.norm, model.normalisation().layernorm_eps, &s.x[0], &mut s.h);
-    (head(&w.translation, &s.h, &mut s.small), head(&w.rotation, &s.h, &mut s.small), head(&w.pointing, &s.h, &mut s.small))
+    layer_norm(&w.norm, model.normalisation().layernorm_eps, &s.x[0], &mut s.h[0]);
+    let h = &s.h[0];
+    (head(&w.translation, h, &mut s.small), head(&w.rotation, h, &mut s.small), head(&w.pointing, h, &mut s.small))
 }
 
 struct Loaded {
@@ -207,6 +271,23 @@ fn stages(c: &mut Criterion) {
         let eps = m.model.normalisation().layernorm_eps;
         let layers = &m.model.weights().layers;
         let mut s = Scratch::new();
+        // The stages are a faithful copy only if, run in order, they give the crate's bits.
+        tokenise(&m.model, &mut s, &frame);
+        for (l, layer) in layers.iter().enumerate() {
+            let queries = if l + 1 == LAYERS { 1 } else { tokens };
+            attention_kv(layer, eps, &mut s, tokens);
+            attention_queries(layer, eps, &mut s, tokens, queries);
+            mlp(layer, eps, &mut s, queries);
+        }
+        let (t, r, p) = heads(&m.model, &mut s);
+        let mut state = Box::new(tmf_nostd::RunState::new());
+        let raw = m.model.infer(&mut state, &frame).raw;
+        assert_eq!(
+            (t.map(f32::to_bits), r.map(f32::to_bits), p.map(f32::to_bits)),
+            (raw.translation.map(f32::to_bits), raw.rotation.map(f32::to_bits), raw.pointing.map(f32::to_bits)),
+            "{}: the stage copy has drifted from tmf-nostd/src/model.rs",
+            m.name
+        );
         // Realistic activations for the encoder stages: the frame's own tokens.
         tokenise(&m.model, &mut s, &frame);
         let x0 = s.x;

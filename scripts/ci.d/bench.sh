@@ -6,6 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 cargo bench --locked --no-run --bench forward --bench stages
+# Each bench once, untimed: the stage copy must reproduce the crate's output bits.
+cargo bench --locked --bench stages -- --test
 bash -n benches/compare_peers.sh
 bash -n benches/cost_growth.sh
 bash -n benches/peers/python.sh
@@ -15,4 +17,4 @@ import py_compile
 for f in ("benches/compare_peers.py", "benches/cost_growth.py"):
     py_compile.compile(f, doraise=True)
 PY
-echo "bench suite: benches compile, peer scripts parse"
+echo "bench suite: benches compile, the stage copy matches the crate, peer scripts parse"
