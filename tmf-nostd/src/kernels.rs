@@ -21,10 +21,16 @@ pub fn linear<const I: usize, const O: usize>(l: &Linear<'_, I, O>, x: &[f32; I]
 /// the same for any `R` and `TILE`.
 #[inline]
 pub fn linear_rows<const I: usize, const O: usize, const R: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
-    let tiles = O / TILE;
+    linear_tiled::<I, O, R, TILE>(l, x, y);
+}
+
+/// [`linear_rows`] with the tile width as a parameter (so tests can check every target's).
+#[inline(always)]
+fn linear_tiled<const I: usize, const O: usize, const R: usize, const T: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
+    let tiles = O / T;
     for t in 0..tiles {
-        let cols = t * TILE..(t + 1) * TILE;
-        let mut acc = [[0.0f32; TILE]; R];
+        let cols = t * T..(t + 1) * T;
+        let mut acc = [[0.0f32; T]; R];
         for (i, row) in l.w.iter().enumerate() {
             let w = row.get(cols.clone()).unwrap_or(&[]);
             for (a, xr) in acc.iter_mut().zip(x.iter()) {
@@ -35,14 +41,14 @@ pub fn linear_rows<const I: usize, const O: usize, const R: usize>(l: &Linear<'_
             }
         }
         for (yr, a) in y.iter_mut().zip(acc.iter()) {
-            for (d, a) in yr.iter_mut().skip(t * TILE).zip(a.iter()) {
+            for (d, a) in yr.iter_mut().skip(t * T).zip(a.iter()) {
                 *d = *a;
             }
         }
     }
     for (yr, xr) in y.iter_mut().zip(x.iter()) {
         // Outputs past the last whole tile (the 3- and 4-wide heads): the plain loop.
-        for (o, yo) in yr.iter_mut().enumerate().skip(tiles * TILE) {
+        for (o, yo) in yr.iter_mut().enumerate().skip(tiles * T) {
             *yo = xr.iter().zip(l.w.iter()).fold(0.0f32, |s, (xi, row)| s + xi * row.get(o).copied().unwrap_or(0.0));
         }
         for (yo, b) in yr.iter_mut().zip(l.b.iter()) {
@@ -244,14 +250,21 @@ mod tests {
         let b: [f32; 67] = core::array::from_fn(|o| 0.1 / (3.0 + o as f32));
         let l = Linear::<5, 67> { w: &w, b: &b };
         let x: [[f32; 5]; ROWS] = core::array::from_fn(|r| core::array::from_fn(|i| 1.7 / (1.0 + (r * 5 + i) as f32) - 0.4));
-        let mut rows = [[0.0f32; 67]; ROWS];
-        linear_rows(&l, &x, &mut rows);
-        for (xr, yr) in x.iter().zip(rows.iter()) {
+        // Every target's tile width, whichever this build uses.
+        let mut tiled = [[[0.0f32; 67]; ROWS]; 5];
+        linear_rows(&l, &x, &mut tiled[0]);
+        linear_tiled::<5, 67, ROWS, 4>(&l, &x, &mut tiled[1]);
+        linear_tiled::<5, 67, ROWS, 8>(&l, &x, &mut tiled[2]);
+        linear_tiled::<5, 67, ROWS, 16>(&l, &x, &mut tiled[3]);
+        linear_tiled::<5, 67, ROWS, 64>(&l, &x, &mut tiled[4]);
+        for (r, xr) in x.iter().enumerate() {
             let mut one = [0.0f32; 67];
             linear(&l, xr, &mut one);
             let plain: [f32; 67] = core::array::from_fn(|o| w.iter().zip(xr).fold(0.0f32, |s, (wi, xi)| s + xi * wi[o]) + b[o]);
             assert_eq!(one.map(f32::to_bits), plain.map(f32::to_bits));
-            assert_eq!(yr.map(f32::to_bits), plain.map(f32::to_bits));
+            for rows in &tiled {
+                assert_eq!(rows[r].map(f32::to_bits), plain.map(f32::to_bits));
+            }
         }
     }
 
