@@ -248,22 +248,18 @@ impl<'a> Model<'a> {
         // (the rest one by one): a block shares every weight load, and no output's operations
         // change. Each query reads only its own row of x (plus K, V computed first), so the
         // residual stream is updated in place, block by block.
-        for start in (0..tokens).step_by(ROWS) {
-            if start + ROWS <= tokens {
+        for (start, whole) in blocks(tokens) {
+            if whole {
                 key_values::<ROWS>(layer, eps, s, start);
             } else {
-                for j in start..tokens {
-                    key_values::<1>(layer, eps, s, j);
-                }
+                key_values::<1>(layer, eps, s, start);
             }
         }
-        for start in (0..queries).step_by(ROWS) {
-            if start + ROWS <= queries {
+        for (start, whole) in blocks(queries) {
+            if whole {
                 query_block::<ROWS, O>(layer, eps, l, tokens, s, start, observer);
             } else {
-                for i in start..queries {
-                    query_block::<1, O>(layer, eps, l, tokens, s, i, observer);
-                }
+                query_block::<1, O>(layer, eps, l, tokens, s, start, observer);
             }
         }
     }
@@ -353,6 +349,13 @@ fn embed_image<T: Copy>(
 }
 
 const _: () = assert!(PATCHES.is_multiple_of(ROWS), "image tokens come in whole blocks");
+
+/// How `0..n` is cut into work: `(start, true)` for each whole block of `ROWS` rows, then
+/// `(i, false)` for each remaining row.
+fn blocks(n: usize) -> impl Iterator<Item = (usize, bool)> {
+    let whole = n - n % ROWS;
+    (0..whole).step_by(ROWS).map(|start| (start, true)).chain((whole..n).map(|i| (i, false)))
+}
 
 /// LayerNorm 1, key and value of the `R` tokens from `start` into `kt` and `v`.
 #[inline]

@@ -186,13 +186,10 @@ const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
 /// products in, Q15 probabilities out.
 #[inline]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v));
+    let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v)) as i64;
     let mut sum = 0i64;
     for v in scores.iter_mut() {
-        // 0 ≤ Δ ≤ 2^19 (|q·k| ≤ 16 · 2^14) and 0 ≤ M < 2^31: both fit u32, so the exact
-        // 64-bit product is an unsigned 32 × 32 multiply.
-        let delta = max.wrapping_sub(*v) as u32 as u64;
-        let u = round_shift_u(delta.wrapping_mul(m as u32 as u64), s as u32);
+        let u = requant(max.wrapping_sub(*v as i64), m, s); // ≥ 0
         let k = u >> 6;
         let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as u32;
         // e = rs(t, k) for k ≤ 31, else 0, evaluated the same way for every k (32-bit: t ≤ 2^15,
@@ -207,16 +204,6 @@ pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
     let recip = div_u48(1 << 46, sum as u32) as i64;
     for v in scores.iter_mut() {
         *v = round_shift((*v as i64).wrapping_mul(recip), 31) as i32;
-    }
-}
-
-/// [`round_shift`] of a non-negative value (the same result; logical shifts).
-#[inline(always)]
-fn round_shift_u(x: u64, s: u32) -> u64 {
-    if s == 0 {
-        x
-    } else {
-        x.wrapping_add(1u64.wrapping_shl(s - 1)).wrapping_shr(s)
     }
 }
 
