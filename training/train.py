@@ -86,13 +86,38 @@ class Trainee(nn.Module):
         return out, self.aux(img)
 
 
+# Rotations about the body z axis by 0°, 90°, 180°, 270° (scalar-first): the near-symmetries
+# of Tango's body seen from its solar-cell face (top 0.74 × 0.77 m). Only the antennas and the
+# bottom's narrower y extent tell them apart, a few pixels at most ranges.
+BODY_Z_SYMMETRY = torch.tensor([[1.0, 0.0, 0.0, 0.0], [math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)],
+                                [0.0, 0.0, 0.0, 1.0], [math.sqrt(0.5), 0.0, 0.0, -math.sqrt(0.5)]])
+
+
+def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product, scalar-first, broadcasting."""
+    w1, x1, y1, z1 = a.unbind(-1)
+    w2, x2, y2, z2 = b.unbind(-1)
+    return torch.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+
+
 def quat_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     """Sign-invariant: 1 - |<q̂/|q̂|, q>| per sample (q and -q are the same rotation)."""
     p = pred / pred.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     return 1 - (p * gt).sum(-1).abs()
 
 
-def losses(model, batch, cfg, train: bool, gen: torch.Generator | None = None):
+def rotation_loss(q_raw: torch.Tensor, q_gt: torch.Tensor, cfg, symmetric: bool) -> torch.Tensor:
+    """Per sample. With `symmetric`, the minimum over the body's near-symmetries (`q_gt ∘ s`):
+    the bootstrap phase learns attitude up to them before the full loss breaks the tie."""
+    def one(q):
+        return quat_loss(q_raw, q) + cfg.get("lambda_rot_keypoints", 0.0) * keypoint_rotation_loss(q_raw, q)
+    if not symmetric:
+        return one(q_gt)
+    return torch.stack([one(quat_mul(q_gt, s.expand_as(q_gt))) for s in BODY_Z_SYMMETRY]).min(0).values
+
+
+def losses(model, batch, cfg, train: bool, gen: torch.Generator | None = None, symmetric: bool = False):
     vis, tir, rng, valid = batch["visible"], batch["thermal"], batch["range_m"], batch["range_valid"]
     if train and model_fused(model):
         b = vis.shape[0]
@@ -107,7 +132,7 @@ def losses(model, batch, cfg, train: bool, gen: torch.Generator | None = None):
     t_raw, q_raw, dq_raw = t_raw.float(), q_raw.float(), dq_raw.float()
     t_gt = batch["t"]
     l_t = F.smooth_l1_loss(t_raw, t_gt / R_SCALE, beta=0.01, reduction="none").sum(-1)
-    l_q = quat_loss(q_raw, batch["q"]) + cfg.get("lambda_rot_keypoints", 0.0) * keypoint_rotation_loss(q_raw, batch["q"])
+    l_q = rotation_loss(q_raw, batch["q"], cfg, symmetric)
     l_aux = torch.zeros(())
     if cfg.get("lambda_aux_keypoints", 0.0) > 0:
         kt = keypoint_targets(batch["q"], t_gt)
@@ -247,7 +272,7 @@ def main():
             batch = {k: v[idx] for k, v in train.items()}
             for pg in opt.param_groups:
                 pg["lr"] = lr_at(step)
-            loss, _ = losses(net, batch, cfg, True, g)
+            loss, _ = losses(net, batch, cfg, True, g, symmetric=step < cfg.get("symmetric_steps", 0))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(trainee.parameters(), 1.0)

@@ -401,17 +401,23 @@ fn query_block<const R: usize, O: AttentionObserver>(
     }
     linear_rows(&layer.q, hb, qb);
     for (r, (qi, ci)) in qb.iter().zip(cb.iter_mut()).enumerate() {
-        *ci = [0.0; DIM];
         for (head, (qh, ch)) in qi.chunks_exact(HEAD_DIM).zip(ci.chunks_exact_mut(HEAD_DIM)).enumerate() {
             let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
             let row = scores.get_mut(..tokens).unwrap_or(&mut []);
             attention_scores(qh, kt.get(cols.clone()).unwrap_or(&[]), SCALE, row);
             softmax(row);
             observer.attention(l, head, start + r, row);
+            // Summed in a local array, not in `ctx`: the compiler keeps it in registers
+            // instead of a store/load round trip per key (same additions, same order).
+            let mut acc = [0.0f32; HEAD_DIM];
             for (p, vj) in row.iter().zip(v.iter()) {
-                for (c, vv) in ch.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
+                let Some(Ok(vh)) = vj.get(cols.clone()).map(<&[f32; HEAD_DIM]>::try_from) else { continue };
+                for (c, vv) in acc.iter_mut().zip(vh) {
                     *c += p * vv;
                 }
+            }
+            for (c, a) in ch.iter_mut().zip(acc) {
+                *c = a;
             }
         }
     }
