@@ -24,7 +24,7 @@ use tmf_nostd::config::{
     DIM, FOURIER, FOURIER_FEATURES, GRID, HEAD_DIM, HEAD_HIDDEN, IMAGE, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH,
     PATCHES, PATCH_DIM, RANGE_HIDDEN,
 };
-use tmf_nostd::kernels::{add_assign, attention_scores, dot, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
+use tmf_nostd::kernels::{add_assign, attention_context, attention_scores, dot, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
 use tmf_nostd::weights::{Head, Layer, Linear};
 use tmf_nostd::{Frame, Model, PIXELS};
 
@@ -185,19 +185,15 @@ fn query_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tok
         layer_norm(&layer.ln1, eps, &x[start + r], &mut h[r]);
     }
     linear_rows(&layer.q, h, q);
+    let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
     for r in 0..R {
-        ctx[r] = [0.0; DIM];
         for head in 0..DIM / HEAD_DIM {
-            let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
             let row = &mut scores[..tokens];
-            attention_scores(&q[r][cols.clone()], &kt[cols.clone()], SCALE, row);
+            let qh = q[r][head * HEAD_DIM..][..HEAD_DIM].try_into().expect("one head");
+            attention_scores(qh, &kt_heads[head], SCALE, row);
             softmax(row);
-            let ch = &mut ctx[r][cols.clone()];
-            for (p, vj) in row.iter().zip(v.iter()) {
-                for (c, vv) in ch.iter_mut().zip(&vj[cols.clone()]) {
-                    *c += p * vv;
-                }
-            }
+            let ctx_head = attention_context(row, v, head);
+            ctx[r][head * HEAD_DIM..][..HEAD_DIM].copy_from_slice(&ctx_head);
         }
     }
     linear_rows(&layer.out, ctx, proj);

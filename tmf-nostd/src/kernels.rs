@@ -1,7 +1,7 @@
 //! The f32 kernels. Each fixes its operation order (DESIGN.md §5, tier 2): sums run in
 //! increasing index order, no fused multiply-add, transcendental functions from `libm`.
 
-use crate::config::{DIM, MAX_TOKENS};
+use crate::config::{DIM, HEAD_DIM, MAX_TOKENS};
 use crate::weights::{Linear, Norm};
 
 /// `y = x W + b`: every output is `((0 + x_0 w_0o) + x_1 w_1o) + … + b_o`, inputs in
@@ -177,20 +177,51 @@ pub fn store_key_column(kt: &mut [[f32; MAX_TOKENS]; DIM], token: usize, key: &[
 }
 
 /// Attention scores of one query head against every token: `row[j] = (Σ_d q_d kt[d][j]) · scale`,
-/// `d` increasing from 0 — a dot product per token, bit for bit — computed for all `j` at once
-/// so the accumulation runs across tokens in SIMD lanes. `kt_head` is the head's `HEAD_DIM`
+/// `d` increasing from 0 — a dot product per token, bit for bit — computed for [`TILE`]
+/// tokens at a time in local accumulators (registers), so the accumulation runs across tokens
+/// in SIMD lanes without a store/load of `row` per `d`. `kt_head` is the head's `HEAD_DIM`
 /// rows of the transposed key table; `row.len()` is the token count.
 #[inline]
-pub fn attention_scores(q_head: &[f32], kt_head: &[[f32; MAX_TOKENS]], scale: f32, row: &mut [f32]) {
-    row.fill(0.0);
+pub fn attention_scores(q_head: &[f32; HEAD_DIM], kt_head: &[[f32; MAX_TOKENS]; HEAD_DIM], scale: f32, row: &mut [f32]) {
+    let first = row.len() - row.len() % TILE;
+    let mut tiles = row.chunks_exact_mut(TILE);
+    for (t, tile) in tiles.by_ref().enumerate() {
+        let mut acc = [0.0f32; TILE];
+        for (qd, kd) in q_head.iter().zip(kt_head) {
+            let Some(Ok(k)) = kd.get(t * TILE..(t + 1) * TILE).map(<&[f32; TILE]>::try_from) else { continue };
+            for (a, kj) in acc.iter_mut().zip(k) {
+                *a += qd * kj;
+            }
+        }
+        for (sj, a) in tile.iter_mut().zip(acc) {
+            *sj = a * scale;
+        }
+    }
+    let tail = tiles.into_remainder();
+    tail.fill(0.0);
     for (qd, kd) in q_head.iter().zip(kt_head) {
-        for (sj, k) in row.iter_mut().zip(kd.iter()) {
+        for (sj, k) in tail.iter_mut().zip(kd.get(first..).unwrap_or(&[])) {
             *sj += qd * k;
         }
     }
-    for sj in row.iter_mut() {
+    for sj in tail.iter_mut() {
         *sj *= scale;
     }
+}
+
+/// One query head's attention context `Σ_j p_j v_j[head]`, `j` increasing, summed in a local
+/// array (registers) rather than in the run state (no store/load round trip per key).
+#[inline]
+pub fn attention_context(p: &[f32], v: &[[f32; DIM]], head: usize) -> [f32; HEAD_DIM] {
+    let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+    let mut acc = [0.0f32; HEAD_DIM];
+    for (pj, vj) in p.iter().zip(v) {
+        let Some(Ok(vh)) = vj.get(cols.clone()).map(<&[f32; HEAD_DIM]>::try_from) else { continue };
+        for (c, vv) in acc.iter_mut().zip(vh) {
+            *c += pj * vv;
+        }
+    }
+    acc
 }
 
 /// `Σ a_i b_i` in increasing `i`.
@@ -264,6 +295,32 @@ mod tests {
             assert_eq!(one.map(f32::to_bits), plain.map(f32::to_bits));
             for rows in &tiled {
                 assert_eq!(rows[r].map(f32::to_bits), plain.map(f32::to_bits));
+            }
+        }
+    }
+
+    #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn attention_kernels_give_the_bits_of_the_plain_sums() {
+        let q: [f32; HEAD_DIM] = core::array::from_fn(|d| 0.9 / (1.0 + d as f32) - 0.2);
+        let kt: [[f32; MAX_TOKENS]; HEAD_DIM] =
+            core::array::from_fn(|d| core::array::from_fn(|j| 1.3 / (2.0 + (d * MAX_TOKENS + j) as f32) - 0.01));
+        let v: [[f32; DIM]; MAX_TOKENS] = core::array::from_fn(|j| core::array::from_fn(|c| 0.7 / (1.0 + (j + 3 * c) as f32) - 0.05));
+        // Whole tiles, a remainder, no whole tile at all, and every model's token count.
+        for n in [1, TILE - 1, TILE, TILE + 1, 2 * TILE + 3, 65, MAX_TOKENS].map(|n| n.min(MAX_TOKENS)) {
+            let mut row = [f32::NAN; MAX_TOKENS];
+            attention_scores(&q, &kt, 0.25, &mut row[..n]);
+            for (j, &got) in row[..n].iter().enumerate() {
+                let plain = q.iter().zip(&kt).fold(0.0f32, |s, (qd, kd)| s + qd * kd[j]) * 0.25;
+                assert_eq!(got.to_bits(), plain.to_bits(), "n = {n}, token {j}");
+            }
+            assert!(row[n..].iter().all(|x| x.is_nan()), "wrote past the token count");
+            for head in 0..DIM / HEAD_DIM {
+                let got = attention_context(&row[..n], &v, head);
+                for (c, g) in got.iter().enumerate() {
+                    let plain = row[..n].iter().zip(&v).fold(0.0f32, |s, (p, vj)| s + p * vj[head * HEAD_DIM + c]);
+                    assert_eq!(g.to_bits(), plain.to_bits(), "n = {n}, head {head}, column {c}");
+                }
             }
         }
     }

@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, attention_scores, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
+use crate::kernels::{add_assign, attention_context, attention_scores, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -400,25 +400,16 @@ fn query_block<const R: usize, O: AttentionObserver>(
         layer_norm(&layer.ln1, eps, xi, hi);
     }
     linear_rows(&layer.q, hb, qb);
+    let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
     for (r, (qi, ci)) in qb.iter().zip(cb.iter_mut()).enumerate() {
-        for (head, (qh, ch)) in qi.chunks_exact(HEAD_DIM).zip(ci.chunks_exact_mut(HEAD_DIM)).enumerate() {
-            let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+        let (q_heads, _) = qi.as_chunks::<HEAD_DIM>();
+        let (c_heads, _) = ci.as_chunks_mut::<HEAD_DIM>();
+        for (head, ((qh, kh), ch)) in q_heads.iter().zip(kt_heads).zip(c_heads).enumerate() {
             let row = scores.get_mut(..tokens).unwrap_or(&mut []);
-            attention_scores(qh, kt.get(cols.clone()).unwrap_or(&[]), SCALE, row);
+            attention_scores(qh, kh, SCALE, row);
             softmax(row);
             observer.attention(l, head, start + r, row);
-            // Summed in a local array, not in `ctx`: the compiler keeps it in registers
-            // instead of a store/load round trip per key (same additions, same order).
-            let mut acc = [0.0f32; HEAD_DIM];
-            for (p, vj) in row.iter().zip(v.iter()) {
-                let Some(Ok(vh)) = vj.get(cols.clone()).map(<&[f32; HEAD_DIM]>::try_from) else { continue };
-                for (c, vv) in acc.iter_mut().zip(vh) {
-                    *c += p * vv;
-                }
-            }
-            for (c, a) in ch.iter_mut().zip(acc) {
-                *c = a;
-            }
+            *ch = attention_context(row, v, head);
         }
     }
     linear_rows(&layer.out, cb, pb);
