@@ -24,7 +24,7 @@ use tmf_nostd::config::{
     DIM, FOURIER, FOURIER_FEATURES, GRID, HEAD_DIM, HEAD_HIDDEN, IMAGE, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH,
     PATCHES, PATCH_DIM, RANGE_HIDDEN,
 };
-use tmf_nostd::kernels::{add_assign, attention_context, attention_scores, dot, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
+use tmf_nostd::kernels::{add_assign, attention_context, attention_scores, dot, gelu, layer_norm, linear, linear_rows, softmax_rows, store_key_column, ROWS};
 use tmf_nostd::weights::{Head, Layer, Linear};
 use tmf_nostd::{Frame, Model, PIXELS};
 
@@ -38,7 +38,7 @@ struct Scratch {
     x: [[f32; DIM]; MAX_TOKENS],
     kt: [[f32; MAX_TOKENS]; DIM],
     v: [[f32; DIM]; MAX_TOKENS],
-    scores: [f32; MAX_TOKENS],
+    scores: [[f32; MAX_TOKENS]; ROWS],
     patch: [[f32; PATCH_DIM]; ROWS],
     h: [[f32; DIM]; ROWS],
     q: [[f32; DIM]; ROWS],
@@ -55,7 +55,7 @@ impl Scratch {
             x: [[0.0; DIM]; MAX_TOKENS],
             kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
-            scores: [0.0; MAX_TOKENS],
+            scores: [[0.0; MAX_TOKENS]; ROWS],
             patch: [[0.0; PATCH_DIM]; ROWS],
             h: [[0.0; DIM]; ROWS],
             q: [[0.0; DIM]; ROWS],
@@ -186,14 +186,16 @@ fn query_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tok
     }
     linear_rows(&layer.q, h, q);
     let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
-    for r in 0..R {
-        for head in 0..DIM / HEAD_DIM {
-            let row = &mut scores[..tokens];
-            let qh = q[r][head * HEAD_DIM..][..HEAD_DIM].try_into().expect("one head");
-            attention_scores(qh, &kt_heads[head], SCALE, row);
-            softmax(row);
-            let ctx_head = attention_context(row, v, head);
-            ctx[r][head * HEAD_DIM..][..HEAD_DIM].copy_from_slice(&ctx_head);
+    let scores = rows::<_, R>(scores);
+    for head in 0..DIM / HEAD_DIM {
+        let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+        for r in 0..R {
+            let qh = q[r][cols.clone()].try_into().expect("one head");
+            attention_scores(qh, &kt_heads[head], SCALE, &mut scores[r][..tokens]);
+        }
+        softmax_rows(scores, tokens);
+        for r in 0..R {
+            ctx[r][cols.clone()].copy_from_slice(&attention_context(&scores[r][..tokens], v, head));
         }
     }
     linear_rows(&layer.out, ctx, proj);
@@ -347,12 +349,12 @@ fn kernels(c: &mut Criterion) {
             gelu(black_box(&mut yh))
         })
     });
-    let row: [f32; MAX_TOKENS] = std::array::from_fn(|i| (i as f32 * 0.7).sin() * 3.0);
-    let mut r = row;
-    g.bench_function("softmax_130", |b| {
+    let block: [[f32; MAX_TOKENS]; ROWS] = std::array::from_fn(|r| std::array::from_fn(|i| ((i + r) as f32 * 0.7).sin() * 3.0));
+    let mut rs = block;
+    g.bench_function("softmax_130x4", |b| {
         b.iter(|| {
-            r = row;
-            softmax(black_box(&mut r))
+            rs = block;
+            softmax_rows(black_box(&mut rs), MAX_TOKENS)
         })
     });
     g.bench_function("dot_16", |b| b.iter(|| dot(black_box(&x[..HEAD_DIM]), black_box(&x[HEAD_DIM..2 * HEAD_DIM]))));

@@ -8,7 +8,7 @@
  * The regions are never larger than the part's, so an image that links here fits the part.
  *
  * Placement (what an integrator would do):
- * - .data/.bss, hence the run state (a `static` in .bss: f32 RunState 113 032 B, int8
+ * - .data/.bss, hence the run state (a `static` in .bss: f32 RunState 114 592 B, int8
  *   Int8RunState 35 924 B), in DTCM: every
  *   multiply-accumulate reads the residual stream and K/V rows from it, and DTCM gives zero
  *   wait states with no cache in the way (fast, and timing independent of cache state).

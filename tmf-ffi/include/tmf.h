@@ -51,7 +51,7 @@
  * Size in bytes of [`tmf_run_state`]: all working memory of one forward pass, of either
  * precision (the larger of the two: the f32 run state; an int8 pass uses the first 35 924 B).
  */
-#define TMF_RUN_STATE_BYTES 113032
+#define TMF_RUN_STATE_BYTES 114592
 
 /**
  * Alignment in bytes of [`tmf_run_state`].
@@ -366,7 +366,7 @@ typedef struct tmf_run_state {
   /**
    * Opaque.
    */
-  uint32_t _opaque[28258];
+  uint32_t _opaque[28648];
 } tmf_run_state;
 
 /**

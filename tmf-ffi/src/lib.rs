@@ -13,7 +13,7 @@
 //!   the blob, written by [`tmf_model_load`];
 //! - a [`tmf_run_state`] ([`TMF_RUN_STATE_BYTES`] bytes, [`TMF_RUN_STATE_ALIGN`]-aligned): all
 //!   working memory of one forward pass. It is sized for the larger of the two precisions
-//!   (f32, 113 032 B; the int8 pass uses only its first 35 924 B), so one storage type serves
+//!   (f32, 114 592 B; the int8 pass uses only its first 35 924 B), so one storage type serves
 //!   whichever blob is loaded.
 //!
 //! ## Precision
@@ -95,7 +95,7 @@ pub const TMF_BLOB_ALIGN: usize = 16;
 
 /// Size in bytes of [`tmf_run_state`]: all working memory of one forward pass, of either
 /// precision (the larger of the two: the f32 run state; an int8 pass uses the first 35 924 B).
-pub const TMF_RUN_STATE_BYTES: usize = 113032;
+pub const TMF_RUN_STATE_BYTES: usize = 114592;
 
 /// Alignment in bytes of [`tmf_run_state`].
 pub const TMF_RUN_STATE_ALIGN: usize = 4;
@@ -257,7 +257,7 @@ pub struct tmf_model {
 #[repr(C)]
 pub struct tmf_run_state {
     /// Opaque.
-    pub _opaque: [u32; 28258],
+    pub _opaque: [u32; 28648],
 }
 
 /// One set of sensor readings for [`tmf_infer`].

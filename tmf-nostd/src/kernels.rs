@@ -99,19 +99,35 @@ pub fn gelu(x: &mut [f32]) {
     }
 }
 
-/// Softmax in place: subtract the maximum, [`expf`], divide by the running sum.
+/// Softmax in place over the first `n` entries of each of `R` rows: subtract the row's
+/// maximum, [`expf`], divide by the row's sum.
 ///
-/// The exponentials are computed in one pass (no dependency between elements, so it
-/// vectorises) and summed in a second, in increasing index order.
+/// Each row is exactly the one-row softmax: the maximum is order-free, the exponentials have
+/// no dependency between elements (they vectorise), and each row's sum runs in increasing
+/// index order. The rows are interleaved so that their `R` sums, each a serial chain of
+/// additions, run side by side.
 #[inline]
-pub fn softmax(x: &mut [f32]) {
-    let max = x.iter().fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
-    for v in x.iter_mut() {
-        *v = expf(*v - max);
+pub fn softmax_rows<const R: usize>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize) {
+    let n = n.min(MAX_TOKENS);
+    let mut max = [f32::NEG_INFINITY; R];
+    for (m, row) in max.iter_mut().zip(rows.iter()) {
+        *m = row.get(..n).unwrap_or(&[]).iter().fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
     }
-    let sum = x.iter().fold(0.0f32, |s, &v| s + v);
-    for v in x.iter_mut() {
-        *v /= sum;
+    for (row, m) in rows.iter_mut().zip(max) {
+        for v in row.get_mut(..n).unwrap_or(&mut []) {
+            *v = expf(*v - m);
+        }
+    }
+    let mut sum = [0.0f32; R];
+    for j in 0..n {
+        for (s, row) in sum.iter_mut().zip(rows.iter()) {
+            *s += row.get(j).copied().unwrap_or(0.0);
+        }
+    }
+    for (row, s) in rows.iter_mut().zip(sum) {
+        for v in row.get_mut(..n).unwrap_or(&mut []) {
+            *v /= s;
+        }
     }
 }
 
@@ -244,8 +260,10 @@ mod tests {
 
     #[test]
     fn softmax_sums_to_one_and_orders() {
-        let mut x = [1.0f32, 2.0, 3.0];
-        softmax(&mut x);
+        let mut rows = [[0.0f32; MAX_TOKENS]; 1];
+        rows[0][..3].copy_from_slice(&[1.0, 2.0, 3.0]);
+        softmax_rows(&mut rows, 3);
+        let x = &rows[0][..3];
         assert!((x.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         assert!(x[0] < x[1] && x[1] < x[2]);
         // Known value: e^1 / (e^1 + e^2 + e^3) = 0.09003057.

@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, attention_context, attention_scores, gelu, layer_norm, linear, linear_rows, softmax, store_key_column, ROWS};
+use crate::kernels::{add_assign, attention_context, attention_scores, gelu, layer_norm, linear, linear_rows, softmax_rows, store_key_column, ROWS};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -400,16 +400,21 @@ fn query_block<const R: usize, O: AttentionObserver>(
         layer_norm(&layer.ln1, eps, xi, hi);
     }
     linear_rows(&layer.q, hb, qb);
+    let Some(sb) = scores.first_chunk_mut::<R>() else { return };
     let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
-    for (r, (qi, ci)) in qb.iter().zip(cb.iter_mut()).enumerate() {
-        let (q_heads, _) = qi.as_chunks::<HEAD_DIM>();
-        let (c_heads, _) = ci.as_chunks_mut::<HEAD_DIM>();
-        for (head, ((qh, kh), ch)) in q_heads.iter().zip(kt_heads).zip(c_heads).enumerate() {
-            let row = scores.get_mut(..tokens).unwrap_or(&mut []);
-            attention_scores(qh, kh, SCALE, row);
-            softmax(row);
+    for (head, kh) in kt_heads.iter().enumerate() {
+        let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+        for (qi, row) in qb.iter().zip(sb.iter_mut()) {
+            let Some(Ok(qh)) = qi.get(cols.clone()).map(<&[f32; HEAD_DIM]>::try_from) else { continue };
+            attention_scores(qh, kh, SCALE, row.get_mut(..tokens).unwrap_or(&mut []));
+        }
+        softmax_rows(sb, tokens);
+        for (r, (row, ci)) in sb.iter().zip(cb.iter_mut()).enumerate() {
+            let row = row.get(..tokens).unwrap_or(&[]);
             observer.attention(l, head, start + r, row);
-            *ch = attention_context(row, v, head);
+            if let Some(Ok(ch)) = ci.get_mut(cols.clone()).map(<&mut [f32; HEAD_DIM]>::try_from) {
+                *ch = attention_context(row, v, head);
+            }
         }
     }
     linear_rows(&layer.out, cb, pb);

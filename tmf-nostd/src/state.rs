@@ -21,8 +21,8 @@ pub struct RunState {
     pub(crate) kt: [[f32; MAX_TOKENS]; DIM],
     /// `[tokens, DIM]` values of the current layer.
     pub(crate) v: [[f32; DIM]; MAX_TOKENS],
-    /// `[tokens]` attention scores, then weights, of one query and head.
-    pub(crate) scores: [f32; MAX_TOKENS],
+    /// `[ROWS, tokens]` attention scores, then weights, of one block of queries and one head.
+    pub(crate) scores: [[f32; MAX_TOKENS]; ROWS],
     /// `[ROWS, PATCH_DIM]` normalised image patches of one block of tokens.
     pub(crate) patch: [[f32; PATCH_DIM]; ROWS],
     /// `[ROWS, DIM]` normalised tokens of one block (row 0 also the final CLS state).
@@ -54,7 +54,7 @@ impl RunState {
             x: [[0.0; DIM]; MAX_TOKENS],
             kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
-            scores: [0.0; MAX_TOKENS],
+            scores: [[0.0; MAX_TOKENS]; ROWS],
             patch: [[0.0; PATCH_DIM]; ROWS],
             h: [[0.0; DIM]; ROWS],
             q: [[0.0; DIM]; ROWS],
