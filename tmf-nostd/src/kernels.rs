@@ -259,6 +259,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn softmax_sums_to_one_and_orders() {
         let mut rows = [[0.0f32; MAX_TOKENS]; 1];
         rows[0][..3].copy_from_slice(&[1.0, 2.0, 3.0]);
