@@ -187,11 +187,11 @@ fn query_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tok
     linear_rows(&layer.q, h, q);
     let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
     let scores = rows::<_, R>(scores);
-    for head in 0..DIM / HEAD_DIM {
+    for (head, kh) in kt_heads.iter().enumerate() {
         let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
         for r in 0..R {
             let qh = q[r][cols.clone()].try_into().expect("one head");
-            attention_scores(qh, &kt_heads[head], SCALE, &mut scores[r][..tokens]);
+            attention_scores(qh, kh, SCALE, &mut scores[r][..tokens]);
         }
         softmax_rows(scores, tokens);
         for r in 0..R {
