@@ -24,7 +24,7 @@ use tmf_nostd::config::{
     DIM, FOURIER, FOURIER_FEATURES, GRID, HEAD_DIM, HEAD_HIDDEN, IMAGE, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH,
     PATCHES, PATCH_DIM, RANGE_HIDDEN,
 };
-use tmf_nostd::kernels::{add_assign, attention_context, attention_scores, dot, gelu, layer_norm, linear, linear_rows, softmax_rows, store_key_column, ROWS};
+use tmf_nostd::kernels::{add_assign, attention_context, attention_scores, dot, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, ROWS};
 use tmf_nostd::weights::{Head, Layer, Linear};
 use tmf_nostd::{Frame, Model, PIXELS};
 
@@ -160,9 +160,7 @@ fn attention_kv(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize) {
 
 fn kv_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, start: usize) {
     let (h, proj) = (rows::<_, R>(&mut s.h), rows::<_, R>(&mut s.proj));
-    for (r, hr) in h.iter_mut().enumerate() {
-        layer_norm(&layer.ln1, eps, &s.x[start + r], hr);
-    }
+    layer_norm_rows(&layer.ln1, eps, s.x[start..start + R].try_into().expect("R rows"), h);
     linear_rows(&layer.k, h, proj);
     for (r, pr) in proj.iter().enumerate() {
         store_key_column(&mut s.kt, start + r, pr);
@@ -181,9 +179,7 @@ fn attention_queries(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize
 fn query_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize, start: usize) {
     let Scratch { x, kt, v, scores, h, q, ctx, proj, .. } = s;
     let (h, q, ctx, proj) = (rows::<_, R>(h), rows::<_, R>(q), rows::<_, R>(ctx), rows::<_, R>(proj));
-    for r in 0..R {
-        layer_norm(&layer.ln1, eps, &x[start + r], &mut h[r]);
-    }
+    layer_norm_rows(&layer.ln1, eps, x[start..start + R].try_into().expect("R rows"), h);
     linear_rows(&layer.q, h, q);
     let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
     let scores = rows::<_, R>(scores);
@@ -212,9 +208,7 @@ fn mlp(layer: &Layer<'_>, eps: f32, s: &mut Scratch, queries: usize) {
 fn mlp_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, start: usize) {
     let Scratch { x, h, hidden, proj, .. } = s;
     let (h, hidden, proj) = (rows::<_, R>(h), rows::<_, R>(hidden), rows::<_, R>(proj));
-    for r in 0..R {
-        layer_norm(&layer.ln2, eps, &x[start + r], &mut h[r]);
-    }
+    layer_norm_rows(&layer.ln2, eps, x[start..start + R].try_into().expect("R rows"), h);
     linear_rows(&layer.fc1, h, hidden);
     for hr in hidden.iter_mut() {
         gelu(hr);

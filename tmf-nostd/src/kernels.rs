@@ -76,27 +76,79 @@ pub const TILE: usize = 4;
 /// Tokens per block of [`linear_rows`] in the encoder and the patch embedding.
 pub const ROWS: usize = 4;
 
-/// LayerNorm over one token: biased variance, `((x - mean) * rstd) * g + b`.
+/// LayerNorm over one token: biased variance, `((x - mean) * rstd) * g + b`. One row of
+/// [`layer_norm_rows`].
 #[inline]
 pub fn layer_norm(n: &Norm<'_>, eps: f32, x: &[f32; DIM], y: &mut [f32; DIM]) {
+    layer_norm_rows(n, eps, core::array::from_ref(x), core::array::from_mut(y));
+}
+
+/// LayerNorm over `R` tokens at once, each exactly as [`layer_norm`]: the mean and the
+/// variance are sums in increasing index order per token, interleaved across the `R` tokens
+/// so their serial chains of additions run side by side.
+#[inline]
+pub fn layer_norm_rows<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32; DIM]; R], y: &mut [[f32; DIM]; R]) {
     let inv = 1.0 / DIM as f32;
-    let mean = x.iter().fold(0.0f32, |s, v| s + v) * inv;
-    let var = x.iter().fold(0.0f32, |s, v| {
-        let d = v - mean;
-        s + d * d
-    }) * inv;
-    let rstd = 1.0 / libm::sqrtf(var + eps);
-    for (((yo, xi), g), b) in y.iter_mut().zip(x).zip(n.g.iter()).zip(n.b.iter()) {
-        *yo = (xi - mean) * rstd * g + b;
+    let mut mean = [0.0f32; R];
+    for i in 0..DIM {
+        for (m, xr) in mean.iter_mut().zip(x) {
+            *m += xr.get(i).copied().unwrap_or(0.0);
+        }
+    }
+    let mean = mean.map(|m| m * inv);
+    let mut var = [0.0f32; R];
+    for i in 0..DIM {
+        for ((s, xr), m) in var.iter_mut().zip(x).zip(mean) {
+            let d = xr.get(i).copied().unwrap_or(0.0) - m;
+            *s += d * d;
+        }
+    }
+    for (((yr, xr), m), v) in y.iter_mut().zip(x).zip(mean).zip(var) {
+        let rstd = 1.0 / libm::sqrtf(v * inv + eps);
+        for (((yo, xi), g), b) in yr.iter_mut().zip(xr).zip(n.g.iter()).zip(n.b.iter()) {
+            *yo = (xi - m) * rstd * g + b;
+        }
     }
 }
 
-/// Exact (erf) GELU in place: `x * 0.5 * (1 + erf(x / √2))`.
+/// Exact (erf) GELU in place: `x * 0.5 * (1 + erf(x / √2))`, erf exactly as `libm::erff`.
+///
+/// Two passes per chunk of 64: most pre-activations (93 % in the shipped model) fall in
+/// `libm::erff`'s first interval, `2^-28 ≤ |u| < 0.84375`, where it returns `u + u·P(u²)/Q(u²)`;
+/// the first pass evaluates that for every element without a branch (it vectorises) and
+/// keeps it where it applies; the second calls `libm::erff` for the rest. Same bits as
+/// calling `libm::erff` on each element: `tests/expf.rs` checks all 2^32 inputs.
 #[inline]
 pub fn gelu(x: &mut [f32]) {
-    for v in x.iter_mut() {
-        *v = *v * 0.5 * (1.0 + libm::erff(*v * core::f32::consts::FRAC_1_SQRT_2));
+    const CHUNK: usize = 64;
+    for chunk in x.chunks_mut(CHUNK) {
+        let mut rest = [false; CHUNK];
+        for (v, r) in chunk.iter_mut().zip(rest.iter_mut()) {
+            let u = *v * core::f32::consts::FRAC_1_SQRT_2;
+            let ix = u.to_bits() & 0x7fff_ffff;
+            *r = !(0x3180_0000..0x3f58_0000).contains(&ix);
+            let e = erf_first_interval(u);
+            if !*r {
+                *v = *v * 0.5 * (1.0 + e);
+            }
+        }
+        for (v, r) in chunk.iter_mut().zip(rest) {
+            if r {
+                *v = *v * 0.5 * (1.0 + libm::erff(*v * core::f32::consts::FRAC_1_SQRT_2));
+            }
+        }
     }
+}
+
+/// `libm::erff(u)` for `2^-28 ≤ |u| < 0.84375` (FreeBSD `s_erff.c`: the same constants and
+/// operations in the same order): `u + u · P(u²) / Q(u²)`.
+#[inline(always)]
+fn erf_first_interval(u: f32) -> f32 {
+    let c = f32::from_bits;
+    let z = u * u;
+    let r = c(0x3e03_75d4) + z * (c(0xbea6_6beb) + z * (c(0xbce9_528f) + z * (c(0xbbbd_1489) + z * c(0xb7c7_56b1))));
+    let s = 1.0 + z * (c(0x3ecb_bbce) + z * (c(0x3d85_2a63) + z * (c(0x3ba6_8116) + z * (c(0x390a_ee49) + z * c(0xb684_e21a)))));
+    u + u * (r / s)
 }
 
 /// Softmax in place over the first `n` entries of each of `R` rows: subtract the row's

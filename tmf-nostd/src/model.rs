@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, attention_context, attention_scores, gelu, layer_norm, linear, linear_rows, softmax_rows, store_key_column, ROWS};
+use crate::kernels::{add_assign, attention_context, attention_scores, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, ROWS};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -363,9 +363,8 @@ fn key_values<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut RunState, sta
     let RunState { x, kt, v, h, proj, .. } = s;
     let (Some(hb), Some(pb)) = (h.first_chunk_mut::<R>(), proj.first_chunk_mut::<R>()) else { return };
     let Some(Ok(vb)) = v.get_mut(start..start + R).map(<&mut [[f32; DIM]; R]>::try_from) else { return };
-    for (xj, hj) in x.iter().skip(start).zip(hb.iter_mut()) {
-        layer_norm(&layer.ln1, eps, xj, hj);
-    }
+    let Some(Ok(xb)) = x.get(start..start + R).map(<&[[f32; DIM]; R]>::try_from) else { return };
+    layer_norm_rows(&layer.ln1, eps, xb, hb);
     // `proj` is free until the queries start: it holds the keys on their way into `kt`.
     linear_rows(&layer.k, hb, pb);
     for (j, key) in pb.iter().enumerate() {
@@ -396,9 +395,7 @@ fn query_block<const R: usize, O: AttentionObserver>(
         return;
     };
     let Some(Ok(xb)) = x.get_mut(start..start + R).map(<&mut [[f32; DIM]; R]>::try_from) else { return };
-    for (xi, hi) in xb.iter().zip(hb.iter_mut()) {
-        layer_norm(&layer.ln1, eps, xi, hi);
-    }
+    layer_norm_rows(&layer.ln1, eps, xb, hb);
     linear_rows(&layer.q, hb, qb);
     let Some(sb) = scores.first_chunk_mut::<R>() else { return };
     let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
@@ -421,9 +418,7 @@ fn query_block<const R: usize, O: AttentionObserver>(
     for (xi, pi) in xb.iter_mut().zip(pb.iter()) {
         add_assign(xi, pi);
     }
-    for (xi, hi) in xb.iter().zip(hb.iter_mut()) {
-        layer_norm(&layer.ln2, eps, xi, hi);
-    }
+    layer_norm_rows(&layer.ln2, eps, xb, hb);
     linear_rows(&layer.fc1, hb, fb);
     for fi in fb.iter_mut() {
         gelu(fi);
