@@ -24,7 +24,7 @@ use tmf_nostd::config::{
     DIM, FOURIER, FOURIER_FEATURES, GRID, HEAD_DIM, HEAD_HIDDEN, IMAGE, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH,
     PATCHES, PATCH_DIM, RANGE_HIDDEN,
 };
-use tmf_nostd::kernels::{add_assign, attention_context, attention_scores, dot, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, ROWS};
+use tmf_nostd::kernels::{add_assign, attention_context_rows, attention_scores_rows, dot, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, ROWS};
 use tmf_nostd::weights::{Head, Layer, Linear};
 use tmf_nostd::{Frame, Model, PIXELS};
 
@@ -185,13 +185,11 @@ fn query_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tok
     let scores = rows::<_, R>(scores);
     for (head, kh) in kt_heads.iter().enumerate() {
         let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-        for r in 0..R {
-            let qh = q[r][cols.clone()].try_into().expect("one head");
-            attention_scores(qh, kh, SCALE, &mut scores[r][..tokens]);
-        }
+        let qh: [[f32; HEAD_DIM]; R] = std::array::from_fn(|r| q[r][cols.clone()].try_into().expect("one head"));
+        attention_scores_rows(&qh, kh, SCALE, scores, tokens);
         softmax_rows(scores, tokens);
-        for r in 0..R {
-            ctx[r][cols.clone()].copy_from_slice(&attention_context(&scores[r][..tokens], v, head));
+        for (r, ch) in attention_context_rows(scores, tokens, v, head).iter().enumerate() {
+            ctx[r][cols.clone()].copy_from_slice(ch);
         }
     }
     linear_rows(&layer.out, ctx, proj);

@@ -244,49 +244,64 @@ pub fn store_key_column(kt: &mut [[f32; MAX_TOKENS]; DIM], token: usize, key: &[
     }
 }
 
-/// Attention scores of one query head against every token: `row[j] = (Σ_d q_d kt[d][j]) · scale`,
-/// `d` increasing from 0 — a dot product per token, bit for bit — computed for [`TILE`]
-/// tokens at a time in local accumulators (registers), so the accumulation runs across tokens
-/// in SIMD lanes without a store/load of `row` per `d`. `kt_head` is the head's `HEAD_DIM`
-/// rows of the transposed key table; `row.len()` is the token count.
+/// Attention scores of `R` queries (one head each) against the first `n` tokens:
+/// `rows[r][j] = (Σ_d q[r][d] kt[d][j]) · scale`, `d` increasing from 0 — a dot product per
+/// token, bit for bit. [`TILE`] tokens at a time for all `R` queries, in local accumulators
+/// (registers): each key row is loaded once for the `R` queries and the `R × TILE` sums are
+/// independent chains. `kt_head` is the head's `HEAD_DIM` rows of the transposed key table.
 #[inline]
-pub fn attention_scores(q_head: &[f32; HEAD_DIM], kt_head: &[[f32; MAX_TOKENS]; HEAD_DIM], scale: f32, row: &mut [f32]) {
-    let first = row.len() - row.len() % TILE;
-    let mut tiles = row.chunks_exact_mut(TILE);
-    for (t, tile) in tiles.by_ref().enumerate() {
-        let mut acc = [0.0f32; TILE];
-        for (qd, kd) in q_head.iter().zip(kt_head) {
-            let Some(Ok(k)) = kd.get(t * TILE..(t + 1) * TILE).map(<&[f32; TILE]>::try_from) else { continue };
-            for (a, kj) in acc.iter_mut().zip(k) {
-                *a += qd * kj;
+pub fn attention_scores_rows<const R: usize>(
+    q: &[[f32; HEAD_DIM]; R],
+    kt_head: &[[f32; MAX_TOKENS]; HEAD_DIM],
+    scale: f32,
+    rows: &mut [[f32; MAX_TOKENS]; R],
+    n: usize,
+) {
+    let n = n.min(MAX_TOKENS);
+    let whole = n / TILE;
+    for t in 0..whole {
+        let cols = t * TILE..(t + 1) * TILE;
+        let mut acc = [[0.0f32; TILE]; R];
+        for (d, kd) in kt_head.iter().enumerate() {
+            let Some(Ok(k)) = kd.get(cols.clone()).map(<&[f32; TILE]>::try_from) else { continue };
+            for (ar, qr) in acc.iter_mut().zip(q) {
+                let qd = qr.get(d).copied().unwrap_or(0.0);
+                for (a, kj) in ar.iter_mut().zip(k) {
+                    *a += qd * kj;
+                }
             }
         }
-        for (sj, a) in tile.iter_mut().zip(acc) {
-            *sj = a * scale;
+        for (row, ar) in rows.iter_mut().zip(acc) {
+            for (sj, a) in row.get_mut(cols.clone()).unwrap_or(&mut []).iter_mut().zip(ar) {
+                *sj = a * scale;
+            }
         }
     }
-    let tail = tiles.into_remainder();
-    tail.fill(0.0);
-    for (qd, kd) in q_head.iter().zip(kt_head) {
-        for (sj, k) in tail.iter_mut().zip(kd.get(first..).unwrap_or(&[])) {
-            *sj += qd * k;
+    // Tokens past the last whole tile: the plain dot product.
+    for j in whole * TILE..n {
+        for (row, qr) in rows.iter_mut().zip(q) {
+            let dot = qr.iter().zip(kt_head).fold(0.0f32, |s, (qd, kd)| s + qd * kd.get(j).copied().unwrap_or(0.0));
+            if let Some(sj) = row.get_mut(j) {
+                *sj = dot * scale;
+            }
         }
-    }
-    for sj in tail.iter_mut() {
-        *sj *= scale;
     }
 }
 
-/// One query head's attention context `Σ_j p_j v_j[head]`, `j` increasing, summed in a local
-/// array (registers) rather than in the run state (no store/load round trip per key).
+/// Attention contexts of `R` queries for one head: `Σ_j p[r][j] v_j[head]` over the first `n`
+/// tokens, `j` increasing, summed in local arrays (registers); each value row is loaded once
+/// for the `R` queries and their `R` sums are independent chains.
 #[inline]
-pub fn attention_context(p: &[f32], v: &[[f32; DIM]], head: usize) -> [f32; HEAD_DIM] {
+pub fn attention_context_rows<const R: usize>(p: &[[f32; MAX_TOKENS]; R], n: usize, v: &[[f32; DIM]], head: usize) -> [[f32; HEAD_DIM]; R] {
     let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-    let mut acc = [0.0f32; HEAD_DIM];
-    for (pj, vj) in p.iter().zip(v) {
+    let mut acc = [[0.0f32; HEAD_DIM]; R];
+    for (j, vj) in v.iter().enumerate().take(n) {
         let Some(Ok(vh)) = vj.get(cols.clone()).map(<&[f32; HEAD_DIM]>::try_from) else { continue };
-        for (c, vv) in acc.iter_mut().zip(vh) {
-            *c += pj * vv;
+        let pj: [f32; R] = core::array::from_fn(|r| p.get(r).and_then(|pr| pr.get(j)).copied().unwrap_or(0.0));
+        for (ar, pj) in acc.iter_mut().zip(pj) {
+            for (c, vv) in ar.iter_mut().zip(vh) {
+                *c += pj * vv;
+            }
         }
     }
     acc
@@ -373,24 +388,31 @@ mod tests {
     #[test]
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn attention_kernels_give_the_bits_of_the_plain_sums() {
-        let q: [f32; HEAD_DIM] = core::array::from_fn(|d| 0.9 / (1.0 + d as f32) - 0.2);
+        let q: [[f32; HEAD_DIM]; ROWS] = core::array::from_fn(|r| core::array::from_fn(|d| 0.9 / (1.0 + (d + 5 * r) as f32) - 0.2));
         let kt: [[f32; MAX_TOKENS]; HEAD_DIM] =
             core::array::from_fn(|d| core::array::from_fn(|j| 1.3 / (2.0 + (d * MAX_TOKENS + j) as f32) - 0.01));
         let v: [[f32; DIM]; MAX_TOKENS] = core::array::from_fn(|j| core::array::from_fn(|c| 0.7 / (1.0 + (j + 3 * c) as f32) - 0.05));
         // Whole tiles, a remainder, no whole tile at all, and every model's token count.
         for n in [1, TILE - 1, TILE, TILE + 1, 2 * TILE + 3, 65, MAX_TOKENS].map(|n| n.min(MAX_TOKENS)) {
-            let mut row = [f32::NAN; MAX_TOKENS];
-            attention_scores(&q, &kt, 0.25, &mut row[..n]);
-            for (j, &got) in row[..n].iter().enumerate() {
-                let plain = q.iter().zip(&kt).fold(0.0f32, |s, (qd, kd)| s + qd * kd[j]) * 0.25;
-                assert_eq!(got.to_bits(), plain.to_bits(), "n = {n}, token {j}");
+            let mut rows = [[f32::NAN; MAX_TOKENS]; ROWS];
+            attention_scores_rows(&q, &kt, 0.25, &mut rows, n);
+            let mut one = [[f32::NAN; MAX_TOKENS]; 1];
+            attention_scores_rows(core::array::from_ref(&q[ROWS - 1]), &kt, 0.25, &mut one, n);
+            assert_eq!(one[0].map(f32::to_bits), rows[ROWS - 1].map(f32::to_bits), "one row = the block's row");
+            for (r, row) in rows.iter().enumerate() {
+                for (j, &got) in row[..n].iter().enumerate() {
+                    let plain = q[r].iter().zip(&kt).fold(0.0f32, |s, (qd, kd)| s + qd * kd[j]) * 0.25;
+                    assert_eq!(got.to_bits(), plain.to_bits(), "n = {n}, row {r}, token {j}");
+                }
+                assert!(row[n..].iter().all(|x| x.is_nan()), "wrote past the token count");
             }
-            assert!(row[n..].iter().all(|x| x.is_nan()), "wrote past the token count");
             for head in 0..DIM / HEAD_DIM {
-                let got = attention_context(&row[..n], &v, head);
-                for (c, g) in got.iter().enumerate() {
-                    let plain = row[..n].iter().zip(&v).fold(0.0f32, |s, (p, vj)| s + p * vj[head * HEAD_DIM + c]);
-                    assert_eq!(g.to_bits(), plain.to_bits(), "n = {n}, head {head}, column {c}");
+                let got = attention_context_rows(&rows, n, &v, head);
+                for (r, gr) in got.iter().enumerate() {
+                    for (c, g) in gr.iter().enumerate() {
+                        let plain = rows[r][..n].iter().zip(&v).fold(0.0f32, |s, (p, vj)| s + p * vj[head * HEAD_DIM + c]);
+                        assert_eq!(g.to_bits(), plain.to_bits(), "n = {n}, row {r}, head {head}, column {c}");
+                    }
                 }
             }
         }

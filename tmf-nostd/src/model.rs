@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, attention_context, attention_scores, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, ROWS};
+use crate::kernels::{add_assign, attention_context_rows, attention_scores_rows, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, ROWS};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -401,16 +401,18 @@ fn query_block<const R: usize, O: AttentionObserver>(
     let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
     for (head, kh) in kt_heads.iter().enumerate() {
         let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-        for (qi, row) in qb.iter().zip(sb.iter_mut()) {
-            let Some(Ok(qh)) = qi.get(cols.clone()).map(<&[f32; HEAD_DIM]>::try_from) else { continue };
-            attention_scores(qh, kh, SCALE, row.get_mut(..tokens).unwrap_or(&mut []));
-        }
+        let qh: [[f32; HEAD_DIM]; R] = core::array::from_fn(|r| {
+            let q = qb.get(r).and_then(|q| q.get(cols.clone()));
+            q.and_then(|q| <[f32; HEAD_DIM]>::try_from(q).ok()).unwrap_or([0.0; HEAD_DIM])
+        });
+        attention_scores_rows(&qh, kh, SCALE, sb, tokens);
         softmax_rows(sb, tokens);
-        for (r, (row, ci)) in sb.iter().zip(cb.iter_mut()).enumerate() {
-            let row = row.get(..tokens).unwrap_or(&[]);
-            observer.attention(l, head, start + r, row);
-            if let Some(Ok(ch)) = ci.get_mut(cols.clone()).map(<&mut [f32; HEAD_DIM]>::try_from) {
-                *ch = attention_context(row, v, head);
+        for (r, row) in sb.iter().enumerate() {
+            observer.attention(l, head, start + r, row.get(..tokens).unwrap_or(&[]));
+        }
+        for (ci, ch) in cb.iter_mut().zip(attention_context_rows(sb, tokens, v, head)) {
+            for (c, x) in ci.get_mut(cols.clone()).unwrap_or(&mut []).iter_mut().zip(ch) {
+                *c = x;
             }
         }
     }
