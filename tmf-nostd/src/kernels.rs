@@ -113,35 +113,51 @@ pub fn layer_norm_rows<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32; DIM]; 
 
 /// Exact (erf) GELU in place: `x * 0.5 * (1 + erf(x / √2))`, erf exactly as `libm::erff`.
 ///
-/// Two passes per chunk of 64: most pre-activations (93 % in the shipped model) fall in
-/// `libm::erff`'s first interval, `2^-28 ≤ |u| < 0.84375`, where it returns `u + u·P(u²)/Q(u²)`;
-/// the first pass evaluates that for every element without a branch (it vectorises) and
-/// keeps it where it applies; the second calls `libm::erff` for the rest. Same bits as
-/// calling `libm::erff` on each element: `tests/expf.rs` checks all 2^32 inputs.
+/// On x86_64, two passes per chunk of 64: most pre-activations (93 % in the shipped model)
+/// fall in `libm::erff`'s first interval, `2^-28 ≤ |u| < 0.84375`, where it returns
+/// `u + u·P(u²)/Q(u²)`; the first pass evaluates that for every element without a branch (it
+/// vectorises) and keeps it where it applies; the second calls `libm::erff` for the rest. Same
+/// bits as the call on each element: `tests/expf.rs` checks all 2^32 inputs. Scalar cores
+/// call `libm::erff` on each element: there the extra pass cost more instructions and more
+/// input-dependence than it saved (Cortex-M7, `tmf-fw/README.md`).
 #[inline]
 pub fn gelu(x: &mut [f32]) {
-    const CHUNK: usize = 64;
-    for chunk in x.chunks_mut(CHUNK) {
-        let mut rest = [false; CHUNK];
-        for (v, r) in chunk.iter_mut().zip(rest.iter_mut()) {
-            let u = *v * core::f32::consts::FRAC_1_SQRT_2;
-            let ix = u.to_bits() & 0x7fff_ffff;
-            *r = !(0x3180_0000..0x3f58_0000).contains(&ix);
-            let e = erf_first_interval(u);
-            if !*r {
-                *v = *v * 0.5 * (1.0 + e);
+    #[cfg(target_arch = "x86_64")]
+    {
+        const CHUNK: usize = 64;
+        for chunk in x.chunks_mut(CHUNK) {
+            let mut rest = [false; CHUNK];
+            for (v, r) in chunk.iter_mut().zip(rest.iter_mut()) {
+                let u = *v * core::f32::consts::FRAC_1_SQRT_2;
+                let ix = u.to_bits() & 0x7fff_ffff;
+                *r = !(0x3180_0000..0x3f58_0000).contains(&ix);
+                let e = erf_first_interval(u);
+                if !*r {
+                    *v = *v * 0.5 * (1.0 + e);
+                }
             }
-        }
-        for (v, r) in chunk.iter_mut().zip(rest) {
-            if r {
-                *v = *v * 0.5 * (1.0 + libm::erff(*v * core::f32::consts::FRAC_1_SQRT_2));
+            for (v, r) in chunk.iter_mut().zip(rest) {
+                if r {
+                    *v = gelu_libm(*v);
+                }
             }
         }
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    for v in x.iter_mut() {
+        *v = gelu_libm(*v);
+    }
+}
+
+/// GELU of one value through `libm::erff`: the definition the fast path must reproduce.
+#[inline(always)]
+fn gelu_libm(v: f32) -> f32 {
+    v * 0.5 * (1.0 + libm::erff(v * core::f32::consts::FRAC_1_SQRT_2))
 }
 
 /// `libm::erff(u)` for `2^-28 ≤ |u| < 0.84375` (FreeBSD `s_erff.c`: the same constants and
 /// operations in the same order): `u + u · P(u²) / Q(u²)`.
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn erf_first_interval(u: f32) -> f32 {
     let c = f32::from_bits;
