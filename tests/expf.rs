@@ -3,21 +3,29 @@
 //! `libm::erff`, on all 2^32 bit patterns: the frozen f32 tier rests on them being the same
 //! functions, bit for bit.
 
-#[test]
-fn expf_is_bit_identical_to_libm_on_every_f32() {
+/// Inputs per call of `ours`: an MLP row, so GELU's both passes and its chunking are exercised.
+const BLOCK: usize = 256;
+
+/// Every `f32` bit pattern, `BLOCK` at a time, through `ours` (in place) and `theirs` (per
+/// value) on every core; fails with the first mismatch and the count.
+fn assert_same_on_every_f32(ours: fn(&mut [f32; BLOCK]), theirs: fn(f32) -> f32) {
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get()).min(8) as u64;
-    let chunk = (1u64 << 32) / threads;
+    let blocks = (1u64 << 32) / BLOCK as u64;
     let handles: Vec<_> = (0..threads)
         .map(|t| {
             std::thread::spawn(move || {
                 let mut first_bad = None;
                 let mut bad = 0u64;
-                for b in t * chunk..(t + 1) * chunk {
-                    let x = f32::from_bits(b as u32);
-                    let (ours, theirs) = (tmf_nostd::kernels::expf(x), libm::expf(x));
-                    if ours.to_bits() != theirs.to_bits() {
-                        bad += 1;
-                        first_bad.get_or_insert((x, ours, theirs));
+                for block in (t..blocks).step_by(threads as usize) {
+                    let input: [f32; BLOCK] = std::array::from_fn(|i| f32::from_bits((block * BLOCK as u64 + i as u64) as u32));
+                    let mut out = input;
+                    ours(&mut out);
+                    for (&x, &o) in input.iter().zip(&out) {
+                        let l = theirs(x);
+                        if o.to_bits() != l.to_bits() {
+                            bad += 1;
+                            first_bad.get_or_insert((x, o, l));
+                        }
                     }
                 }
                 (bad, first_bad)
@@ -31,36 +39,11 @@ fn expf_is_bit_identical_to_libm_on_every_f32() {
 }
 
 #[test]
+fn expf_is_bit_identical_to_libm_on_every_f32() {
+    assert_same_on_every_f32(|xs| xs.iter_mut().for_each(|x| *x = tmf_nostd::kernels::expf(*x)), libm::expf);
+}
+
+#[test]
 fn gelu_is_bit_identical_to_gelu_through_libm_erff_on_every_f32() {
-    let threads = std::thread::available_parallelism().map_or(2, |n| n.get()).min(8) as u64;
-    let chunk = (1u64 << 32) / threads;
-    let handles: Vec<_> = (0..threads)
-        .map(|t| {
-            std::thread::spawn(move || {
-                let mut first_bad = None;
-                let mut bad = 0u64;
-                // 256 inputs per call (an MLP row), so both passes and the chunking are exercised.
-                let mut row = [0.0f32; 256];
-                for base in (t * chunk..(t + 1) * chunk).step_by(256) {
-                    for (i, v) in row.iter_mut().enumerate() {
-                        *v = f32::from_bits((base + i as u64) as u32);
-                    }
-                    let input = row;
-                    tmf_nostd::kernels::gelu(&mut row);
-                    for (&x, &ours) in input.iter().zip(&row) {
-                        let theirs = x * 0.5 * (1.0 + libm::erff(x * core::f32::consts::FRAC_1_SQRT_2));
-                        if ours.to_bits() != theirs.to_bits() {
-                            bad += 1;
-                            first_bad.get_or_insert((x, ours, theirs));
-                        }
-                    }
-                }
-                (bad, first_bad)
-            })
-        })
-        .collect();
-    for h in handles {
-        let (bad, first) = h.join().unwrap();
-        assert_eq!(bad, 0, "first mismatch (x, ours, libm): {first:?}");
-    }
+    assert_same_on_every_f32(|xs| tmf_nostd::kernels::gelu(xs), |x| x * 0.5 * (1.0 + libm::erff(x * core::f32::consts::FRAC_1_SQRT_2)));
 }
