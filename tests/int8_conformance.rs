@@ -91,6 +91,35 @@ fn precision_is_checked_at_load() {
 }
 
 #[test]
+fn a_blob_of_the_first_int8_layout_is_refused() {
+    // Rewrite the fixture into the first int8 layout: every `<layer>.wt` `[out, in]` matrix
+    // stored as `<layer>.w` `[in, out]` (data transposed, CRCs fixed), as `tmf convert --int8`
+    // wrote before the transposed layout (docs/int8-spec.md §3).
+    use tmf_host::blob_writer::{assemble, data_section, decode_header};
+    use tmf_nostd::blob::CRC32;
+    let b = blob("fusion");
+    let mut header = decode_header(b.as_bytes()).unwrap();
+    let mut data = data_section(b.as_bytes(), &header).unwrap().to_vec();
+    let mut renamed = 0;
+    for e in header.tensors.iter_mut().filter(|e| e.name.ends_with(".wt")) {
+        let (o, i) = (e.shape[0] as usize, e.shape[1] as usize);
+        let span = e.offset as usize..(e.offset + e.len) as usize;
+        let wt = data[span.clone()].to_vec();
+        for (k, d) in data[span.clone()].iter_mut().enumerate() {
+            *d = wt[(k % o) * i + k / o];
+        }
+        e.crc32 = CRC32.checksum(&data[span]);
+        e.shape = [i as u32, o as u32].as_slice().try_into().unwrap();
+        e.name = e.name.trim_end_matches('t').try_into().unwrap();
+        renamed += 1;
+    }
+    assert_eq!(renamed, 34);
+    let old = AlignedBytes::from_bytes(&assemble(header, &data).unwrap());
+    assert_eq!(Int8Model::new_checked(old.as_bytes()).err(), Some(Error::MissingTensor { name: "visible.proj.wt".try_into().unwrap() }));
+    assert_eq!(Model::new_checked(old.as_bytes()).err(), Some(Error::WrongPrecision));
+}
+
+#[test]
 fn int8_flags_and_observer_match_the_f32_semantics() {
     struct Rows {
         calls: usize,

@@ -100,7 +100,7 @@ def sat(x, lo, hi):
 
 def accumulate(t, base, x):
     """acc = bias + x @ W for x [N, I] int; returns [N, O] int64."""
-    w = t[f"{base}.w"].astype(np.int64)
+    w = t[f"{base}.wt"].astype(np.int64).T  # stored [out, in]
     rq = t[f"{base}.rq"].astype(np.int64)
     acc = np.asarray(x, np.int64) @ w + rq[0]
     assert np.all(np.abs(acc) < 2**31), f"{base}: accumulator leaves i32"

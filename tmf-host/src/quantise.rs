@@ -436,7 +436,9 @@ impl Builder<'_> {
             rq[o + col] = m;
             rq[2 * o + col] = s;
         }
-        self.push(&format!("{base}.w"), &[i, o], TensorData::I8(wq));
+        // Stored `[out, in]` (`.wt`): each output's weights contiguous for the crate's dot products.
+        let wq_t: Vec<i8> = (0..o).flat_map(|col| (0..i).map(move |r| (r, col))).map(|(r, col)| wq[r * o + col]).collect();
+        self.push(&format!("{base}.wt"), &[o, i], TensorData::I8(wq_t));
         self.push(&format!("{base}.rq"), &[3, o], TensorData::I32(rq));
         Ok(())
     }

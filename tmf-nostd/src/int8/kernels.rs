@@ -35,39 +35,82 @@ pub fn sat16(v: i64) -> i16 {
     v.clamp(i16::MIN as i64, i16::MAX as i64) as i16
 }
 
-/// Outputs per register tile of [`accumulate`]: 64 `i32` accumulators on x86_64 (the vector
-/// registers hold them; 64 measured faster than 16 or 32 with SSE2 and AVX-512 alike), 4 on
-/// scalar cores such as the Cortex-M7 (general registers, no spills). The bits do not depend on it.
+/// Output channels per block of [`accumulate`].
+pub const ROWS: usize = 4;
+
+/// `Σ_i x_i · w_i` (exact in `i32` by the load-time bounds; order irrelevant).
+///
+/// LLVM maps a long `i16 × i8 → i32` reduction onto `vpmaddwd`/`vpdpwssd` chains on
+/// AVX2-class x86, but on baseline x86-64 (SSE2) it vectorises it only as partial sums over
+/// fixed 8-element chunks (measured: 1.3–2.0× and 1.9–2.1× over the `[in, out]` axpy tiles of
+/// the first int8 layout, each build against itself). The bits do not depend on the form.
+#[cfg(not(all(target_arch = "x86_64", not(target_feature = "avx2"))))]
+#[inline(always)]
+fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
+    x.iter().zip(w.iter()).fold(0i32, |s, (&a, &b)| s.wrapping_add((a as i32).wrapping_mul(b as i32)))
+}
+
+/// See the other definition.
+#[cfg(all(target_arch = "x86_64", not(target_feature = "avx2")))]
+#[inline(always)]
+fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
+    const { assert!(I.is_multiple_of(8)) };
+    let (xc, _) = x.as_chunks::<8>();
+    let (wc, _) = w.as_chunks::<8>();
+    xc.iter().zip(wc.iter()).fold(0i32, |s, (xc, wc)| {
+        let mut p = [0i32; 8];
+        for ((p, &a), &b) in p.iter_mut().zip(xc.iter()).zip(wc.iter()) {
+            *p = (a as i32).wrapping_mul(b as i32);
+        }
+        p.iter().fold(s, |s, &v| s.wrapping_add(v))
+    })
+}
+
+/// `acc_o = bias_o + Σ_i x_i · w[o][i]` (exact; order irrelevant), into `acc[..O]`.
+///
+/// The `[out, in]` layout makes each output a dot product over contiguous memory. On x86_64
+/// each output of a block of [`ROWS`] is its own reduction (vectorised over the inputs); on
+/// scalar cores such as the Cortex-M7 the block walks the inputs once with [`ROWS`]
+/// accumulators in registers (each input loaded once per block). Integer sums are exact, so
+/// both orders give the same bits.
+#[inline]
+pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
+    // Widened once per call: both loop forms read `i16` inputs.
+    let x: [i16; I] = x.map(Into::into);
+    let blocks = O / ROWS;
+    for ((ab, wb), bb) in acc.chunks_exact_mut(ROWS).zip(l.w.chunks_exact(ROWS)).zip(l.rq[0].chunks_exact(ROWS)).take(blocks) {
+        block(&x, wb, ab, bb);
+    }
+    // Outputs past the last whole block (the 3- and 4-wide heads): one dot product each.
+    for ((a, w), b) in acc.iter_mut().zip(l.w.iter()).zip(l.rq[0].iter()).take(O).skip(blocks * ROWS) {
+        *a = b.wrapping_add(dot(&x, w));
+    }
+}
+
+/// One block of [`ROWS`] outputs: `acc_j = bias_j + x · w_j`.
 #[cfg(target_arch = "x86_64")]
-pub const TILE: usize = 64;
+#[inline(always)]
+fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
+    for ((a, w), b) in acc.iter_mut().zip(w.iter()).zip(bias.iter()) {
+        *a = b.wrapping_add(dot(x, w));
+    }
+}
+
 /// See the x86_64 definition.
 #[cfg(not(target_arch = "x86_64"))]
-pub const TILE: usize = 4;
-
-/// `acc_o = bias_o + Σ_i x_i · w[i][o]` (exact; order irrelevant), into `acc[..O]`.
-///
-/// Outputs are produced [`TILE`] at a time with their accumulators in registers for the whole
-/// pass over the inputs (the `[in, out]` layout makes each tile row contiguous), as the f32
-/// `linear` does; integer sums are exact, so any order gives the same bits.
-#[inline]
-pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i32>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
-    let tiles = O / TILE;
-    for (t, at) in acc.chunks_exact_mut(TILE).enumerate().take(tiles) {
-        let cols = t * TILE..(t + 1) * TILE;
-        let mut a = [0i32; TILE];
-        for (xi, row) in x.iter().zip(l.w.iter()) {
-            for (a, w) in a.iter_mut().zip(row.get(cols.clone()).unwrap_or(&[])) {
-                *a = a.wrapping_add(Into::<i32>::into(*xi).wrapping_mul(*w as i32));
-            }
-        }
-        for ((d, a), b) in at.iter_mut().zip(a.iter()).zip(l.rq[0].get(cols).unwrap_or(&[])) {
-            *d = a.wrapping_add(*b);
+#[inline(always)]
+fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
+    let mut s = [0i32; ROWS];
+    for (s, b) in s.iter_mut().zip(bias.iter()) {
+        *s = *b;
+    }
+    for (i, &xi) in x.iter().enumerate() {
+        for (s, w) in s.iter_mut().zip(w.iter()) {
+            *s = s.wrapping_add((xi as i32).wrapping_mul(w.get(i).copied().unwrap_or(0) as i32));
         }
     }
-    // Outputs past the last whole tile (the 3- and 4-wide heads): the plain loop.
-    for (o, a) in acc.iter_mut().enumerate().take(O).skip(tiles * TILE) {
-        let bias = l.rq[0].get(o).copied().unwrap_or(0);
-        *a = x.iter().zip(l.w.iter()).fold(bias, |s, (xi, row)| s.wrapping_add(Into::<i32>::into(*xi).wrapping_mul(row.get(o).copied().unwrap_or(0) as i32)));
+    for (a, s) in acc.iter_mut().zip(s.iter()) {
+        *a = *s;
     }
 }
 
@@ -81,7 +124,7 @@ fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x
 
 /// `y = sat8(requant(x W + b))`.
 #[inline]
-pub fn linear_i8<const I: usize, const O: usize, X: Copy + Into<i32>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32], y: &mut [i8; O]) {
+pub fn linear_i8<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32], y: &mut [i8; O]) {
     accumulate(l, x, acc);
     for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
         *yo = sat8(v);
@@ -90,7 +133,7 @@ pub fn linear_i8<const I: usize, const O: usize, X: Copy + Into<i32>>(l: &QLinea
 
 /// `y = sat16(requant(x W + b) + add)`: a token embedding (`add` = positional + modality).
 #[inline]
-pub fn linear_embed<const I: usize, X: Copy + Into<i32>>(l: &QLinear<'_, I, DIM>, x: &[X; I], acc: &mut [i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
+pub fn linear_embed<const I: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, DIM>, x: &[X; I], acc: &mut [i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
     accumulate(l, x, acc);
     for ((yo, v), a) in y.iter_mut().zip(rq_out(l, acc)).zip(add.iter()) {
         *yo = sat16(v.wrapping_add(*a as i64));

@@ -19,12 +19,14 @@ pub const NORM_PARAMS: usize = 2 * DIM + 2;
 /// Largest accepted bias magnitude (accumulator units): keeps `bias + Σ x·w` inside `i32`.
 pub const MAX_BIAS: i32 = 1 << 29;
 
-/// An int8 linear layer: `acc_o = bias_o + Σ_i x_i · w[i][o]` in `i32`, then requantised
+/// An int8 linear layer: `acc_o = bias_o + Σ_i x_i · w[o][i]` in `i32`, then requantised
 /// with the per-output-channel multiplier and shift.
 #[derive(Clone, Copy, Debug)]
 pub struct QLinear<'a, const I: usize, const O: usize> {
-    /// `[I, O]` int8 weights (symmetric, per output channel).
-    pub w: &'a [[i8; O]; I],
+    /// `[O, I]` int8 weights (symmetric, per output channel), tensor `<base>.wt`: one output's
+    /// weights contiguous, so each output is a dot product over contiguous memory (the
+    /// pair multiply-adds of `pmaddwd`/VNNI; `docs/int8-spec.md` §3).
+    pub w: &'a [[i8; I]; O],
     /// `[3, O]`: row 0 bias (accumulator units), row 1 multiplier `M ∈ [0, 2^31)`,
     /// row 2 right shift `s ∈ [1, 62]`.
     pub rq: &'a [[i32; O]; 3],
@@ -145,11 +147,11 @@ impl<'a> Picker<'_, 'a> {
     fn q_linear<const I: usize, const O: usize>(&mut self, base: TensorName) -> Result<QLinear<'a, I, O>, Error> {
         let mut w = base.clone();
         let mut rq = base;
-        let _ = w.push_str(".w");
+        let _ = w.push_str(".wt");
         let _ = rq.push_str(".rq");
-        let ws = self.typed::<i8>(w.clone(), &[I, O], DType::I8)?;
-        let ws: &[[i8; O]] = bytemuck::try_cast_slice(ws).map_err(|_| Error::ShapeMismatch { name: w.clone() })?;
-        let ws: &[[i8; O]; I] = ws.try_into().map_err(|_| Error::ShapeMismatch { name: w })?;
+        let ws = self.typed::<i8>(w.clone(), &[O, I], DType::I8)?;
+        let ws: &[[i8; I]] = bytemuck::try_cast_slice(ws).map_err(|_| Error::ShapeMismatch { name: w.clone() })?;
+        let ws: &[[i8; I]; O] = ws.try_into().map_err(|_| Error::ShapeMismatch { name: w })?;
         let r = self.typed::<i32>(rq.clone(), &[3, O], DType::I32)?;
         let r: &[[i32; O]] = bytemuck::try_cast_slice(r).map_err(|_| Error::ShapeMismatch { name: rq.clone() })?;
         let r: &[[i32; O]; 3] = r.try_into().map_err(|_| Error::ShapeMismatch { name: rq.clone() })?;
@@ -209,8 +211,10 @@ impl<'a> Picker<'_, 'a> {
 }
 
 /// Whether a structurally valid blob holds an int8 model (its visible projection is `I8`).
+/// The `[in, out]` `.w` name of the first int8 layout counts too, so that such a blob is
+/// refused by `Int8Model` as missing `visible.proj.wt`, not as an f32 blob.
 pub fn is_int8(blob: &Blob<'_>) -> bool {
-    blob.entries().any(|t| t.name == "visible.proj.w" && t.dtype == DType::I8)
+    blob.entries().any(|t| (t.name == "visible.proj.wt" || t.name == "visible.proj.w") && t.dtype == DType::I8)
 }
 
 impl<'a> Int8Weights<'a> {
