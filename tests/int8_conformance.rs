@@ -157,7 +157,7 @@ fn int8_flags_and_observer_match_the_f32_semantics() {
 #[test]
 fn int8_run_state_fits_the_budget() {
     // DESIGN.md §10: int8 RAM ≤ 64 KiB (aim 48 KiB) including stack; the run state is most of it.
-    assert_eq!(Int8RunState::BYTES, 35_924);
+    assert_eq!(Int8RunState::BYTES, 37_548);
     // Much smaller than the f32 run state (114 592 bytes): under 40 % of it.
     const { assert!(Int8RunState::BYTES * 5 < tmf_nostd::RunState::BYTES * 2) };
     // What a caller holds besides: the model (weight views) is small too.

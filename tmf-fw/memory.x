@@ -9,7 +9,7 @@
  *
  * Placement (what an integrator would do):
  * - .data/.bss, hence the run state (a `static` in .bss: f32 RunState 114 592 B, int8
- *   Int8RunState 35 924 B), in DTCM: every
+ *   Int8RunState 37 548 B), in DTCM: every
  *   multiply-accumulate reads the residual stream and K/V rows from it, and DTCM gives zero
  *   wait states with no cache in the way (fast, and timing independent of cache state).
  * - The stack in the first 128 KiB of AXI SRAM: DTCM has only ~17 KiB left beside the run

@@ -49,7 +49,7 @@
 
 /**
  * Size in bytes of [`tmf_run_state`]: all working memory of one forward pass, of either
- * precision (the larger of the two: the f32 run state; an int8 pass uses the first 35 924 B).
+ * precision (the larger of the two: the f32 run state; an int8 pass uses the first 37 548 B).
  */
 #define TMF_RUN_STATE_BYTES 114592
 
@@ -286,7 +286,7 @@ enum tmf_precision
    * Integer-only int8 (`docs/int8-spec.md`): int8 weights and activations, i16 residual
    * stream, i32 accumulators, Q16 head outputs (`raw_*` are exactly `q16 / 65536`); outputs
    * are bit-exact against the numpy reference (golden tier 3). Uses the first
-   * 35 924 bytes of the run state.
+   * 37 548 bytes of the run state.
    */
   TMF_PRECISION_INT8 = 2,
 };

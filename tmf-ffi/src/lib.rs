@@ -13,7 +13,7 @@
 //!   the blob, written by [`tmf_model_load`];
 //! - a [`tmf_run_state`] ([`TMF_RUN_STATE_BYTES`] bytes, [`TMF_RUN_STATE_ALIGN`]-aligned): all
 //!   working memory of one forward pass. It is sized for the larger of the two precisions
-//!   (f32, 114 592 B; the int8 pass uses only its first 35 924 B), so one storage type serves
+//!   (f32, 114 592 B; the int8 pass uses only its first 37 548 B), so one storage type serves
 //!   whichever blob is loaded.
 //!
 //! ## Precision
@@ -94,7 +94,7 @@ pub const TMF_PIXELS: usize = 16384;
 pub const TMF_BLOB_ALIGN: usize = 16;
 
 /// Size in bytes of [`tmf_run_state`]: all working memory of one forward pass, of either
-/// precision (the larger of the two: the f32 run state; an int8 pass uses the first 35 924 B).
+/// precision (the larger of the two: the f32 run state; an int8 pass uses the first 37 548 B).
 pub const TMF_RUN_STATE_BYTES: usize = 114592;
 
 /// Alignment in bytes of [`tmf_run_state`].
@@ -237,7 +237,7 @@ pub enum tmf_precision {
     /// Integer-only int8 (`docs/int8-spec.md`): int8 weights and activations, i16 residual
     /// stream, i32 accumulators, Q16 head outputs (`raw_*` are exactly `q16 / 65536`); outputs
     /// are bit-exact against the numpy reference (golden tier 3). Uses the first
-    /// 35 924 bytes of the run state.
+    /// 37 548 bytes of the run state.
     TMF_PRECISION_INT8 = 2,
 }
 

@@ -4,7 +4,7 @@
 //! actually wrap (they only keep panic paths out of debug builds).
 
 use super::weights::{QLinear, QNorm, EXP2_TABLE, GELU_TABLE, NORM_PARAMS};
-use crate::config::DIM;
+use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
 
 /// The one rounding rule: `round_shift(x, s) = floor((x + 2^(s-1)) / 2^s)` for `s ≥ 1`
 /// (round half up, arithmetic shift), and `x` for `s = 0`. `s` must be below 63.
@@ -158,6 +158,76 @@ pub fn linear_q16<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, h: &[i8
     }
 }
 
+/// Tokens per register tile of [`attention_scores`]: 64 `i32` sums on x86_64 (four AVX-512
+/// registers per head), 4 on scalar cores. The bits do not depend on it.
+#[cfg(target_arch = "x86_64")]
+pub const SCORE_TILE: usize = 64;
+/// See the x86_64 definition.
+#[cfg(not(target_arch = "x86_64"))]
+pub const SCORE_TILE: usize = 4;
+
+/// Store `key` as column `token` of the transposed key table `kt` (`[DIM, tokens]`).
+#[inline]
+pub fn store_key_column(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
+    for (row, kd) in kt.iter_mut().zip(key.iter()) {
+        if let Some(slot) = row.get_mut(token) {
+            *slot = *kd;
+        }
+    }
+}
+
+/// Raw attention scores of one query against the first `n` tokens, every head at once:
+/// `s[h][j] = Σ_{d ∈ head h} q_d · kt[d][j]` (exact: |s| ≤ 16 · 2^14). [`SCORE_TILE`] tokens
+/// at a time in local sums, each key row loaded once; tokens past the last whole tile one by one.
+#[inline]
+pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
+    let n = n.min(MAX_TOKENS);
+    let whole = n / SCORE_TILE;
+    for ((sh, qh), kh) in s.iter_mut().zip(q.chunks_exact(HEAD_DIM)).zip(kt.chunks_exact(HEAD_DIM)) {
+        for t in 0..whole {
+            let cols = t * SCORE_TILE..(t + 1) * SCORE_TILE;
+            let mut acc = [0i32; SCORE_TILE];
+            for (&qd, kd) in qh.iter().zip(kh.iter()) {
+                let Some(Ok(k)) = kd.get(cols.clone()).map(<&[i8; SCORE_TILE]>::try_from) else { continue };
+                for (a, &kj) in acc.iter_mut().zip(k) {
+                    *a = a.wrapping_add((qd as i32).wrapping_mul(kj as i32));
+                }
+            }
+            if let Some(Ok(out)) = sh.get_mut(cols).map(<&mut [i32; SCORE_TILE]>::try_from) {
+                *out = acc;
+            }
+        }
+        for j in whole * SCORE_TILE..n {
+            let dot = qh.iter().zip(kh.iter()).fold(0i32, |a, (&qd, kd)| a.wrapping_add((qd as i32).wrapping_mul(kd.get(j).copied().unwrap_or(0) as i32)));
+            if let Some(sj) = sh.get_mut(j) {
+                *sj = dot;
+            }
+        }
+    }
+}
+
+/// Attention context sums of one query: `c_d = Σ_j p[h(d)][j] · v_j[d]` over the first `n`
+/// tokens (`h(d)` the head of column `d`), head by head, the head's sums in registers. i32 is
+/// exact: P_j ≥ 0 and Σ_j P_j ≤ 2^15 + tokens/2 (each P_j is e_j·⌊2^46/Σe⌋/2^31 rounded), so
+/// |c_d| ≤ 128 · (2^15 + 65) < 2^23.
+#[inline]
+pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
+    let mut acc = [0i32; DIM];
+    for (head, (ah, ph)) in acc.chunks_exact_mut(HEAD_DIM).zip(p.iter()).enumerate() {
+        let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
+        let mut sums = [0i32; HEAD_DIM];
+        for (&pj, vj) in ph.iter().zip(v.iter()).take(n) {
+            for (sc, &vc) in sums.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
+                *sc = sc.wrapping_add(pj.wrapping_mul(vc as i32));
+            }
+        }
+        for (a, s) in ah.iter_mut().zip(sums) {
+            *a = s;
+        }
+    }
+    acc
+}
+
 /// GELU by table lookup in place: `x ← table[x + 128]`.
 #[inline]
 pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
@@ -166,9 +236,37 @@ pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
     }
 }
 
-/// `⌊√n⌋`, bit by bit in a fixed 32 iterations without branches (exact for every `n < 2^62`).
+/// `⌊√n⌋`, exact for every `n < 2^62`.
+///
+/// Scalar cores (the Cortex-M7): bit by bit in a fixed 32 iterations without branches, so the
+/// instruction count does not depend on `n` (the int8 pass's 0 % spread). x86_64: the hardware
+/// square root of `n` as f64, then corrected by one either way (`n` may round in f64, the root
+/// may round up to an integer), also branch-free; half of the integer LayerNorm's time went to
+/// the 32 iterations there. Both give the same bits (`isqrt_is_exact_floor`).
 #[inline]
 pub fn isqrt(n: u64) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    let r = isqrt_hardware(n);
+    #[cfg(not(target_arch = "x86_64"))]
+    let r = isqrt_fixed(n);
+    r
+}
+
+/// [`isqrt`] through the hardware square root (x86_64).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn isqrt_hardware(n: u64) -> u64 {
+    // ≤ 2^31 for n < 2^62, so the squares below fit u64.
+    let r = (libm::sqrt(n as f64) as u64).min(1 << 31);
+    let r = r.wrapping_sub(u64::from(r.wrapping_mul(r) > n));
+    let up = r.wrapping_add(1);
+    r.wrapping_add(u64::from(up.wrapping_mul(up) <= n))
+}
+
+/// [`isqrt`] in 32 fixed steps (scalar cores; compiled everywhere so the host tests it).
+#[cfg_attr(all(target_arch = "x86_64", not(test)), allow(dead_code))]
+#[inline]
+fn isqrt_fixed(n: u64) -> u64 {
     let mut rem = n;
     let mut root = 0u64;
     let mut bit = 1u64 << 62;
@@ -183,13 +281,27 @@ pub fn isqrt(n: u64) -> u64 {
     root
 }
 
-/// `⌊n / d⌋` for `n < 2^48` and `1 ≤ d < 2^24`: long division in base 2^8 with 32-bit
-/// divisions, a fixed six steps (each remainder is below `d`, so `remainder · 2^8 + digit` fits
-/// 32 bits). A 64-bit `/` is a library loop on 32-bit cores whose length depends on the
-/// operands; this keeps the instruction count of the integer LayerNorm and softmax independent
-/// of the data. (`d = 0` gives a meaningless value, never a panic; the callers' bounds exclude it.)
+/// `⌊n / d⌋` for `n < 2^48` and `1 ≤ d < 2^24` (`d = 0` gives a meaningless value, never a
+/// panic; the callers' bounds exclude it).
+///
+/// Scalar cores: long division in base 2^8 with 32-bit divisions, a fixed six steps (each
+/// remainder is below `d`, so `remainder · 2^8 + digit` fits 32 bits). A 64-bit `/` is a
+/// library loop on 32-bit cores whose length depends on the operands; this keeps the
+/// instruction count of the integer LayerNorm and softmax independent of the data. x86_64: the
+/// one hardware 64-bit division. Same bits (`div_u48_is_exact_floor_division`).
 #[inline]
 pub fn div_u48(n: u64, d: u32) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    let q = n.checked_div(u64::from(d)).unwrap_or(0);
+    #[cfg(not(target_arch = "x86_64"))]
+    let q = div_u48_fixed(n, d);
+    q
+}
+
+/// [`div_u48`] in six fixed 32-bit steps (scalar cores; compiled everywhere so the host tests it).
+#[cfg_attr(all(target_arch = "x86_64", not(test)), allow(dead_code))]
+#[inline]
+fn div_u48_fixed(n: u64, d: u32) -> u64 {
     let mut q = 0u64;
     let mut r = 0u32;
     for i in (0..6u32).rev() {
@@ -277,9 +389,18 @@ mod tests {
 
     #[test]
     fn isqrt_is_exact_floor() {
-        for n in (0u64..5000).chain([u32::MAX as u64, (1 << 51) - 1, 1 << 51, 999_999_999_999]) {
-            let r = isqrt(n);
-            assert!(r * r <= n && (r + 1) * (r + 1) > n, "{n}: {r}");
+        // Around every square m² the root changes; f64 rounds n from 2^53 on and the root from
+        // well below: test both sides of squares up to the contract's 2^62.
+        let near_squares = (0u64..=31).flat_map(|b| {
+            let m = 1u64 << b;
+            [m - 1, m, m + 1, (m * 3) / 2, m + (m >> 1) + 7].into_iter().filter(|&m| (1..1 << 31).contains(&m))
+        });
+        let around = near_squares.flat_map(|m| [m * m - 1, m * m, m * m + 1, m * m + 2 * m]);
+        let odd = [(1u64 << 62) - 1, (1 << 53) + 1, (1 << 53) - 1, 4_611_686_014_132_420_609];
+        for n in (0u64..5000).chain([u32::MAX as u64, (1 << 51) - 1, 1 << 51, 999_999_999_999]).chain(around).chain(odd) {
+            for r in [isqrt(n), isqrt_fixed(n)] {
+                assert!(r * r <= n && (r + 1) * (r + 1) > n, "{n}: {r}");
+            }
         }
     }
 
@@ -295,6 +416,44 @@ mod tests {
         let edges = [(1u64 << 46, 1u32), (1 << 46, (1 << 24) - 1), (1 << 40, 1), ((1 << 48) - 1, 1), ((1 << 48) - 1, (1 << 24) - 1), (0, 7)];
         for (n, d) in edges.into_iter().chain((0..20_000).map(|_| (next() >> 16, (next() % ((1 << 24) - 1)) as u32 + 1))) {
             assert_eq!(div_u48(n, d), n / d as u64, "{n} / {d}");
+            assert_eq!(div_u48_fixed(n, d), n / d as u64, "{n} / {d}");
+        }
+    }
+
+    #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn attention_kernels_give_the_plain_sums() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 56) as i8
+        };
+        let k: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
+        let v: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
+        let mut q: [i8; DIM] = core::array::from_fn(|_| next());
+        q[0] = -128;
+        let mut kt = [[0i8; MAX_TOKENS]; DIM];
+        for (j, kj) in k.iter().enumerate() {
+            store_key_column(&mut kt, j, kj);
+        }
+        // Whole tiles plus a remainder (130, 65) and fewer tokens than one tile.
+        for n in [MAX_TOKENS, 65, 3] {
+            let mut s = [[i32::MIN; MAX_TOKENS]; HEADS];
+            attention_scores(&q, &kt, n, &mut s);
+            for (h, sh) in s.iter().enumerate() {
+                for (j, &sj) in sh.iter().enumerate().take(n) {
+                    let want: i32 = (h * HEAD_DIM..(h + 1) * HEAD_DIM).map(|d| q[d] as i32 * k[j][d] as i32).sum();
+                    assert_eq!(sj, want, "n {n} head {h} token {j}");
+                }
+            }
+            let p: [[i32; MAX_TOKENS]; HEADS] = core::array::from_fn(|h| core::array::from_fn(|j| ((h * 977 + j * 131) % 32769) as i32));
+            let c = attention_context(&p, &v, n);
+            for (d, &cd) in c.iter().enumerate() {
+                let want: i32 = (0..n).map(|j| p[d / HEAD_DIM][j] * v[j][d] as i32).sum();
+                assert_eq!(cd, want, "n {n} column {d}");
+            }
         }
     }
 

@@ -21,7 +21,7 @@ use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
 use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax};
+use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key_column};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
@@ -204,37 +204,25 @@ fn encoder_layer<O: AttentionObserver>(
     queries: usize,
     observer: &mut O,
 ) {
-    let Int8RunState { x, k, v, scores, h, q, ctx, hidden, acc, .. } = s;
-    for ((xj, kj), vj) in x.iter().zip(k.iter_mut()).zip(v.iter_mut()).take(tokens) {
+    let Int8RunState { x, kt, v, scores, h, key, q, ctx, hidden, acc, .. } = s;
+    for (j, (xj, vj)) in x.iter().zip(v.iter_mut()).enumerate().take(tokens) {
         layer_norm(&layer.ln1, xj, h);
-        linear_i8(&layer.k, h, acc, kj);
+        linear_i8(&layer.k, h, acc, key);
+        store_key_column(kt, j, key);
         linear_i8(&layer.v, h, acc, vj);
     }
     let [m_sm, s_sm, m_ctx, s_ctx] = *layer.attn;
     for (i, xi) in x.iter_mut().enumerate().take(queries) {
         layer_norm(&layer.ln1, xi, h);
         linear_i8(&layer.q, h, acc, q);
-        for (head, (qh, ch)) in q.chunks_exact(HEAD_DIM).zip(ctx.chunks_exact_mut(HEAD_DIM)).enumerate() {
-            let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-            for (sj, kj) in scores.iter_mut().zip(k.iter()).take(tokens) {
-                let kh = kj.get(cols.clone()).unwrap_or(&[]);
-                *sj = qh.iter().zip(kh).fold(0i32, |a, (&x, &y)| a.wrapping_add((x as i32).wrapping_mul(y as i32)));
-            }
-            let row = scores.get_mut(..tokens).unwrap_or(&mut []);
+        attention_scores(q, kt, tokens, scores);
+        for (head, sh) in scores.iter_mut().enumerate() {
+            let row = sh.get_mut(..tokens).unwrap_or(&mut []);
             softmax(exp2, m_sm, s_sm, row);
             observer.attention_q15(l, head, i, row);
-            // Σ_j P_j · v_{j,c} for the head's columns at once, token by token (contiguous
-            // in `v`). i32 is exact here: P_j ≥ 0 and Σ_j P_j ≤ 2^15 + tokens/2 (each P_j is
-            // e_j·⌊2^46/Σe⌋/2^31 rounded), so |sum| ≤ 128 · (2^15 + 65) < 2^23.
-            let mut sums = [0i32; HEAD_DIM];
-            for (&p, vj) in row.iter().zip(v.iter()) {
-                for (sc, &vc) in sums.iter_mut().zip(vj.get(cols.clone()).unwrap_or(&[])) {
-                    *sc = sc.wrapping_add(p.wrapping_mul(vc as i32));
-                }
-            }
-            for (c, &sc) in ch.iter_mut().zip(sums.iter()) {
-                *c = sat8(requant(sc as i64, m_ctx, s_ctx));
-            }
+        }
+        for (c, &sc) in ctx.iter_mut().zip(attention_context(scores, v, tokens).iter()) {
+            *c = sat8(requant(sc as i64, m_ctx, s_ctx));
         }
         linear_residual(&layer.out, ctx, acc, xi);
         layer_norm(&layer.ln2, xi, h);

@@ -15,18 +15,21 @@ use crate::config::*;
 pub struct Int8RunState {
     /// `[tokens, DIM]` the residual stream (i16, one scale for the whole network).
     pub(crate) x: [[i16; DIM]; MAX_TOKENS],
-    /// `[tokens, DIM]` int8 keys of the current layer.
-    pub(crate) k: [[i8; DIM]; MAX_TOKENS],
+    /// `[DIM, tokens]` int8 keys of the current layer, transposed (a head's scores against a
+    /// tile of tokens read contiguous key rows).
+    pub(crate) kt: [[i8; MAX_TOKENS]; DIM],
     /// `[tokens, DIM]` int8 values of the current layer.
     pub(crate) v: [[i8; DIM]; MAX_TOKENS],
-    /// `[tokens]` raw scores, then `2^(-u/64)` terms, then Q15 probabilities.
-    pub(crate) scores: [i32; MAX_TOKENS],
+    /// `[HEADS, tokens]` one query's raw scores, then `2^(-u/64)` terms, then Q15 probabilities.
+    pub(crate) scores: [[i32; MAX_TOKENS]; HEADS],
     /// `[MLP_HIDDEN]` i32 accumulators of one linear layer.
     pub(crate) acc: [i32; MLP_HIDDEN],
     /// `[PATCH_DIM]` one input patch (pixel − zero point).
     pub(crate) patch: [i16; PATCH_DIM],
     /// `[DIM]` a normalised token.
     pub(crate) h: [i8; DIM],
+    /// `[DIM]` the key of one token (before it is stored as a column of `kt`).
+    pub(crate) key: [i8; DIM],
     /// `[DIM]` the query of one token.
     pub(crate) q: [i8; DIM],
     /// `[DIM]` the attention context of one token.
@@ -52,12 +55,13 @@ impl Int8RunState {
     pub const fn new() -> Self {
         Int8RunState {
             x: [[0; DIM]; MAX_TOKENS],
-            k: [[0; DIM]; MAX_TOKENS],
+            kt: [[0; MAX_TOKENS]; DIM],
             v: [[0; DIM]; MAX_TOKENS],
-            scores: [0; MAX_TOKENS],
+            scores: [[0; MAX_TOKENS]; HEADS],
             acc: [0; MLP_HIDDEN],
             patch: [0; PATCH_DIM],
             h: [0; DIM],
+            key: [0; DIM],
             q: [0; DIM],
             ctx: [0; DIM],
             hidden: [0; MLP_HIDDEN],
