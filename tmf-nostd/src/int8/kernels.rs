@@ -342,27 +342,35 @@ const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
 #[inline]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
     let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v)) as i64;
-    let mut sum = 0i64;
+    let mut sum = 0u32;
     for v in scores.iter_mut() {
         // requant(Δ, M, s) with the product formed unsigned: 0 ≤ Δ ≤ 2^19 (|q·k| ≤ 16 · 2^14)
         // and 0 ≤ M < 2^31 both fit u32, so it is one 32 × 32 → 64 multiply (cheaper than a
         // signed 64-bit one on the M7: 1.7 M instructions per fusion frame).
         let delta = max.wrapping_sub(*v as i64) as u32 as u64;
         let u = round_shift(delta.wrapping_mul(m as u32 as u64) as i64, s as u32);
+        // u ≥ 0. Clamped to 2048 (k = 32, still past 31, so still e = 0) the rest is 32-bit
+        // (16 lanes per AVX-512 register instead of 8).
+        let u = u.clamp(0, 2048) as u32;
         let k = u >> 6;
         let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as u32;
         // e = rs(t, k) for k ≤ 31, else 0, evaluated the same way for every k (32-bit: t ≤ 2^15,
         // so t + 2^30 fits), so that the cost of a row does not depend on its scores.
-        let kk = (k as u32) & 31;
+        let kk = k & 31;
         let keep = 0u32.wrapping_sub(u32::from(k <= 31));
         let e = (t.wrapping_add(1u32.wrapping_shl(kk) >> 1).wrapping_shr(kk)) & keep;
         *v = e as i32;
-        sum = sum.wrapping_add(e as i64);
+        sum = sum.wrapping_add(e);
     }
     // 1 ≤ Σe ≤ tokens · 2^15 < 2^23 (the maximum contributes exp2[0] ≥ 1).
-    let recip = div_u48(1 << 46, sum as u32) as i64;
+    let recip = div_u48(1 << 46, sum);
+    // e · recip ≤ 2^15 · 2^46 as two 32 × 32 → 64 products (recip's high part < 2^15), exact
+    // in u64; rs(·, 31) of a non-negative value is (· + 2^30) >> 31.
+    let (lo, hi) = (recip & 0xffff_ffff, recip >> 32);
     for v in scores.iter_mut() {
-        *v = round_shift((*v as i64).wrapping_mul(recip), 31) as i32;
+        let e = *v as u32 as u64;
+        let prod = e.wrapping_mul(lo).wrapping_add(e.wrapping_mul(hi) << 32);
+        *v = (prod.wrapping_add(1 << 30) >> 31) as i32;
     }
 }
 
