@@ -142,7 +142,7 @@ fn convert_int8_reproduces_the_fixture_int8_blob_and_reports_the_methods() {
     // An int8 blob works in `tmf info` and `tmf infer`.
     let info = json(&tmf(&["info", "--weights", out.to_str().unwrap()]));
     assert_eq!(info["precision"], "int8");
-    assert_eq!(info["run_state_bytes"], 35_924);
+    assert_eq!(info["run_state_bytes"], tmf_nostd::Int8RunState::BYTES);
     let im = images();
     let est = json(&tmf(&["infer", "--weights", out.to_str().unwrap(), "--visible", &im.visible, "--thermal", &im.thermal, "--no-range"]));
     assert_eq!(est["flags"]["valid"], true);
