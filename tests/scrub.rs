@@ -63,7 +63,7 @@ fn flips_in_the_real_blob_are_found_and_named() {
         blob.as_bytes_mut()[at] ^= mask;
     }
     // A flip inside a weight tensor names it.
-    let t = header.tensors.iter().find(|t| t.name == "layers.2.mlp.fc1.w").unwrap();
+    let t = header.tensors.iter().find(|t| t.name == "layers.2.mlp.fc1.wt").unwrap();
     let at = data_offset + t.offset as usize + 123;
     blob.as_bytes_mut()[at] ^= 0x10;
     assert_eq!(reference.clone().cycle(blob.as_bytes()), Err(ScrubError::Tensor { name: t.name.clone() }));
