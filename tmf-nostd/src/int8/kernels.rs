@@ -35,8 +35,10 @@ pub fn sat16(v: i64) -> i16 {
     v.clamp(i16::MIN as i64, i16::MAX as i64) as i16
 }
 
-/// Output channels per block of [`accumulate`].
-pub const ROWS: usize = 4;
+/// Output channels per block of [`accumulate`]: eight accumulators fit the Cortex-M7's registers
+/// (Cortex-M7 fusion int8, instructions per frame: 4 → 114.2 M, 8 → 107.2 M, 16 → 117.3 M as they
+/// spill); x86 is indifferent. The bits do not depend on it.
+pub const ROWS: usize = 8;
 
 /// `Σ_i x_i · w_i` (exact in `i32` by the load-time bounds; order irrelevant).
 ///
