@@ -179,7 +179,7 @@ pub fn softmax_rows<const R: usize>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize)
     let n = n.min(MAX_TOKENS);
     let mut max = [f32::NEG_INFINITY; R];
     for (m, row) in max.iter_mut().zip(rows.iter()) {
-        *m = row.get(..n).unwrap_or(&[]).iter().fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
+        *m = row_max(row.get(..n).unwrap_or(&[]));
     }
     for (row, m) in rows.iter_mut().zip(max) {
         for v in row.get_mut(..n).unwrap_or(&mut []) {
@@ -199,6 +199,70 @@ pub fn softmax_rows<const R: usize>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize)
     }
 }
 
+/// The largest non-NaN entry (`-inf` if none), as `if v > m { v } else { m }` over the row.
+///
+/// x86_64: in [`MAX_LANES`] interleaved partial maxima (a serial chain of compare-selects does
+/// not vectorise). The maximum of a set does not depend on the order, except which of `+0` and
+/// `-0` is kept when both are the maximum; the softmax only subtracts it from each entry and
+/// exponentiates, where the two give the same bits (`expf(±0) = 1`, `v − ±0 = v` otherwise).
+/// Scalar cores: the serial fold (on the M7 the partial maxima cost +0.4 % instructions and
+/// raised the f32 spread, fusion 1.653 → 1.809 %).
+#[cfg(not(target_arch = "x86_64"))]
+#[inline]
+fn row_max(row: &[f32]) -> f32 {
+    row.iter().fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m })
+}
+
+/// See the other definition.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn row_max(row: &[f32]) -> f32 {
+    let (chunks, tail) = row.as_chunks::<MAX_LANES>();
+    let mut m = [f32::NEG_INFINITY; MAX_LANES];
+    for c in chunks {
+        for (m, &v) in m.iter_mut().zip(c.iter()) {
+            *m = if v > *m { v } else { *m };
+        }
+    }
+    m.iter().chain(tail.iter()).fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m })
+}
+
+/// `t` truncated toward zero, as C's `(int)t` in libm's `expf`, exact for `|t| < 2^22`, which
+/// covers every `t` whose `k` [`expf`] keeps (|x| ≤ 104, so |t| ≤ 151); other values (NaN,
+/// huge) give some integer, never a panic, and `expf` selects its special result for them.
+///
+/// x86_64 with AVX2 (the `target-cpu=native` build here, AVX-512): through the `1.5 · 2^23`
+/// rounding constant and a correction toward zero, all vector-friendly operations. Rust's
+/// saturating `as i32` is lowered lane by lane there (scalar conversions, NaN and range
+/// fix-ups, re-insertion), which made the exponential the softmax's largest cost: the softmax
+/// of a block went 1.16 → 0.89 µs. Elsewhere, the cast: one instruction on the M7, and on
+/// baseline x86-64 (SSE2) the constant form measured 1.3 % slower for the whole pass.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+fn trunc_i32(t: f32) -> i32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23: t + MAGIC holds round(t) in its low bits
+    let r = (t + MAGIC) - MAGIC; // nearest integer (|t| < 2^22)
+    let r = if t >= 0.0 {
+        if r > t { r - 1.0 } else { r }
+    } else if r < t {
+        r + 1.0
+    } else {
+        r
+    };
+    ((r + MAGIC).to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32)
+}
+
+/// See the AVX2 definition.
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+#[inline(always)]
+fn trunc_i32(t: f32) -> i32 {
+    t as i32
+}
+
+/// Partial maxima of [`row_max`] on x86_64: one AVX-512 register of `f32`.
+#[cfg(target_arch = "x86_64")]
+const MAX_LANES: usize = 16;
+
 /// `e^x`, bit-identical to `libm::expf` for every `f32` (FreeBSD `e_expf.c`: the same
 /// constants and the same operations in the same order), with the branches turned into
 /// selects: no call, no data-dependent control flow, so a loop over it vectorises and its
@@ -217,7 +281,7 @@ pub fn expf(x: f32) -> f32 {
     let hx = bits & 0x7fff_ffff;
     // Argument reduction x = k ln2 + r, |r| ≤ ln2 / 2 (k = 0 near zero gives hi = x, lo = 0).
     let half = if negative { -0.5 } else { 0.5 };
-    let k_far = (INV_LN2 * x + half) as i32; // |x| > 1.5 ln2 (saturating cast; NaN → 0)
+    let k_far = trunc_i32(INV_LN2 * x + half); // |x| > 1.5 ln2
     let k_near = if negative { -1 } else { 1 }; // 0.5 ln2 < |x| ≤ 1.5 ln2
     let k = if hx > 0x3f85_1592 { k_far } else if hx > 0x3eb1_7218 { k_near } else { 0 };
     let kf = k as f32;
