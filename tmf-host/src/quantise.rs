@@ -409,6 +409,7 @@ impl Builder<'_> {
         let wt = t(self.w, &format!("{base}.w"))?;
         let b = &t(self.w, &format!("{base}.b"))?.data;
         let (i, o) = (wt.shape[0] as usize, wt.shape[1] as usize);
+        // Stored `[out, in]` (`.wt`): each output's weights contiguous for the crate's dot products.
         let mut wq = vec![0i8; i * o];
         let mut rq = vec![0i32; 3 * o];
         for col in 0..o {
@@ -419,7 +420,7 @@ impl Builder<'_> {
             for r in 0..i {
                 let v = wt.data[r * o + col] as f64;
                 let q = (v / sw).round().clamp(-127.0, 127.0) as i8;
-                wq[r * o + col] = q;
+                wq[col * i + r] = q;
                 sum_q += q as i64;
                 sum_f += v;
             }
@@ -427,7 +428,7 @@ impl Builder<'_> {
             // Bias correction: the expected accumulator error of the rounded weights on the
             // mean calibration input, Σ_i E[x_i − c_in]/s_in · (W/s_w − W_q).
             let correction = match self.means.and_then(|m| m.get(base)) {
-                Some(mean) => (0..i).map(|r| (mean[r] - c_in) / s_in * (wt.data[r * o + col] as f64 / sw - wq[r * o + col] as f64)).sum::<f64>(),
+                Some(mean) => (0..i).map(|r| (mean[r] - c_in) / s_in * (wt.data[r * o + col] as f64 / sw - wq[col * i + r] as f64)).sum::<f64>(),
                 None => 0.0,
             };
             let bias = (b[col] as f64 + c_in * sum_f) / acc_scale + correction;
@@ -436,9 +437,7 @@ impl Builder<'_> {
             rq[o + col] = m;
             rq[2 * o + col] = s;
         }
-        // Stored `[out, in]` (`.wt`): each output's weights contiguous for the crate's dot products.
-        let wq_t: Vec<i8> = (0..o).flat_map(|col| (0..i).map(move |r| (r, col))).map(|(r, col)| wq[r * o + col]).collect();
-        self.push(&format!("{base}.wt"), &[o, i], TensorData::I8(wq_t));
+        self.push(&format!("{base}.wt"), &[o, i], TensorData::I8(wq));
         self.push(&format!("{base}.rq"), &[3, o], TensorData::I32(rq));
         Ok(())
     }

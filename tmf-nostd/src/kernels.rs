@@ -213,6 +213,10 @@ fn row_max(row: &[f32]) -> f32 {
     row.iter().fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m })
 }
 
+/// Partial maxima of [`row_max`] on x86_64: one AVX-512 register of `f32`.
+#[cfg(target_arch = "x86_64")]
+const MAX_LANES: usize = 16;
+
 /// See the other definition.
 #[cfg(target_arch = "x86_64")]
 #[inline]
@@ -258,10 +262,6 @@ fn trunc_i32(t: f32) -> i32 {
 fn trunc_i32(t: f32) -> i32 {
     t as i32
 }
-
-/// Partial maxima of [`row_max`] on x86_64: one AVX-512 register of `f32`.
-#[cfg(target_arch = "x86_64")]
-const MAX_LANES: usize = 16;
 
 /// `e^x`, bit-identical to `libm::expf` for every `f32` (FreeBSD `e_expf.c`: the same
 /// constants and the same operations in the same order), with the branches turned into
@@ -314,9 +314,10 @@ pub fn expf(x: f32) -> f32 {
     }
 }
 
-/// Store `key` as column `token` of the transposed key table `kt` (`[DIM, tokens]`).
+/// Store `key` as column `token` of the transposed key table `kt` (`[DIM, tokens]`); f32 and
+/// int8 keys alike.
 #[inline]
-pub fn store_key_column(kt: &mut [[f32; MAX_TOKENS]; DIM], token: usize, key: &[f32; DIM]) {
+pub fn store_key_column<T: Copy>(kt: &mut [[T; MAX_TOKENS]; DIM], token: usize, key: &[T; DIM]) {
     for (row, kd) in kt.iter_mut().zip(key.iter()) {
         if let Some(slot) = row.get_mut(token) {
             *slot = *kd;

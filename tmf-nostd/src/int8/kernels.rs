@@ -168,16 +168,6 @@ pub const SCORE_TILE: usize = 64;
 #[cfg(not(target_arch = "x86_64"))]
 pub const SCORE_TILE: usize = 4;
 
-/// Store `key` as column `token` of the transposed key table `kt` (`[DIM, tokens]`).
-#[inline]
-pub fn store_key_column(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
-    for (row, kd) in kt.iter_mut().zip(key.iter()) {
-        if let Some(slot) = row.get_mut(token) {
-            *slot = *kd;
-        }
-    }
-}
-
 /// Raw attention scores of one query against the first `n` tokens, every head at once:
 /// `s[h][j] = Σ_{d ∈ head h} q_d · kt[d][j]` (exact: |s| ≤ 16 · 2^14). [`SCORE_TILE`] tokens
 /// at a time in local sums, each key row loaded once; tokens past the last whole tile one by one.
@@ -379,6 +369,17 @@ pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::store_key_column;
+
+    /// A xorshift64 stream: reproducible test inputs.
+    fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        }
+    }
 
     #[test]
     fn round_shift_is_round_half_up() {
@@ -416,13 +417,7 @@ mod tests {
 
     #[test]
     fn div_u48_is_exact_floor_division() {
-        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            seed
-        };
+        let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
         let edges = [(1u64 << 46, 1u32), (1 << 46, (1 << 24) - 1), (1 << 40, 1), ((1 << 48) - 1, 1), ((1 << 48) - 1, (1 << 24) - 1), (0, 7)];
         for (n, d) in edges.into_iter().chain((0..20_000).map(|_| (next() >> 16, (next() % ((1 << 24) - 1)) as u32 + 1))) {
             assert_eq!(div_u48(n, d), n / d as u64, "{n} / {d}");
@@ -433,13 +428,8 @@ mod tests {
     #[test]
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn attention_kernels_give_the_plain_sums() {
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 56) as i8
-        };
+        let mut rng = xorshift(0x2545_f491_4f6c_dd1d);
+        let mut next = move || (rng() >> 56) as i8;
         let k: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
         let v: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
         let mut q: [i8; DIM] = core::array::from_fn(|_| next());

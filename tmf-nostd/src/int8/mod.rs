@@ -19,9 +19,10 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
+use crate::kernels::store_key_column;
 use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key_column};
+use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
