@@ -2,6 +2,7 @@
 # The project's test command (README "Test"). Installs what the tests need, then runs:
 #   1. cargo test --workspace (debug): unit, integration, doc tests, golden tiers 1-2;
 #   2. the golden conformance tests again in release and with -C target-cpu=native (tier 2
+#      and 3, and the flight crate's kernel unit tests in the native build;
 #      must be bit-identical in every build, DESIGN.md §5);
 #   3. the flight crate for thumbv7em-none-eabihf (Cortex-M7);
 #   4. clippy -D warnings and rustdoc without warnings;
@@ -23,9 +24,11 @@ cargo test --workspace --locked
 step "golden tiers, release"
 cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance
 
-step "golden tiers, release + target-cpu=native (and expf = libm with the wider vectors)"
+step "golden tiers and kernel unit tests, release + target-cpu=native (expf = libm with the wider vectors; the AVX-512 VNNI int8 kernels where the CPU has them)"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
   cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test expf
+CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
+  cargo test --release --locked -p tmf-nostd --lib
 
 step "flight crate for Cortex-M7"
 cargo build --locked -p tmf-nostd --target thumbv7em-none-eabihf --release

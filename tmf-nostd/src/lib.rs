@@ -16,7 +16,9 @@
 //! Weights are immutable and read in place from the blob; all mutable memory is the
 //! caller's [`RunState`] ([`RunState::BYTES`] bytes).
 #![no_std]
-#![forbid(unsafe_code)]
+// `deny`, not `forbid`: one module, `int8::avx512` (x86_64 AVX-512 VNNI builds only), allows
+// `unsafe` for its target-feature entry points; its header says why. Nothing else may.
+#![deny(unsafe_code)]
 #![deny(missing_docs)]
 #![deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing)]
 

@@ -89,6 +89,18 @@ pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLine
     }
 }
 
+/// [`accumulate`] for `i8` inputs (every layer inside the encoder and the heads): on x86_64
+/// builds with AVX-512 VNNI, the layers whose sizes suit it go to [`super::avx512`]
+/// (same integers, so the same bits).
+#[inline]
+fn accumulate_i8<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, x: &[i8; I], acc: &mut [i32]) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    if super::avx512::handles(I, O) {
+        return super::avx512::accumulate(l.w, &l.rq[0], x, acc);
+    }
+    accumulate(l, x, acc)
+}
+
 /// One block of [`ROWS`] outputs: `acc_j = bias_j + x · w_j`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
@@ -126,8 +138,8 @@ fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x
 
 /// `y = sat8(requant(x W + b))`.
 #[inline]
-pub fn linear_i8<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32], y: &mut [i8; O]) {
-    accumulate(l, x, acc);
+pub fn linear_i8<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, x: &[i8; I], acc: &mut [i32], y: &mut [i8; O]) {
+    accumulate_i8(l, x, acc);
     for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
         *yo = sat8(v);
     }
@@ -145,7 +157,7 @@ pub fn linear_embed<const I: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, DIM>
 /// `x = sat16(x + requant(h W + b))`: a sublayer joining the residual stream.
 #[inline]
 pub fn linear_residual<const I: usize>(l: &QLinear<'_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
-    accumulate(l, h, acc);
+    accumulate_i8(l, h, acc);
     for (xo, v) in x.iter_mut().zip(rq_out(l, acc)) {
         *xo = sat16((*xo as i64).wrapping_add(v));
     }
@@ -154,7 +166,7 @@ pub fn linear_residual<const I: usize>(l: &QLinear<'_, I, DIM>, h: &[i8; I], acc
 /// `y = sat32(requant(h W + b))`: a head output in Q16 fixed point.
 #[inline]
 pub fn linear_q16<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
-    accumulate(l, h, acc);
+    accumulate_i8(l, h, acc);
     for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
         *yo = v.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
     }
@@ -423,6 +435,45 @@ mod tests {
             assert_eq!(div_u48(n, d), n / d as u64, "{n} / {d}");
             assert_eq!(div_u48_fixed(n, d), n / d as u64, "{n} / {d}");
         }
+    }
+
+    /// One layer's accumulators, every form this build compiles ([`accumulate_i8`]: the AVX-512
+    /// VNNI one where the build enables it), against the definition.
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn check_linear<const I: usize, const O: usize>(next: &mut impl FnMut() -> i8) {
+        let mut w = [[0i8; I]; O];
+        for (o, row) in w.iter_mut().enumerate() {
+            for (i, wi) in row.iter_mut().enumerate() {
+                // The extremes (both signs of full scale on one row each) and random bytes.
+                *wi = match o {
+                    0 => -128,
+                    1 => 127,
+                    _ if i % 7 == 0 => -128,
+                    _ => next(),
+                };
+            }
+        }
+        let rq: [[i32; O]; 3] = [core::array::from_fn(|o| o as i32 * 1000 - 7), [1; O], [1; O]];
+        let l = QLinear { w: &w, rq: &rq };
+        for x in [[-128i8; I], [127; I], core::array::from_fn(|_| next())] {
+            let mut acc = [i32::MIN; O];
+            accumulate_i8(&l, &x, &mut acc);
+            for (o, &a) in acc.iter().enumerate() {
+                let want = rq[0][o] + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>();
+                assert_eq!(a, want, "[{O}, {I}] output {o}");
+            }
+        }
+    }
+
+    #[test]
+    fn linear_kernels_give_the_plain_sums() {
+        let mut rng = xorshift(0x9e37_79b9_7f4a_7c15);
+        let mut next = move || (rng() >> 56) as i8;
+        check_linear::<DIM, DIM>(&mut next);
+        check_linear::<DIM, { crate::config::MLP_HIDDEN }>(&mut next);
+        check_linear::<{ crate::config::MLP_HIDDEN }, DIM>(&mut next);
+        check_linear::<32, DIM>(&mut next);
+        check_linear::<DIM, 4>(&mut next);
     }
 
     #[test]
