@@ -345,6 +345,15 @@ const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
 /// products in, Q15 probabilities out.
 #[inline]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    return super::avx512::softmax(exp2, m, s, scores);
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")))]
+    softmax_portable(exp2, m, s, scores)
+}
+
+/// The portable form of [`softmax`] (the definition the AVX-512 form is tested against).
+#[inline]
+pub fn softmax_portable(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
     let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v)) as i64;
     let mut sum = 0u32;
     for v in scores.iter_mut() {
@@ -461,6 +470,26 @@ mod tests {
             for (o, &a) in acc.iter().enumerate() {
                 let want = rq[0][o] + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>();
                 assert_eq!(a, want, "[{O}, {I}] output {o}");
+            }
+        }
+    }
+
+    #[test]
+    fn softmax_forms_agree() {
+        // The shipped exp2 table: round(2^15 · 2^(-f/64)).
+        let exp2: [i32; EXP2_TABLE] = core::array::from_fn(|f| libm::round(32768.0 * libm::exp2(-(f as f64) / 64.0)) as i32);
+        let mut rng = xorshift(0xd1b5_4a32_d192_ed03);
+        for (n, m, s) in [(1, 1 << 30, 20), (15, 1_518_500_250, 24), (16, 123_456_789, 18), (17, i32::MAX, 30), (65, 987_654_321, 22), (MAX_TOKENS, 1 << 30, 21), (MAX_TOKENS, 77, 1)] {
+            for spread in [0u64, 1 << 8, 1 << 14, 1 << 19] {
+                let mut a = [0i32; MAX_TOKENS];
+                for v in a.iter_mut().take(n) {
+                    // Raw scores within the bound |q·k| ≤ 2^18.
+                    *v = (rng() % (spread + 1)) as i32 - (spread / 2) as i32;
+                }
+                let mut b = a;
+                softmax(&exp2, m, s, &mut a[..n]);
+                softmax_portable(&exp2, m, s, &mut b[..n]);
+                assert_eq!(a, b, "n {n} m {m} s {s} spread {spread}");
             }
         }
     }
