@@ -19,6 +19,75 @@ use core::arch::x86_64::*;
 
 use super::kernels::div_u48;
 use super::weights::EXP2_TABLE;
+use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
+
+/// The key table as this build lays it out in the run state's `kt` bytes: `[DIM/4, tokens, 4]`
+/// (four consecutive dimensions of a token together: `vpdpbusd`'s groups), each byte the key
+/// plus 128 (`k ^ 0x80`, the unsigned operand). Written by [`store_key`], read only by
+/// [`attention_scores`]; the portable form keeps `[DIM, tokens]`.
+type KeyGroups = [[[u8; 4]; MAX_TOKENS]; DIM / 4];
+
+/// Store `key` as token `token` of the key table (this build's layout, [`KeyGroups`]).
+#[inline]
+pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
+    let groups: &mut KeyGroups = bytemuck::cast_mut(kt);
+    for (g, k4) in groups.iter_mut().zip(key.as_chunks::<4>().0.iter()) {
+        if let Some(slot) = g.get_mut(token) {
+            *slot = k4.map(|k| k as u8 ^ 0x80);
+        }
+    }
+}
+
+/// [`super::kernels::attention_scores`] from the [`KeyGroups`] layout: sixteen tokens of a head
+/// in one register, four `vpdpbusd` (one per group of four dimensions) against the query's
+/// groups broadcast. `Σ q (k + 128) − 128 Σ q = Σ q k`, exact.
+#[inline]
+pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
+    // SAFETY: as for `accumulate`.
+    unsafe { attention_scores_vnni(q, kt, n, s) }
+}
+
+/// Groups of four dimensions per head.
+const GROUPS: usize = HEAD_DIM / 4;
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[inline]
+fn attention_scores_vnni(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
+    let n = n.min(MAX_TOKENS);
+    let groups: &KeyGroups = bytemuck::cast_ref(kt);
+    let (qg, _) = q.as_chunks::<4>();
+    for ((sh, gh), qh) in s.iter_mut().zip(groups.chunks_exact(GROUPS)).zip(qg.chunks_exact(GROUPS)) {
+        let offset = _mm512_set1_epi32(128 * qh.iter().flatten().map(|&v| v as i32).sum::<i32>());
+        let qb: [__m512i; GROUPS] = core::array::from_fn(|r| _mm512_set1_epi32(qh.get(r).map_or(0, |g| i32::from_le_bytes(g.map(|v| v as u8)))));
+        for c in 0..n.div_ceil(LANES32) {
+            let first = c * LANES32;
+            let acc = gh.iter().zip(qb.iter()).fold(_mm512_setzero_si512(), |acc, (g, &qv)| {
+                // Sixteen tokens' groups: 64 bytes, zero-padded past the table's end.
+                let k = match g.get(first..first + LANES32).map(<&[[u8; 4]; LANES32]>::try_from) {
+                    Some(Ok(k)) => *k,
+                    _ => {
+                        let mut k = [[0u8; 4]; LANES32];
+                        for (d, src) in k.iter_mut().zip(g.iter().skip(first)) {
+                            *d = *src;
+                        }
+                        k
+                    }
+                };
+                _mm512_dpbusd_epi32(acc, bytemuck::cast(k), qv)
+            });
+            let out: [i32; LANES32] = bytemuck::cast(_mm512_sub_epi32(acc, offset));
+            // A whole chunk in one store (a store through a copy stalled store forwarding).
+            match sh.get_mut(first..(first + LANES32).min(n)).map(<&mut [i32; LANES32]>::try_from) {
+                Some(Ok(d)) => *d = out,
+                Some(Err(_)) | None => {
+                    for (d, v) in sh.iter_mut().skip(first).take(n - first).zip(out.iter()) {
+                        *d = *v;
+                    }
+                }
+            }
+        }
+    }
+}
 
 /// Bytes per register.
 const LANES8: usize = 64;
@@ -119,6 +188,44 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
     for (t, p) in tail.iter_mut().zip(pad.iter()) {
         *t = *p;
     }
+}
+
+/// [`super::kernels::attention_context`] with the four heads' sums in four registers and the
+/// even and odd tokens in separate ones (eight independent chains; the portable form's one
+/// chain per head was bound by the latency of its multiply-add). Integer sums: same bits.
+#[inline]
+pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
+    // SAFETY: as for `accumulate`.
+    unsafe { attention_context_avx512(p, v, n) }
+}
+
+#[target_feature(enable = "avx512f,avx512bw")]
+#[inline]
+fn attention_context_avx512(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
+    let [p0, p1, p2, p3] = p;
+    // One token: its value row widened per head (16 columns = one head = one register) times
+    // the head's probability.
+    let token = |acc: [__m512i; HEADS], j: usize, vj: &[i8; DIM]| -> [__m512i; HEADS] {
+        let (vh, _) = vj.as_chunks::<HEAD_DIM>();
+        let pj = [p0, p1, p2, p3].map(|ph| _mm512_set1_epi32(ph.get(j).copied().unwrap_or(0)));
+        core::array::from_fn(|h| {
+            let a = acc.get(h).copied().unwrap_or(_mm512_setzero_si512());
+            let x = vh.get(h).map_or(_mm512_setzero_si512(), |c| _mm512_cvtepi8_epi32(bytemuck::cast(*c)));
+            _mm512_add_epi32(a, _mm512_mullo_epi32(x, pj.get(h).copied().unwrap_or(_mm512_setzero_si512())))
+        })
+    };
+    let zero = [_mm512_setzero_si512(); HEADS];
+    let (pairs, rest) = v.get(..n.min(v.len())).unwrap_or(&[]).as_chunks::<2>();
+    let (mut even, mut odd) = (zero, zero);
+    for (i, [a, b]) in pairs.iter().enumerate() {
+        even = token(even, 2 * i, a);
+        odd = token(odd, 2 * i + 1, b);
+    }
+    if let Some(last) = rest.first() {
+        even = token(even, 2 * pairs.len(), last);
+    }
+    let sums: [[i32; HEAD_DIM]; HEADS] = core::array::from_fn(|h| bytemuck::cast(_mm512_add_epi32(even.get(h).copied().unwrap_or(zero[0]), odd.get(h).copied().unwrap_or(zero[0]))));
+    bytemuck::cast(sums)
 }
 
 /// One register from 64 bytes.

@@ -185,6 +185,26 @@ pub const SCORE_TILE: usize = 4;
 /// at a time in local sums, each key row loaded once; tokens past the last whole tile one by one.
 #[inline]
 pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    return super::avx512::attention_scores(q, kt, n, s);
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")))]
+    attention_scores_portable(q, kt, n, s)
+}
+
+/// Store `key` as token `token` of the key table `kt`, in the layout [`attention_scores`] of
+/// this build reads: `[DIM, tokens]` ([`crate::kernels::store_key_column`]), or on AVX-512 VNNI
+/// builds groups of four dimensions ([`super::avx512`]).
+#[inline]
+pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    return super::avx512::store_key(kt, token, key);
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")))]
+    crate::kernels::store_key_column(kt, token, key)
+}
+
+/// The portable form of [`attention_scores`] (`kt` as `[DIM, tokens]`).
+#[inline]
+pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
     let n = n.min(MAX_TOKENS);
     let whole = n / SCORE_TILE;
     for ((sh, qh), kh) in s.iter_mut().zip(q.chunks_exact(HEAD_DIM)).zip(kt.chunks_exact(HEAD_DIM)) {
@@ -216,6 +236,15 @@ pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s
 /// |c_d| ≤ 128 · (2^15 + 65) < 2^23.
 #[inline]
 pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    return super::avx512::attention_context(p, v, n);
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")))]
+    attention_context_portable(p, v, n)
+}
+
+/// The portable form of [`attention_context`].
+#[inline]
+pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
     let mut acc = [0i32; DIM];
     for (head, (ah, ph)) in acc.chunks_exact_mut(HEAD_DIM).zip(p.iter()).enumerate() {
         let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
@@ -390,7 +419,6 @@ pub fn softmax_portable(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::store_key_column;
 
     /// A xorshift64 stream: reproducible test inputs.
     fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
@@ -516,7 +544,7 @@ mod tests {
         q[0] = -128;
         let mut kt = [[0i8; MAX_TOKENS]; DIM];
         for (j, kj) in k.iter().enumerate() {
-            store_key_column(&mut kt, j, kj);
+            store_key(&mut kt, j, kj);
         }
         // Whole tiles plus a remainder (130, 65) and fewer tokens than one tile.
         for n in [MAX_TOKENS, 65, 3] {

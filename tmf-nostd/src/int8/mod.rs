@@ -21,10 +21,9 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::store_key_column;
 use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax};
+use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
@@ -211,7 +210,7 @@ fn encoder_layer<O: AttentionObserver>(
     for (j, (xj, vj)) in x.iter().zip(v.iter_mut()).enumerate().take(tokens) {
         layer_norm(&layer.ln1, xj, h);
         linear_i8(&layer.k, h, acc, key);
-        store_key_column(kt, j, key);
+        store_key(kt, j, key);
         linear_i8(&layer.v, h, acc, vj);
     }
     let [m_sm, s_sm, m_ctx, s_ctx] = *layer.attn;
