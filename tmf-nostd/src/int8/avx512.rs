@@ -1,7 +1,9 @@
-//! AVX-512 VNNI forms of the int8 linear kernel, for x86_64 builds that enable `avx512f`,
-//! `avx512bw` and `avx512vnni` at compile time (e.g. `-C target-cpu=native` on Zen 4 or Ice
-//! Lake and later). Same integers as the portable form: every sum is exact, so the bits are
-//! identical (tier 3, and `tests::vnni_accumulate_is_the_plain_sum`).
+//! AVX-512 forms of the int8 kernels (linear layers, attention scores and context, softmax,
+//! GELU), compiled only under `cfg(tmf_avx512)`: x86_64 builds that enable `avx512f`,
+//! `avx512bw`, `avx512vnni` and `avx512vbmi` at compile time (`build.rs`; e.g.
+//! `-C target-cpu=native` on Zen 4 or Ice Lake and later). Same integers as the portable forms:
+//! the bits are identical (tier 3, and the `*_give_the_plain_sums` / `*_forms_agree` unit tests
+//! in `kernels.rs`, which test whichever form the build compiles).
 //!
 //! **Why `unsafe` is allowed here (and only here).** LLVM auto-vectorises each output's dot
 //! product but reduces each output horizontally on its own, which costs as many instructions
@@ -9,7 +11,7 @@
 //! (`docs/perf/README.md`, fifth pass: the linear layers were 43 % of the native int8 pass).
 //! Calling a `#[target_feature]` function from a function without the attribute is `unsafe`
 //! in Rust even when the build enables the features globally, so each entry point below holds
-//! one `unsafe` call whose soundness rests on this module's `cfg`. The intrinsics themselves
+//! one `unsafe` call whose soundness rests on `cfg(tmf_avx512)`. The intrinsics themselves
 //! are safe functions; loads and stores go through `bytemuck` (no pointers). The Cortex-M7
 //! and every other target compile none of this.
 
@@ -18,7 +20,7 @@
 use core::arch::x86_64::*;
 
 use super::kernels::div_u48;
-use super::weights::EXP2_TABLE;
+use super::weights::{EXP2_TABLE, GELU_TABLE};
 use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
 
 /// The key table as this build lays it out in the run state's `kt` bytes: `[DIM/4, tokens, 4]`
@@ -104,8 +106,8 @@ pub const fn handles(i: usize, o: usize) -> bool {
 #[inline]
 pub fn accumulate<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
     // SAFETY: `accumulate_vnni` needs avx512f, avx512bw and avx512vnni; this module is compiled
-    // only when the build enables all three (`#[cfg]` on `mod avx512`), i.e. the binary was
-    // built for CPUs that have them. It has no other precondition.
+    // only when the build enables them (`cfg(tmf_avx512)` on `mod avx512`, set by `build.rs`),
+    // i.e. the binary was built for CPUs that have them. It has no other precondition.
     unsafe { accumulate_vnni(w, bias, x, acc) }
 }
 
@@ -113,7 +115,7 @@ pub fn accumulate<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32;
 /// requantisation as two `vpmuludq` halves, the `2^(-f/64)` table as two `vpermt2d` lookups).
 #[inline]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    // SAFETY: as for `accumulate`: `softmax_avx512` needs avx512f, which this module's `cfg`
+    // SAFETY: as for `accumulate`: `softmax_avx512` needs avx512f, which `cfg(tmf_avx512)`
     // guarantees the build enables.
     unsafe { softmax_avx512(exp2, m, s, scores) }
 }
@@ -226,6 +228,33 @@ fn attention_context_avx512(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: 
     }
     let sums: [[i32; HEAD_DIM]; HEADS] = core::array::from_fn(|h| bytemuck::cast(_mm512_add_epi32(even.get(h).copied().unwrap_or(zero[0]), odd.get(h).copied().unwrap_or(zero[0]))));
     bytemuck::cast(sums)
+}
+
+/// [`super::kernels::gelu`] 64 bytes at a time: the 256-entry table as two 128-entry
+/// `vpermt2b` lookups, selected by the index's top bit.
+#[inline]
+pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
+    // SAFETY: as for `accumulate` (avx512f, avx512bw, avx512vbmi).
+    unsafe { gelu_vbmi(table, x) }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+#[inline]
+fn gelu_vbmi(table: &[i8; GELU_TABLE], x: &mut [i8]) {
+    let (tc, _) = table.as_chunks::<LANES8>();
+    let t: [__m512i; 4] = core::array::from_fn(|i| tc.get(i).map_or(_mm512_setzero_si512(), load));
+    let [t0, t1, t2, t3] = t;
+    let (whole, tail) = x.as_chunks_mut::<LANES8>();
+    for c in whole.iter_mut() {
+        // x + 128 as the index: bit 7 picks the table half, bits 0-6 the entry.
+        let idx = _mm512_xor_si512(load(c), _mm512_set1_epi8(i8::MIN));
+        let lo = _mm512_permutex2var_epi8(t0, idx, t1);
+        let hi = _mm512_permutex2var_epi8(t2, idx, t3);
+        *c = bytemuck::cast(_mm512_mask_blend_epi8(_mm512_movepi8_mask(idx), lo, hi));
+    }
+    for v in tail.iter_mut() {
+        *v = table.get((*v as u8 ^ 0x80) as usize).copied().unwrap_or(0);
+    }
 }
 
 /// One register from 64 bytes.

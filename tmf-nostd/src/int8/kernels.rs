@@ -94,7 +94,7 @@ pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLine
 /// (same integers, so the same bits).
 #[inline]
 fn accumulate_i8<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, x: &[i8; I], acc: &mut [i32]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    #[cfg(tmf_avx512)]
     if super::avx512::handles(I, O) {
         return super::avx512::accumulate(l.w, &l.rq[0], x, acc);
     }
@@ -185,9 +185,9 @@ pub const SCORE_TILE: usize = 4;
 /// at a time in local sums, each key row loaded once; tokens past the last whole tile one by one.
 #[inline]
 pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    #[cfg(tmf_avx512)]
     return super::avx512::attention_scores(q, kt, n, s);
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")))]
+    #[cfg(not(tmf_avx512))]
     attention_scores_portable(q, kt, n, s)
 }
 
@@ -196,9 +196,9 @@ pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s
 /// builds groups of four dimensions ([`super::avx512`]).
 #[inline]
 pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    #[cfg(tmf_avx512)]
     return super::avx512::store_key(kt, token, key);
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")))]
+    #[cfg(not(tmf_avx512))]
     crate::kernels::store_key_column(kt, token, key)
 }
 
@@ -236,9 +236,9 @@ pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n:
 /// |c_d| ≤ 128 · (2^15 + 65) < 2^23.
 #[inline]
 pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    #[cfg(tmf_avx512)]
     return super::avx512::attention_context(p, v, n);
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")))]
+    #[cfg(not(tmf_avx512))]
     attention_context_portable(p, v, n)
 }
 
@@ -264,6 +264,15 @@ pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]
 /// GELU by table lookup in place: `x ← table[x + 128]`.
 #[inline]
 pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
+    #[cfg(tmf_avx512)]
+    return super::avx512::gelu(table, x);
+    #[cfg(not(tmf_avx512))]
+    gelu_portable(table, x)
+}
+
+/// The portable form of [`gelu`].
+#[inline]
+pub fn gelu_portable(table: &[i8; GELU_TABLE], x: &mut [i8]) {
     for v in x.iter_mut() {
         *v = table.get((*v as u8 ^ 0x80) as usize).copied().unwrap_or(0);
     }
@@ -374,9 +383,9 @@ const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
 /// products in, Q15 probabilities out.
 #[inline]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+    #[cfg(tmf_avx512)]
     return super::avx512::softmax(exp2, m, s, scores);
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni")))]
+    #[cfg(not(tmf_avx512))]
     softmax_portable(exp2, m, s, scores)
 }
 
@@ -499,6 +508,20 @@ mod tests {
                 let want = rq[0][o] + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>();
                 assert_eq!(a, want, "[{O}, {I}] output {o}");
             }
+        }
+    }
+
+    #[test]
+    fn gelu_forms_agree() {
+        let table: [i8; GELU_TABLE] = core::array::from_fn(|i| (i as u8).wrapping_mul(37).wrapping_add(11) as i8);
+        // Every byte, in a 256-long row (whole registers) and a 70-long one (a tail too).
+        let all: [i8; 256] = core::array::from_fn(|i| i as u8 as i8);
+        for n in [256, 70, 64, 5] {
+            let (mut a, mut b) = (all, all);
+            gelu(&table, &mut a[..n]);
+            gelu_portable(&table, &mut b[..n]);
+            assert_eq!(a, b, "n {n}");
+            assert_eq!(a[..n].iter().zip(all.iter()).filter(|(y, x)| **y != table[(**x as u8 ^ 0x80) as usize]).count(), 0);
         }
     }
 

@@ -8,7 +8,7 @@
 //! [`Int8RunState`] so that an int8 build carries only the small integer working memory
 //! ([`Int8RunState::BYTES`]), not the f32 one.
 
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vnni"))]
+#[cfg(tmf_avx512)]
 mod avx512;
 pub mod kernels;
 mod state;
