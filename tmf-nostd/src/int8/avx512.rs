@@ -96,19 +96,23 @@ const LANES8: usize = 64;
 /// Outputs reduced together (one `i32` lane each).
 const OUTS: usize = 16;
 
+/// Input registers at most (I ≤ 256).
+const MAX_IN_REGS: usize = 4;
+
 /// Whether [`accumulate`] handles an `[O, I]` layer (else the portable form does).
 pub const fn handles(i: usize, o: usize) -> bool {
-    i.is_multiple_of(LANES8) && o.is_multiple_of(OUTS)
+    i.is_multiple_of(LANES8) && i <= MAX_IN_REGS * LANES8 && o.is_multiple_of(OUTS)
 }
 
 /// `acc_o = bias_o + Σ_i x_i · w[o][i]` for `o < O`, exact, for layers where [`handles`] holds
-/// (otherwise `acc` is left unchanged; the caller dispatches at compile time).
+/// (otherwise `acc` is left unchanged; the caller dispatches at compile time), given
+/// `offset = offset_bias(w, bias)`.
 #[inline]
-pub fn accumulate<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
+pub fn accumulate<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
     // SAFETY: `accumulate_vnni` needs avx512f, avx512bw and avx512vnni; this module is compiled
     // only when the build enables them (`cfg(tmf_avx512)` on `mod avx512`, set by `build.rs`),
     // i.e. the binary was built for CPUs that have them. It has no other precondition.
-    unsafe { accumulate_vnni(w, bias, x, acc) }
+    unsafe { accumulate_vnni(w, offset, x, acc) }
 }
 
 /// [`super::kernels::softmax`] sixteen scores at a time: the same integers (the 64-bit
@@ -285,28 +289,35 @@ fn reduce16(t: &[__m512i; OUTS]) -> __m512i {
     _mm512_add_epi32(_mm512_shuffle_i32x4::<0b10_00_10_00>(ab, cd), _mm512_shuffle_i32x4::<0b11_01_11_01>(ab, cd))
 }
 
-/// `vpdpbusd` multiplies unsigned by signed bytes, so the weights enter as `w + 128` (a sign-bit
-/// flip) and `128 · Σx` comes off once per call: `Σ (w + 128) x − 128 Σ x = Σ w x`, exact in
-/// `i32` (|Σ w x|, 128 |Σ x| ≤ 2^22 for I ≤ 256).
+/// The bias of a layer with `128 · Σ_i w[o][i]` taken off: [`accumulate`] feeds the inputs
+/// as the unsigned operand, `x + 128` (a sign-bit flip once per input register, not once per
+/// weight register), so `Σ (x + 128) w − 128 Σ w = Σ x w`, exact in `i32` (|Σ x w|,
+/// 128 |Σ w| ≤ 2^22 for I ≤ 256). Computed once per layer ([`super::kernels::Linear::new`]).
+#[inline]
+pub fn offset_bias<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O]) -> [i32; O] {
+    core::array::from_fn(|o| {
+        let sum = w.get(o).map_or(0, |row| row.iter().fold(0i32, |s, &v| s.wrapping_add(v as i32)));
+        bias.get(o).copied().unwrap_or(0).wrapping_sub(sum.wrapping_mul(128))
+    })
+}
+
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 #[inline]
-fn accumulate_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
+fn accumulate_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
     if !handles(I, O) {
         return;
     }
     let (xc, _) = x.as_chunks::<LANES8>();
     let flip = _mm512_set1_epi8(i8::MIN);
-    let sum_x = xc.iter().fold(_mm512_setzero_si512(), |s, c| _mm512_dpbusd_epi32(s, _mm512_set1_epi8(1), load(c)));
-    let offset = _mm512_set1_epi32(_mm512_reduce_add_epi32(sum_x).wrapping_mul(128));
+    let xu: [__m512i; MAX_IN_REGS] = core::array::from_fn(|c| xc.get(c).map_or(_mm512_setzero_si512(), |v| _mm512_xor_si512(load(v), flip)));
     let (wb, _) = w.as_chunks::<OUTS>();
-    let (bb, _) = bias.as_chunks::<OUTS>();
+    let (ob, _) = offset.as_chunks::<OUTS>();
     let (ab, _) = acc.as_chunks_mut::<OUTS>();
-    for ((rows, b), a) in wb.iter().zip(bb.iter()).zip(ab.iter_mut()) {
+    for ((rows, b), a) in wb.iter().zip(ob.iter()).zip(ab.iter_mut()) {
         let t: [__m512i; OUTS] = core::array::from_fn(|r| {
             let row: &[[i8; LANES8]] = rows.get(r).map_or(&[], |row| row.as_chunks::<LANES8>().0);
-            row.iter().zip(xc.iter()).fold(_mm512_setzero_si512(), |s, (wc, xv)| _mm512_dpbusd_epi32(s, _mm512_xor_si512(load(wc), flip), load(xv)))
+            row.iter().zip(xu.iter()).fold(_mm512_setzero_si512(), |s, (wc, &xv)| _mm512_dpbusd_epi32(s, xv, load(wc)))
         });
-        let sums = _mm512_sub_epi32(_mm512_add_epi32(reduce16(&t), bytemuck::cast(*b)), offset);
-        *a = bytemuck::cast(sums);
+        *a = bytemuck::cast(_mm512_add_epi32(reduce16(&t), bytemuck::cast(*b)));
     }
 }

@@ -89,16 +89,38 @@ pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLine
     }
 }
 
-/// [`accumulate`] for `i8` inputs (every layer inside the encoder and the heads): on x86_64
-/// builds with AVX-512 VNNI, the layers whose sizes suit it go to [`super::avx512`]
-/// (same integers, so the same bits).
-#[inline]
-fn accumulate_i8<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, x: &[i8; I], acc: &mut [i32]) {
+/// An `i8`-input linear layer ready to be applied to many tokens: on AVX-512 builds it holds
+/// the bias that [`super::avx512`]'s kernel needs (computed once, here), elsewhere just the
+/// layer. The encoder builds one per layer and sublayer; one-off uses build it in place.
+pub struct Linear<'l, 'a, const I: usize, const O: usize> {
+    l: &'l QLinear<'a, I, O>,
+    /// `[O]` bias − 128 · Σ_i w[o][i].
     #[cfg(tmf_avx512)]
-    if super::avx512::handles(I, O) {
-        return super::avx512::accumulate(l.w, &l.rq[0], x, acc);
+    offset: [i32; O],
+}
+
+impl<'l, 'a, const I: usize, const O: usize> Linear<'l, 'a, I, O> {
+    /// Prepare `l`.
+    #[inline]
+    pub fn new(l: &'l QLinear<'a, I, O>) -> Self {
+        Linear {
+            l,
+            #[cfg(tmf_avx512)]
+            offset: super::avx512::offset_bias(l.w, &l.rq[0]),
+        }
     }
-    accumulate(l, x, acc)
+
+    /// [`accumulate`] for `i8` inputs (every layer inside the encoder and the heads): on
+    /// AVX-512 builds the layers whose sizes suit it go to [`super::avx512`] (same integers, so
+    /// the same bits).
+    #[inline]
+    fn accumulate(&self, x: &[i8; I], acc: &mut [i32]) {
+        #[cfg(tmf_avx512)]
+        if super::avx512::handles(I, O) {
+            return super::avx512::accumulate(self.l.w, &self.offset, x, acc);
+        }
+        accumulate(self.l, x, acc)
+    }
 }
 
 /// One block of [`ROWS`] outputs: `acc_j = bias_j + x · w_j`.
@@ -138,9 +160,9 @@ fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x
 
 /// `y = sat8(requant(x W + b))`.
 #[inline]
-pub fn linear_i8<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, x: &[i8; I], acc: &mut [i32], y: &mut [i8; O]) {
-    accumulate_i8(l, x, acc);
-    for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
+pub fn linear_i8<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, x: &[i8; I], acc: &mut [i32], y: &mut [i8; O]) {
+    l.accumulate(x, acc);
+    for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
         *yo = sat8(v);
     }
 }
@@ -156,18 +178,18 @@ pub fn linear_embed<const I: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, DIM>
 
 /// `x = sat16(x + requant(h W + b))`: a sublayer joining the residual stream.
 #[inline]
-pub fn linear_residual<const I: usize>(l: &QLinear<'_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
-    accumulate_i8(l, h, acc);
-    for (xo, v) in x.iter_mut().zip(rq_out(l, acc)) {
+pub fn linear_residual<const I: usize>(l: &Linear<'_, '_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
+    l.accumulate(h, acc);
+    for (xo, v) in x.iter_mut().zip(rq_out(l.l, acc)) {
         *xo = sat16((*xo as i64).wrapping_add(v));
     }
 }
 
 /// `y = sat32(requant(h W + b))`: a head output in Q16 fixed point.
 #[inline]
-pub fn linear_q16<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
-    accumulate_i8(l, h, acc);
-    for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
+pub fn linear_q16<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
+    l.accumulate(h, acc);
+    for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
         *yo = v.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
     }
 }
@@ -483,7 +505,7 @@ mod tests {
         }
     }
 
-    /// One layer's accumulators, every form this build compiles ([`accumulate_i8`]: the AVX-512
+    /// One layer's accumulators, every form this build compiles ([`Linear::accumulate`]: the AVX-512
     /// VNNI one where the build enables it), against the definition.
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn check_linear<const I: usize, const O: usize>(next: &mut impl FnMut() -> i8) {
@@ -503,7 +525,7 @@ mod tests {
         let l = QLinear { w: &w, rq: &rq };
         for x in [[-128i8; I], [127; I], core::array::from_fn(|_| next())] {
             let mut acc = [i32::MIN; O];
-            accumulate_i8(&l, &x, &mut acc);
+            Linear::new(&l).accumulate(&x, &mut acc);
             for (o, &a) in acc.iter().enumerate() {
                 let want = rq[0][o] + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>();
                 assert_eq!(a, want, "[{O}, {I}] output {o}");

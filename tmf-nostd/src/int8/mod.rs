@@ -23,7 +23,7 @@ use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
 use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key};
+use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Linear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
@@ -153,7 +153,7 @@ impl Walk for Run<'_, '_> {
                 *si = enc.sin.get(idx % SIN_TABLE).copied().unwrap_or(0);
                 *c = enc.sin.get((idx + SIN_TABLE / 4) % SIN_TABLE).copied().unwrap_or(0);
             }
-            linear_i8(&enc.fc1, gamma, acc, small);
+            linear_i8(&Linear::new(&enc.fc1), gamma, acc, small);
             gelu(enc.gelu, small);
             linear_embed(&enc.fc2, small, acc, e, xt);
             // A mask, not a branch, for the same reason.
@@ -187,9 +187,9 @@ impl Walk for Run<'_, '_> {
 /// One head: Q16 outputs into `q16` (kept in the run state) and their exact f32 value.
 fn head<const K: usize>(hd: &QHead<'_, K>, h: &[i8; DIM], hidden: &mut [i8; HEAD_HIDDEN], acc: &mut [i32], q16: &mut [i32]) -> [f32; K] {
     let mut out = [0i32; K];
-    linear_i8(&hd.fc1, h, acc, hidden);
+    linear_i8(&Linear::new(&hd.fc1), h, acc, hidden);
     gelu(hd.gelu, hidden);
-    linear_q16(&hd.fc2, hidden, acc, &mut out);
+    linear_q16(&Linear::new(&hd.fc2), hidden, acc, &mut out);
     for (d, v) in q16.iter_mut().zip(out.iter()) {
         *d = *v;
     }
@@ -207,16 +207,18 @@ fn encoder_layer<O: AttentionObserver>(
     observer: &mut O,
 ) {
     let Int8RunState { x, kt, v, scores, h, key, q, ctx, hidden, acc, .. } = s;
+    let (wk, wv, wq, wo) = (Linear::new(&layer.k), Linear::new(&layer.v), Linear::new(&layer.q), Linear::new(&layer.out));
+    let (fc1, fc2) = (Linear::new(&layer.fc1), Linear::new(&layer.fc2));
     for (j, (xj, vj)) in x.iter().zip(v.iter_mut()).enumerate().take(tokens) {
         layer_norm(&layer.ln1, xj, h);
-        linear_i8(&layer.k, h, acc, key);
+        linear_i8(&wk, h, acc, key);
         store_key(kt, j, key);
-        linear_i8(&layer.v, h, acc, vj);
+        linear_i8(&wv, h, acc, vj);
     }
     let [m_sm, s_sm, m_ctx, s_ctx] = *layer.attn;
     for (i, xi) in x.iter_mut().enumerate().take(queries) {
         layer_norm(&layer.ln1, xi, h);
-        linear_i8(&layer.q, h, acc, q);
+        linear_i8(&wq, h, acc, q);
         attention_scores(q, kt, tokens, scores);
         for (head, sh) in scores.iter_mut().enumerate() {
             let row = sh.get_mut(..tokens).unwrap_or(&mut []);
@@ -226,10 +228,10 @@ fn encoder_layer<O: AttentionObserver>(
         for (c, &sc) in ctx.iter_mut().zip(attention_context(scores, v, tokens).iter()) {
             *c = sat8(requant(sc as i64, m_ctx, s_ctx));
         }
-        linear_residual(&layer.out, ctx, acc, xi);
+        linear_residual(&wo, ctx, acc, xi);
         layer_norm(&layer.ln2, xi, h);
-        linear_i8(&layer.fc1, h, acc, hidden);
+        linear_i8(&fc1, h, acc, hidden);
         gelu(layer.gelu, hidden);
-        linear_residual(&layer.fc2, hidden, acc, xi);
+        linear_residual(&fc2, hidden, acc, xi);
     }
 }
