@@ -301,9 +301,10 @@ pub fn offset_bias<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32
     })
 }
 
+/// The sixteen-output blocks of `x W + offset`, handed to `out(block, sums)` in order.
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 #[inline]
-fn accumulate_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
+fn blocks_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], mut out: impl FnMut(usize, __m512i)) {
     if !handles(I, O) {
         return;
     }
@@ -312,12 +313,87 @@ fn accumulate_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i
     let xu: [__m512i; MAX_IN_REGS] = core::array::from_fn(|c| xc.get(c).map_or(_mm512_setzero_si512(), |v| _mm512_xor_si512(load(v), flip)));
     let (wb, _) = w.as_chunks::<OUTS>();
     let (ob, _) = offset.as_chunks::<OUTS>();
-    let (ab, _) = acc.as_chunks_mut::<OUTS>();
-    for ((rows, b), a) in wb.iter().zip(ob.iter()).zip(ab.iter_mut()) {
+    for (k, (rows, b)) in wb.iter().zip(ob.iter()).enumerate() {
         let t: [__m512i; OUTS] = core::array::from_fn(|r| {
             let row: &[[i8; LANES8]] = rows.get(r).map_or(&[], |row| row.as_chunks::<LANES8>().0);
             row.iter().zip(xu.iter()).fold(_mm512_setzero_si512(), |s, (wc, &xv)| _mm512_dpbusd_epi32(s, xv, load(wc)))
         });
-        *a = bytemuck::cast(_mm512_add_epi32(reduce16(&t), bytemuck::cast(*b)));
+        out(k, _mm512_add_epi32(reduce16(&t), bytemuck::cast(*b)));
+    }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[inline]
+fn accumulate_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
+    let (ab, _) = acc.as_chunks_mut::<OUTS>();
+    blocks_vnni(w, offset, x, |k, sums| {
+        if let Some(a) = ab.get_mut(k) {
+            *a = bytemuck::cast(sums);
+        }
+    });
+}
+
+/// Where a linear layer's requantised outputs go.
+pub enum Out<'y, const O: usize> {
+    /// `y = sat8(requant(x W + b))`.
+    I8(&'y mut [i8; O]),
+    /// `y = sat16(y + requant(x W + b))`: a sublayer joining the residual stream.
+    Residual(&'y mut [i16; O]),
+}
+
+/// [`super::kernels::linear_i8`] and [`super::kernels::linear_residual`] with the
+/// requantisation fused into each block of sixteen outputs, given `offset = offset_bias(w,
+/// rq[0])` (for layers where [`handles`] holds; otherwise nothing is written).
+#[inline]
+pub fn linear<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
+    // SAFETY: as for `accumulate`.
+    unsafe { linear_vnni(w, offset, rq, x, out) }
+}
+
+/// `round_shift(a · m, s)` per lane (the scalar `requant`, in 64 bits as two `vpmuldq` halves),
+/// clamped to `[lo, hi]` (which must lie in `i32`).
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn requant16(a: __m512i, m: __m512i, s: __m512i, lo: i64, hi: i64) -> __m512i {
+    let (lo, hi, one, low32) = (_mm512_set1_epi64(lo), _mm512_set1_epi64(hi), _mm512_set1_epi64(1), _mm512_set1_epi64(0xffff_ffff));
+    // Even lanes: the low 32 bits of each 64-bit lane (m ≥ 0, s ∈ [1, 62]; |a · m| < 2^62).
+    let half = |a: __m512i, m: __m512i, s: __m512i| {
+        let s = _mm512_and_si512(s, low32);
+        let p = _mm512_add_epi64(_mm512_mul_epi32(a, m), _mm512_sllv_epi64(one, _mm512_sub_epi64(s, one)));
+        _mm512_min_epi64(_mm512_max_epi64(_mm512_srav_epi64(p, s), lo), hi)
+    };
+    let even = half(a, m, s);
+    let odd = half(_mm512_srli_epi64::<32>(a), _mm512_srli_epi64::<32>(m), _mm512_srli_epi64::<32>(s));
+    _mm512_mask_blend_epi32(0xaaaa, even, _mm512_slli_epi64::<32>(odd))
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[inline]
+fn linear_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
+    let [_, m, s] = rq;
+    let (mc, _) = m.as_chunks::<OUTS>();
+    let (sc, _) = s.as_chunks::<OUTS>();
+    let params = |k: usize| (mc.get(k).map_or(_mm512_setzero_si512(), |c| bytemuck::cast(*c)), sc.get(k).map_or(_mm512_set1_epi32(1), |c| bytemuck::cast(*c)));
+    match out {
+        Out::I8(y) => {
+            let (yc, _) = y.as_chunks_mut::<OUTS>();
+            blocks_vnni(w, offset, x, |k, sums| {
+                let (m, s) = params(k);
+                if let Some(d) = yc.get_mut(k) {
+                    *d = bytemuck::cast(_mm512_cvtepi32_epi8(requant16(sums, m, s, i8::MIN as i64, i8::MAX as i64)));
+                }
+            });
+        }
+        Out::Residual(y) => {
+            let (yc, _) = y.as_chunks_mut::<OUTS>();
+            blocks_vnni(w, offset, x, |k, sums| {
+                let (m, s) = params(k);
+                if let Some(d) = yc.get_mut(k) {
+                    // Clamped to ±2^17 first: with |y| ≤ 2^15 that changes no sat16(y + v).
+                    let v = requant16(sums, m, s, -(1 << 17), 1 << 17);
+                    *d = bytemuck::cast(_mm512_cvtsepi32_epi16(_mm512_add_epi32(_mm512_cvtepi16_epi32(bytemuck::cast(*d)), v)));
+                }
+            });
+        }
     }
 }

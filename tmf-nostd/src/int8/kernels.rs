@@ -161,6 +161,10 @@ fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x
 /// `y = sat8(requant(x W + b))`.
 #[inline]
 pub fn linear_i8<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, x: &[i8; I], acc: &mut [i32], y: &mut [i8; O]) {
+    #[cfg(tmf_avx512)]
+    if super::avx512::handles(I, O) {
+        return super::avx512::linear(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::I8(y));
+    }
     l.accumulate(x, acc);
     for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
         *yo = sat8(v);
@@ -179,6 +183,10 @@ pub fn linear_embed<const I: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, DIM>
 /// `x = sat16(x + requant(h W + b))`: a sublayer joining the residual stream.
 #[inline]
 pub fn linear_residual<const I: usize>(l: &Linear<'_, '_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
+    #[cfg(tmf_avx512)]
+    if super::avx512::handles(I, DIM) {
+        return super::avx512::linear(l.l.w, &l.offset, l.l.rq, h, super::avx512::Out::Residual(x));
+    }
     l.accumulate(h, acc);
     for (xo, v) in x.iter_mut().zip(rq_out(l.l, acc)) {
         *xo = sat16((*xo as i64).wrapping_add(v));
@@ -450,6 +458,7 @@ pub fn softmax_portable(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::MLP_HIDDEN;
 
     /// A xorshift64 stream: reproducible test inputs.
     fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
@@ -567,13 +576,54 @@ mod tests {
         }
     }
 
+    /// The requantised outputs of [`linear_i8`] and [`linear_residual`] (fused into the
+    /// AVX-512 kernel where the build has it) against the scalar definitions, saturation included.
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn check_requant<const I: usize, const O: usize>(rng: &mut impl FnMut() -> u64) {
+        let w: [[i8; I]; O] = core::array::from_fn(|_| core::array::from_fn(|_| (rng() >> 56) as i8));
+        let rq: [[i32; O]; 3] = [
+            core::array::from_fn(|_| (rng() % 200_001) as i32 - 100_000),
+            core::array::from_fn(|_| (rng() % (1 << 31)) as i32),
+            core::array::from_fn(|_| 24 + (rng() % 16) as i32),
+        ];
+        let l = QLinear { w: &w, rq: &rq };
+        let lin = Linear::new(&l);
+        for _ in 0..8 {
+            let x: [i8; I] = core::array::from_fn(|_| (rng() >> 56) as i8);
+            let res: [i16; O] = core::array::from_fn(|_| (rng() >> 48) as i16);
+            let want = |o: usize| requant((rq[0][o] + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>()) as i64, rq[1][o], rq[2][o]);
+            let (mut acc, mut y) = ([0i32; MLP_HIDDEN], [0i8; O]);
+            linear_i8(&lin, &x, &mut acc, &mut y);
+            for (o, &v) in y.iter().enumerate() {
+                assert_eq!(v, sat8(want(o)), "[{O}, {I}] i8 output {o}");
+            }
+            if O == DIM {
+                let mut r = [0i16; DIM];
+                r.iter_mut().zip(res.iter()).for_each(|(d, s)| *d = *s);
+                let lr = QLinear { w: bytemuck::cast_ref::<_, [[i8; I]; DIM]>(&w), rq: bytemuck::cast_ref::<_, [[i32; DIM]; 3]>(&rq) };
+                linear_residual(&Linear::new(&lr), &x, &mut acc, &mut r);
+                for (o, &v) in r.iter().enumerate() {
+                    assert_eq!(v, sat16(res[o] as i64 + want(o)), "[{O}, {I}] residual output {o}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn linear_outputs_are_the_requantised_sums() {
+        let mut rng = xorshift(0x5851_f42d_4c95_7f2d);
+        check_requant::<DIM, DIM>(&mut rng);
+        check_requant::<DIM, MLP_HIDDEN>(&mut rng);
+        check_requant::<MLP_HIDDEN, DIM>(&mut rng);
+    }
+
     #[test]
     fn linear_kernels_give_the_plain_sums() {
         let mut rng = xorshift(0x9e37_79b9_7f4a_7c15);
         let mut next = move || (rng() >> 56) as i8;
         check_linear::<DIM, DIM>(&mut next);
-        check_linear::<DIM, { crate::config::MLP_HIDDEN }>(&mut next);
-        check_linear::<{ crate::config::MLP_HIDDEN }, DIM>(&mut next);
+        check_linear::<DIM, MLP_HIDDEN>(&mut next);
+        check_linear::<MLP_HIDDEN, DIM>(&mut next);
         check_linear::<32, DIM>(&mut next);
         check_linear::<DIM, 4>(&mut next);
     }
