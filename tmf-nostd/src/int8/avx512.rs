@@ -56,36 +56,35 @@ const GROUPS: usize = HEAD_DIM / 4;
 #[inline]
 fn attention_scores_vnni(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
     let n = n.min(MAX_TOKENS);
+    let whole = n / LANES32;
     let groups: &KeyGroups = bytemuck::cast_ref(kt);
     let (qg, _) = q.as_chunks::<4>();
-    for ((sh, gh), qh) in s.iter_mut().zip(groups.chunks_exact(GROUPS)).zip(qg.chunks_exact(GROUPS)) {
+    for ((sh, gh), qh) in s.iter_mut().zip(groups.as_chunks::<GROUPS>().0.iter()).zip(qg.as_chunks::<GROUPS>().0.iter()) {
         let offset = _mm512_set1_epi32(128 * qh.iter().flatten().map(|&v| v as i32).sum::<i32>());
-        let qb: [__m512i; GROUPS] = core::array::from_fn(|r| _mm512_set1_epi32(qh.get(r).map_or(0, |g| i32::from_le_bytes(g.map(|v| v as u8)))));
-        for c in 0..n.div_ceil(LANES32) {
-            let first = c * LANES32;
-            let acc = gh.iter().zip(qb.iter()).fold(_mm512_setzero_si512(), |acc, (g, &qv)| {
-                // Sixteen tokens' groups: 64 bytes, zero-padded past the table's end.
-                let k = match g.get(first..first + LANES32).map(<&[[u8; 4]; LANES32]>::try_from) {
-                    Some(Ok(k)) => *k,
-                    _ => {
-                        let mut k = [[0u8; 4]; LANES32];
-                        for (d, src) in k.iter_mut().zip(g.iter().skip(first)) {
-                            *d = *src;
-                        }
-                        k
-                    }
-                };
+        let [q0, q1, q2, q3] = qh.map(|g| _mm512_set1_epi32(i32::from_le_bytes(g.map(|v| v as u8))));
+        // Each group's row as 64-byte chunks: sixteen tokens per register.
+        let [r0, r1, r2, r3] = gh.each_ref().map(|g| bytemuck::cast_ref::<_, [u8; 4 * MAX_TOKENS]>(g).as_chunks::<LANES8>().0);
+        let (sc, _) = sh.as_chunks_mut::<LANES32>();
+        let chunks = sc.iter_mut().zip(r0.iter().zip(r1.iter())).zip(r2.iter().zip(r3.iter())).take(whole);
+        for ((out, (k0, k1)), (k2, k3)) in chunks {
+            // Two chains of two (the four dependent vpdpbusd were latency-bound).
+            let a = _mm512_dpbusd_epi32(_mm512_dpbusd_epi32(_mm512_setzero_si512(), bytemuck::cast(*k0), q0), bytemuck::cast(*k1), q1);
+            let b = _mm512_dpbusd_epi32(_mm512_dpbusd_epi32(_mm512_setzero_si512(), bytemuck::cast(*k2), q2), bytemuck::cast(*k3), q3);
+            *out = bytemuck::cast(_mm512_sub_epi32(_mm512_add_epi32(a, b), offset));
+        }
+        // The last partial chunk from zero-padded copies.
+        let first = whole * LANES32;
+        if first < n {
+            let acc = gh.iter().zip([q0, q1, q2, q3]).fold(_mm512_setzero_si512(), |acc, (g, qv)| {
+                let mut k = [[0u8; 4]; LANES32];
+                for (d, src) in k.iter_mut().zip(g.iter().skip(first)) {
+                    *d = *src;
+                }
                 _mm512_dpbusd_epi32(acc, bytemuck::cast(k), qv)
             });
             let out: [i32; LANES32] = bytemuck::cast(_mm512_sub_epi32(acc, offset));
-            // A whole chunk in one store (a store through a copy stalled store forwarding).
-            match sh.get_mut(first..(first + LANES32).min(n)).map(<&mut [i32; LANES32]>::try_from) {
-                Some(Ok(d)) => *d = out,
-                Some(Err(_)) | None => {
-                    for (d, v) in sh.iter_mut().skip(first).take(n - first).zip(out.iter()) {
-                        *d = *v;
-                    }
-                }
+            for (d, v) in sh.iter_mut().skip(first).take(n - first).zip(out.iter()) {
+                *d = *v;
             }
         }
     }
