@@ -19,7 +19,7 @@
 
 use core::arch::x86_64::*;
 
-use super::kernels::div_u48;
+use super::kernels::{div_u48, softmax_probability, softmax_term};
 use super::weights::{EXP2_TABLE, GELU_TABLE};
 use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
 
@@ -72,20 +72,13 @@ fn attention_scores_vnni(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, 
             let b = _mm512_dpbusd_epi32(_mm512_dpbusd_epi32(_mm512_setzero_si512(), bytemuck::cast(*k2), q2), bytemuck::cast(*k3), q3);
             *out = bytemuck::cast(_mm512_sub_epi32(_mm512_add_epi32(a, b), offset));
         }
-        // The last partial chunk from zero-padded copies.
-        let first = whole * LANES32;
-        if first < n {
-            let acc = gh.iter().zip([q0, q1, q2, q3]).fold(_mm512_setzero_si512(), |acc, (g, qv)| {
-                let mut k = [[0u8; 4]; LANES32];
-                for (d, src) in k.iter_mut().zip(g.iter().skip(first)) {
-                    *d = *src;
-                }
-                _mm512_dpbusd_epi32(acc, bytemuck::cast(k), qv)
+        // The last partial chunk (< 16 tokens) in scalar code (a register built from a padded
+        // copy stalled store forwarding, four times per head).
+        for (j, d) in sh.iter_mut().enumerate().take(n).skip(whole * LANES32) {
+            *d = gh.iter().zip(qh.iter()).fold(0i32, |a, (g, q4)| {
+                let k4 = g.get(j).copied().unwrap_or([128; 4]);
+                k4.iter().zip(q4.iter()).fold(a, |a, (&k, &q)| a.wrapping_add((q as i32).wrapping_mul((k ^ 0x80) as i8 as i32)))
             });
-            let out: [i32; LANES32] = bytemuck::cast(_mm512_sub_epi32(acc, offset));
-            for (d, v) in sh.iter_mut().skip(first).take(n - first).zip(out.iter()) {
-                *d = *v;
-            }
         }
     }
 }
@@ -130,14 +123,12 @@ const LANES32: usize = 16;
 #[inline]
 fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
     let (whole, tail) = scores.as_chunks_mut::<LANES32>();
-    // The last partial chunk in a padded copy; `valid` masks its padding out of the sum.
-    let mut pad = [i32::MIN; LANES32];
-    for (p, t) in pad.iter_mut().zip(tail.iter()) {
-        *p = *t;
-    }
-    let valid: __mmask16 = (1u32 << tail.len()).wrapping_sub(1) as __mmask16;
-    let max = whole.iter().fold(bytemuck::cast::<_, __m512i>(pad), |a, c| _mm512_max_epi32(a, bytemuck::cast(*c)));
-    let max = _mm512_set1_epi32(_mm512_reduce_max_epi32(max));
+    // The last partial chunk (< 16 scores) in scalar code: building a register from a padded
+    // copy would stall store forwarding once per row.
+    let max = whole.iter().fold(_mm512_set1_epi32(i32::MIN), |a, c| _mm512_max_epi32(a, bytemuck::cast(*c)));
+    let max = tail.iter().fold(_mm512_reduce_max_epi32(max), |a, &v| a.max(v));
+    let max64 = max as i64;
+    let max = _mm512_set1_epi32(max);
     // Δ · M < 2^50 and s ∈ [1, 62] (load-time checks), so each half is one unsigned
     // 32 × 32 → 64 product, then round half up.
     let mul = _mm512_set1_epi64(m as u32 as i64);
@@ -147,8 +138,9 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
     let (tc, _) = exp2.as_chunks::<LANES32>();
     let tab: [__m512i; 4] = core::array::from_fn(|i| tc.get(i).map_or(_mm512_setzero_si512(), |c| bytemuck::cast(*c)));
     let [t0, t1, t2, t3] = tab;
-    let exps = |v: __m512i| -> __m512i {
-        let delta = _mm512_sub_epi32(max, v);
+    let mut sum = _mm512_setzero_si512();
+    for c in whole.iter_mut() {
+        let delta = _mm512_sub_epi32(max, bytemuck::cast(*c));
         let u_of = |d: __m512i| _mm512_min_epu64(_mm512_srlv_epi64(_mm512_add_epi64(_mm512_mul_epu32(d, mul), half_s), shift), cap);
         // Both halves ≤ 2048: the odd one shifted into the high 32 bits of each 64-bit lane.
         let u = _mm512_or_si512(u_of(delta), _mm512_slli_epi64::<32>(u_of(_mm512_srli_epi64::<32>(delta))));
@@ -161,37 +153,32 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
         );
         let kk = _mm512_and_si512(k, _mm512_set1_epi32(31));
         let round = _mm512_srli_epi32::<1>(_mm512_sllv_epi32(_mm512_set1_epi32(1), kk));
-        let e = _mm512_srlv_epi32(_mm512_add_epi32(t, round), kk);
-        _mm512_maskz_mov_epi32(_mm512_cmple_epu32_mask(k, _mm512_set1_epi32(31)), e)
-    };
-    let mut sum = _mm512_setzero_si512();
-    for c in whole.iter_mut() {
-        let e = exps(bytemuck::cast(*c));
+        let e = _mm512_maskz_mov_epi32(_mm512_cmple_epu32_mask(k, _mm512_set1_epi32(31)), _mm512_srlv_epi32(_mm512_add_epi32(t, round), kk));
         sum = _mm512_add_epi32(sum, e);
         *c = bytemuck::cast(e);
     }
-    let e = _mm512_maskz_mov_epi32(valid, exps(bytemuck::cast(pad)));
-    sum = _mm512_add_epi32(sum, e);
-    pad = bytemuck::cast(e);
+    let mut total = _mm512_reduce_add_epi32(sum) as u32;
+    for v in tail.iter_mut() {
+        let e = softmax_term(exp2, m, s, max64, *v);
+        *v = e as i32;
+        total = total.wrapping_add(e);
+    }
     // 1 ≤ Σe < 2^23, as in the portable form.
-    let recip = div_u48(1 << 46, _mm512_reduce_add_epi32(sum) as u32);
+    let recip = div_u48(1 << 46, total);
     let lo = _mm512_set1_epi64((recip & 0xffff_ffff) as i64);
     let hi = _mm512_set1_epi64((recip >> 32) as i64);
     let bias = _mm512_set1_epi64(1 << 30);
-    let probs = |e: __m512i| -> __m512i {
+    for c in whole.iter_mut() {
         // (e·lo + (e·hi)·2^32 + 2^30) >> 31 < 2^30 per half: the odd half shifted back up.
         let p_of = |e: __m512i| {
             let prod = _mm512_add_epi64(_mm512_mul_epu32(e, lo), _mm512_slli_epi64::<32>(_mm512_mul_epu32(e, hi)));
             _mm512_srli_epi64::<31>(_mm512_add_epi64(prod, bias))
         };
-        _mm512_or_si512(p_of(e), _mm512_slli_epi64::<32>(p_of(_mm512_srli_epi64::<32>(e))))
-    };
-    for c in whole.iter_mut() {
-        *c = bytemuck::cast(probs(bytemuck::cast(*c)));
+        let e: __m512i = bytemuck::cast(*c);
+        *c = bytemuck::cast(_mm512_or_si512(p_of(e), _mm512_slli_epi64::<32>(p_of(_mm512_srli_epi64::<32>(e)))));
     }
-    pad = bytemuck::cast(probs(bytemuck::cast(pad)));
-    for (t, p) in tail.iter_mut().zip(pad.iter()) {
-        *t = *p;
+    for v in tail.iter_mut() {
+        *v = softmax_probability(*v as u32, recip);
     }
 }
 

@@ -425,34 +425,46 @@ pub fn softmax_portable(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [
     let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v)) as i64;
     let mut sum = 0u32;
     for v in scores.iter_mut() {
-        // requant(Δ, M, s) with the product formed unsigned: 0 ≤ Δ ≤ 2^19 (|q·k| ≤ 16 · 2^14)
-        // and 0 ≤ M < 2^31 both fit u32, so it is one 32 × 32 → 64 multiply (cheaper than a
-        // signed 64-bit one on the M7: 1.7 M instructions per fusion frame).
-        let delta = max.wrapping_sub(*v as i64) as u32 as u64;
-        let u = round_shift(delta.wrapping_mul(m as u32 as u64) as i64, s as u32);
-        // u ≥ 0. Clamped to 2048 (k = 32, still past 31, so still e = 0) the rest is 32-bit
-        // (16 lanes per AVX-512 register instead of 8).
-        let u = u.clamp(0, 2048) as u32;
-        let k = u >> 6;
-        let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as u32;
-        // e = rs(t, k) for k ≤ 31, else 0, evaluated the same way for every k (32-bit: t ≤ 2^15,
-        // so t + 2^30 fits), so that the cost of a row does not depend on its scores.
-        let kk = k & 31;
-        let keep = 0u32.wrapping_sub(u32::from(k <= 31));
-        let e = (t.wrapping_add(1u32.wrapping_shl(kk) >> 1).wrapping_shr(kk)) & keep;
+        let e = softmax_term(exp2, m, s, max, *v);
         *v = e as i32;
         sum = sum.wrapping_add(e);
     }
     // 1 ≤ Σe ≤ tokens · 2^15 < 2^23 (the maximum contributes exp2[0] ≥ 1).
     let recip = div_u48(1 << 46, sum);
+    for v in scores.iter_mut() {
+        *v = softmax_probability(*v as u32, recip);
+    }
+}
+
+/// One score's term `e = 2^(-u/64)` in Q15 (`docs/int8-spec.md` §7), given the row maximum.
+#[inline(always)]
+pub(super) fn softmax_term(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, max: i64, v: i32) -> u32 {
+    // requant(Δ, M, s) with the product formed unsigned: 0 ≤ Δ ≤ 2^19 (|q·k| ≤ 16 · 2^14)
+    // and 0 ≤ M < 2^31 both fit u32, so it is one 32 × 32 → 64 multiply (cheaper than a
+    // signed 64-bit one on the M7: 1.7 M instructions per fusion frame).
+    let delta = max.wrapping_sub(v as i64) as u32 as u64;
+    let u = round_shift(delta.wrapping_mul(m as u32 as u64) as i64, s as u32);
+    // u ≥ 0. Clamped to 2048 (k = 32, still past 31, so still e = 0) the rest is 32-bit
+    // (16 lanes per AVX-512 register instead of 8).
+    let u = u.clamp(0, 2048) as u32;
+    let k = u >> 6;
+    let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as u32;
+    // e = rs(t, k) for k ≤ 31, else 0, evaluated the same way for every k (32-bit: t ≤ 2^15,
+    // so t + 2^30 fits), so that the cost of a row does not depend on its scores.
+    let kk = k & 31;
+    let keep = 0u32.wrapping_sub(u32::from(k <= 31));
+    (t.wrapping_add(1u32.wrapping_shl(kk) >> 1).wrapping_shr(kk)) & keep
+}
+
+/// A term's Q15 probability `rs(e · recip, 31)`, `recip = ⌊2^46 / Σe⌋`.
+#[inline(always)]
+pub(super) fn softmax_probability(e: u32, recip: u64) -> i32 {
     // e · recip ≤ 2^15 · 2^46 as two 32 × 32 → 64 products (recip's high part < 2^15), exact
     // in u64; rs(·, 31) of a non-negative value is (· + 2^30) >> 31.
     let (lo, hi) = (recip & 0xffff_ffff, recip >> 32);
-    for v in scores.iter_mut() {
-        let e = *v as u32 as u64;
-        let prod = e.wrapping_mul(lo).wrapping_add(e.wrapping_mul(hi) << 32);
-        *v = (prod.wrapping_add(1 << 30) >> 31) as i32;
-    }
+    let e = e as u64;
+    let prod = e.wrapping_mul(lo).wrapping_add(e.wrapping_mul(hi) << 32);
+    (prod.wrapping_add(1 << 30) >> 31) as i32
 }
 
 #[cfg(test)]
