@@ -32,7 +32,7 @@ type KeyGroups = [[[u8; 4]; MAX_TOKENS]; DIM / 4];
 /// Store `key` as token `token` of the key table (this build's layout, [`KeyGroups`]).
 #[inline]
 pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
-    let groups: &mut KeyGroups = bytemuck::cast_mut(kt);
+    let groups: &mut KeyGroups = bytemuck::must_cast_mut(kt);
     for (g, k4) in groups.iter_mut().zip(key.as_chunks::<4>().0.iter()) {
         if let Some(slot) = g.get_mut(token) {
             *slot = k4.map(|k| k as u8 ^ 0x80);
@@ -57,20 +57,20 @@ const GROUPS: usize = HEAD_DIM / 4;
 fn attention_scores_vnni(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
     let n = n.min(MAX_TOKENS);
     let whole = n / LANES32;
-    let groups: &KeyGroups = bytemuck::cast_ref(kt);
+    let groups: &KeyGroups = bytemuck::must_cast_ref(kt);
     let (qg, _) = q.as_chunks::<4>();
     for ((sh, gh), qh) in s.iter_mut().zip(groups.as_chunks::<GROUPS>().0.iter()).zip(qg.as_chunks::<GROUPS>().0.iter()) {
         let offset = _mm512_set1_epi32(128 * qh.iter().flatten().map(|&v| v as i32).sum::<i32>());
         let [q0, q1, q2, q3] = qh.map(|g| _mm512_set1_epi32(i32::from_le_bytes(g.map(|v| v as u8))));
         // Each group's row as 64-byte chunks: sixteen tokens per register.
-        let [r0, r1, r2, r3] = gh.each_ref().map(|g| bytemuck::cast_ref::<_, [u8; 4 * MAX_TOKENS]>(g).as_chunks::<LANES8>().0);
+        let [r0, r1, r2, r3] = gh.each_ref().map(|g| bytemuck::must_cast_ref::<_, [u8; 4 * MAX_TOKENS]>(g).as_chunks::<LANES8>().0);
         let (sc, _) = sh.as_chunks_mut::<LANES32>();
         let chunks = sc.iter_mut().zip(r0.iter().zip(r1.iter())).zip(r2.iter().zip(r3.iter())).take(whole);
         for ((out, (k0, k1)), (k2, k3)) in chunks {
             // Two chains of two (the four dependent vpdpbusd were latency-bound).
-            let a = _mm512_dpbusd_epi32(_mm512_dpbusd_epi32(_mm512_setzero_si512(), bytemuck::cast(*k0), q0), bytemuck::cast(*k1), q1);
-            let b = _mm512_dpbusd_epi32(_mm512_dpbusd_epi32(_mm512_setzero_si512(), bytemuck::cast(*k2), q2), bytemuck::cast(*k3), q3);
-            *out = bytemuck::cast(_mm512_sub_epi32(_mm512_add_epi32(a, b), offset));
+            let a = _mm512_dpbusd_epi32(_mm512_dpbusd_epi32(_mm512_setzero_si512(), bytemuck::must_cast(*k0), q0), bytemuck::must_cast(*k1), q1);
+            let b = _mm512_dpbusd_epi32(_mm512_dpbusd_epi32(_mm512_setzero_si512(), bytemuck::must_cast(*k2), q2), bytemuck::must_cast(*k3), q3);
+            *out = bytemuck::must_cast(_mm512_sub_epi32(_mm512_add_epi32(a, b), offset));
         }
         // The last partial chunk (< 16 tokens) in scalar code (a register built from a padded
         // copy stalled store forwarding, four times per head).
@@ -125,7 +125,7 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
     let (whole, tail) = scores.as_chunks_mut::<LANES32>();
     // The last partial chunk (< 16 scores) in scalar code: building a register from a padded
     // copy would stall store forwarding once per row.
-    let max = whole.iter().fold(_mm512_set1_epi32(i32::MIN), |a, c| _mm512_max_epi32(a, bytemuck::cast(*c)));
+    let max = whole.iter().fold(_mm512_set1_epi32(i32::MIN), |a, c| _mm512_max_epi32(a, bytemuck::must_cast(*c)));
     let max = tail.iter().fold(_mm512_reduce_max_epi32(max), |a, &v| a.max(v));
     let max64 = max as i64;
     let max = _mm512_set1_epi32(max);
@@ -136,11 +136,11 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
     let shift = _mm512_set1_epi64(s as i64);
     let cap = _mm512_set1_epi64(2048);
     let (tc, _) = exp2.as_chunks::<LANES32>();
-    let tab: [__m512i; 4] = core::array::from_fn(|i| tc.get(i).map_or(_mm512_setzero_si512(), |c| bytemuck::cast(*c)));
+    let tab: [__m512i; 4] = core::array::from_fn(|i| tc.get(i).map_or(_mm512_setzero_si512(), |c| bytemuck::must_cast(*c)));
     let [t0, t1, t2, t3] = tab;
     let mut sum = _mm512_setzero_si512();
     for c in whole.iter_mut() {
-        let delta = _mm512_sub_epi32(max, bytemuck::cast(*c));
+        let delta = _mm512_sub_epi32(max, bytemuck::must_cast(*c));
         let u_of = |d: __m512i| _mm512_min_epu64(_mm512_srlv_epi64(_mm512_add_epi64(_mm512_mul_epu32(d, mul), half_s), shift), cap);
         // Both halves ≤ 2048: the odd one shifted into the high 32 bits of each 64-bit lane.
         let u = _mm512_or_si512(u_of(delta), _mm512_slli_epi64::<32>(u_of(_mm512_srli_epi64::<32>(delta))));
@@ -155,7 +155,7 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
         let round = _mm512_srli_epi32::<1>(_mm512_sllv_epi32(_mm512_set1_epi32(1), kk));
         let e = _mm512_maskz_mov_epi32(_mm512_cmple_epu32_mask(k, _mm512_set1_epi32(31)), _mm512_srlv_epi32(_mm512_add_epi32(t, round), kk));
         sum = _mm512_add_epi32(sum, e);
-        *c = bytemuck::cast(e);
+        *c = bytemuck::must_cast(e);
     }
     let mut total = _mm512_reduce_add_epi32(sum) as u32;
     for v in tail.iter_mut() {
@@ -174,50 +174,91 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
             let prod = _mm512_add_epi64(_mm512_mul_epu32(e, lo), _mm512_slli_epi64::<32>(_mm512_mul_epu32(e, hi)));
             _mm512_srli_epi64::<31>(_mm512_add_epi64(prod, bias))
         };
-        let e: __m512i = bytemuck::cast(*c);
-        *c = bytemuck::cast(_mm512_or_si512(p_of(e), _mm512_slli_epi64::<32>(p_of(_mm512_srli_epi64::<32>(e)))));
+        let e: __m512i = bytemuck::must_cast(*c);
+        *c = bytemuck::must_cast(_mm512_or_si512(p_of(e), _mm512_slli_epi64::<32>(p_of(_mm512_srli_epi64::<32>(e)))));
     }
     for v in tail.iter_mut() {
         *v = softmax_probability(*v as u32, recip);
     }
 }
 
-/// [`super::kernels::attention_context`] with the four heads' sums in four registers and the
-/// even and odd tokens in separate ones (eight independent chains; the portable form's one
-/// chain per head was bound by the latency of its multiply-add). Integer sums: same bits.
+/// Tokens whose values are stored in groups of four ([`store_value`]); the rest (two of
+/// `MAX_TOKENS` = 130) stay rows.
+const GROUPED_TOKENS: usize = MAX_TOKENS / 4 * 4;
+
+/// Store `value` as token `token` of the value table, this build's layout: tokens below
+/// [`GROUPED_TOKENS`] in groups of four, `[token / 4][DIM][4]` (a head's sixteen columns for
+/// four tokens are one register: `vpdpbusd`'s groups run over tokens), the rest as rows, in
+/// the same bytes as the portable `[tokens, DIM]`.
 #[inline]
-pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
-    // SAFETY: as for `accumulate`.
-    unsafe { attention_context_avx512(p, v, n) }
+pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
+    let (grouped, rows) = v.split_at_mut(GROUPED_TOKENS);
+    if let Some(row) = token.checked_sub(GROUPED_TOKENS).and_then(|t| rows.get_mut(t)) {
+        *row = *value;
+    } else if let Some(group) = grouped.as_chunks_mut::<4>().0.get_mut(token / 4) {
+        let group: &mut [[i8; 4]; DIM] = bytemuck::must_cast_mut(group);
+        for (d, &x) in group.iter_mut().zip(value.iter()) {
+            if let Some(slot) = d.get_mut(token % 4) {
+                *slot = x;
+            }
+        }
+    }
 }
 
-#[target_feature(enable = "avx512f,avx512bw")]
+/// [`super::kernels::attention_context`] from [`store_value`]'s layout. The Q15 probability
+/// `p ≤ 2^15` of each token is split into bytes, `p = 256 p_hi + p_lo`, so both halves are
+/// `vpdpbusd`'s unsigned operand (four tokens per lane) against the values as its signed one:
+/// `c = 256 Σ p_hi v + Σ p_lo v`, exact (|c| < 2^23).
 #[inline]
-fn attention_context_avx512(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
-    let [p0, p1, p2, p3] = p;
-    // One token: its value row widened per head (16 columns = one head = one register) times
-    // the head's probability.
-    let token = |acc: [__m512i; HEADS], j: usize, vj: &[i8; DIM]| -> [__m512i; HEADS] {
-        let (vh, _) = vj.as_chunks::<HEAD_DIM>();
-        let pj = [p0, p1, p2, p3].map(|ph| _mm512_set1_epi32(ph.get(j).copied().unwrap_or(0)));
-        core::array::from_fn(|h| {
-            let a = acc.get(h).copied().unwrap_or(_mm512_setzero_si512());
-            let x = vh.get(h).map_or(_mm512_setzero_si512(), |c| _mm512_cvtepi8_epi32(bytemuck::cast(*c)));
-            _mm512_add_epi32(a, _mm512_mullo_epi32(x, pj.get(h).copied().unwrap_or(_mm512_setzero_si512())))
-        })
-    };
+pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
+    // SAFETY: as for `accumulate`.
+    unsafe { attention_context_vnni(p, v, n) }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[inline]
+fn attention_context_vnni(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
+    let n = n.min(MAX_TOKENS);
+    // The probabilities' low and high bytes per head, zero past n (so the stale values of a
+    // partial last group add nothing).
+    let mut lo = [[0u8; GROUPED_TOKENS]; HEADS];
+    let mut hi = [[0u8; GROUPED_TOKENS]; HEADS];
+    let m = n.min(GROUPED_TOKENS);
+    for ((l, h), ph) in lo.iter_mut().zip(hi.iter_mut()).zip(p.iter()) {
+        let chunks = l.as_chunks_mut::<LANES32>().0.iter_mut().zip(h.as_chunks_mut::<LANES32>().0.iter_mut()).zip(ph.as_chunks::<LANES32>().0.iter());
+        for (c, ((l, h), pc)) in chunks.enumerate() {
+            let left = m.saturating_sub(c * LANES32).min(LANES32) as u32;
+            let valid = 1u32.wrapping_shl(left).wrapping_sub(1);
+            let x = _mm512_maskz_mov_epi32(valid as __mmask16, bytemuck::must_cast(*pc));
+            *l = bytemuck::must_cast(_mm512_cvtepi32_epi8(_mm512_and_si512(x, _mm512_set1_epi32(255))));
+            *h = bytemuck::must_cast(_mm512_cvtepi32_epi8(_mm512_srli_epi32::<8>(x)));
+        }
+    }
+    let (grouped, rows) = v.split_at(GROUPED_TOKENS);
     let zero = [_mm512_setzero_si512(); HEADS];
-    let (pairs, rest) = v.get(..n.min(v.len())).unwrap_or(&[]).as_chunks::<2>();
-    let (mut even, mut odd) = (zero, zero);
-    for (i, [a, b]) in pairs.iter().enumerate() {
-        even = token(even, 2 * i, a);
-        odd = token(odd, 2 * i + 1, b);
+    let (mut acc_lo, mut acc_hi) = (zero, zero);
+    for (c, group) in grouped.as_chunks::<4>().0.iter().enumerate().take(m.div_ceil(4)) {
+        let group: &[[[i8; 4]; HEAD_DIM]; HEADS] = bytemuck::must_cast_ref(group);
+        for ((((al, ah), vh), l), h) in acc_lo.iter_mut().zip(acc_hi.iter_mut()).zip(group.iter()).zip(lo.iter()).zip(hi.iter()) {
+            let bytes = |plane: &[u8; GROUPED_TOKENS]| plane.as_chunks::<4>().0.get(c).map_or(0, |b| i32::from_le_bytes(*b));
+            let vv: __m512i = bytemuck::must_cast(*vh);
+            *al = _mm512_dpbusd_epi32(*al, _mm512_set1_epi32(bytes(l)), vv);
+            *ah = _mm512_dpbusd_epi32(*ah, _mm512_set1_epi32(bytes(h)), vv);
+        }
     }
-    if let Some(last) = rest.first() {
-        even = token(even, 2 * pairs.len(), last);
+    let mut sums: [__m512i; HEADS] = core::array::from_fn(|h| {
+        let (l, hh) = (acc_lo.get(h).copied().unwrap_or(zero[0]), acc_hi.get(h).copied().unwrap_or(zero[0]));
+        _mm512_add_epi32(_mm512_slli_epi32::<8>(hh), l)
+    });
+    // Tokens past the groups: one multiply-add per head.
+    for (j, row) in rows.iter().enumerate().take(n.saturating_sub(GROUPED_TOKENS)) {
+        let (vh, _) = row.as_chunks::<HEAD_DIM>();
+        for ((s, ph), vc) in sums.iter_mut().zip(p.iter()).zip(vh.iter()) {
+            let pj = _mm512_set1_epi32(ph.get(GROUPED_TOKENS + j).copied().unwrap_or(0));
+            *s = _mm512_add_epi32(*s, _mm512_mullo_epi32(_mm512_cvtepi8_epi32(bytemuck::must_cast(*vc)), pj));
+        }
     }
-    let sums: [[i32; HEAD_DIM]; HEADS] = core::array::from_fn(|h| bytemuck::cast(_mm512_add_epi32(even.get(h).copied().unwrap_or(zero[0]), odd.get(h).copied().unwrap_or(zero[0]))));
-    bytemuck::cast(sums)
+    bytemuck::must_cast(sums)
 }
 
 /// [`super::kernels::gelu`] 64 bytes at a time: the 256-entry table as two 128-entry
@@ -240,7 +281,7 @@ fn gelu_vbmi(table: &[i8; GELU_TABLE], x: &mut [i8]) {
         let idx = _mm512_xor_si512(load(c), _mm512_set1_epi8(i8::MIN));
         let lo = _mm512_permutex2var_epi8(t0, idx, t1);
         let hi = _mm512_permutex2var_epi8(t2, idx, t3);
-        *c = bytemuck::cast(_mm512_mask_blend_epi8(_mm512_movepi8_mask(idx), lo, hi));
+        *c = bytemuck::must_cast(_mm512_mask_blend_epi8(_mm512_movepi8_mask(idx), lo, hi));
     }
     for v in tail.iter_mut() {
         *v = table.get((*v as u8 ^ 0x80) as usize).copied().unwrap_or(0);
@@ -250,7 +291,7 @@ fn gelu_vbmi(table: &[i8; GELU_TABLE], x: &mut [i8]) {
 /// One register from 64 bytes.
 #[inline(always)]
 fn load(b: &[i8; LANES8]) -> __m512i {
-    bytemuck::cast(*b)
+    bytemuck::must_cast(*b)
 }
 
 /// Sixteen vectors to one: lane `o` of the result is the sum of the lanes of `t[o]` (a
@@ -304,7 +345,7 @@ fn blocks_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; 
             let row: &[[i8; LANES8]] = rows.get(r).map_or(&[], |row| row.as_chunks::<LANES8>().0);
             row.iter().zip(xu.iter()).fold(_mm512_setzero_si512(), |s, (wc, &xv)| _mm512_dpbusd_epi32(s, xv, load(wc)))
         });
-        out(k, _mm512_add_epi32(reduce16(&t), bytemuck::cast(*b)));
+        out(k, _mm512_add_epi32(reduce16(&t), bytemuck::must_cast(*b)));
     }
 }
 
@@ -314,7 +355,7 @@ fn accumulate_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i
     let (ab, _) = acc.as_chunks_mut::<OUTS>();
     blocks_vnni(w, offset, x, |k, sums| {
         if let Some(a) = ab.get_mut(k) {
-            *a = bytemuck::cast(sums);
+            *a = bytemuck::must_cast(sums);
         }
     });
 }
@@ -359,14 +400,14 @@ fn linear_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; 
     let [_, m, s] = rq;
     let (mc, _) = m.as_chunks::<OUTS>();
     let (sc, _) = s.as_chunks::<OUTS>();
-    let params = |k: usize| (mc.get(k).map_or(_mm512_setzero_si512(), |c| bytemuck::cast(*c)), sc.get(k).map_or(_mm512_set1_epi32(1), |c| bytemuck::cast(*c)));
+    let params = |k: usize| (mc.get(k).map_or(_mm512_setzero_si512(), |c| bytemuck::must_cast(*c)), sc.get(k).map_or(_mm512_set1_epi32(1), |c| bytemuck::must_cast(*c)));
     match out {
         Out::I8(y) => {
             let (yc, _) = y.as_chunks_mut::<OUTS>();
             blocks_vnni(w, offset, x, |k, sums| {
                 let (m, s) = params(k);
                 if let Some(d) = yc.get_mut(k) {
-                    *d = bytemuck::cast(_mm512_cvtepi32_epi8(requant16(sums, m, s, i8::MIN as i64, i8::MAX as i64)));
+                    *d = bytemuck::must_cast(_mm512_cvtepi32_epi8(requant16(sums, m, s, i8::MIN as i64, i8::MAX as i64)));
                 }
             });
         }
@@ -377,7 +418,7 @@ fn linear_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; 
                 if let Some(d) = yc.get_mut(k) {
                     // Clamped to ±2^17 first: with |y| ≤ 2^15 that changes no sat16(y + v).
                     let v = requant16(sums, m, s, -(1 << 17), 1 << 17);
-                    *d = bytemuck::cast(_mm512_cvtsepi32_epi16(_mm512_add_epi32(_mm512_cvtepi16_epi32(bytemuck::cast(*d)), v)));
+                    *d = bytemuck::must_cast(_mm512_cvtsepi32_epi16(_mm512_add_epi32(_mm512_cvtepi16_epi32(bytemuck::must_cast(*d)), v)));
                 }
             });
         }

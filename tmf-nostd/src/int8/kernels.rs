@@ -232,6 +232,19 @@ pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]
     crate::kernels::store_key_column(kt, token, key)
 }
 
+/// Store `value` as token `token` of the value table `v`, in the layout [`attention_context`]
+/// of this build reads: `[tokens, DIM]`, or on AVX-512 VNNI builds groups of four tokens
+/// ([`super::avx512`]).
+#[inline]
+pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
+    #[cfg(tmf_avx512)]
+    return super::avx512::store_value(v, token, value);
+    #[cfg(not(tmf_avx512))]
+    if let Some(row) = v.get_mut(token) {
+        *row = *value;
+    }
+}
+
 /// The portable form of [`attention_scores`] (`kt` as `[DIM, tokens]`).
 #[inline]
 pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
@@ -265,7 +278,7 @@ pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n:
 /// exact: P_j ≥ 0 and Σ_j P_j ≤ 2^15 + tokens/2 (each P_j is e_j·⌊2^46/Σe⌋/2^31 rounded), so
 /// |c_d| ≤ 128 · (2^15 + 65) < 2^23.
 #[inline]
-pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
+pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
     #[cfg(tmf_avx512)]
     return super::avx512::attention_context(p, v, n);
     #[cfg(not(tmf_avx512))]
@@ -274,7 +287,7 @@ pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usi
 
 /// The portable form of [`attention_context`].
 #[inline]
-pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]], n: usize) -> [i32; DIM] {
+pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
     let mut acc = [0i32; DIM];
     for (head, (ah, ph)) in acc.chunks_exact_mut(HEAD_DIM).zip(p.iter()).enumerate() {
         let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
@@ -664,7 +677,11 @@ mod tests {
                 }
             }
             let p: [[i32; MAX_TOKENS]; HEADS] = core::array::from_fn(|h| core::array::from_fn(|j| ((h * 977 + j * 131) % 32769) as i32));
-            let c = attention_context(&p, &v, n);
+            let mut vt = [[0i8; DIM]; MAX_TOKENS];
+            for (j, vj) in v.iter().enumerate() {
+                store_value(&mut vt, j, vj);
+            }
+            let c = attention_context(&p, &vt, n);
             for (d, &cd) in c.iter().enumerate() {
                 let want: i32 = (0..n).map(|j| p[d / HEAD_DIM][j] * v[j][d] as i32).sum();
                 assert_eq!(cd, want, "n {n} column {d}");

@@ -23,7 +23,7 @@ use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
 use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Linear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key};
+use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Linear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
@@ -209,11 +209,12 @@ fn encoder_layer<O: AttentionObserver>(
     let Int8RunState { x, kt, v, scores, h, key, q, ctx, hidden, acc, .. } = s;
     let (wk, wv, wq, wo) = (Linear::new(&layer.k), Linear::new(&layer.v), Linear::new(&layer.q), Linear::new(&layer.out));
     let (fc1, fc2) = (Linear::new(&layer.fc1), Linear::new(&layer.fc2));
-    for (j, (xj, vj)) in x.iter().zip(v.iter_mut()).enumerate().take(tokens) {
+    for (j, xj) in x.iter().enumerate().take(tokens) {
         layer_norm(&layer.ln1, xj, h);
         linear_i8(&wk, h, acc, key);
         store_key(kt, j, key);
-        linear_i8(&wv, h, acc, vj);
+        linear_i8(&wv, h, acc, key);
+        store_value(v, j, key);
     }
     let [m_sm, s_sm, m_ctx, s_ctx] = *layer.attn;
     for (i, xi) in x.iter_mut().enumerate().take(queries) {

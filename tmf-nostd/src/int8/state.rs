@@ -16,9 +16,11 @@ pub struct Int8RunState {
     /// `[tokens, DIM]` the residual stream (i16, one scale for the whole network).
     pub(crate) x: [[i16; DIM]; MAX_TOKENS],
     /// `[DIM, tokens]` int8 keys of the current layer, transposed (a head's scores against a
-    /// tile of tokens read contiguous key rows).
+    /// tile of tokens read contiguous key rows; AVX-512 VNNI builds: groups of four dimensions
+    /// in the same bytes, `int8::avx512::store_key`).
     pub(crate) kt: [[i8; MAX_TOKENS]; DIM],
-    /// `[tokens, DIM]` int8 values of the current layer.
+    /// `[tokens, DIM]` int8 values of the current layer (AVX-512 VNNI builds: groups of four
+    /// tokens in the same bytes, `int8::avx512::store_value`).
     pub(crate) v: [[i8; DIM]; MAX_TOKENS],
     /// `[HEADS, tokens]` one query's raw scores, then `2^(-u/64)` terms, then Q15 probabilities.
     pub(crate) scores: [[i32; MAX_TOKENS]; HEADS],
@@ -28,7 +30,7 @@ pub struct Int8RunState {
     pub(crate) patch: [i16; PATCH_DIM],
     /// `[DIM]` a normalised token.
     pub(crate) h: [i8; DIM],
-    /// `[DIM]` the key of one token (before it is stored as a column of `kt`).
+    /// `[DIM]` the key, then the value, of one token (before each is stored in `kt` / `v`).
     pub(crate) key: [i8; DIM],
     /// `[DIM]` the query of one token.
     pub(crate) q: [i8; DIM],
