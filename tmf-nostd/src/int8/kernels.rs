@@ -568,6 +568,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn gelu_forms_agree() {
         let table: [i8; GELU_TABLE] = core::array::from_fn(|i| (i as u8).wrapping_mul(37).wrapping_add(11) as i8);
         // Every byte, in a 256-long row (whole registers) and a 70-long one (a tail too).
@@ -582,6 +583,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn softmax_forms_agree() {
         // The shipped exp2 table: round(2^15 · 2^(-f/64)).
         let exp2: [i32; EXP2_TABLE] = core::array::from_fn(|f| libm::round(32768.0 * libm::exp2(-(f as f64) / 64.0)) as i32);
