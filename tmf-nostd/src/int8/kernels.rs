@@ -90,11 +90,11 @@ pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLine
 }
 
 /// An `i8`-input linear layer ready to be applied to many tokens: on AVX-512 builds it holds
-/// the bias that [`super::avx512`]'s kernel needs (computed once, here), elsewhere just the
+/// the bias that `int8::avx512`'s kernel needs (computed once, here), elsewhere just the
 /// layer. The encoder builds one per layer and sublayer; one-off uses build it in place.
 pub struct Linear<'l, 'a, const I: usize, const O: usize> {
     l: &'l QLinear<'a, I, O>,
-    /// `[O]` bias − 128 · Σ_i w[o][i].
+    /// `[O]` bias − 128 · `Σ_i w[o][i]`.
     #[cfg(tmf_avx512)]
     offset: [i32; O],
 }
@@ -111,7 +111,7 @@ impl<'l, 'a, const I: usize, const O: usize> Linear<'l, 'a, I, O> {
     }
 
     /// [`accumulate`] for `i8` inputs (every layer inside the encoder and the heads): on
-    /// AVX-512 builds the layers whose sizes suit it go to [`super::avx512`] (same integers, so
+    /// AVX-512 builds the layers whose sizes suit it go to `int8::avx512` (same integers, so
     /// the same bits).
     #[inline]
     fn accumulate(&self, x: &[i8; I], acc: &mut [i32]) {
@@ -223,7 +223,7 @@ pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s
 
 /// Store `key` as token `token` of the key table `kt`, in the layout [`attention_scores`] of
 /// this build reads: `[DIM, tokens]` ([`crate::kernels::store_key_column`]), or on AVX-512 VNNI
-/// builds groups of four dimensions ([`super::avx512`]).
+/// builds groups of four dimensions (`int8::avx512`).
 #[inline]
 pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
     #[cfg(tmf_avx512)]
@@ -234,7 +234,7 @@ pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]
 
 /// Store `value` as token `token` of the value table `v`, in the layout [`attention_context`]
 /// of this build reads: `[tokens, DIM]`, or on AVX-512 VNNI builds groups of four tokens
-/// ([`super::avx512`]).
+/// (`int8::avx512`).
 #[inline]
 pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
     #[cfg(tmf_avx512)]
