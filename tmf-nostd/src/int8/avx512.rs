@@ -316,36 +316,80 @@ fn reduce16(t: &[__m512i; OUTS]) -> __m512i {
     _mm512_add_epi32(_mm512_shuffle_i32x4::<0b10_00_10_00>(ab, cd), _mm512_shuffle_i32x4::<0b11_01_11_01>(ab, cd))
 }
 
-/// The bias of a layer with `128 · Σ_i w[o][i]` taken off: [`accumulate`] feeds the inputs
-/// as the unsigned operand, `x + 128` (a sign-bit flip once per input register, not once per
-/// weight register), so `Σ (x + 128) w − 128 Σ w = Σ x w`, exact in `i32` (|Σ x w|,
+/// The bias of a layer with `128 · Σ_i w[o][i]` taken off: the `i8` kernels feed the inputs
+/// as `vpdpbusd`'s unsigned operand, `x + 128` (a sign-bit flip once per input register, not
+/// once per weight register), so `Σ (x + 128) w − 128 Σ w = Σ x w`, exact in `i32` (|Σ x w|,
 /// 128 |Σ w| ≤ 2^22 for I ≤ 256). Computed once per layer ([`super::kernels::Linear::new`]).
 #[inline]
 pub fn offset_bias<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O]) -> [i32; O] {
+    offset_by(w, bias, 128)
+}
+
+/// The bias for `i16` inputs ([`linear_i16`]): `x = 256 x_hi + x_lo` with `x_lo = x & 255`
+/// unsigned and `x_hi + 128` unsigned, so `Σ x w = 256 Σ (x_hi + 128) w + Σ x_lo w − 32768 Σ w`.
+#[inline]
+pub fn offset_bias_i16<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O]) -> [i32; O] {
+    offset_by(w, bias, 32768)
+}
+
+/// `bias_o − k Σ_i w[o][i]` (wrapping: the kernels' sums are exact modulo 2^32 and the true
+/// result fits `i32`).
+fn offset_by<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O], k: i32) -> [i32; O] {
     core::array::from_fn(|o| {
         let sum = w.get(o).map_or(0, |row| row.iter().fold(0i32, |s, &v| s.wrapping_add(v as i32)));
-        bias.get(o).copied().unwrap_or(0).wrapping_sub(sum.wrapping_mul(128))
+        bias.get(o).copied().unwrap_or(0).wrapping_sub(sum.wrapping_mul(k))
     })
 }
 
-/// The sixteen-output blocks of `x W + offset`, handed to `out(block, sums)` in order.
+/// The sixteen-output blocks of `offset + Σ_rows`, handed to `out(block, sums)` in order;
+/// `row_sum` turns one output's weights (64-byte chunks) into a register whose lanes sum to
+/// that output's dot product.
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 #[inline]
-fn blocks_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], mut out: impl FnMut(usize, __m512i)) {
+fn blocks<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], row_sum: impl Fn(&[[i8; LANES8]]) -> __m512i, mut out: impl FnMut(usize, __m512i)) {
     if !handles(I, O) {
         return;
     }
-    let (xc, _) = x.as_chunks::<LANES8>();
-    let flip = _mm512_set1_epi8(i8::MIN);
-    let xu: [__m512i; MAX_IN_REGS] = core::array::from_fn(|c| xc.get(c).map_or(_mm512_setzero_si512(), |v| _mm512_xor_si512(load(v), flip)));
     let (wb, _) = w.as_chunks::<OUTS>();
     let (ob, _) = offset.as_chunks::<OUTS>();
     for (k, (rows, b)) in wb.iter().zip(ob.iter()).enumerate() {
-        let t: [__m512i; OUTS] = core::array::from_fn(|r| {
-            let row: &[[i8; LANES8]] = rows.get(r).map_or(&[], |row| row.as_chunks::<LANES8>().0);
-            row.iter().zip(xu.iter()).fold(_mm512_setzero_si512(), |s, (wc, &xv)| _mm512_dpbusd_epi32(s, xv, load(wc)))
-        });
+        let t: [__m512i; OUTS] = core::array::from_fn(|r| row_sum(rows.get(r).map_or(&[], |row| row.as_chunks::<LANES8>().0)));
         out(k, _mm512_add_epi32(reduce16(&t), bytemuck::must_cast(*b)));
+    }
+}
+
+/// `row_sum` for `i8` inputs: `Σ vpdpbusd(x + 128, w)`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[inline]
+fn i8_inputs<const I: usize>(x: &[i8; I]) -> impl Fn(&[[i8; LANES8]]) -> __m512i {
+    let (xc, _) = x.as_chunks::<LANES8>();
+    let flip = _mm512_set1_epi8(i8::MIN);
+    let xu: [__m512i; MAX_IN_REGS] = core::array::from_fn(|c| xc.get(c).map_or(_mm512_setzero_si512(), |v| _mm512_xor_si512(load(v), flip)));
+    move |row| row.iter().zip(xu.iter()).fold(_mm512_setzero_si512(), |s, (wc, &xv)| _mm512_dpbusd_epi32(s, xv, load(wc)))
+}
+
+/// `row_sum` for `i16` inputs (see [`offset_bias_i16`]): `256 Σ vpdpbusd(x_hi + 128, w) +
+/// Σ vpdpbusd(x_lo, w)`, wrapping in `i32` like the offset.
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[inline]
+fn i16_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m512i {
+    let (xc, _) = x.as_chunks::<LANES8>();
+    let flip = _mm512_set1_epi8(i8::MIN);
+    // 64 inputs → their low bytes and their (flipped) high bytes, in input order.
+    let bytes = |a: __m512i, b: __m512i| _mm512_inserti64x4::<1>(_mm512_castsi256_si512(_mm512_cvtepi16_epi8(a)), _mm512_cvtepi16_epi8(b));
+    let planes: [(__m512i, __m512i); MAX_IN_REGS] = core::array::from_fn(|c| {
+        xc.get(c).map_or((_mm512_setzero_si512(), _mm512_setzero_si512()), |v| {
+            let [a, b]: [[i16; LANES8 / 2]; 2] = bytemuck::must_cast(*v);
+            let (a, b): (__m512i, __m512i) = (bytemuck::must_cast(a), bytemuck::must_cast(b));
+            (bytes(a, b), _mm512_xor_si512(bytes(_mm512_srai_epi16::<8>(a), _mm512_srai_epi16::<8>(b)), flip))
+        })
+    });
+    move |row| {
+        let (lo, hi) = row.iter().zip(planes.iter()).fold((_mm512_setzero_si512(), _mm512_setzero_si512()), |(lo, hi), (wc, &(xl, xh))| {
+            let wv = load(wc);
+            (_mm512_dpbusd_epi32(lo, xl, wv), _mm512_dpbusd_epi32(hi, xh, wv))
+        });
+        _mm512_add_epi32(_mm512_slli_epi32::<8>(hi), lo)
     }
 }
 
@@ -353,7 +397,7 @@ fn blocks_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; 
 #[inline]
 fn accumulate_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
     let (ab, _) = acc.as_chunks_mut::<OUTS>();
-    blocks_vnni(w, offset, x, |k, sums| {
+    blocks(w, offset, i8_inputs(x), |k, sums| {
         if let Some(a) = ab.get_mut(k) {
             *a = bytemuck::must_cast(sums);
         }
@@ -366,15 +410,37 @@ pub enum Out<'y, const O: usize> {
     I8(&'y mut [i8; O]),
     /// `y = sat16(y + requant(x W + b))`: a sublayer joining the residual stream.
     Residual(&'y mut [i16; O]),
+    /// `y = sat16(requant(x W + b) + add)`: a token embedding.
+    Embed(&'y [i16; O], &'y mut [i16; O]),
 }
 
-/// [`super::kernels::linear_i8`] and [`super::kernels::linear_residual`] with the
-/// requantisation fused into each block of sixteen outputs, given `offset = offset_bias(w,
-/// rq[0])` (for layers where [`handles`] holds; otherwise nothing is written).
+/// [`super::kernels::linear_i8`], [`super::kernels::linear_residual`] and the embeddings of
+/// [`super::kernels::linear_embed`] with the requantisation fused into each block of sixteen
+/// outputs, given `offset = offset_bias(w, rq[0])` (for layers where [`handles`] holds;
+/// otherwise nothing is written).
 #[inline]
 pub fn linear<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
     // SAFETY: as for `accumulate`.
-    unsafe { linear_vnni(w, offset, rq, x, out) }
+    unsafe { linear_i8_vnni(w, offset, rq, x, out) }
+}
+
+/// [`linear`] for `i16` inputs (the patch embeddings), given `offset = offset_bias_i16(w, rq[0])`.
+#[inline]
+pub fn linear_i16<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
+    // SAFETY: as for `accumulate`.
+    unsafe { linear_i16_vnni(w, offset, rq, x, out) }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[inline]
+fn linear_i8_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
+    requantised(w, offset, rq, i8_inputs(x), out)
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[inline]
+fn linear_i16_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
+    requantised(w, offset, rq, i16_inputs(x), out)
 }
 
 /// `round_shift(a · m, s)` per lane (the scalar `requant`, in 64 bits as two `vpmuldq` halves),
@@ -396,15 +462,17 @@ fn requant16(a: __m512i, m: __m512i, s: __m512i, lo: i64, hi: i64) -> __m512i {
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 #[inline]
-fn linear_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
+fn requantised<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], row_sum: impl Fn(&[[i8; LANES8]]) -> __m512i, out: Out<'_, O>) {
     let [_, m, s] = rq;
     let (mc, _) = m.as_chunks::<OUTS>();
     let (sc, _) = s.as_chunks::<OUTS>();
     let params = |k: usize| (mc.get(k).map_or(_mm512_setzero_si512(), |c| bytemuck::must_cast(*c)), sc.get(k).map_or(_mm512_set1_epi32(1), |c| bytemuck::must_cast(*c)));
+    // Joining an i16 stream: clamped to ±2^17 first, which changes no sat16(y + v) when |y| ≤ 2^15.
+    let join = |base: __m256i, v: __m512i| -> __m256i { _mm512_cvtsepi32_epi16(_mm512_add_epi32(_mm512_cvtepi16_epi32(base), v)) };
     match out {
         Out::I8(y) => {
             let (yc, _) = y.as_chunks_mut::<OUTS>();
-            blocks_vnni(w, offset, x, |k, sums| {
+            blocks(w, offset, row_sum, |k, sums| {
                 let (m, s) = params(k);
                 if let Some(d) = yc.get_mut(k) {
                     *d = bytemuck::must_cast(_mm512_cvtepi32_epi8(requant16(sums, m, s, i8::MIN as i64, i8::MAX as i64)));
@@ -413,12 +481,20 @@ fn linear_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; 
         }
         Out::Residual(y) => {
             let (yc, _) = y.as_chunks_mut::<OUTS>();
-            blocks_vnni(w, offset, x, |k, sums| {
+            blocks(w, offset, row_sum, |k, sums| {
                 let (m, s) = params(k);
                 if let Some(d) = yc.get_mut(k) {
-                    // Clamped to ±2^17 first: with |y| ≤ 2^15 that changes no sat16(y + v).
-                    let v = requant16(sums, m, s, -(1 << 17), 1 << 17);
-                    *d = bytemuck::must_cast(_mm512_cvtsepi32_epi16(_mm512_add_epi32(_mm512_cvtepi16_epi32(bytemuck::must_cast(*d)), v)));
+                    *d = bytemuck::must_cast(join(bytemuck::must_cast(*d), requant16(sums, m, s, -(1 << 17), 1 << 17)));
+                }
+            });
+        }
+        Out::Embed(add, y) => {
+            let (ac, _) = add.as_chunks::<OUTS>();
+            let (yc, _) = y.as_chunks_mut::<OUTS>();
+            blocks(w, offset, row_sum, |k, sums| {
+                let (m, s) = params(k);
+                if let (Some(d), Some(a)) = (yc.get_mut(k), ac.get(k)) {
+                    *d = bytemuck::must_cast(join(bytemuck::must_cast(*a), requant16(sums, m, s, -(1 << 17), 1 << 17)));
                 }
             });
         }

@@ -171,11 +171,37 @@ pub fn linear_i8<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, x: &[
     }
 }
 
+/// A token embedding (`i16` inputs: patch pixels or thermal counts less their zero points,
+/// the range MLP's hidden layer) ready for many tokens: on AVX-512 builds it holds the bias
+/// that `int8::avx512::linear_i16` needs (computed once, here), elsewhere just the layer.
+pub struct Embedding<'l, 'a, const I: usize> {
+    l: &'l QLinear<'a, I, DIM>,
+    /// `[DIM]` bias − 32768 · `Σ_i w[o][i]`.
+    #[cfg(tmf_avx512)]
+    offset: [i32; DIM],
+}
+
+impl<'l, 'a, const I: usize> Embedding<'l, 'a, I> {
+    /// Prepare `l`.
+    #[inline]
+    pub fn new(l: &'l QLinear<'a, I, DIM>) -> Self {
+        Embedding {
+            l,
+            #[cfg(tmf_avx512)]
+            offset: super::avx512::offset_bias_i16(l.w, &l.rq[0]),
+        }
+    }
+}
+
 /// `y = sat16(requant(x W + b) + add)`: a token embedding (`add` = positional + modality).
 #[inline]
-pub fn linear_embed<const I: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, DIM>, x: &[X; I], acc: &mut [i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
-    accumulate(l, x, acc);
-    for ((yo, v), a) in y.iter_mut().zip(rq_out(l, acc)).zip(add.iter()) {
+pub fn linear_embed<const I: usize>(l: &Embedding<'_, '_, I>, x: &[i16; I], acc: &mut [i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
+    #[cfg(tmf_avx512)]
+    if super::avx512::handles(I, DIM) {
+        return super::avx512::linear_i16(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::Embed(add, y));
+    }
+    accumulate(l.l, x, acc);
+    for ((yo, v), a) in y.iter_mut().zip(rq_out(l.l, acc)).zip(add.iter()) {
         *yo = sat16(v.wrapping_add(*a as i64));
     }
 }
@@ -483,7 +509,7 @@ pub(super) fn softmax_probability(e: u32, recip: u64) -> i32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::MLP_HIDDEN;
+    use crate::config::{MLP_HIDDEN, PATCH_DIM as PATCH};
 
     /// A xorshift64 stream: reproducible test inputs.
     fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
@@ -632,6 +658,31 @@ mod tests {
                 for (o, &v) in r.iter().enumerate() {
                     assert_eq!(v, sat16(res[o] as i64 + want(o)), "[{O}, {I}] residual output {o}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn embeddings_are_the_requantised_sums() {
+        let mut rng = xorshift(0x1405_7b7e_f767_814f);
+        let w: [[i8; PATCH]; DIM] = core::array::from_fn(|_| core::array::from_fn(|_| (rng() >> 56) as i8));
+        let rq: [[i32; DIM]; 3] = [
+            core::array::from_fn(|_| (rng() % 200_001) as i32 - 100_000),
+            core::array::from_fn(|_| (rng() % (1 << 31)) as i32),
+            core::array::from_fn(|_| 30 + (rng() % 12) as i32),
+        ];
+        let l = QLinear { w: &w, rq: &rq };
+        let emb = Embedding::new(&l);
+        let full: [i16; PATCH] = core::array::from_fn(|_| (rng() >> 48) as i16);
+        // Full-scale i16 (wider than any input the model sees), the extremes, visible-like bytes.
+        for x in [full, [i16::MIN; PATCH], [i16::MAX; PATCH], full.map(|v| v >> 8)] {
+            let add: [i16; DIM] = core::array::from_fn(|_| (rng() >> 48) as i16);
+            let (mut acc, mut y) = ([0i32; MLP_HIDDEN], [0i16; DIM]);
+            linear_embed(&emb, &x, &mut acc, &add, &mut y);
+            for (o, &v) in y.iter().enumerate() {
+                let sum = rq[0][o] as i64 + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i64 * b as i64).sum::<i64>();
+                assert_eq!(v, sat16(requant(sum, rq[1][o], rq[2][o]) + add[o] as i64), "output {o}");
             }
         }
     }

@@ -23,7 +23,7 @@ use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
 use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Linear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
+use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Embedding, Linear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
@@ -132,14 +132,16 @@ impl Walk for Run<'_, '_> {
                 *xo = c.saturating_add(*a);
             }
         }
+        let visible = Embedding::new(&w.visible);
         for (p, (xt, e)) in (0..PATCHES).zip(slots.by_ref()) {
             gather_patch(patch, frame.visible, p, |v| v as i16 - VISIBLE_ZERO);
-            linear_embed(&w.visible, patch, acc, e, xt);
+            linear_embed(&visible, patch, acc, e, xt);
         }
         let Some(fusion) = &w.fusion else { return };
+        let thermal = Embedding::new(&fusion.thermal);
         for (p, (xt, e)) in (0..PATCHES).zip(slots.by_ref()) {
             gather_patch(patch, frame.thermal, p, |c| c.min(THERMAL_MAX) as i16 - THERMAL_ZERO);
-            linear_embed(&fusion.thermal, patch, acc, e, xt);
+            linear_embed(&thermal, patch, acc, e, xt);
         }
         if let Some((xt, e)) = slots.next() {
             let enc = &fusion.range;
@@ -155,7 +157,7 @@ impl Walk for Run<'_, '_> {
             }
             linear_i8(&Linear::new(&enc.fc1), gamma, acc, small);
             gelu(enc.gelu, small);
-            linear_embed(&enc.fc2, small, acc, e, xt);
+            linear_embed(&Embedding::new(&enc.fc2), &small.map(i16::from), acc, e, xt);
             // A mask, not a branch, for the same reason.
             let measured = 0i16.wrapping_sub(i16::from(range.is_some()));
             for ((xo, nl), a) in xt.iter_mut().zip(enc.null.iter()).zip(e.iter()) {
