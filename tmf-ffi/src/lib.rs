@@ -53,7 +53,8 @@
 //!
 //! ## Unsafe
 //!
-//! `unsafe` is confined to this crate (`tmf-nostd` stays `forbid(unsafe_code)`). Every
+//! `unsafe` is confined to this crate (`tmf-nostd` denies `unsafe_code` everywhere but the
+//! target-feature entry points of its x86 AVX-512 kernels, `int8::avx512`). Every
 //! exported function is `unsafe extern "C"` because it dereferences caller pointers; each
 //! states its preconditions under `# Safety`, and each `unsafe` block carries a `SAFETY:`
 //! argument (`clippy::undocumented_unsafe_blocks` is denied).

@@ -11,14 +11,18 @@
 //! - [`kernels`]: the f32 kernels, with a fixed operation order (bit-reproducible);
 //! - [`Model`], [`RunState`], [`Frame`], [`Estimate`]: the forward pass;
 //! - [`int8`]: the integer-only int8 forward pass ([`Int8Model`], [`Int8RunState`]),
-//!   specified in `docs/int8-spec.md`, sharing the model walk with the f32 path.
+//!   specified in `docs/int8-spec.md`, sharing the model walk with the f32 path; on x86_64
+//!   builds with AVX-512 VNNI and VBMI (`cfg(tmf_avx512)`, `build.rs`) its kernels have
+//!   explicit-SIMD forms with the same bits (`int8::avx512`, the crate's only `unsafe`).
 //!
 //! Weights are immutable and read in place from the blob; all mutable memory is the
 //! caller's [`RunState`] ([`RunState::BYTES`] bytes).
 #![no_std]
-// `deny`, not `forbid`: one module, `int8::avx512` (x86_64 AVX-512 VNNI builds only), allows
-// `unsafe` for its target-feature entry points; its header says why. Nothing else may.
+// `deny`, not `forbid`: one module, `int8::avx512` (x86_64 AVX-512 builds only, never the
+// Cortex-M7), allows `unsafe` for the calls into its `#[target_feature]` functions; its header
+// says why. Nothing else may.
 #![deny(unsafe_code)]
+#![deny(clippy::undocumented_unsafe_blocks)]
 #![deny(missing_docs)]
 #![deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing)]
 
