@@ -29,6 +29,11 @@ CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
   cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test expf
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
   cargo test --release --locked -p tmf-nostd --lib
+if grep -qw avx512_vnni /proc/cpuinfo && grep -qw avx512vbmi /proc/cpuinfo; then
+  echo "this CPU has AVX-512 VNNI and VBMI: the native build above tested the int8::avx512 kernels"
+else
+  echo "this CPU lacks AVX-512 VNNI or VBMI: the native build used the portable int8 kernels (int8::avx512 not tested here)"
+fi
 
 step "flight crate for Cortex-M7"
 cargo build --locked -p tmf-nostd --target thumbv7em-none-eabihf --release
