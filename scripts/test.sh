@@ -27,13 +27,17 @@ cargo test --release --locked -p tmf-workspace --test conformance --test int8_co
 step "golden tiers and kernel unit tests, release + target-cpu=native (expf = libm with the wider vectors; the AVX-512 VNNI int8 kernels where the CPU has them)"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
   cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test expf
-CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
-  cargo test --release --locked -p tmf-nostd --lib
+# On a CPU with AVX-512 VNNI and VBMI the native build must compile the int8::avx512 kernels
+# (a unit test checks cfg(tmf_avx512) when TMF_EXPECT_AVX512=1), so they are tested here.
 if grep -qw avx512_vnni /proc/cpuinfo && grep -qw avx512vbmi /proc/cpuinfo; then
-  echo "this CPU has AVX-512 VNNI and VBMI: the native build above tested the int8::avx512 kernels"
+  expect_avx512=1
+  echo "this CPU has AVX-512 VNNI and VBMI: the native build tests the int8::avx512 kernels"
 else
-  echo "this CPU lacks AVX-512 VNNI or VBMI: the native build used the portable int8 kernels (int8::avx512 not tested here)"
+  expect_avx512=0
+  echo "this CPU lacks AVX-512 VNNI or VBMI: the native build uses the portable int8 kernels (int8::avx512 not tested here)"
 fi
+CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" TMF_EXPECT_AVX512=$expect_avx512 \
+  cargo test --release --locked -p tmf-nostd --lib
 
 step "flight crate for Cortex-M7"
 cargo build --locked -p tmf-nostd --target thumbv7em-none-eabihf --release

@@ -17,6 +17,13 @@
 
 #![allow(unsafe_code)]
 
+// The `SAFETY` arguments below rest on these features being enabled for the whole build; a
+// `cfg(tmf_avx512)` that disagreed with them (flags given to the last compile only) stops here.
+const _: () = assert!(
+    cfg!(target_feature = "avx512f") && cfg!(target_feature = "avx512bw") && cfg!(target_feature = "avx512vnni") && cfg!(target_feature = "avx512vbmi"),
+    "cfg(tmf_avx512) without the AVX-512 features it stands for"
+);
+
 use core::arch::x86_64::*;
 
 use super::kernels::{div_u48, softmax_probability, softmax_term};
@@ -45,7 +52,7 @@ pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]
 /// groups broadcast. `Σ q (k + 128) − 128 Σ q = Σ q k`, exact.
 #[inline]
 pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
-    // SAFETY: as for `accumulate`.
+    // SAFETY: as for `linear`.
     unsafe { attention_scores_vnni(q, kt, n, s) }
 }
 
@@ -91,27 +98,16 @@ const OUTS: usize = 16;
 /// Input registers at most (I ≤ 256).
 const MAX_IN_REGS: usize = 4;
 
-/// Whether [`accumulate`] handles an `[O, I]` layer (else the portable form does).
+/// Whether [`linear`] and [`linear_i16`] handle an `[O, I]` layer (else the portable forms do).
 pub const fn handles(i: usize, o: usize) -> bool {
     i.is_multiple_of(LANES8) && i <= MAX_IN_REGS * LANES8 && o.is_multiple_of(OUTS)
-}
-
-/// `acc_o = bias_o + Σ_i x_i · w[o][i]` for `o < O`, exact, for layers where [`handles`] holds
-/// (otherwise `acc` is left unchanged; the caller dispatches at compile time), given
-/// `offset = offset_bias(w, bias)`.
-#[inline]
-pub fn accumulate<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
-    // SAFETY: `accumulate_vnni` needs avx512f, avx512bw and avx512vnni; this module is compiled
-    // only when the build enables them (`cfg(tmf_avx512)` on `mod avx512`, set by `build.rs`),
-    // i.e. the binary was built for CPUs that have them. It has no other precondition.
-    unsafe { accumulate_vnni(w, offset, x, acc) }
 }
 
 /// [`super::kernels::softmax`] sixteen scores at a time: the same integers (the 64-bit
 /// requantisation as two `vpmuludq` halves, the `2^(-f/64)` table as two `vpermt2d` lookups).
 #[inline]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    // SAFETY: as for `accumulate`: `softmax_avx512` needs avx512f, which `cfg(tmf_avx512)`
+    // SAFETY: as for `linear`: `softmax_avx512` needs avx512f, which `cfg(tmf_avx512)`
     // guarantees the build enables.
     unsafe { softmax_avx512(exp2, m, s, scores) }
 }
@@ -192,7 +188,7 @@ const GROUPED_TOKENS: usize = MAX_TOKENS / 4 * 4;
 /// the same bytes as the portable `[tokens, DIM]`.
 #[inline]
 pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
-    let (grouped, rows) = v.split_at_mut(GROUPED_TOKENS);
+    let Some((grouped, rows)) = v.split_at_mut_checked(GROUPED_TOKENS) else { return };
     if let Some(row) = token.checked_sub(GROUPED_TOKENS).and_then(|t| rows.get_mut(t)) {
         *row = *value;
     } else if let Some(group) = grouped.as_chunks_mut::<4>().0.get_mut(token / 4) {
@@ -211,7 +207,7 @@ pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; D
 /// `c = 256 Σ p_hi v + Σ p_lo v`, exact (|c| < 2^23).
 #[inline]
 pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
-    // SAFETY: as for `accumulate`.
+    // SAFETY: as for `linear`.
     unsafe { attention_context_vnni(p, v, n) }
 }
 
@@ -234,7 +230,7 @@ fn attention_context_vnni(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TO
             *h = bytemuck::must_cast(_mm512_cvtepi32_epi8(_mm512_srli_epi32::<8>(x)));
         }
     }
-    let (grouped, rows) = v.split_at(GROUPED_TOKENS);
+    let Some((grouped, rows)) = v.split_at_checked(GROUPED_TOKENS) else { return [0; DIM] };
     let zero = [_mm512_setzero_si512(); HEADS];
     let (mut acc_lo, mut acc_hi) = (zero, zero);
     for (c, group) in grouped.as_chunks::<4>().0.iter().enumerate().take(m.div_ceil(4)) {
@@ -265,7 +261,7 @@ fn attention_context_vnni(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TO
 /// `vpermt2b` lookups, selected by the index's top bit.
 #[inline]
 pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
-    // SAFETY: as for `accumulate` (avx512f, avx512bw, avx512vbmi).
+    // SAFETY: as for `linear` (avx512f, avx512bw, avx512vbmi).
     unsafe { gelu_vbmi(table, x) }
 }
 
@@ -319,7 +315,7 @@ fn reduce16(t: &[__m512i; OUTS]) -> __m512i {
 /// The bias of a layer with `128 · Σ_i w[o][i]` taken off: the `i8` kernels feed the inputs
 /// as `vpdpbusd`'s unsigned operand, `x + 128` (a sign-bit flip once per input register, not
 /// once per weight register), so `Σ (x + 128) w − 128 Σ w = Σ x w`, exact in `i32` (|Σ x w|,
-/// 128 |Σ w| ≤ 2^22 for I ≤ 256). Computed once per layer ([`super::kernels::Linear::new`]).
+/// 128 |Σ w| ≤ 2^22 for I ≤ 256). Computed once per layer ([`super::kernels::Linear::new`], for the layers [`handles`] accepts).
 #[inline]
 pub fn offset_bias<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O]) -> [i32; O] {
     offset_by(w, bias, 128)
@@ -393,17 +389,6 @@ fn i16_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m51
     }
 }
 
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-#[inline]
-fn accumulate_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], x: &[i8; I], acc: &mut [i32]) {
-    let (ab, _) = acc.as_chunks_mut::<OUTS>();
-    blocks(w, offset, i8_inputs(x), |k, sums| {
-        if let Some(a) = ab.get_mut(k) {
-            *a = bytemuck::must_cast(sums);
-        }
-    });
-}
-
 /// Where a linear layer's requantised outputs go.
 pub enum Out<'y, const O: usize> {
     /// `y = sat8(requant(x W + b))`.
@@ -420,14 +405,17 @@ pub enum Out<'y, const O: usize> {
 /// otherwise nothing is written).
 #[inline]
 pub fn linear<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
-    // SAFETY: as for `accumulate`.
+    // SAFETY: `linear_i8_vnni` needs avx512f, avx512bw and avx512vnni; this module is compiled
+    // only when the build enables them (`cfg(tmf_avx512)` on `mod avx512`, set by `build.rs`,
+    // and the `const` assertion at the top of this file), i.e. the binary was built for CPUs
+    // that have them. It has no other precondition.
     unsafe { linear_i8_vnni(w, offset, rq, x, out) }
 }
 
 /// [`linear`] for `i16` inputs (the patch embeddings), given `offset = offset_bias_i16(w, rq[0])`.
 #[inline]
 pub fn linear_i16<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
-    // SAFETY: as for `accumulate`.
+    // SAFETY: as for `linear`.
     unsafe { linear_i16_vnni(w, offset, rq, x, out) }
 }
 

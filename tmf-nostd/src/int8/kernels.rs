@@ -1,7 +1,9 @@
 //! The integer kernels of the int8 path (`docs/int8-spec.md`). Every operation is exact
 //! integer arithmetic; the one rounding rule is [`round_shift`]. The load-time checks of
 //! [`super::weights`] bound every intermediate, so the `wrapping_*` operations below never
-//! actually wrap (they only keep panic paths out of debug builds).
+//! actually wrap (they only keep panic paths out of debug builds). On `cfg(tmf_avx512)` builds
+//! most kernels dispatch to `int8::avx512`, whose `i16`-input sums may wrap in `i32` on the way
+//! to a result that fits (exact modulo 2^32; see `avx512::i16_inputs`).
 
 use super::weights::{QLinear, QNorm, EXP2_TABLE, GELU_TABLE, NORM_PARAMS};
 use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
@@ -105,21 +107,11 @@ impl<'l, 'a, const I: usize, const O: usize> Linear<'l, 'a, I, O> {
     pub fn new(l: &'l QLinear<'a, I, O>) -> Self {
         Linear {
             l,
+            // Only for the layers the AVX-512 kernel takes (the heads' 3- and 4-wide outputs
+            // and the range MLP's 32-input layer stay portable).
             #[cfg(tmf_avx512)]
-            offset: super::avx512::offset_bias(l.w, &l.rq[0]),
+            offset: if super::avx512::handles(I, O) { super::avx512::offset_bias(l.w, &l.rq[0]) } else { [0; O] },
         }
-    }
-
-    /// [`accumulate`] for `i8` inputs (every layer inside the encoder and the heads): on
-    /// AVX-512 builds the layers whose sizes suit it go to `int8::avx512` (same integers, so
-    /// the same bits).
-    #[inline]
-    fn accumulate(&self, x: &[i8; I], acc: &mut [i32]) {
-        #[cfg(tmf_avx512)]
-        if super::avx512::handles(I, O) {
-            return super::avx512::accumulate(self.l.w, &self.offset, x, acc);
-        }
-        accumulate(self.l, x, acc)
     }
 }
 
@@ -165,7 +157,7 @@ pub fn linear_i8<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, x: &[
     if super::avx512::handles(I, O) {
         return super::avx512::linear(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::I8(y));
     }
-    l.accumulate(x, acc);
+    accumulate(l.l, x, acc);
     for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
         *yo = sat8(v);
     }
@@ -213,7 +205,7 @@ pub fn linear_residual<const I: usize>(l: &Linear<'_, '_, I, DIM>, h: &[i8; I], 
     if super::avx512::handles(I, DIM) {
         return super::avx512::linear(l.l.w, &l.offset, l.l.rq, h, super::avx512::Out::Residual(x));
     }
-    l.accumulate(h, acc);
+    accumulate(l.l, h, acc);
     for (xo, v) in x.iter_mut().zip(rq_out(l.l, acc)) {
         *xo = sat16((*xo as i64).wrapping_add(v));
     }
@@ -222,14 +214,14 @@ pub fn linear_residual<const I: usize>(l: &Linear<'_, '_, I, DIM>, h: &[i8; I], 
 /// `y = sat32(requant(h W + b))`: a head output in Q16 fixed point.
 #[inline]
 pub fn linear_q16<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
-    l.accumulate(h, acc);
+    accumulate(l.l, h, acc);
     for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
         *yo = v.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
     }
 }
 
-/// Tokens per register tile of [`attention_scores`]: 64 `i32` sums on x86_64 (four AVX-512
-/// registers per head), 4 on scalar cores. The bits do not depend on it.
+/// Tokens per register tile of [`attention_scores_portable`]: 64 `i32` sums on x86_64 (four
+/// AVX-512 registers per head), 4 on scalar cores. The bits do not depend on it.
 #[cfg(target_arch = "x86_64")]
 pub const SCORE_TILE: usize = 64;
 /// See the x86_64 definition.
@@ -248,7 +240,7 @@ pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s
 }
 
 /// Store `key` as token `token` of the key table `kt`, in the layout [`attention_scores`] of
-/// this build reads: `[DIM, tokens]` ([`crate::kernels::store_key_column`]), or on AVX-512 VNNI
+/// this build reads: `[DIM, tokens]` ([`crate::kernels::store_key_column`]), or on `cfg(tmf_avx512)`
 /// builds groups of four dimensions (`int8::avx512`).
 #[inline]
 pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
@@ -259,7 +251,7 @@ pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]
 }
 
 /// Store `value` as token `token` of the value table `v`, in the layout [`attention_context`]
-/// of this build reads: `[tokens, DIM]`, or on AVX-512 VNNI builds groups of four tokens
+/// of this build reads: `[tokens, DIM]`, or on `cfg(tmf_avx512)` builds (AVX-512 VNNI and VBMI) groups of four tokens
 /// (`int8::avx512`).
 #[inline]
 pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
@@ -565,8 +557,8 @@ mod tests {
         }
     }
 
-    /// One layer's accumulators, every form this build compiles ([`Linear::accumulate`]: the AVX-512
-    /// VNNI one where the build enables it), against the definition.
+    /// One layer's accumulators (the portable [`accumulate`]; the AVX-512 linear kernels are
+    /// checked through their outputs, `check_requant`), against the definition.
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn check_linear<const I: usize, const O: usize>(next: &mut impl FnMut() -> i8) {
         let mut w = [[0i8; I]; O];
@@ -585,7 +577,7 @@ mod tests {
         let l = QLinear { w: &w, rq: &rq };
         for x in [[-128i8; I], [127; I], core::array::from_fn(|_| next())] {
             let mut acc = [i32::MIN; O];
-            Linear::new(&l).accumulate(&x, &mut acc);
+            accumulate(&l, &x, &mut acc);
             for (o, &a) in acc.iter().enumerate() {
                 let want = rq[0][o] + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>();
                 assert_eq!(a, want, "[{O}, {I}] output {o}");
@@ -612,9 +604,12 @@ mod tests {
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn softmax_forms_agree() {
         // The shipped exp2 table: round(2^15 · 2^(-f/64)).
-        let exp2: [i32; EXP2_TABLE] = core::array::from_fn(|f| libm::round(32768.0 * libm::exp2(-(f as f64) / 64.0)) as i32);
+        let shipped: [i32; EXP2_TABLE] = core::array::from_fn(|f| libm::round(32768.0 * libm::exp2(-(f as f64) / 64.0)) as i32);
         let mut rng = xorshift(0xd1b5_4a32_d192_ed03);
-        for (n, m, s) in [(1, 1 << 30, 20), (15, 1_518_500_250, 24), (16, 123_456_789, 18), (17, i32::MAX, 30), (65, 987_654_321, 22), (MAX_TOKENS, 1 << 30, 21), (MAX_TOKENS, 77, 1)] {
+        // Any table the load-time check accepts (entries in [1, 2^15]).
+        let random: [i32; EXP2_TABLE] = core::array::from_fn(|_| 1 + (rng() % (1 << 15)) as i32);
+        let cases = [(1, 1 << 30, 20), (15, 1_518_500_250, 24), (16, 123_456_789, 18), (17, i32::MAX, 30), (65, 987_654_321, 22), (MAX_TOKENS, 1 << 30, 21), (MAX_TOKENS, 77, 1), (33, i32::MAX, 31), (MAX_TOKENS, i32::MAX, 40), (100, i32::MAX, 62), (20, 0, 9)];
+        for ((n, m, s), exp2) in cases.iter().copied().flat_map(|c| [(c, shipped), (c, random)]) {
             for spread in [0u64, 1 << 8, 1 << 14, 1 << 19] {
                 let mut a = [0i32; MAX_TOKENS];
                 for v in a.iter_mut().take(n) {
@@ -634,10 +629,24 @@ mod tests {
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn check_requant<const I: usize, const O: usize>(rng: &mut impl FnMut() -> u64) {
         let w: [[i8; I]; O] = core::array::from_fn(|_| core::array::from_fn(|_| (rng() >> 56) as i8));
+        // Multipliers and shifts at their limits on a few outputs (0 and 2^31 − 1; 1 and 62),
+        // biases up to ±2^29, the rest random around the values real layers use.
         let rq: [[i32; O]; 3] = [
-            core::array::from_fn(|_| (rng() % 200_001) as i32 - 100_000),
-            core::array::from_fn(|_| (rng() % (1 << 31)) as i32),
-            core::array::from_fn(|_| 24 + (rng() % 16) as i32),
+            core::array::from_fn(|o| match o % 5 {
+                0 => (1 << 29) - (rng() % 1000) as i32,
+                1 => -(1 << 29) + (rng() % 1000) as i32,
+                _ => (rng() % 200_001) as i32 - 100_000,
+            }),
+            core::array::from_fn(|o| match o % 7 {
+                0 => 0,
+                1 => i32::MAX,
+                _ => (rng() % (1 << 31)) as i32,
+            }),
+            core::array::from_fn(|o| match o % 11 {
+                0 => 1,
+                1 => 62,
+                _ => 24 + (rng() % 16) as i32,
+            }),
         ];
         let l = QLinear { w: &w, rq: &rq };
         let lin = Linear::new(&l);
@@ -663,10 +672,15 @@ mod tests {
     }
 
     #[test]
-    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn embeddings_are_the_requantised_sums() {
         let mut rng = xorshift(0x1405_7b7e_f767_814f);
-        let w: [[i8; PATCH]; DIM] = core::array::from_fn(|_| core::array::from_fn(|_| (rng() >> 56) as i8));
+        check_embedding::<PATCH>(&mut rng); // the patch projections
+        check_embedding::<DIM>(&mut rng); // the range MLP's output layer (widened i8 inputs)
+    }
+
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn check_embedding<const I: usize>(rng: &mut impl FnMut() -> u64) {
+        let w: [[i8; I]; DIM] = core::array::from_fn(|_| core::array::from_fn(|_| (rng() >> 56) as i8));
         let rq: [[i32; DIM]; 3] = [
             core::array::from_fn(|_| (rng() % 200_001) as i32 - 100_000),
             core::array::from_fn(|_| (rng() % (1 << 31)) as i32),
@@ -674,9 +688,9 @@ mod tests {
         ];
         let l = QLinear { w: &w, rq: &rq };
         let emb = Embedding::new(&l);
-        let full: [i16; PATCH] = core::array::from_fn(|_| (rng() >> 48) as i16);
+        let full: [i16; I] = core::array::from_fn(|_| (rng() >> 48) as i16);
         // Full-scale i16 (wider than any input the model sees), the extremes, visible-like bytes.
-        for x in [full, [i16::MIN; PATCH], [i16::MAX; PATCH], full.map(|v| v >> 8)] {
+        for x in [full, [i16::MIN; I], [i16::MAX; I], full.map(|v| v >> 8)] {
             let add: [i16; DIM] = core::array::from_fn(|_| (rng() >> 48) as i16);
             let (mut acc, mut y) = ([0i32; MLP_HIDDEN], [0i16; DIM]);
             linear_embed(&emb, &x, &mut acc, &add, &mut y);
@@ -693,6 +707,16 @@ mod tests {
         check_requant::<DIM, DIM>(&mut rng);
         check_requant::<DIM, MLP_HIDDEN>(&mut rng);
         check_requant::<MLP_HIDDEN, DIM>(&mut rng);
+    }
+
+    /// `scripts/test.sh` sets `TMF_EXPECT_AVX512=1` for its native build on a CPU with AVX-512
+    /// VNNI and VBMI, so that a `build.rs` or flag change cannot silently test only the portable
+    /// forms there.
+    #[test]
+    fn the_avx512_kernels_are_built_where_expected() {
+        let (expected, built) = (option_env!("TMF_EXPECT_AVX512") == Some("1"), cfg!(tmf_avx512));
+        // Through black_box: both are constants of the build, which is the point.
+        assert!(!core::hint::black_box(expected) || built, "TMF_EXPECT_AVX512=1 but cfg(tmf_avx512) is not set");
     }
 
     #[test]
@@ -719,8 +743,9 @@ mod tests {
         for (j, kj) in k.iter().enumerate() {
             store_key(&mut kt, j, kj);
         }
-        // Whole tiles plus a remainder (130, 65) and fewer tokens than one tile.
-        for n in [MAX_TOKENS, 65, 3] {
+        // Whole tiles plus a remainder (130, 65, 129), fewer tokens than one tile, one token,
+        // and the AVX-512 layouts' boundaries (16 tokens per chunk; 128 grouped values).
+        for n in [MAX_TOKENS, 65, 3, 1, 16, 128, 129] {
             let mut s = [[i32::MIN; MAX_TOKENS]; HEADS];
             attention_scores(&q, &kt, n, &mut s);
             for (h, sh) in s.iter().enumerate() {
