@@ -1,8 +1,14 @@
 """Diagnostic, not shipped: does a conventional CNN learn attitude from the same simulator frames
-in a comparable CPU budget? Visible image only; the training loss's rotation terms
-(sign-invariant quaternion + keypoint distance). See training/README.md.
+in a comparable CPU budget? Visible image only. `--target quaternion` (default): the training
+loss's rotation terms (sign-invariant quaternion + keypoint distance). `--target keypoints`: the
+11 keypoints' image positions (22 numbers, smooth L1), validated by their pixel error against a
+constant prediction, split into common offset and layout, and by a PnP solve (OpenCV, as
+`diag_pnp.py`). `--target keypoints-sym`: the same, but loss and metrics take the minimum over
+the body's four near-symmetries about its z axis (`train.BODY_Z_SYMMETRY`: the keypoints of
+`q ∘ s`, i.e. their identities permuted), so a network that cannot tell the symmetric faces
+apart is not pulled to their average. See training/README.md.
 
-    python training/diag_cnn.py --train data/train --val data/val --minutes 25
+    python training/diag_cnn.py --train data/train --val data/val --minutes 25 [--target keypoints]
 """
 import argparse
 import os
@@ -14,7 +20,7 @@ from torch import nn
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from data import load_dir  # noqa: E402
-from train import keypoint_rotation_loss, quat_loss  # noqa: E402
+from train import BODY_Z_SYMMETRY, FOCAL_PX, KEYPOINTS, keypoint_rotation_loss, quat_loss, quat_mul, quat_to_matrix  # noqa: E402
 
 
 def block(i, o):
@@ -28,7 +34,10 @@ def main():
     ap.add_argument("--val", required=True)
     ap.add_argument("--minutes", type=float, default=25.0)
     ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--target", choices=["quaternion", "keypoints", "keypoints-sym"], default="quaternion")
     a = ap.parse_args()
+    kp_mode = a.target.startswith("keypoints")
+    syms = BODY_Z_SYMMETRY if a.target == "keypoints-sym" else BODY_Z_SYMMETRY[:1]
     torch.set_num_threads(1)
     torch.manual_seed(7)
     tr, va = load_dir(a.train), load_dir(a.val)
@@ -38,7 +47,7 @@ def main():
 
     # 128 → 4 px in five stride-2 blocks; 1.1 M parameters.
     net = nn.Sequential(block(1, 16), block(16, 32), block(32, 64), block(64, 128), block(128, 128),
-                        nn.Flatten(), nn.Linear(128 * 16, 256), nn.ReLU(), nn.Linear(256, 4))
+                        nn.Flatten(), nn.Linear(128 * 16, 256), nn.ReLU(), nn.Linear(256, 22 if kp_mode else 4))
     opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
 
     def val_deg():
@@ -54,20 +63,68 @@ def main():
         e = torch.cat(errs)
         return float(e.mean()), float(e.median())
 
+    def keypoints(q, t):
+        """[B, 22]: the projected keypoints (u then v, 11 each), in half-image units from the centre."""
+        pc = quat_to_matrix(q) @ KEYPOINTS.T + t[:, :, None]
+        return (FOCAL_PX * pc[:, :2] / pc[:, 2:].clamp_min(0.1) / 64.0).reshape(len(q), 22)
+
+    def keypoints_sym(q, t):
+        """[S, B, 22]: the keypoints of every pose equivalent under `syms`."""
+        return torch.stack([keypoints(quat_mul(q, s.expand_as(q)), t) for s in syms])
+
+    def val_keypoints():
+        import cv2  # diagnostics only
+        import numpy as np
+        net.eval()
+        with torch.no_grad():
+            pred = torch.cat([net(prep(va["visible"][s:s + 250])) for s in range(0, len(va["q"]), 250)])
+        net.train()
+        tgt = keypoints_sym(va["q"], va["t"])  # [S, N, 22]
+        const = tgt[0].mean(0, keepdim=True).expand_as(tgt[0])
+        out = {}
+        for name, p in (("cnn", pred), ("constant", const)):
+            d = ((p[None] - tgt) * 64.0).view(len(syms), -1, 2, 11)
+            # Per frame, the equivalent pose its prediction is nearest to.
+            best = d.norm(dim=2).mean(-1).argmin(0)
+            d = d[best, torch.arange(d.shape[1])]
+            out[name + "_px"] = float(d.norm(dim=1).median())
+            out[name + "_layout_px"] = float((d - d.mean(-1, keepdim=True)).norm(dim=1).median())
+        cam = np.array([[FOCAL_PX, 0, 64.0], [0, FOCAL_PX, 64.0], [0, 0, 1]])
+        r_gts = [quat_to_matrix(quat_mul(va["q"], s.expand_as(va["q"]))).numpy() for s in syms]
+        errs = []
+        for i in range(len(pred)):
+            uv = (pred[i].view(2, 11).T * 64.0 + 64.0).double().numpy()
+            ok, rv, tv = cv2.solvePnP(KEYPOINTS.double().numpy(), uv, cam, None, flags=cv2.SOLVEPNP_EPNP)
+            r = cv2.Rodrigues(rv)[0] if ok else np.eye(3)
+            errs.append(min(np.degrees(np.arccos(np.clip((np.trace(r.T @ rg[i]) - 1) / 2, -1, 1))) for rg in r_gts))
+        out["pnp_phi_mean"], out["pnp_phi_median"] = float(np.mean(errs)), float(np.median(errs))
+        # The same solve on the constant prediction: the error of knowing nothing (per frame, the
+        # nearest equivalent pose, as above).
+        uv = (const[0].view(2, 11).T * 64.0 + 64.0).double().numpy()
+        ok, rv, _ = cv2.solvePnP(KEYPOINTS.double().numpy(), uv, cam, None, flags=cv2.SOLVEPNP_EPNP)
+        r = cv2.Rodrigues(rv)[0] if ok else np.eye(3)
+        base = [min(np.degrees(np.arccos(np.clip((np.trace(r.T @ rg[i]) - 1) / 2, -1, 1))) for rg in r_gts) for i in range(len(pred))]
+        out["constant_pnp_phi_mean"] = float(np.mean(base))
+        return out
+
     t0, step, n = time.time(), 0, len(tr["q"])
     while time.time() - t0 < 60 * a.minutes:
         idx = torch.randint(0, n, (a.batch,))
-        q, qg = net(prep(tr["visible"][idx])), tr["q"][idx]
-        loss = (quat_loss(q, qg) + keypoint_rotation_loss(q, qg)).mean()
+        y, qg = net(prep(tr["visible"][idx])), tr["q"][idx]
+        if kp_mode:
+            per = nn.functional.smooth_l1_loss(y[None].expand(len(syms), -1, -1), keypoints_sym(qg, tr["t"][idx]), beta=0.05, reduction="none").mean(-1)
+            loss = per.min(0).values.mean()
+        else:
+            loss = (quat_loss(y, qg) + keypoint_rotation_loss(y, qg)).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
         step += 1
         if step % 250 == 0:
-            m, md = val_deg()
-            print(f"step {step} t {time.time() - t0:.0f}s loss {loss.item():.4f} val phi mean {m:.1f} median {md:.1f}", flush=True)
-    m, md = val_deg()
-    print(f"final step {step} val phi mean {m:.1f} median {md:.1f}", flush=True)
+            v = val_keypoints() if kp_mode else "val phi mean %.1f median %.1f" % val_deg()
+            print(f"step {step} t {time.time() - t0:.0f}s loss {loss.item():.4f} {v}", flush=True)
+    v = val_keypoints() if kp_mode else "val phi mean %.1f median %.1f" % val_deg()
+    print(f"final step {step} {v}", flush=True)
 
 
 if __name__ == "__main__":

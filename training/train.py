@@ -135,9 +135,16 @@ def losses(model, batch, cfg, train: bool, gen: torch.Generator | None = None, s
     l_q = rotation_loss(q_raw, batch["q"], cfg, symmetric)
     l_aux = torch.zeros(())
     if cfg.get("lambda_aux_keypoints", 0.0) > 0:
-        kt = keypoint_targets(batch["q"], t_gt)
-        kt = kt.repeat(1, kp_pred.shape[1] // kt.shape[1], 1)  # visible and thermal share the grid
-        l_aux = F.smooth_l1_loss(kp_pred.float(), kt, beta=0.05)
+        # `aux_symmetric`: per sample the minimum over the body's near-symmetries about z (the
+        # keypoints of q ∘ s, identities permuted), so features that cannot yet tell the
+        # symmetric faces apart are not pulled to their average (training/README.md, session 6).
+        syms = BODY_Z_SYMMETRY if cfg.get("aux_symmetric", False) else BODY_Z_SYMMETRY[:1]
+        per = []
+        for sym in syms:
+            kt = keypoint_targets(quat_mul(batch["q"], sym.expand_as(batch["q"])), t_gt)
+            kt = kt.repeat(1, kp_pred.shape[1] // kt.shape[1], 1)  # visible and thermal share the grid
+            per.append(F.smooth_l1_loss(kp_pred.float(), kt, beta=0.05, reduction="none").mean(dim=(1, 2)))
+        l_aux = torch.stack(per).min(0).values.mean()
     # Pointing: scaled by 1 / r_gt, with r_gt clamped from below (the paper's close-range
     # gradient blow-up), normalised so that the weight is 1 at the clamp... then divided by its
     # batch mean so λ3 keeps its meaning.
