@@ -24,7 +24,7 @@ cargo test --workspace --locked
 step "golden tiers, release"
 cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance
 
-step "golden tiers and kernel unit tests, release + target-cpu=native (expf = libm with the wider vectors; the AVX-512 VNNI int8 kernels where the CPU has them)"
+step "golden tiers and kernel unit tests, release + target-cpu=native (expf = libm with the wider vectors; the AVX-512 VNNI + VBMI int8 kernels where the CPU has them)"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
   cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test expf
 # On a CPU with AVX-512 VNNI and VBMI the native build must compile the int8::avx512 kernels
