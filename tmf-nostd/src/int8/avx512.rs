@@ -393,13 +393,12 @@ fn i16_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m51
 pub enum Out<'y, const O: usize> {
     /// `y = sat8(requant(x W + b))`.
     I8(&'y mut [i8; O]),
-    /// `y = sat16(y + requant(x W + b))`: a sublayer joining the residual stream.
+    /// `y = sat16(y + requant(x W + b))`: a sublayer joining the residual stream (and a token
+    /// embedding, with `y` first set to its positional + modality term).
     Residual(&'y mut [i16; O]),
-    /// `y = sat16(requant(x W + b) + add)`: a token embedding.
-    Embed(&'y [i16; O], &'y mut [i16; O]),
 }
 
-/// [`super::kernels::linear_i8`], [`super::kernels::linear_residual`] and the embeddings of
+/// [`super::kernels::linear_i8`], [`super::kernels::linear_residual`] and
 /// [`super::kernels::linear_embed`] with the requantisation fused into each block of sixteen
 /// outputs, given `offset = offset_bias(w, rq[0])` (for layers where [`handles`] holds;
 /// otherwise nothing is written).
@@ -473,16 +472,6 @@ fn requantised<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; 
                 let (m, s) = params(k);
                 if let Some(d) = yc.get_mut(k) {
                     *d = bytemuck::must_cast(join(bytemuck::must_cast(*d), requant16(sums, m, s, -(1 << 17), 1 << 17)));
-                }
-            });
-        }
-        Out::Embed(add, y) => {
-            let (ac, _) = add.as_chunks::<OUTS>();
-            let (yc, _) = y.as_chunks_mut::<OUTS>();
-            blocks(w, offset, row_sum, |k, sums| {
-                let (m, s) = params(k);
-                if let (Some(d), Some(a)) = (yc.get_mut(k), ac.get(k)) {
-                    *d = bytemuck::must_cast(join(bytemuck::must_cast(*a), requant16(sums, m, s, -(1 << 17), 1 << 17)));
                 }
             });
         }

@@ -164,33 +164,31 @@ pub fn linear_i8<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, x: &[
 }
 
 /// A token embedding (`i16` inputs: patch pixels or thermal counts less their zero points,
-/// the range MLP's hidden layer) ready for many tokens: on AVX-512 builds it holds the bias
-/// that `int8::avx512::linear_i16` needs (computed once, here), elsewhere just the layer.
-pub struct Embedding<'l, 'a, const I: usize> {
-    l: &'l QLinear<'a, I, DIM>,
-    /// `[DIM]` bias − 32768 · `Σ_i w[o][i]`.
-    #[cfg(tmf_avx512)]
-    offset: [i32; DIM],
-}
+/// the range MLP's hidden layer) ready for many tokens: a [`Linear`] whose AVX-512 bias is the
+/// one `int8::avx512::linear_i16` needs (`− 32768 · Σ_i w[o][i]` instead of `− 128 · …`).
+pub struct Embedding<'l, 'a, const I: usize>(Linear<'l, 'a, I, DIM>);
 
 impl<'l, 'a, const I: usize> Embedding<'l, 'a, I> {
     /// Prepare `l`.
     #[inline]
     pub fn new(l: &'l QLinear<'a, I, DIM>) -> Self {
-        Embedding {
+        Embedding(Linear {
             l,
             #[cfg(tmf_avx512)]
-            offset: super::avx512::offset_bias_i16(l.w, &l.rq[0]),
-        }
+            offset: if super::avx512::handles(I, DIM) { super::avx512::offset_bias_i16(l.w, &l.rq[0]) } else { [0; DIM] },
+        })
     }
 }
 
 /// `y = sat16(requant(x W + b) + add)`: a token embedding (`add` = positional + modality).
 #[inline]
 pub fn linear_embed<const I: usize>(l: &Embedding<'_, '_, I>, x: &[i16; I], acc: &mut [i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
+    let Embedding(l) = l;
     #[cfg(tmf_avx512)]
     if super::avx512::handles(I, DIM) {
-        return super::avx512::linear_i16(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::Embed(add, y));
+        // sat16(add + v): the residual form on y = add.
+        *y = *add;
+        return super::avx512::linear_i16(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::Residual(y));
     }
     accumulate(l.l, x, acc);
     for ((yo, v), a) in y.iter_mut().zip(rq_out(l.l, acc)).zip(add.iter()) {
