@@ -36,6 +36,9 @@ pub struct Record {
     pub t_err_m: f64,
     /// `2 acos |⟨q̂, q⟩|`, degrees.
     pub rot_err_deg: f64,
+    /// The same, against the nearest of the poses the body's near-symmetries make look alike
+    /// ([`BODY_Z_SYMMETRY`]), degrees: what the attitude output knows short of the tie-break.
+    pub rot_err_sym_deg: f64,
     /// `|t̂ − t| / |t| + φ_err (rad)`.
     pub esa: f64,
     /// The beam corrected by Δq̂ hits the target.
@@ -48,6 +51,20 @@ pub struct Record {
     pub range_m: f32,
 }
 
+/// Turns of the body about its z axis (degrees) that leave Tango's box nearly unchanged: the
+/// solar-cell top is 0.74 × 0.77 m, and only the antennas and the bottom's narrower y extent
+/// (a few pixels at most ranges) tell the four apart. `training/train.py` uses the same set
+/// (`BODY_Z_SYMMETRY`); `training/README.md` measures what it does to the training.
+pub const BODY_Z_SYMMETRY: [f64; 4] = [0.0, 90.0, 180.0, 270.0];
+
+/// `φ_err` of `q_hat` against the nearest of `q ∘ s` over [`BODY_Z_SYMMETRY`], radians.
+pub fn rotation_error_modulo_symmetry(q_hat: &UnitQuaternion<f64>, q: &UnitQuaternion<f64>) -> f64 {
+    BODY_Z_SYMMETRY
+        .iter()
+        .map(|deg| q_hat.angle_to(&(q * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), deg.to_radians()))))
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// Score one estimate against a simulator frame.
 pub fn score(sim: &Simulator, f: &tmf_sim::Frame, e: &Estimate) -> Record {
     let l = &f.labels;
@@ -57,12 +74,14 @@ pub fn score(sim: &Simulator, f: &tmf_sim::Frame, e: &Estimate) -> Record {
     let q_hat = e.rotation.cast::<f64>();
     let dot = q_hat.coords.dot(&q.coords).abs().min(1.0);
     let rot = 2.0 * dot.acos();
+    let rot_sym = rotation_error_modulo_symmetry(&q_hat, &UnitQuaternion::new_normalize(q));
     let dq_hat: UnitQuaternion<f64> = e.pointing.cast::<f64>();
     let origin = Vector3::zeros();
     let c = Vector3::new(l.centroid_c[0], l.centroid_c[1], l.centroid_c[2]);
     Record {
         t_err_m: (t_hat - t).norm(),
         rot_err_deg: rot.to_degrees(),
+        rot_err_sym_deg: rot_sym.to_degrees(),
         esa: (t_hat - t).norm() / t.norm() + rot,
         lock: sim.tango.ray_hit(&origin, &(dq_hat * f.beam_c), &f.pose).is_some(),
         lock_uncorrected: sim.tango.ray_hit(&origin, &f.beam_c, &f.pose).is_some(),
@@ -86,6 +105,8 @@ pub struct Summary {
     pub t_err_m: f64,
     /// Mean rotation error (deg).
     pub rot_err_deg: f64,
+    /// Mean rotation error modulo the body's near-symmetries (deg; [`Record::rot_err_sym_deg`]).
+    pub rot_err_sym_deg: f64,
     /// Mean ESA score.
     pub esa_score: f64,
     /// Fraction of frames whose corrected beam hits.
@@ -104,6 +125,7 @@ pub fn summarise<'a>(records: impl IntoIterator<Item = &'a Record>) -> Summary {
     for r in records {
         s.t_err_m += r.t_err_m;
         s.rot_err_deg += r.rot_err_deg;
+        s.rot_err_sym_deg += r.rot_err_sym_deg;
         s.esa_score += r.esa;
         s.lock_rate += f64::from(u8::from(r.lock));
         s.lock_rate_uncorrected += f64::from(u8::from(r.lock_uncorrected));
@@ -113,6 +135,7 @@ pub fn summarise<'a>(records: impl IntoIterator<Item = &'a Record>) -> Summary {
     let n = s.frames.max(1) as f64;
     s.t_err_m /= n;
     s.rot_err_deg /= n;
+    s.rot_err_sym_deg /= n;
     s.esa_score /= n;
     s.lock_rate /= n;
     s.lock_rate_uncorrected /= n;
@@ -200,33 +223,41 @@ pub fn table1(engines: &[Engine], r: &Results, opt: &Options) -> String {
         "## Table I — TMF (flight crate), seed {}, {} frames per case\n\n",
         opt.seed, opt.frames
     ));
-    s.push_str("| case | model | precision | t_err (m) | φ_err (°) | ESA score | lock rate | lock rate uncorrected | invalid | frames |\n");
-    s.push_str("|---|---|---|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("| case | model | precision | t_err (m) | φ_err (°) | φ_err mod sym (°) | ESA score | lock rate | lock rate uncorrected | invalid | frames |\n");
+    s.push_str("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for (case, per_engine) in &r.cases {
         for (e, recs) in engines.iter().zip(per_engine) {
             let m = summarise(recs);
             s.push_str(&format!(
-                "| {case} | {} | {} | {:.3} | {:.2} | {:.3} | {} | {} | {} | {} |\n",
-                e.model, e.precision, m.t_err_m, m.rot_err_deg, m.esa_score, pct(m.lock_rate), pct(m.lock_rate_uncorrected), m.invalid, m.frames
+                "| {case} | {} | {} | {:.3} | {:.2} | {:.2} | {:.3} | {} | {} | {} | {} |\n",
+                e.model, e.precision, m.t_err_m, m.rot_err_deg, m.rot_err_sym_deg, m.esa_score, pct(m.lock_rate), pct(m.lock_rate_uncorrected), m.invalid, m.frames
             ));
         }
     }
+    s.push_str(
+        "\nφ_err mod sym: against the nearest of the four poses that Tango's near-symmetry about its body z axis \
+         makes look alike (`eval::BODY_Z_SYMMETRY`). A uniformly random attitude scores 126.5° plain and 93.7° modulo the symmetry.\n",
+    );
     s.push_str("\n### Per range bin (true centroid distance), cases A–C pooled\n\n");
-    s.push_str("| range (m) | model | precision | t_err (m) | φ_err (°) | frames |\n|---|---|---|---:|---:|---:|\n");
+    s.push_str("| range (m) | model | precision | t_err (m) | φ_err (°) | φ_err mod sym (°) | frames |\n|---|---|---|---:|---:|---:|---:|\n");
     for (lo, hi) in RANGE_BINS {
         for (k, e) in engines.iter().enumerate() {
             let m = r.range_bin(k, lo, hi);
-            s.push_str(&format!("| {lo:.0}–{:.0} | {} | {} | {:.3} | {:.2} | {} |\n", hi.floor(), e.model, e.precision, m.t_err_m, m.rot_err_deg, m.frames));
+            s.push_str(&format!(
+                "| {lo:.0}–{:.0} | {} | {} | {:.3} | {:.2} | {:.2} | {} |\n",
+                hi.floor(), e.model, e.precision, m.t_err_m, m.rot_err_deg, m.rot_err_sym_deg, m.frames
+            ));
         }
     }
     let diffs = paired_differences(engines, r);
     if !diffs.is_empty() {
         s.push_str("\n### Fusion − baseline on the same frames (mean, 95 % paired-bootstrap interval)\n\n");
-        s.push_str("| case | precision | Δ t_err (m) | Δ φ_err (°) |\n|---|---|---|---|\n");
+        s.push_str("| case | precision | Δ t_err (m) | Δ φ_err (°) | Δ φ_err mod sym (°) |\n|---|---|---|---|---|\n");
+        let interval = |v: [f64; 3], digits: usize| format!("{:+.*} [{:+.*}, {:+.*}]", digits, v[0], digits, v[1], digits, v[2]);
         for d in &diffs {
             s.push_str(&format!(
-                "| {} | {} | {:+.3} [{:+.3}, {:+.3}] | {:+.2} [{:+.2}, {:+.2}] |\n",
-                d.case, d.precision, d.t_err_m[0], d.t_err_m[1], d.t_err_m[2], d.rot_err_deg[0], d.rot_err_deg[1], d.rot_err_deg[2]
+                "| {} | {} | {} | {} | {} |\n",
+                d.case, d.precision, interval(d.t_err_m, 3), interval(d.rot_err_deg, 2), interval(d.rot_err_sym_deg, 2)
             ));
         }
         s.push_str("\nAn interval that contains 0 means the case does not separate the two models.\n");
@@ -251,6 +282,8 @@ pub struct PairedDifference {
     pub t_err_m: [f64; 3],
     /// Mean Δ φ_err (deg) and its 95 % bootstrap interval `[mean, lo, hi]`.
     pub rot_err_deg: [f64; 3],
+    /// The same for φ_err modulo the body's near-symmetries.
+    pub rot_err_sym_deg: [f64; 3],
 }
 
 /// Bootstrap resamples of [`paired_differences`] (fixed seed: the table is reproducible).
@@ -280,8 +313,15 @@ pub fn paired_differences(engines: &[Engine], r: &Results) -> Vec<PairedDifferen
             let (Some(f), Some(b)) = (find("fusion"), find("baseline")) else { continue };
             let pairs = per_engine[f].iter().zip(&per_engine[b]);
             let dt: Vec<f64> = pairs.clone().map(|(x, y)| x.t_err_m - y.t_err_m).collect();
-            let dr: Vec<f64> = pairs.map(|(x, y)| x.rot_err_deg - y.rot_err_deg).collect();
-            out.push(PairedDifference { case: case.clone(), precision, t_err_m: bootstrap_mean(&dt, 1), rot_err_deg: bootstrap_mean(&dr, 2) });
+            let dr: Vec<f64> = pairs.clone().map(|(x, y)| x.rot_err_deg - y.rot_err_deg).collect();
+            let ds: Vec<f64> = pairs.map(|(x, y)| x.rot_err_sym_deg - y.rot_err_sym_deg).collect();
+            out.push(PairedDifference {
+                case: case.clone(),
+                precision,
+                t_err_m: bootstrap_mean(&dt, 1),
+                rot_err_deg: bootstrap_mean(&dr, 2),
+                rot_err_sym_deg: bootstrap_mean(&ds, 3),
+            });
         }
     }
     out
@@ -350,4 +390,48 @@ pub fn write(engines: &[Engine], r: &Results, opt: &Options, out: &Path) -> anyh
     plot::lines(&out.join("fig3_translation.png"), "Translation error across the illumination cycle", "illumination-cycle angle (°)", "t_err (m)", &series(|m| m.t_err_m))?;
     plot::lines(&out.join("fig3_rotation.png"), "Rotation error across the illumination cycle", "illumination-cycle angle (°)", "φ_err (°)", &series(|m| m.rot_err_deg))?;
     Ok(table)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    #[test]
+    fn a_quarter_turn_about_the_body_z_axis_is_no_error_modulo_the_symmetry() {
+        let q = UnitQuaternion::from_euler_angles(0.3, -1.1, 2.0);
+        for (deg, plain) in [(90.0, 90.0), (180.0, 180.0), (270.0, 90.0), (45.0, 45.0)] {
+            let q_hat = q * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), f64::to_radians(deg));
+            assert!((q_hat.angle_to(&q).to_degrees() - plain).abs() < 1e-9);
+            let sym = rotation_error_modulo_symmetry(&q_hat, &q).to_degrees();
+            assert!((sym - if deg == 45.0 { 45.0 } else { 0.0 }).abs() < 1e-6, "{deg}: {sym}");
+        }
+        // A turn about another axis is not a symmetry.
+        let q_hat = q * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), f64::to_radians(90.0));
+        assert!((rotation_error_modulo_symmetry(&q_hat, &q).to_degrees() - 90.0).abs() < 1e-6);
+    }
+
+    /// The reference figures the Table I note quotes: uniformly random attitudes (a normalised
+    /// 4-D Gaussian) score 126.5° plain and 93.7° modulo the symmetry.
+    #[test]
+    fn random_attitudes_score_the_quoted_references() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut gauss = || {
+            // Box–Muller.
+            let (u, v): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let n = 200_000;
+        let (mut plain, mut sym) = (0.0, 0.0);
+        let q = UnitQuaternion::identity();
+        for _ in 0..n {
+            let q_hat = UnitQuaternion::new_normalize(nalgebra::Quaternion::new(gauss(), gauss(), gauss(), gauss()));
+            plain += q_hat.angle_to(&q).to_degrees();
+            let s = rotation_error_modulo_symmetry(&q_hat, &q).to_degrees();
+            assert!(s <= q_hat.angle_to(&q).to_degrees() + 1e-9);
+            sym += s;
+        }
+        let (plain, sym) = (plain / n as f64, sym / n as f64);
+        assert!((plain - 126.5).abs() < 0.3 && (sym - 93.7).abs() < 0.3, "{plain} {sym}");
+    }
 }

@@ -31,7 +31,7 @@ fn a_perfect_estimate_scores_zero_and_locks() {
     for i in 0..40 {
         let f = sim.frame(7, i);
         let r = score(&sim, &f, &perfect(&f));
-        assert!(r.t_err_m < 1e-5 && r.rot_err_deg < 0.05 && r.esa < 1e-3, "{r:?}");
+        assert!(r.t_err_m < 1e-5 && r.rot_err_deg < 0.05 && r.rot_err_sym_deg < 0.05 && r.esa < 1e-3, "{r:?}");
         // The true Δq turns the beam onto the centroid, which lies inside the body.
         assert!(r.lock, "frame {i}: corrected beam missed");
         uncorrected_misses += usize::from(!r.lock_uncorrected);
@@ -63,7 +63,7 @@ fn eval_writes_table_json_and_figures() {
     for case in ["A", "B", "C"] {
         for model in ["fusion", "baseline"] {
             let e = &j["cases"][case][model]["f32"];
-            for key in ["t_err_m", "rot_err_deg", "esa_score", "lock_rate", "lock_rate_uncorrected"] {
+            for key in ["t_err_m", "rot_err_deg", "rot_err_sym_deg", "esa_score", "lock_rate", "lock_rate_uncorrected"] {
                 assert!(e[key].is_number(), "{case}.{model}.f32.{key}");
             }
             assert_eq!(e["frames"], 3);
