@@ -6,7 +6,8 @@ Usage: report.py OUT_DIR "VARIANT PARTS" ...
 Per variant (model-precision) it combines the flash slices: figures from the ELF section table
 (readelf) and from the decoded defmt lines `tmf-fw: start|case|summary key=value ...`.
 Exits 1 if any slice is missing its summary, a case is not bit-exact, cases are missing or
-duplicated, or the instruction counter was not calibrated (qemu without -icount).
+duplicated, the instruction counter was not calibrated (qemu without -icount), or a figure is
+over a DESIGN.md §10 must (RAM, int8 flash, instruction spread).
 """
 import json
 import re
@@ -137,6 +138,9 @@ def main():
             "cases": [dict(index=i, **cases[i]) for i in sorted(cases)],
         }
         report["entries"].append(entry)
+        for what in over_the_must(entry):
+            print(f"report.py: {variant}: {what} is over DESIGN.md §10's must", file=sys.stderr)
+            ok = False
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "report.md").write_text(markdown(report))
     print((out / "report.md").read_text())
@@ -145,6 +149,22 @@ def main():
     # The plain closing line CI logs are read for: one golden case = one test.
     print(f"firmware: {passed} passed, {total - passed} failed")
     return 0 if ok else 1
+
+
+def over_the_must(e):
+    """The DESIGN.md §10 musts an entry breaks (each fails the run: the budgets are checked, not
+    only reported)."""
+    p = e["precision"]
+    over = []
+    ram = e["static_ram_bytes"] + e["peak_stack_bytes"]
+    if p in BUDGETS_KIB and ram / 1024 > BUDGETS_KIB[p]["must"]:
+        over.append(f"RAM {kib(ram)}")
+    fl = e["flash_code_bytes"] + e["flash_weights_bytes"]
+    if p in FLASH_BUDGETS_KIB and fl / 1024 > FLASH_BUDGETS_KIB[p]["must"]:
+        over.append(f"flash code+weights {kib(fl)}")
+    if e["instructions_spread_pct"] > SPREAD_MUST_PCT:
+        over.append(f"instruction spread {e['instructions_spread_pct']:.3f} %")
+    return over
 
 
 def kib(n):

@@ -265,8 +265,9 @@ fn trunc_i32(t: f32) -> i32 {
 
 /// `e^x`, bit-identical to `libm::expf` for every `f32` (FreeBSD `e_expf.c`: the same
 /// constants and the same operations in the same order), with the branches turned into
-/// selects: no call, no data-dependent control flow, so a loop over it vectorises and its
-/// cost does not depend on the input. `tests/expf.rs` compares all 2^32 inputs.
+/// selects: no call, so a loop over it vectorises, and on scalar cores the full evaluation is
+/// [`computed`] for every input, so its cost does not depend on the input. `tests/expf.rs`
+/// compares all 2^32 inputs.
 #[inline(always)]
 pub fn expf(x: f32) -> f32 {
     // The bit patterns of libm's constants (ln 2 split hi/lo, 1/ln 2, the rational-approximation
@@ -300,7 +301,8 @@ pub fn expf(x: f32) -> f32 {
     } else {
         (1.0, k)
     };
-    let scaled = if k == 0 { y } else { (y * pre) * pow2(n) };
+    // `k = 0` scales by 1 · 1: exactly `y`, as libm returns it.
+    let scaled = computed((y * pre) * pow2(n));
     if hx > 0x7f80_0000 {
         x // NaN
     } else if hx >= 0x42b1_7218 && !negative {
@@ -312,6 +314,21 @@ pub fn expf(x: f32) -> f32 {
     } else {
         scaled
     }
+}
+
+/// `v`, computed on every path: on scalar cores through [`core::hint::black_box`], so that LLVM
+/// cannot move the work behind a value into the branches that use it. In [`expf`] it did, and
+/// the inputs that select a cheap result (`|x| ≤ 2^-14`: every softmax row's maximum, and all
+/// the equal scores of a flat image) skipped the evaluation: the Cortex-M7's f32 instruction
+/// count varied by 1.65 % with the image, over DESIGN.md §10's 1 % (0.12 % with this, for
+/// +1.1 % instructions; `tmf-fw/README.md`). On x86_64 the identity: there the softmax's loop over
+/// [`expf`] vectorises, which an opaque value would prevent, and the budget is the M7's.
+#[inline(always)]
+fn computed<T>(v: T) -> T {
+    #[cfg(not(target_arch = "x86_64"))]
+    return core::hint::black_box(v);
+    #[cfg(target_arch = "x86_64")]
+    v
 }
 
 /// Store `key` as column `token` of the transposed key table `kt` (`[DIM, tokens]`); f32 and
