@@ -266,8 +266,8 @@ fn trunc_i32(t: f32) -> i32 {
 /// `e^x`, bit-identical to `libm::expf` for every `f32` (FreeBSD `e_expf.c`: the same
 /// constants and the same operations in the same order), with the branches turned into
 /// selects: no call, so a loop over it vectorises, and on scalar cores the full evaluation is
-/// [`computed`] for every input, so its cost does not depend on the input. `tests/expf.rs`
-/// compares all 2^32 inputs.
+/// forced for every input (`computed`: `core::hint::black_box`), so its cost does not depend
+/// on the input. `tests/expf.rs` compares all 2^32 inputs.
 #[inline(always)]
 pub fn expf(x: f32) -> f32 {
     // The bit patterns of libm's constants (ln 2 split hi/lo, 1/ln 2, the rational-approximation
