@@ -24,20 +24,27 @@ cargo test --workspace --locked
 step "golden tiers, release"
 cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance
 
-step "golden tiers and kernel unit tests, release + target-cpu=native (expf = libm with the wider vectors; the AVX-512 VNNI + VBMI int8 kernels where the CPU has them)"
+step "golden tiers and kernel unit tests, release + target-cpu=native (expf = libm with the wider vectors; the AVX-512 int8 kernels where the CPU has them)"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
   cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test expf
-# On a CPU with AVX-512 VNNI and VBMI the native build must compile the int8::avx512 kernels
-# (a unit test checks cfg(tmf_avx512) when TMF_EXPECT_AVX512=1), so they are tested here.
+# On a CPU with AVX-512 VNNI the native build must compile the int8::avx512 kernels (and with
+# VBMI too, their GELU); a unit test checks the cfgs against TMF_EXPECT_AVX512, so they are
+# tested here. On a VBMI machine the VNNI-only combination (Cascade Lake: portable GELU beside
+# the AVX-512 kernels) is built and tested as well, with VBMI switched off.
 if grep -qw avx512_vnni /proc/cpuinfo && grep -qw avx512vbmi /proc/cpuinfo; then
-  expect_avx512=1
-  echo "this CPU has AVX-512 VNNI and VBMI: the native build tests the int8::avx512 kernels"
+  expect_avx512=vnni+vbmi
+elif grep -qw avx512_vnni /proc/cpuinfo; then
+  expect_avx512=vnni
 else
-  expect_avx512=0
-  echo "this CPU lacks AVX-512 VNNI or VBMI: the native build uses the portable int8 kernels (int8::avx512 not tested here)"
+  expect_avx512=
 fi
+echo "this CPU's AVX-512 int8 kernels: ${expect_avx512:-none (the native build uses the portable int8 kernels; int8::avx512 not tested here)}"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" TMF_EXPECT_AVX512=$expect_avx512 \
   cargo test --release --locked -p tmf-nostd --lib
+if [ "$expect_avx512" = vnni+vbmi ]; then
+  CARGO_TARGET_DIR=target/native-novbmi RUSTFLAGS="-C target-cpu=native -C target-feature=-avx512vbmi" TMF_EXPECT_AVX512=vnni \
+    cargo test --release --locked -p tmf-nostd --lib
+fi
 
 step "flight crate for Cortex-M7"
 cargo build --locked -p tmf-nostd --target thumbv7em-none-eabihf --release

@@ -1,14 +1,19 @@
-//! Sets `cfg(tmf_avx512)` when the build targets x86_64 with every CPU feature the
-//! `int8::avx512` kernels use (`avx512f`, `avx512bw`, `avx512vnni`, `avx512vbmi`: Zen 4, Ice
-//! Lake and later), e.g. under `-C target-cpu=native` on such a machine. One name for one
-//! condition; no other build sees those kernels.
+//! Sets `cfg(tmf_avx512)` when the build targets x86_64 with the CPU features the
+//! `int8::avx512` kernels use (`avx512f`, `avx512bw`, `avx512vnni`: Cascade Lake, Ice Lake,
+//! Zen 4 and later), e.g. under `-C target-cpu=native` on such a machine, and in addition
+//! `cfg(tmf_avx512_vbmi)` when `avx512vbmi` is enabled too (Ice Lake, Zen 4 and later: the
+//! GELU table lookup, `vpermt2b`). One name per condition; no other build sees those kernels.
 
 fn main() {
     println!("cargo::rustc-check-cfg=cfg(tmf_avx512)");
+    println!("cargo::rustc-check-cfg=cfg(tmf_avx512_vbmi)");
     let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_default();
     let features = std::env::var("CARGO_CFG_TARGET_FEATURE").unwrap_or_default();
     let has = |f: &str| features.split(',').any(|x| x == f);
-    if arch == "x86_64" && ["avx512f", "avx512bw", "avx512vnni", "avx512vbmi"].iter().all(|f| has(f)) {
+    if arch == "x86_64" && ["avx512f", "avx512bw", "avx512vnni"].iter().all(|f| has(f)) {
         println!("cargo::rustc-cfg=tmf_avx512");
+        if has("avx512vbmi") {
+            println!("cargo::rustc-cfg=tmf_avx512_vbmi");
+        }
     }
 }

@@ -12,7 +12,7 @@
 //! - [`Model`], [`RunState`], [`Frame`], [`Estimate`]: the forward pass;
 //! - [`int8`]: the integer-only int8 forward pass ([`Int8Model`], [`Int8RunState`]),
 //!   specified in `docs/int8-spec.md`, sharing the model walk with the f32 path; on x86_64
-//!   builds with AVX-512 VNNI and VBMI (`cfg(tmf_avx512)`, `build.rs`) its kernels have
+//!   builds with AVX-512 VNNI (`cfg(tmf_avx512)`; GELU also needs VBMI, `build.rs`) its kernels have
 //!   explicit-SIMD forms with the same bits (`int8::avx512`, the crate's only `unsafe`).
 //!
 //! Weights are immutable and read in place from the blob; all mutable memory is the

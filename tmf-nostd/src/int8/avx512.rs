@@ -1,9 +1,11 @@
 //! AVX-512 forms of the int8 kernels (linear layers, attention scores and context, softmax,
 //! GELU), compiled only under `cfg(tmf_avx512)`: x86_64 builds that enable `avx512f`,
-//! `avx512bw`, `avx512vnni` and `avx512vbmi` at compile time (`build.rs`; e.g.
-//! `-C target-cpu=native` on Zen 4 or Ice Lake and later). Same integers as the portable forms:
-//! the bits are identical (tier 3, and the `*_give_the_plain_sums` / `*_forms_agree` unit tests
-//! in `kernels.rs`, which test whichever form the build compiles).
+//! `avx512bw` and `avx512vnni` at compile time (`build.rs`; e.g. `-C target-cpu=native` on
+//! Cascade Lake, Ice Lake, Zen 4 and later). GELU also needs `avx512vbmi`
+//! (`cfg(tmf_avx512_vbmi)`: not Cascade Lake, whose builds keep the portable GELU). Same
+//! integers as the portable forms: the bits are identical (tier 3, and the
+//! `*_give_the_plain_sums` / `*_forms_agree` unit tests in `kernels.rs`, which test whichever
+//! form the build compiles).
 //!
 //! **Why `unsafe` is allowed here (and only here).** LLVM auto-vectorises each output's dot
 //! product but reduces each output horizontally on its own, which costs as many instructions
@@ -20,14 +22,18 @@
 // The `SAFETY` arguments below rest on these features being enabled for the whole build; a
 // `cfg(tmf_avx512)` that disagreed with them (flags given to the last compile only) stops here.
 const _: () = assert!(
-    cfg!(target_feature = "avx512f") && cfg!(target_feature = "avx512bw") && cfg!(target_feature = "avx512vnni") && cfg!(target_feature = "avx512vbmi"),
+    cfg!(target_feature = "avx512f") && cfg!(target_feature = "avx512bw") && cfg!(target_feature = "avx512vnni"),
     "cfg(tmf_avx512) without the AVX-512 features it stands for"
 );
+#[cfg(tmf_avx512_vbmi)]
+const _: () = assert!(cfg!(target_feature = "avx512vbmi"), "cfg(tmf_avx512_vbmi) without avx512vbmi");
 
 use core::arch::x86_64::*;
 
 use super::kernels::{div_u48, softmax_probability, softmax_term};
-use super::weights::{EXP2_TABLE, GELU_TABLE};
+use super::weights::EXP2_TABLE;
+#[cfg(tmf_avx512_vbmi)]
+use super::weights::GELU_TABLE;
 use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
 
 /// The key table as this build lays it out in the run state's `kt` bytes: `[DIM/4, tokens, 4]`
@@ -258,13 +264,15 @@ fn attention_context_vnni(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TO
 }
 
 /// [`super::kernels::gelu`] 64 bytes at a time: the 256-entry table as two 128-entry
-/// `vpermt2b` lookups, selected by the index's top bit.
+/// `vpermt2b` lookups, selected by the index's top bit. Needs VBMI: `cfg(tmf_avx512_vbmi)`.
+#[cfg(tmf_avx512_vbmi)]
 #[inline]
 pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
     // SAFETY: as for `linear` (avx512f, avx512bw, avx512vbmi).
     unsafe { gelu_vbmi(table, x) }
 }
 
+#[cfg(tmf_avx512_vbmi)]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
 #[inline]
 fn gelu_vbmi(table: &[i8; GELU_TABLE], x: &mut [i8]) {

@@ -249,7 +249,7 @@ pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]
 }
 
 /// Store `value` as token `token` of the value table `v`, in the layout [`attention_context`]
-/// of this build reads: `[tokens, DIM]`, or on `cfg(tmf_avx512)` builds (AVX-512 VNNI and VBMI) groups of four tokens
+/// of this build reads: `[tokens, DIM]`, or on `cfg(tmf_avx512)` builds (AVX-512 VNNI) groups of four tokens
 /// (`int8::avx512`).
 #[inline]
 pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
@@ -323,9 +323,9 @@ pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]
 /// GELU by table lookup in place: `x ← table[x + 128]`.
 #[inline]
 pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
-    #[cfg(tmf_avx512)]
+    #[cfg(tmf_avx512_vbmi)]
     return super::avx512::gelu(table, x);
-    #[cfg(not(tmf_avx512))]
+    #[cfg(not(tmf_avx512_vbmi))]
     gelu_portable(table, x)
 }
 
@@ -707,14 +707,19 @@ mod tests {
         check_requant::<MLP_HIDDEN, DIM>(&mut rng);
     }
 
-    /// `scripts/test.sh` sets `TMF_EXPECT_AVX512=1` for its native build on a CPU with AVX-512
-    /// VNNI and VBMI, so that a `build.rs` or flag change cannot silently test only the portable
-    /// forms there.
+    /// `scripts/test.sh` sets `TMF_EXPECT_AVX512` for its native builds on a CPU with AVX-512
+    /// VNNI (`vnni`) or VNNI and VBMI (`vnni+vbmi`), so that a `build.rs` or flag change cannot
+    /// silently test only the portable forms there.
     #[test]
     fn the_avx512_kernels_are_built_where_expected() {
-        let (expected, built) = (option_env!("TMF_EXPECT_AVX512") == Some("1"), cfg!(tmf_avx512));
-        // Through black_box: both are constants of the build, which is the point.
-        assert!(!core::hint::black_box(expected) || built, "TMF_EXPECT_AVX512=1 but cfg(tmf_avx512) is not set");
+        let expected = option_env!("TMF_EXPECT_AVX512").unwrap_or("");
+        // Through black_box: these are constants of the build, which is the point.
+        let (vnni, vbmi) = core::hint::black_box((cfg!(tmf_avx512), cfg!(tmf_avx512_vbmi)));
+        match expected {
+            "vnni" => assert!(vnni && !vbmi, "TMF_EXPECT_AVX512=vnni: cfg(tmf_avx512) {vnni}, cfg(tmf_avx512_vbmi) {vbmi}"),
+            "vnni+vbmi" => assert!(vnni && vbmi, "TMF_EXPECT_AVX512=vnni+vbmi: cfg(tmf_avx512) {vnni}, cfg(tmf_avx512_vbmi) {vbmi}"),
+            _ => assert!(vnni || !vbmi, "cfg(tmf_avx512_vbmi) without cfg(tmf_avx512)"),
+        }
     }
 
     #[test]

@@ -16,10 +16,10 @@ pub struct Int8RunState {
     /// `[tokens, DIM]` the residual stream (i16, one scale for the whole network).
     pub(crate) x: [[i16; DIM]; MAX_TOKENS],
     /// `[DIM, tokens]` int8 keys of the current layer, transposed (a head's scores against a
-    /// tile of tokens read contiguous key rows; `cfg(tmf_avx512)` builds, AVX-512 VNNI and VBMI: groups of four dimensions
+    /// tile of tokens read contiguous key rows; `cfg(tmf_avx512)` builds, AVX-512 VNNI: groups of four dimensions
     /// in the same bytes, `int8::avx512::store_key`).
     pub(crate) kt: [[i8; MAX_TOKENS]; DIM],
-    /// `[tokens, DIM]` int8 values of the current layer (`cfg(tmf_avx512)` builds, AVX-512 VNNI and VBMI: groups of four
+    /// `[tokens, DIM]` int8 values of the current layer (`cfg(tmf_avx512)` builds, AVX-512 VNNI: groups of four
     /// tokens in the same bytes, `int8::avx512::store_value`).
     pub(crate) v: [[i8; DIM]; MAX_TOKENS],
     /// `[HEADS, tokens]` one query's raw scores, then `2^(-u/64)` terms, then Q15 probabilities.
