@@ -320,9 +320,11 @@ pub fn expf(x: f32) -> f32 {
 /// cannot move the work behind a value into the branches that use it. In [`expf`] it did, and
 /// the inputs that select a cheap result (`|x| ≤ 2^-14`: every softmax row's maximum, and all
 /// the equal scores of a flat image) skipped the evaluation: the Cortex-M7's f32 instruction
-/// count varied by 1.65 % with the image, over DESIGN.md §10's 1 % (0.12 % with this, for
-/// +1.1 % instructions; `tmf-fw/README.md`). On x86_64 the identity: there the softmax's loop over
-/// [`expf`] vectorises, which an opaque value would prevent, and the budget is the M7's.
+/// count varied by 1.65 % with the image, over DESIGN.md §10's 1 % (0.125 % with this, for
+/// +0.4 % instructions; `tmf-fw/README.md`). `black_box` is best-effort by its own contract and
+/// changes no value, only what is computed: `tmf-fw/report.sh` measures the spread and fails
+/// over 1 %. On x86_64 the identity: there the softmax's loop over [`expf`] vectorises, which an
+/// opaque value would prevent, and the budget is the M7's.
 #[inline(always)]
 fn computed<T>(v: T) -> T {
     #[cfg(not(target_arch = "x86_64"))]
