@@ -311,16 +311,16 @@ pub fn paired_differences(engines: &[Engine], r: &Results) -> Vec<PairedDifferen
         for precision in crate::engines::PRECISIONS {
             let find = |m: &str| engines.iter().position(|e| e.model == m && e.precision == precision);
             let (Some(f), Some(b)) = (find("fusion"), find("baseline")) else { continue };
-            let pairs = per_engine[f].iter().zip(&per_engine[b]);
-            let dt: Vec<f64> = pairs.clone().map(|(x, y)| x.t_err_m - y.t_err_m).collect();
-            let dr: Vec<f64> = pairs.clone().map(|(x, y)| x.rot_err_deg - y.rot_err_deg).collect();
-            let ds: Vec<f64> = pairs.map(|(x, y)| x.rot_err_sym_deg - y.rot_err_sym_deg).collect();
+            let paired = |err: fn(&Record) -> f64, seed| {
+                let d: Vec<f64> = per_engine[f].iter().zip(&per_engine[b]).map(|(x, y)| err(x) - err(y)).collect();
+                bootstrap_mean(&d, seed)
+            };
             out.push(PairedDifference {
                 case: case.clone(),
                 precision,
-                t_err_m: bootstrap_mean(&dt, 1),
-                rot_err_deg: bootstrap_mean(&dr, 2),
-                rot_err_sym_deg: bootstrap_mean(&ds, 3),
+                t_err_m: paired(|r| r.t_err_m, 1),
+                rot_err_deg: paired(|r| r.rot_err_deg, 2),
+                rot_err_sym_deg: paired(|r| r.rot_err_sym_deg, 3),
             });
         }
     }
