@@ -161,10 +161,11 @@ def model_fused(model) -> bool:
 
 
 def metrics(model, data, batch=256):
-    """Mean translation error (m) and rotation error (deg), in PyTorch (training-time only;
-    shipped figures come from the flight crate)."""
+    """Mean translation error (m), rotation error (deg) and rotation error modulo the body's
+    near-symmetries (deg, `BODY_Z_SYMMETRY`; as `tmf eval`'s `rot_err_sym_deg`), in PyTorch
+    (training-time only; shipped figures come from the flight crate)."""
     model.eval()
-    te, re, n = 0.0, 0.0, 0
+    te, re, rs, n = 0.0, 0.0, 0.0, 0
     with torch.no_grad():
         for s in range(0, len(data["t"]), batch):
             b = {k: v[s:s + batch] for k, v in data.items()}
@@ -173,9 +174,12 @@ def metrics(model, data, batch=256):
             te += (t - b["t"]).norm(dim=-1).sum().item()
             d = (q * b["q"]).sum(-1).abs().clamp(max=1)
             re += torch.rad2deg(2 * torch.acos(d)).sum().item()
+            d_sym = torch.stack([(q * quat_mul(b["q"], sym.expand_as(b["q"]))).sum(-1).abs()
+                                 for sym in BODY_Z_SYMMETRY]).max(0).values.clamp(max=1)
+            rs += torch.rad2deg(2 * torch.acos(d_sym)).sum().item()
             n += len(t)
     model.train()
-    return te / n, re / n
+    return te / n, re / n, rs / n
 
 
 def plot(log_path, png_path, title):
@@ -193,7 +197,12 @@ def plot(log_path, png_path, title):
     v = [(int(r["step"]), float(r["val_t_err_m"]), float(r["val_rot_err_deg"])) for r in rows if r["val_t_err_m"]]
     if v:
         ax[1].plot([a for a, _, _ in v], [b for _, b, _ in v], "o-"); ax[1].set_title("val t_err (m)")
-        ax[2].plot([a for a, _, _ in v], [c for _, _, c in v], "o-"); ax[2].set_title("val φ_err (°)")
+        ax[2].plot([a for a, _, _ in v], [c for _, _, c in v], "o-", label="plain")
+        vs = [(int(r["step"]), float(r["val_rot_err_sym_deg"])) for r in rows if r.get("val_rot_err_sym_deg")]
+        if vs:  # logs written before this column have none
+            ax[2].plot([a for a, _ in vs], [b for _, b in vs], "s-", label="mod sym")
+            ax[2].legend()
+        ax[2].set_title("val φ_err (°)")
     for a in ax:
         a.set_xlabel("step"); a.grid(alpha=.3)
     fig.suptitle(title); fig.tight_layout(); fig.savefig(png_path, dpi=110); plt.close(fig)
@@ -248,7 +257,7 @@ def main():
             print(f"resumed at step {step} ({elapsed / 60:.1f} min)")
     elif rank == 0:
         with open(log_path, "w") as f:
-            f.write("step,epoch,lr,train_loss,val_t_err_m,val_rot_err_deg,elapsed_s\n")
+            f.write("step,epoch,lr,train_loss,val_t_err_m,val_rot_err_deg,elapsed_s,val_rot_err_sym_deg\n")
     net = torch.nn.parallel.DistributedDataParallel(trainee) if ddp else trainee
     net.train()
 
@@ -290,16 +299,16 @@ def main():
             last = step >= total_steps or elapsed > budget or (args.max_steps and step >= args.max_steps)
             end_of_epoch = i == steps_per_epoch - 1
             if rank == 0 and (step % 50 == 0 or last or end_of_epoch):
-                vt = vr = ""
+                vt = vr = vs = ""
                 if end_of_epoch or last:
-                    vt, vr = metrics(model, val)
+                    vt, vr, vs = metrics(model, val)
                     if vt / 0.1 + vr / 1.0 < best:  # 10 cm ~ 1 degree
                         best = vt / 0.1 + vr / 1.0
                         save(best_path)
                 with open(log_path, "a") as f:
-                    f.write(f"{step},{epoch},{lr_at(step):.6g},{run_loss / max(run_n, 1):.6g},{vt},{vr},{elapsed:.1f}\n")
+                    f.write(f"{step},{epoch},{lr_at(step):.6g},{run_loss / max(run_n, 1):.6g},{vt},{vr},{elapsed:.1f},{vs}\n")
                 print(f"step {step}/{total_steps} epoch {epoch} loss {run_loss / max(run_n, 1):.4f}"
-                      + (f" val t {vt:.3f} m rot {vr:.2f} deg" if vt != "" else "") + f" {elapsed / 60:.1f} min", flush=True)
+                      + (f" val t {vt:.3f} m rot {vr:.2f} deg (mod sym {vs:.2f})" if vt != "" else "") + f" {elapsed / 60:.1f} min", flush=True)
                 run_loss, run_n = 0.0, 0
             if rank == 0 and (step % 200 == 0 or last):
                 save(ckpt_path)
