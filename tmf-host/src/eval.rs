@@ -23,6 +23,8 @@ pub const DEFAULT_SEED: u64 = 20_261_212;
 pub const DEFAULT_FRAMES: usize = 200;
 /// Illumination-cycle angles of Fig. 3 (degrees).
 pub const CYCLE_ANGLES: [f64; 10] = [0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 140.0, 160.0, 180.0];
+/// The two sets of the translation breakdown by rangefinder return: `(lrf_return, name)`.
+pub const LRF_RETURNS: [(bool, &str); 2] = [(true, "range"), (false, "null")];
 /// Range bins (m) of the per-range breakdown.
 pub const RANGE_BINS: [(f32, f32); 3] = [(3.0, 8.0), (8.0, 13.0), (13.0, 20.0 + 1e-3)];
 /// The paper's Table I: (case, baseline t, baseline φ, fusion t, fusion φ).
@@ -34,6 +36,10 @@ pub const PAPER: [(&str, f64, f64, f64, f64); 3] =
 pub struct Record {
     /// `|t̂ − t|`, metres.
     pub t_err_m: f64,
+    /// `|(t̂ − t) · u|` with `u` the line of sight to the true centroid: the depth part, metres.
+    pub t_err_along_m: f64,
+    /// `|(t̂ − t) − ((t̂ − t) · u) u|`: the part across the line of sight, metres.
+    pub t_err_across_m: f64,
     /// `2 acos |⟨q̂, q⟩|`, degrees.
     pub rot_err_deg: f64,
     /// The same, against the nearest of the poses the body's near-symmetries make look alike
@@ -49,6 +55,16 @@ pub struct Record {
     pub valid: bool,
     /// True distance to the target centroid, metres (for range bins).
     pub range_m: f32,
+    /// The frame's rangefinder returned a range (not a null return); the split of the
+    /// translation table, whatever the model does with it.
+    pub lrf_return: bool,
+}
+
+/// `t̂ − t` split into its parts along and across the unit line of sight `u`: `[along, across]`
+/// (absolute values, metres), with `along² + across² = |t̂ − t|²`.
+pub fn split_along_line_of_sight(err: &Vector3<f64>, u: &Vector3<f64>) -> [f64; 2] {
+    let along = err.dot(u);
+    [along.abs(), (err - along * u).norm()]
 }
 
 /// Turns of the body about its z axis (degrees) that leave Tango's box nearly unchanged: the
@@ -78,8 +94,11 @@ pub fn score(sim: &Simulator, f: &tmf_sim::Frame, e: &Estimate) -> Record {
     let dq_hat: UnitQuaternion<f64> = e.pointing.cast::<f64>();
     let origin = Vector3::zeros();
     let c = Vector3::new(l.centroid_c[0], l.centroid_c[1], l.centroid_c[2]);
+    let [along, across] = split_along_line_of_sight(&(t_hat - t), &c.cast::<f64>().normalize());
     Record {
         t_err_m: (t_hat - t).norm(),
+        t_err_along_m: along,
+        t_err_across_m: across,
         rot_err_deg: rot.to_degrees(),
         rot_err_sym_deg: rot_sym.to_degrees(),
         esa: (t_hat - t).norm() / t.norm() + rot,
@@ -87,6 +106,7 @@ pub fn score(sim: &Simulator, f: &tmf_sim::Frame, e: &Estimate) -> Record {
         lock_uncorrected: sim.tango.ray_hit(&origin, &f.beam_c, &f.pose).is_some(),
         valid: e.flags.valid(),
         range_m: c.norm(),
+        lrf_return: l.range_valid,
     }
 }
 
@@ -103,6 +123,10 @@ pub fn run(engine: &Engine, f: &tmf_sim::Frame) -> anyhow::Result<Estimate> {
 pub struct Summary {
     /// Mean translation error (m).
     pub t_err_m: f64,
+    /// Mean translation error along the line of sight (m; [`Record::t_err_along_m`]).
+    pub t_err_along_m: f64,
+    /// Mean translation error across the line of sight (m; [`Record::t_err_across_m`]).
+    pub t_err_across_m: f64,
     /// Mean rotation error (deg).
     pub rot_err_deg: f64,
     /// Mean rotation error modulo the body's near-symmetries (deg; [`Record::rot_err_sym_deg`]).
@@ -124,6 +148,8 @@ pub fn summarise<'a>(records: impl IntoIterator<Item = &'a Record>) -> Summary {
     let mut s = Summary::default();
     for r in records {
         s.t_err_m += r.t_err_m;
+        s.t_err_along_m += r.t_err_along_m;
+        s.t_err_across_m += r.t_err_across_m;
         s.rot_err_deg += r.rot_err_deg;
         s.rot_err_sym_deg += r.rot_err_sym_deg;
         s.esa_score += r.esa;
@@ -134,6 +160,8 @@ pub fn summarise<'a>(records: impl IntoIterator<Item = &'a Record>) -> Summary {
     }
     let n = s.frames.max(1) as f64;
     s.t_err_m /= n;
+    s.t_err_along_m /= n;
+    s.t_err_across_m /= n;
     s.rot_err_deg /= n;
     s.rot_err_sym_deg /= n;
     s.esa_score /= n;
@@ -148,12 +176,22 @@ pub struct Results {
     pub cases: Vec<(String, Vec<Vec<Record>>)>,
     /// `[angle][engine]` records of the illumination cycle.
     pub cycle: Vec<(f64, Vec<Vec<Record>>)>,
+    /// `|c_B|`: how far the body origin (which `t` locates) is from the geometric centroid, m.
+    /// An estimate that knows the centroid exactly and nothing of the attitude can do no
+    /// better than this on average (the offset `R(q) c_B` turns with the unknown attitude).
+    pub centroid_offset_m: f64,
 }
 
 impl Results {
     /// Summary of engine `k` over cases A–C pooled, frames with true range in `[lo, hi)`.
     pub fn range_bin(&self, k: usize, lo: f32, hi: f32) -> Summary {
         summarise(self.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.range_m >= lo && x.range_m < hi))
+    }
+
+    /// Summary of engine `k` over cases A–C pooled, frames whose rangefinder returned a range
+    /// (`lrf_return`) or gave a null return (`!lrf_return`).
+    pub fn by_lrf_return(&self, k: usize, lrf_return: bool) -> Summary {
+        summarise(self.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.lrf_return == lrf_return))
     }
 }
 
@@ -209,7 +247,7 @@ pub fn evaluate(engines: &[Engine], opt: &Options) -> anyhow::Result<Results> {
         cycle.push((angle, run_set(&sim, engines, opt.seed, opt.cycle_frames, &bar)?));
     }
     bar.finish_and_clear();
-    Ok(Results { cases, cycle })
+    Ok(Results { cases, cycle, centroid_offset_m: sim.tango.centroid_body().norm() })
 }
 
 fn pct(x: f64) -> String {
@@ -249,6 +287,23 @@ pub fn table1(engines: &[Engine], r: &Results, opt: &Options) -> String {
             ));
         }
     }
+    s.push_str("\n### Translation error by rangefinder return, cases A–C pooled\n\n");
+    s.push_str("| LRF | model | precision | t_err (m) | along line of sight (m) | across (m) | frames |\n|---|---|---|---:|---:|---:|---:|\n");
+    for (lrf_return, name) in LRF_RETURNS {
+        for (k, e) in engines.iter().enumerate() {
+            let m = r.by_lrf_return(k, lrf_return);
+            s.push_str(&format!(
+                "| {name} | {} | {} | {:.3} | {:.3} | {:.3} | {} |\n",
+                e.model, e.precision, m.t_err_m, m.t_err_along_m, m.t_err_across_m, m.frames
+            ));
+        }
+    }
+    s.push_str(&format!(
+        "\nAlong and across: the parts of t̂ − t along and across the line of sight to the true centroid (mean absolute value, \
+         mean norm). `t` locates the body origin, {:.3} m from the geometric centroid: an estimate that knows the centroid \
+         exactly and nothing of the attitude scores that much.\n",
+        r.centroid_offset_m
+    ));
     let diffs = paired_differences(engines, r);
     if !diffs.is_empty() {
         s.push_str("\n### Fusion − baseline on the same frames (mean, 95 % paired-bootstrap interval)\n\n");
@@ -327,7 +382,8 @@ pub fn paired_differences(engines: &[Engine], r: &Results) -> Vec<PairedDifferen
     out
 }
 
-/// `eval.json`: `cases.<case>.<model>.<precision>.{…}`, `range_bins`, `cycle`, seed, frames, blob hashes.
+/// `eval.json`: `cases.<case>.<model>.<precision>.{…}`, `range_bins`, `lrf_return` (`range`/`null`),
+/// `centroid_offset_m`, `cycle`, seed, frames, blob hashes.
 pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
     let mut cases = Map::new();
     for (case, per_engine) in &r.cases {
@@ -348,6 +404,15 @@ pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
         }
         bins.insert(format!("{lo:.0}-{:.0}", hi.floor()), Value::Object(models));
     }
+    let mut lrf = Map::new();
+    for (lrf_return, name) in LRF_RETURNS {
+        let mut models = Map::new();
+        for (k, e) in engines.iter().enumerate() {
+            let entry = models.entry(e.model).or_insert_with(|| json!({}));
+            entry[e.precision] = serde_json::to_value(r.by_lrf_return(k, lrf_return)).unwrap_or(Value::Null);
+        }
+        lrf.insert(name.to_string(), Value::Object(models));
+    }
     let cycle: Vec<Value> = r
         .cycle
         .iter()
@@ -367,6 +432,8 @@ pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
         "cycle_frames_per_angle": opt.cycle_frames,
         "cases": cases,
         "range_bins": bins,
+        "lrf_return": lrf,
+        "centroid_offset_m": r.centroid_offset_m,
         "cycle": cycle,
         "fusion_minus_baseline": serde_json::to_value(paired_differences(engines, r)).unwrap_or(Value::Null),
         "weights_sha256": weights,
@@ -409,6 +476,20 @@ mod tests {
         // A turn about another axis is not a symmetry.
         let q_hat = q * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), f64::to_radians(90.0));
         assert!((rotation_error_modulo_symmetry(&q_hat, &q).to_degrees() - 90.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_translation_error_splits_along_and_across_the_line_of_sight() {
+        let u = Vector3::new(0.3, -0.4, 1.2).normalize();
+        let side = u.cross(&Vector3::x()).normalize();
+        let [along, across] = split_along_line_of_sight(&(-0.7 * u), &u);
+        assert!((along - 0.7).abs() < 1e-12 && across < 1e-12);
+        let [along, across] = split_along_line_of_sight(&(0.25 * side), &u);
+        assert!(along < 1e-12 && (across - 0.25).abs() < 1e-12);
+        let e = 0.6 * u - 0.8 * side;
+        let [along, across] = split_along_line_of_sight(&e, &u);
+        assert!((along - 0.6).abs() < 1e-12 && (across - 0.8).abs() < 1e-12);
+        assert!((along.hypot(across) - e.norm()).abs() < 1e-12);
     }
 
     /// The reference figures the Table I note quotes: uniformly random attitudes (a normalised
