@@ -6,7 +6,10 @@ constant prediction, split into common offset and layout, and by a PnP solve (Op
 `diag_pnp.py`). `--target keypoints-sym`: the same, but loss and metrics take the minimum over
 the body's four near-symmetries about its z axis (`train.BODY_Z_SYMMETRY`: the keypoints of
 `q ∘ s`, i.e. their identities permuted), so a network that cannot tell the symmetric faces
-apart is not pulled to their average. See training/README.md.
+apart is not pulled to their average. `--target tiebreak`: the part those losses leave out, as a
+4-way classification: which of the body axes +x, +y, −x, −y (the axes the four symmetric poses
+swap) points most nearly along the camera's +x axis; a network that sees only the symmetric box
+cannot beat the most frequent class (~25 %). See training/README.md.
 
     python training/diag_cnn.py --train data/train --val data/val --minutes 25 [--target keypoints]
 """
@@ -34,11 +37,12 @@ def main():
     ap.add_argument("--val", required=True)
     ap.add_argument("--minutes", type=float, default=25.0)
     ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--target", choices=["quaternion", "keypoints", "keypoints-sym"], default="quaternion")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--target", choices=["quaternion", "keypoints", "keypoints-sym", "tiebreak"], default="quaternion")
     a = ap.parse_args()
     kp_mode = a.target.startswith("keypoints")
     syms = BODY_Z_SYMMETRY if a.target == "keypoints-sym" else BODY_Z_SYMMETRY[:1]
-    torch.set_num_threads(1)
+    torch.set_num_threads(a.threads)
     torch.manual_seed(7)
     tr, va = load_dir(a.train), load_dir(a.val)
 
@@ -48,6 +52,7 @@ def main():
     # 128 → 4 px in five stride-2 blocks; 1.1 M parameters.
     net = nn.Sequential(block(1, 16), block(16, 32), block(32, 64), block(64, 128), block(128, 128),
                         nn.Flatten(), nn.Linear(128 * 16, 256), nn.ReLU(), nn.Linear(256, 22 if kp_mode else 4))
+    # (the tie-break's 4 outputs are class logits, the quaternion's 4 a quaternion)
     opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
 
     def val_deg():
@@ -107,11 +112,37 @@ def main():
         out["constant_pnp_phi_mean"] = float(np.mean(base))
         return out
 
+    def tiebreak_label(q):
+        """[B]: k maximising the camera-x component of R(q ∘ s_k) x̂, i.e. of R(q) (x̂, ŷ, −x̂, −ŷ)_k."""
+        r = quat_to_matrix(q)  # [B, 3, 3], body → camera
+        return torch.stack([r[:, 0, 0], r[:, 0, 1], -r[:, 0, 0], -r[:, 0, 1]], -1).argmax(-1)
+
+    def val_tiebreak():
+        net.eval()
+        with torch.no_grad():
+            pred = torch.cat([net(prep(va["visible"][s:s + 250])) for s in range(0, len(va["q"]), 250)]).argmax(-1)
+        net.train()
+        lab = tiebreak_label(va["q"])
+        rng = va["centroid_c"].norm(dim=-1)
+        out = {"accuracy": float((pred == lab).float().mean()),
+               "most_frequent_class": float(torch.bincount(lab, minlength=4).max() / len(lab))}
+        for lo, hi in ((3, 8), (8, 13), (13, 20.01)):
+            m = (rng >= lo) & (rng < hi)
+            out[f"accuracy_{lo}-{int(hi)}m"] = float((pred[m] == lab[m]).float().mean())
+        return out
+
+    def validate():
+        if a.target == "tiebreak":
+            return val_tiebreak()
+        return val_keypoints() if kp_mode else "val phi mean %.1f median %.1f" % val_deg()
+
     t0, step, n = time.time(), 0, len(tr["q"])
     while time.time() - t0 < 60 * a.minutes:
         idx = torch.randint(0, n, (a.batch,))
         y, qg = net(prep(tr["visible"][idx])), tr["q"][idx]
-        if kp_mode:
+        if a.target == "tiebreak":
+            loss = nn.functional.cross_entropy(y, tiebreak_label(qg))
+        elif kp_mode:
             per = nn.functional.smooth_l1_loss(y[None].expand(len(syms), -1, -1), keypoints_sym(qg, tr["t"][idx]), beta=0.05, reduction="none").mean(-1)
             loss = per.min(0).values.mean()
         else:
@@ -121,9 +152,8 @@ def main():
         opt.step()
         step += 1
         if step % 250 == 0:
-            v = val_keypoints() if kp_mode else "val phi mean %.1f median %.1f" % val_deg()
-            print(f"step {step} t {time.time() - t0:.0f}s loss {loss.item():.4f} {v}", flush=True)
-    v = val_keypoints() if kp_mode else "val phi mean %.1f median %.1f" % val_deg()
+            print(f"step {step} t {time.time() - t0:.0f}s loss {loss.item():.4f} {validate()}", flush=True)
+    v = validate()
     print(f"final step {step} {v}", flush=True)
 
 
