@@ -177,8 +177,9 @@ pub struct Results {
     /// `[angle][engine]` records of the illumination cycle.
     pub cycle: Vec<(f64, Vec<Vec<Record>>)>,
     /// `|c_B|`: how far the body origin (which `t` locates) is from the geometric centroid, m.
-    /// An estimate that knows the centroid exactly and nothing of the attitude can do no
-    /// better than this on average (the offset `R(q) c_B` turns with the unknown attitude).
+    /// An estimate that knows the centroid exactly and nothing of the attitude (all attitudes
+    /// equally likely) can do no better than this on average: the body
+    /// origin lies on a sphere of that radius about the centroid, whose best guess is its centre.
     pub centroid_offset_m: f64,
 }
 
