@@ -184,15 +184,20 @@ pub struct Results {
 }
 
 impl Results {
+    /// Summary of engine `k` over cases A–C pooled, the frames `keep` selects.
+    pub fn pooled(&self, k: usize, keep: impl Fn(&Record) -> bool) -> Summary {
+        summarise(self.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| keep(x)))
+    }
+
     /// Summary of engine `k` over cases A–C pooled, frames with true range in `[lo, hi)`.
     pub fn range_bin(&self, k: usize, lo: f32, hi: f32) -> Summary {
-        summarise(self.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.range_m >= lo && x.range_m < hi))
+        self.pooled(k, |x| x.range_m >= lo && x.range_m < hi)
     }
 
     /// Summary of engine `k` over cases A–C pooled, frames whose rangefinder returned a range
     /// (`lrf_return`) or gave a null return (`!lrf_return`).
     pub fn by_lrf_return(&self, k: usize, lrf_return: bool) -> Summary {
-        summarise(self.cases.iter().flat_map(|(_, pe)| pe[k].iter()).filter(|x| x.lrf_return == lrf_return))
+        self.pooled(k, |x| x.lrf_return == lrf_return)
     }
 }
 
@@ -386,34 +391,25 @@ pub fn paired_differences(engines: &[Engine], r: &Results) -> Vec<PairedDifferen
 /// `eval.json`: `cases.<case>.<model>.<precision>.{…}`, `range_bins`, `lrf_return` (`range`/`null`),
 /// `centroid_offset_m`, `cycle`, seed, frames, blob hashes.
 pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
-    let mut cases = Map::new();
-    for (case, per_engine) in &r.cases {
-        let mut models = Map::new();
-        for (e, recs) in engines.iter().zip(per_engine) {
-            let entry = models.entry(e.model).or_insert_with(|| json!({}));
-            entry[e.precision] = serde_json::to_value(summarise(recs)).unwrap_or(Value::Null);
-        }
-        cases.insert(case.clone(), Value::Object(models));
-    }
-    let mut bins = Map::new();
-    for (lo, hi) in RANGE_BINS {
-        let mut models = Map::new();
-        for (k, e) in engines.iter().enumerate() {
-            let m = r.range_bin(k, lo, hi);
-            let entry = models.entry(e.model).or_insert_with(|| json!({}));
-            entry[e.precision] = serde_json::to_value(m).unwrap_or(Value::Null);
-        }
-        bins.insert(format!("{lo:.0}-{:.0}", hi.floor()), Value::Object(models));
-    }
-    let mut lrf = Map::new();
-    for (lrf_return, name) in LRF_RETURNS {
+    // `{model: {precision: summary of engine k}}`, the shape of every per-set entry.
+    let by_model = |summary: &dyn Fn(usize) -> Summary| {
         let mut models = Map::new();
         for (k, e) in engines.iter().enumerate() {
             let entry = models.entry(e.model).or_insert_with(|| json!({}));
-            entry[e.precision] = serde_json::to_value(r.by_lrf_return(k, lrf_return)).unwrap_or(Value::Null);
+            entry[e.precision] = serde_json::to_value(summary(k)).unwrap_or(Value::Null);
         }
-        lrf.insert(name.to_string(), Value::Object(models));
-    }
+        Value::Object(models)
+    };
+    let cases: Map<String, Value> =
+        r.cases.iter().map(|(case, per_engine)| (case.clone(), by_model(&|k| summarise(&per_engine[k])))).collect();
+    let bins: Map<String, Value> = RANGE_BINS
+        .iter()
+        .map(|&(lo, hi)| (format!("{lo:.0}-{:.0}", hi.floor()), by_model(&|k| r.range_bin(k, lo, hi))))
+        .collect();
+    let lrf: Map<String, Value> = LRF_RETURNS
+        .iter()
+        .map(|&(lrf_return, name)| (name.to_string(), by_model(&|k| r.by_lrf_return(k, lrf_return))))
+        .collect();
     let cycle: Vec<Value> = r
         .cycle
         .iter()
