@@ -3,7 +3,7 @@
 /// A tensor name as it appears in the blob's tensor table (at most 32 bytes).
 pub type TensorName = heapless::String<32>;
 
-/// Everything that can go wrong when loading a blob. Inference itself cannot fail.
+/// Everything that can go wrong when loading a blob or building a crop window. Inference itself cannot fail.
 ///
 /// Errors are listed in the order the loader checks them (see `docs/blob-format.md`),
 /// so a given corruption always yields the same variant.
@@ -92,6 +92,9 @@ pub enum Error {
         /// The tensor's name.
         name: TensorName,
     },
+    /// A crop window's side is outside `SIDE_MIN..=SIDE_MAX` or it does not overlap the sensor frame
+    /// ([`crate::crop::CropWindow::new_checked`]).
+    BadCropWindow,
 }
 
 impl core::fmt::Display for Error {
@@ -127,6 +130,7 @@ impl core::fmt::Display for Error {
             Error::UnexpectedTensor { index } => write!(f, "tensor #{index} is unexpected"),
             Error::WrongPrecision => f.write_str("blob precision (f32 / int8) differs from the model type"),
             Error::BadQuantisation { name } => write!(f, "tensor `{name}` has out-of-range quantisation parameters"),
+            Error::BadCropWindow => f.write_str("crop window side out of range or window outside the sensor frame"),
         }
     }
 }

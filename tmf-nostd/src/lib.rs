@@ -6,6 +6,7 @@
 //!
 //! Layers, bottom up:
 //! - [`config`]: the compile-time sizes and the [`ModalitySet`];
+//! - [`crop`]: sensor frames (512×512) to network inputs, integer-only: the 4×4 binning and the crop;
 //! - [`blob`]: the weight-blob wire format (structure, alignment, checksums);
 //! - [`weights`]: typed fixed-size views of every tensor, bound to the compiled configuration;
 //! - [`kernels`]: the f32 kernels, with a fixed operation order (bit-reproducible);
@@ -31,6 +32,7 @@ compile_error!("the blob stores little-endian tensors that are viewed in place")
 
 pub mod blob;
 pub mod config;
+pub mod crop;
 pub mod guard;
 mod error;
 pub mod int8;

@@ -1,6 +1,6 @@
 //! Scenario sampling (case, orbit time, pose, exposure), the LRF model, and per-frame labels.
 
-use crate::camera::{Camera, NPIX};
+use crate::camera::{Camera, IMG, NPIX};
 use crate::geometry::Tango;
 use crate::render::{normal, tir_sensor, uniform, visible_sensor, Scene, TirSensor, VisibleSensor};
 use crate::thermal::{environment, random_rotation, OrbitParams, PlanckLut, ThermalHistories};
@@ -186,6 +186,58 @@ pub struct Frame {
     pub beam_c: Vector3<f64>,
 }
 
+/// Sensor frame side (pixels) of the locate → crop → estimate pipeline; the shards' 128×128 frames are
+/// this frame binned 4×4 (same field of view).
+pub const SENSOR_PX: f64 = 512.0;
+
+/// A crop window rendered directly instead of a full frame (the training pilot's data): the window is
+/// sized `f · extent_m / |c_C|` sensor pixels around the projected centroid, with uniform jitter.
+///
+/// The pixels are ray-cast at the crop's own sampling, so they are *not* the bytes of a 512×512 render
+/// cropped and resampled (no box filter, sensor noise per crop pixel); pixels outside the sensor frame
+/// are filled with 0 in both images.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct CropJitter {
+    /// Object-space side of the window (m).
+    pub extent_m: f64,
+    /// Centre jitter per axis, as a fraction of the side (uniform in ±this).
+    pub centre_frac: f64,
+    /// Side jitter, as a fraction (uniform in ±this).
+    pub scale_frac: f64,
+}
+
+/// A square window of the 512×512 sensor frame (pixels; pixel `i` spans `[i, i+1)`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CropWindow {
+    /// Centre column.
+    pub u: f64,
+    /// Centre row.
+    pub v: f64,
+    /// Side.
+    pub side: f64,
+}
+
+impl CropWindow {
+    /// The pinhole camera whose [`IMG`]×[`IMG`] pixels sample this window of the sensor frame.
+    pub fn camera(&self, sensor: &Camera) -> Camera {
+        let k = IMG as f64 / self.side;
+        let f = sensor.f * SENSOR_PX / IMG as f64;
+        Camera {
+            f: f * k,
+            cx: IMG as f64 / 2.0 - (self.u - SENSOR_PX / 2.0) * k,
+            cy: IMG as f64 / 2.0 - (self.v - SENSOR_PX / 2.0) * k,
+        }
+    }
+
+    /// Whether crop pixel (`col`, `row`) samples a point inside the sensor frame.
+    pub fn inside_sensor(&self, col: usize, row: usize) -> bool {
+        let s = self.side / IMG as f64;
+        let x = self.u - self.side / 2.0 + (col as f64 + 0.5) * s;
+        let y = self.v - self.side / 2.0 + (row as f64 + 0.5) * s;
+        (0.0..SENSOR_PX).contains(&x) && (0.0..SENSOR_PX).contains(&y)
+    }
+}
+
 /// The generator: configuration plus everything precomputed once (geometry, thermal histories, tables).
 ///
 /// Every field of `config` except `orbit` is read per frame, so the case, mix, envelope, LRF and sensor settings
@@ -205,8 +257,14 @@ pub struct Simulator {
 
 /// Per-frame RNG: ChaCha8 keyed by SHA-256(domain ‖ seed ‖ index), so any frame can be made alone.
 pub fn frame_rng(seed: u64, index: u64) -> ChaCha8Rng {
+    domain_rng(b"tmf-sim/frame/v1", seed, index)
+}
+
+/// ChaCha8 keyed by SHA-256(domain ‖ seed ‖ index): one independent stream per purpose, so adding a
+/// draw for one purpose (the crop window) leaves every other stream, and so every frame byte, unchanged.
+fn domain_rng(domain: &[u8], seed: u64, index: u64) -> ChaCha8Rng {
     let mut h = Sha256::new();
-    h.update(b"tmf-sim/frame/v1");
+    h.update(domain);
     h.update(seed.to_le_bytes());
     h.update(index.to_le_bytes());
     let d = h.finalize();
@@ -294,6 +352,17 @@ impl Simulator {
 
     /// Generate frame `index` of the dataset with `seed`, entirely in memory.
     pub fn frame(&self, seed: u64, index: u64) -> Frame {
+        self.frame_in(seed, index, None).0
+    }
+
+    /// [`Simulator::frame`], or with `crop` the same scene rendered in a jittered crop window (the pose,
+    /// lighting and LRF are those of the full frame; images, mask and saturation are the window's).
+    pub fn frame_in(
+        &self,
+        seed: u64,
+        index: u64,
+        crop: Option<&CropJitter>,
+    ) -> (Frame, Option<CropWindow>) {
         let cfg = &self.config;
         let mut rng = frame_rng(seed, index);
         let case = match cfg.case {
@@ -403,9 +472,25 @@ impl Simulator {
         let nadir_b = r_ib.inverse_transform_vector(&env.nadir_i);
         let t = c_c - q * self.tango.centroid_body();
         let temps = self.thermal.surface_temps(hist, tau);
+        let window = crop.map(|j| {
+            let mut r = domain_rng(b"tmf-sim/crop/v1", seed, index);
+            let f = self.camera.f * SENSOR_PX / IMG as f64;
+            let side =
+                f * j.extent_m / c_c.norm() * (1.0 + uniform(&mut r, -j.scale_frac, j.scale_frac));
+            CropWindow {
+                u: f * c_c.x / c_c.z
+                    + SENSOR_PX / 2.0
+                    + side * uniform(&mut r, -j.centre_frac, j.centre_frac),
+                v: f * c_c.y / c_c.z
+                    + SENSOR_PX / 2.0
+                    + side * uniform(&mut r, -j.centre_frac, j.centre_frac),
+                side,
+            }
+        });
+        let cam = window.map_or(self.camera, |w| w.camera(&self.camera));
         let scene = Scene {
             tango: &self.tango,
-            cam: &self.camera,
+            cam: &cam,
             q,
             t,
             r_ib,
@@ -423,8 +508,15 @@ impl Simulator {
         };
         let rad = scene.render();
         let k = self.exposure(case, &rad.vis, &rad.mask, &mut rng);
-        let visible = visible_sensor(&rad.vis, k, &cfg.visible, &mut rng);
-        let thermal = tir_sensor(&rad.tir, &cfg.tir, &self.planck, &mut rng);
+        let mut visible = visible_sensor(&rad.vis, k, &cfg.visible, &mut rng);
+        let mut thermal = tir_sensor(&rad.tir, &cfg.tir, &self.planck, &mut rng);
+        if let Some(w) = &window {
+            for (i, (v, t)) in visible.iter_mut().zip(thermal.iter_mut()).enumerate() {
+                if !w.inside_sensor(i % IMG, i / IMG) {
+                    (*v, *t) = (0, 0);
+                }
+            }
+        }
 
         // LRF: boresight beam with Gaussian pointing jitter.
         let j = cfg.lrf_jitter_deg.to_radians();
@@ -472,7 +564,7 @@ impl Simulator {
                 0.0
             },
         };
-        Frame {
+        let frame = Frame {
             visible,
             thermal,
             labels,
@@ -481,7 +573,8 @@ impl Simulator {
             earth_frac: rad.earth_frac,
             exposure: k,
             beam_c: beam,
-        }
+        };
+        (frame, window)
     }
 
     /// Exposure rule per case (README §Cases): A/B/cycle use a target-metering auto-exposure with highlight

@@ -28,7 +28,9 @@ pub mod shard;
 pub mod thermal;
 
 pub use camera::Camera;
-pub use frame::{generate_frame, Case, CaseSel, Config, Frame, Labels, Simulator};
+pub use frame::{
+    generate_frame, Case, CaseSel, Config, CropJitter, CropWindow, Frame, Labels, Simulator,
+};
 pub use geometry::{Pose, Tango};
 
 /// Generator version recorded in every manifest (bump on any change that alters output bytes).

@@ -1,0 +1,320 @@
+"""Pilot: which formulation learns the attitude on crops? (the locate → crop → estimate design's first question)
+
+    python training/pilot_crops.py --variant symtb --train data/pilot/train --val data/pilot/val \
+        --out runs/pilot-symtb --minutes 45 --threads 1
+
+Data: `tmf-sim`'s `crop_pilot` example (128×128 crop windows around the true centroid, ±10 % centre and
+±15 % side jitter, side = f·1.8 m/|c_C| on the 512×512 sensor). The network is TMF-Net-S's encoder
+(D 64, 4 heads, 4 layers, MLP 256) on `[CLS, T_v (64)]`, visible only: the question is the head and
+stem formulation, not the fusion. Rotation targets are allocentric: `R_allo = R_ray^T R`, with `R_ray`
+the shortest arc taking +z onto the ray through the crop centre.
+
+Variants (each one change from `symtb`, except `plain`):
+- `plain`:  6-D rotation (Gram–Schmidt), chordal loss to the true rotation.
+- `symtb`:  chordal loss taken as the minimum over the body's four near-symmetries about z
+            (`R S_k`), plus a 4-way tie-break head trained to name the symmetry the rotation head chose
+            (cross-entropy on argmin_k); the answer is `R̂ S_k̂^T`.
+- `conv`:   `symtb` with a convolutional stem (four 3×3 stride-2 convolutions, 1→16→32→64→64, GELU)
+            in place of the 16-px patch projection: the same 8×8 token grid.
+- `kpsym`:  the 11 Tango keypoints regressed in crop pixels from CLS, the loss the minimum over the four
+            symmetric labellings, the same tie-break head; the pose is solved by EPnP + LM (OpenCV) on the
+            crop camera, then the tie-break applied.
+- `curric`: `symtb`, but training frames are drawn only from allocentric attitudes within θ of the
+            identity, θ widening from 60° to 180° over the first half of the time budget.
+
+The budget is the process's CPU time (`time.process_time`), not wall time, so runs side by side on a
+shared machine get equal compute whatever else runs; with one thread the two agree on an idle core.
+
+Validation every `--val-every` steps on the whole validation set logs φ (plain: after the tie-break),
+φ modulo the symmetry, their medians, the shares under 10°, and the tie-break accuracy to `OUT/log.csv`;
+`OUT/curve.png` plots them. Resumable: `OUT/checkpoint.pt` is picked up (the time already spent counts).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import json
+import math
+import os
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors.numpy import load_file
+from torch import nn
+
+from tmf_net import Config, EncoderLayer, Head, TMFNet
+from train import BODY_Z_SYMMETRY, KEYPOINTS, quat_to_matrix
+
+VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric")
+SENSOR_F = 256.0 / math.tan(math.radians(15.0))  # 512×512 sensor, 30° field of view
+CROP = 128
+SYM_R = quat_to_matrix(BODY_Z_SYMMETRY)  # [4,3,3] S_k
+
+
+def load(path: str) -> dict[str, torch.Tensor]:
+    shards = sorted(glob.glob(os.path.join(path, "shard-*.safetensors")))
+    if not shards:
+        raise SystemExit(f"no shards in {path}")
+    parts = [(load_file(s), load_file(s.replace("shard-", "crop-"))["crop"]) for s in shards]
+    vis = np.concatenate([p["visible"] for p, _ in parts])
+    out = {"visible": torch.from_numpy(vis)}
+    for k in ("q", "t", "centroid_c"):
+        out[k] = torch.from_numpy(np.concatenate([p[k] for p, _ in parts]))
+    out["crop"] = torch.from_numpy(np.concatenate([c for _, c in parts]))
+    r_cam = quat_to_matrix(out["q"])
+    r_ray = ray_rotation(out["crop"])
+    out["r_cam"], out["r_ray"] = r_cam, r_ray
+    out["r_allo"] = r_ray.transpose(1, 2) @ r_cam
+    return out
+
+
+def ray_rotation(crop: torch.Tensor) -> torch.Tensor:
+    """[N,3] crop windows → [N,3,3]: the shortest arc taking +z onto the ray through the window centre."""
+    d = torch.stack([(crop[:, 0] - 256.0) / SENSOR_F, (crop[:, 1] - 256.0) / SENSOR_F, torch.ones(len(crop))], -1)
+    d = d / d.norm(dim=-1, keepdim=True)
+    z = torch.tensor([0.0, 0.0, 1.0]).expand_as(d)
+    axis = torch.cross(z, d, dim=-1)
+    s, c = axis.norm(dim=-1), d[:, 2]
+    k = axis / s.clamp_min(1e-12)[:, None]
+    kx = torch.zeros(len(d), 3, 3)
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx = kx - kx.transpose(1, 2)
+    eye = torch.eye(3).expand(len(d), 3, 3)
+    return eye + s[:, None, None] * kx + (1 - c)[:, None, None] * (kx @ kx)
+
+
+def crop_camera(crop: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """[N,3] windows → focal length and principal point (crop pixels) of the crop's pinhole camera."""
+    k = CROP / crop[:, 2]
+    return SENSOR_F * k, CROP / 2 - (crop[:, 0] - 256.0) * k, CROP / 2 - (crop[:, 1] - 256.0) * k
+
+
+def keypoints_px(r_cam: torch.Tensor, t: torch.Tensor, crop: torch.Tensor) -> torch.Tensor:
+    """[N,3,3], [N,3], [N,3] → [N,11,2] keypoints projected into the crop (pixels)."""
+    p = r_cam @ KEYPOINTS.T + t[:, :, None]  # [N,3,11]
+    f, cx, cy = crop_camera(crop)
+    uv = p[:, :2] / p[:, 2:].clamp_min(0.1)
+    return torch.stack([f[:, None] * uv[:, 0] + cx[:, None], f[:, None] * uv[:, 1] + cy[:, None]], -1)
+
+
+def gram_schmidt(x: torch.Tensor) -> torch.Tensor:
+    """[N,6] → [N,3,3] rotation with the first two columns from the two 3-vectors."""
+    a, b = x[:, :3], x[:, 3:]
+    e1 = F.normalize(a, dim=-1)
+    e2 = F.normalize(b - (e1 * b).sum(-1, keepdim=True) * e1, dim=-1)
+    return torch.stack([e1, e2, torch.cross(e1, e2, dim=-1)], -1)
+
+
+def angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    tr = (a.transpose(1, 2) @ b).diagonal(dim1=1, dim2=2).sum(-1)
+    return torch.rad2deg(torch.acos(((tr - 1) / 2).clamp(-1, 1)))
+
+
+class ConvStem(nn.Module):
+    """Four 3×3 stride-2 convolutions: [B,1,128,128] → [B,64 tokens,D]."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        ch = [1, 16, 32, 64, d]
+        self.convs = nn.ModuleList(nn.Conv2d(ch[i], ch[i + 1], 3, stride=2, padding=1) for i in range(4))
+
+    def forward(self, x):
+        x = x[:, None]
+        for i, c in enumerate(self.convs):
+            x = c(x)
+            if i < 3:
+                x = F.gelu(x)
+        return x.flatten(2).transpose(1, 2)
+
+
+class PilotNet(nn.Module):
+    def __init__(self, variant: str, mean: float, std: float):
+        super().__init__()
+        cfg = Config()
+        d = cfg.dim
+        self.variant, self.mean, self.std, self.patch = variant, mean, std, cfg.patch
+        self.stem = ConvStem(d) if variant == "conv" else nn.Linear(cfg.patch * cfg.patch, d)
+        self.cls = nn.Parameter(torch.randn(d) * 0.02)
+        self.pos = nn.Parameter(torch.randn(1 + cfg.patches, d) * 0.02)
+        self.layers = nn.ModuleList(EncoderLayer(cfg, 1e-5) for _ in range(cfg.layers))
+        self.norm = nn.LayerNorm(d)
+        self.main = Head(cfg, 22 if variant == "kpsym" else 6)
+        self.tie = Head(cfg, 4)
+
+    def forward(self, vis):
+        x = (vis.float() / 255.0 - self.mean) / self.std
+        tok = self.stem(x) if self.variant == "conv" else self.stem(TMFNet.patchify_static(x, self.patch))
+        x = torch.cat([self.cls.expand(len(tok), 1, -1), tok], 1) + self.pos
+        for layer in self.layers:
+            x = layer(x)
+        c = self.norm(x[:, 0])
+        return self.main(c), self.tie(c)
+
+
+def loss_fn(variant: str, out, tie, b):
+    """Returns (loss, k*): k* the symmetry the main head's answer is closest to (the tie-break label)."""
+    r_gt = b["r_allo"]
+    if variant == "kpsym":
+        kp = out.float().view(-1, 11, 2)
+        per = torch.stack([F.smooth_l1_loss(kp, (keypoints_px(b["r_cam"] @ SYM_R[k], b["t"], b["crop"]) - 64) / 64,
+                                            beta=0.02, reduction="none").mean((1, 2)) for k in range(4)], 1)
+    else:
+        r = gram_schmidt(out.float())
+        per = torch.stack([((r - r_gt @ SYM_R[k]) ** 2).sum((1, 2)) for k in range(4)], 1)  # chordal²
+    if variant == "plain":
+        return per[:, 0].mean(), torch.zeros(len(per), dtype=torch.long)
+    lmin, kstar = per.min(1)
+    return lmin.mean() + 0.5 * F.cross_entropy(tie.float(), kstar), kstar
+
+
+def pnp_allo(kp: np.ndarray, crop: np.ndarray, r_ray: np.ndarray) -> np.ndarray:
+    """[N,11,2] crop-pixel keypoints → [N,3,3] allocentric rotations by EPnP refined with LM."""
+    import cv2
+    f, cx, cy = (a.numpy() for a in crop_camera(torch.from_numpy(crop)))
+    out = np.tile(np.eye(3), (len(kp), 1, 1))
+    obj = KEYPOINTS.double().numpy()
+    for i in range(len(kp)):
+        cam = np.array([[f[i], 0, cx[i]], [0, f[i], cy[i]], [0, 0, 1]])
+        ok, rv, tv = cv2.solvePnP(obj, kp[i].astype(np.float64), cam, None, flags=cv2.SOLVEPNP_EPNP)
+        if ok:
+            rv, tv = cv2.solvePnPRefineLM(obj, kp[i].astype(np.float64), cam, None, rv, tv)
+            out[i] = r_ray[i].T @ cv2.Rodrigues(rv)[0]
+    return out
+
+
+def validate(net, variant, val, batch=250):
+    net.eval()
+    with torch.no_grad():
+        outs = [net(val["visible"][s:s + batch]) for s in range(0, len(val["q"]), batch)]
+    net.train()
+    main = torch.cat([o[0] for o in outs]).float()
+    tie = torch.cat([o[1] for o in outs]).float()
+    if variant == "kpsym":
+        kp = (main.view(-1, 11, 2) * 64 + 64).numpy()
+        r = torch.from_numpy(pnp_allo(kp, val["crop"].numpy(), val["r_ray"].numpy())).float()
+    else:
+        r = gram_schmidt(main)
+    r_gt = val["r_allo"]
+    per = torch.stack([angle_deg(r, r_gt @ SYM_R[k]) for k in range(4)], 1)
+    sym, kstar = per.min(1)
+    khat = torch.zeros_like(kstar) if variant == "plain" else tie.argmax(1)
+    plain = angle_deg(r @ SYM_R[khat].transpose(1, 2), r_gt)
+    return {"phi_mean": float(plain.mean()), "phi_median": float(plain.median()),
+            "phi_lt10": float((plain < 10).float().mean()), "sym_mean": float(sym.mean()),
+            "sym_median": float(sym.median()), "sym_lt10": float((sym < 10).float().mean()),
+            "tie_acc": float((khat == kstar).float().mean())}
+
+
+FIELDS = ["step", "elapsed_s", "wall_s", "lr", "train_loss", "phi_mean", "phi_median", "phi_lt10", "sym_mean", "sym_median",
+          "sym_lt10", "tie_acc", "curriculum_deg"]
+
+
+def plot(log_path, png_path, title):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = [r for r in csv.DictReader(open(log_path)) if r["phi_mean"]]
+    if not rows:
+        return
+    m = [float(r["elapsed_s"]) / 60 for r in rows]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    for key, lab in (("phi_mean", "φ mean"), ("phi_median", "φ median"), ("sym_mean", "φ mod sym mean"),
+                     ("sym_median", "φ mod sym median")):
+        ax[0].plot(m, [float(r[key]) for r in rows], "o-", ms=3, label=lab)
+    ax[0].set_ylabel("deg"); ax[0].legend(fontsize=7)
+    ax[1].plot(m, [float(r["tie_acc"]) for r in rows], "o-", ms=3, label="tie-break accuracy")
+    ax[1].plot(m, [float(r["phi_lt10"]) for r in rows], "o-", ms=3, label="share φ < 10°")
+    ax[1].plot(m, [float(r["sym_lt10"]) for r in rows], "o-", ms=3, label="share φ mod sym < 10°")
+    ax[1].legend(fontsize=7)
+    ax[2].plot(m, [float(r["train_loss"]) for r in rows]); ax[2].set_yscale("log"); ax[2].set_title("train loss")
+    for a in ax:
+        a.set_xlabel("CPU minutes"); a.grid(alpha=.3)
+    fig.suptitle(title); fig.tight_layout(); fig.savefig(png_path, dpi=100); plt.close(fig)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--variant", choices=VARIANTS, required=True)
+    ap.add_argument("--train", required=True)
+    ap.add_argument("--val", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--minutes", type=float, default=45.0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--val-every", type=int, default=500)
+    ap.add_argument("--bf16", action="store_true", help="bf16 autocast (AMX / AVX-512 BF16 CPUs)")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (smoke tests)")
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    os.makedirs(a.out, exist_ok=True)
+    tr, va = load(a.train), load(a.val)
+    v = tr["visible"][:4096].float() / 255
+    torch.manual_seed(a.seed)
+    net = PilotNet(a.variant, float(v.mean()), float(v.std()))
+    opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.05)
+    budget, warm = a.minutes * 60, 300
+    ck_path, log_path = os.path.join(a.out, "checkpoint.pt"), os.path.join(a.out, "log.csv")
+    step, elapsed = 0, 0.0
+    g = torch.Generator().manual_seed(a.seed)
+    if os.path.exists(ck_path):
+        ck = torch.load(ck_path, weights_only=False)
+        net.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"]); g.set_state(ck["gen"])
+        step, elapsed = ck["step"], ck["elapsed"]
+        print(f"resumed at step {step} ({elapsed / 60:.1f} min)")
+    else:
+        with open(log_path, "w") as f:
+            csv.writer(f).writerow(FIELDS)
+        json.dump(vars(a), open(os.path.join(a.out, "args.json"), "w"), indent=1)
+    allo_deg = angle_deg(tr["r_allo"], torch.eye(3).expand_as(tr["r_allo"]))
+    t0 = time.process_time() - elapsed
+    w0 = time.time()
+    run, run_n = 0.0, 0
+    while True:
+        p = elapsed / budget
+        theta = 60 + 120 * min(1.0, p / 0.5) if a.variant == "curric" else 180.0
+        pool = torch.nonzero(allo_deg <= theta + 1e-3)[:, 0] if theta < 180 else None
+        if pool is None:
+            idx = torch.randint(len(tr["q"]), (a.batch,), generator=g)
+        else:
+            idx = pool[torch.randint(len(pool), (a.batch,), generator=g)]
+        b = {k: tr[k][idx] for k in ("visible", "r_allo", "r_cam", "t", "crop")}
+        lr = a.lr * (step + 1) / warm if step < warm else 2e-5 + 0.5 * (a.lr - 2e-5) * (1 + math.cos(math.pi * min(1, p)))
+        for pg in opt.param_groups:
+            pg["lr"] = lr
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=a.bf16):
+            out, tie = net(b["visible"])
+        loss, _ = loss_fn(a.variant, out, tie, b)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        step += 1
+        run += loss.item(); run_n += 1
+        elapsed = time.process_time() - t0
+        last = elapsed >= budget or (a.max_steps and step >= a.max_steps)
+        if step % a.val_every == 0 or last:
+            m = validate(net, a.variant, va)
+            row = {"step": step, "elapsed_s": round(elapsed, 1), "wall_s": round(time.time() - w0, 1), "lr": f"{lr:.3g}", "train_loss": f"{run / run_n:.5g}",
+                   **{k: f"{x:.4f}" for k, x in m.items()}, "curriculum_deg": round(theta, 1)}
+            with open(log_path, "a") as f:
+                csv.DictWriter(f, FIELDS).writerow(row)
+            print(f"{a.variant} step {step} {elapsed / 60:.1f} min loss {run / run_n:.4f} φ {m['phi_mean']:.1f}° "
+                  f"(median {m['phi_median']:.1f}) mod sym {m['sym_mean']:.1f}° (median {m['sym_median']:.1f}) "
+                  f"tie {m['tie_acc']:.3f}", flush=True)
+            run, run_n = 0.0, 0
+            tmp = ck_path + ".tmp"
+            torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": g.get_state(), "step": step,
+                        "elapsed": elapsed, "variant": a.variant}, tmp)
+            os.replace(tmp, ck_path)
+            plot(log_path, os.path.join(a.out, "curve.png"), f"pilot {a.variant} (crops, visible)")
+        if last:
+            break
+
+
+if __name__ == "__main__":
+    main()
