@@ -1,6 +1,6 @@
 """Side-by-side latency of TMF-Net on one thread: the flight crate (f32; int8 when present),
 ONNX Runtime f32 and int8 (its own static quantisation of the same ONNX), tract f32 and
-PyTorch eager f32, on the same model and the same inputs (issue 8 part 2).
+PyTorch eager f32, on the same model and the same inputs.
 
 Run through benches/compare_peers.sh, which builds the Rust engines and the Python
 environment; see docs/perf/README.md.

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Side-by-side latency, one thread each, same model, same inputs (issue 8 part 2):
+# Side-by-side latency, one thread each, same model, same inputs:
 # tmf-nostd f32 (and int8 when the crate and its blob have it), ONNX Runtime f32 and int8
 # (quantize_static of the same ONNX, calibrated on the golden inputs), tract f32, PyTorch
 # eager f32. Interleaved rounds; prints medians and ratios to ONNX Runtime f32 and writes

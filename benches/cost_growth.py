@@ -1,7 +1,7 @@
-"""Cost growth of TMF-Net with the token count (issue 8 part 4): latency and multiply-
+"""Cost growth of TMF-Net with the token count: latency and multiply-
 accumulates for image sizes 64, 96, 128, 192 at P = 16, fusion model.
 
-The flight crate is compiled for 128 × 128 only (sizes are compile-time, DESIGN.md §3), so the
+The flight crate is compiled for 128 × 128 only (sizes are compile-time, docs/architecture.md), so the
 growth is measured with the engines that take any size: PyTorch eager and ONNX Runtime f32,
 one thread each, on the PyTorch reference (training/tmf_net.py) built per size with random
 weights (latency does not depend on the weight values) and exported to ONNX per size.

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Cost growth with the token count (issue 8 part 4): PyTorch eager and ONNX Runtime f32, one
+# Cost growth with the token count: PyTorch eager and ONNX Runtime f32, one
 # thread, fusion model at image sizes 64, 96, 128, 192 (P = 16), against the MAC formula.
 # Writes docs/perf/cost-growth.{md,png} and out/perf/cost-growth.json. Method: cost_growth.py.
 #

@@ -1,6 +1,5 @@
 //! Criterion benches of the full forward pass, single-threaded: fusion and visual baseline,
-//! f32, and int8 when the flight crate has the int8 engine (`cfg(tmf_int8)`, set by build.rs)
-//! and its fixture blobs exist. Inputs: golden case 11 (an ordinary frame with a range).
+//! f32 and int8 (when its fixture blobs exist). Inputs: golden case 11 (an ordinary frame with a range).
 //! Where the time goes inside the pass: benches/stages.rs. Against other engines:
 //! benches/compare_peers.sh.
 
@@ -30,7 +29,6 @@ fn forward(c: &mut Criterion) {
         let mut state = Box::new(RunState::new());
         c.bench_function(&format!("forward_f32_{set}"), |b| b.iter(|| model.infer(&mut state, std::hint::black_box(&frame))));
 
-        #[cfg(tmf_int8)]
         match blob(&root, set, "int8") {
             Some(int8_blob) => {
                 let model = tmf_nostd::Int8Model::new_checked(int8_blob.as_bytes()).unwrap_or_else(|e| panic!("{set} int8 blob: {e}"));
@@ -40,8 +38,6 @@ fn forward(c: &mut Criterion) {
             None => eprintln!("forward_int8_{set}: skipped, fixtures/blobs/{set}-random.int8.postcard is missing"),
         }
     }
-    #[cfg(not(tmf_int8))]
-    eprintln!("forward_int8_*: skipped, this tree's tmf-nostd has no int8 engine (Int8Model)");
 }
 
 criterion_group!(benches, forward);

@@ -3,7 +3,7 @@
 //! in the same loop structure and operation order as `tmf-nostd/src/model.rs`.
 //!
 //! Why rebuild rather than call into the crate: the crate exposes only the whole forward pass
-//! (its run state is private, by design), and issue 8 part 3 needs to know where that pass
+//! (its run state is private, by design), and a profile needs to know where that pass
 //! spends its time. The stages here add up to one forward pass:
 //!
 //! `forward ≈ tokenise + (LAYERS − 1) × (attention + mlp) + last_layer + heads`
@@ -24,7 +24,7 @@ use tmf_nostd::config::{
     DIM, FOURIER, FOURIER_FEATURES, GRID, HEAD_DIM, HEAD_HIDDEN, IMAGE, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH,
     PATCHES, PATCH_DIM, RANGE_HIDDEN,
 };
-use tmf_nostd::kernels::{add_assign, attention_context_rows, attention_scores_rows, dot, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, ROWS};
+use tmf_nostd::kernels::{add_assign, attention_context_rows, attention_scores_rows, dot, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, TOKEN_BLOCK};
 use tmf_nostd::weights::{Head, Layer, Linear};
 use tmf_nostd::{Frame, Model, PIXELS};
 
@@ -33,18 +33,18 @@ const SCALE: f32 = 0.25;
 const _: () = assert!(HEAD_DIM == 16, "SCALE above assumes HEAD_DIM = 16");
 
 /// The same working memory as `tmf_nostd::RunState` (whose fields are private to the crate):
-/// per-token working rows for blocks of `ROWS` tokens.
+/// per-token working rows for blocks of `TOKEN_BLOCK` tokens.
 struct Scratch {
     x: [[f32; DIM]; MAX_TOKENS],
     kt: [[f32; MAX_TOKENS]; DIM],
     v: [[f32; DIM]; MAX_TOKENS],
-    scores: [[f32; MAX_TOKENS]; ROWS],
-    patch: [[f32; PATCH_DIM]; ROWS],
-    h: [[f32; DIM]; ROWS],
-    q: [[f32; DIM]; ROWS],
-    ctx: [[f32; DIM]; ROWS],
-    proj: [[f32; DIM]; ROWS],
-    hidden: [[f32; MLP_HIDDEN]; ROWS],
+    scores: [[f32; MAX_TOKENS]; TOKEN_BLOCK],
+    patch: [[f32; PATCH_DIM]; TOKEN_BLOCK],
+    h: [[f32; DIM]; TOKEN_BLOCK],
+    q: [[f32; DIM]; TOKEN_BLOCK],
+    ctx: [[f32; DIM]; TOKEN_BLOCK],
+    proj: [[f32; DIM]; TOKEN_BLOCK],
+    hidden: [[f32; MLP_HIDDEN]; TOKEN_BLOCK],
     gamma: [f32; FOURIER_FEATURES],
     small: [f32; RANGE_HIDDEN],
 }
@@ -55,26 +55,26 @@ impl Scratch {
             x: [[0.0; DIM]; MAX_TOKENS],
             kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
-            scores: [[0.0; MAX_TOKENS]; ROWS],
-            patch: [[0.0; PATCH_DIM]; ROWS],
-            h: [[0.0; DIM]; ROWS],
-            q: [[0.0; DIM]; ROWS],
-            ctx: [[0.0; DIM]; ROWS],
-            proj: [[0.0; DIM]; ROWS],
-            hidden: [[0.0; MLP_HIDDEN]; ROWS],
+            scores: [[0.0; MAX_TOKENS]; TOKEN_BLOCK],
+            patch: [[0.0; PATCH_DIM]; TOKEN_BLOCK],
+            h: [[0.0; DIM]; TOKEN_BLOCK],
+            q: [[0.0; DIM]; TOKEN_BLOCK],
+            ctx: [[0.0; DIM]; TOKEN_BLOCK],
+            proj: [[0.0; DIM]; TOKEN_BLOCK],
+            hidden: [[0.0; MLP_HIDDEN]; TOKEN_BLOCK],
             gamma: [0.0; FOURIER_FEATURES],
             small: [0.0; RANGE_HIDDEN],
         })
     }
 }
 
-/// `f::<ROWS>(start)` for every whole block of `ROWS` rows in `0..n`, `f::<1>(i)` for the rest:
+/// `f::<TOKEN_BLOCK>(start)` for every whole block of `TOKEN_BLOCK` rows in `0..n`, `f::<1>(i)` for the rest:
 /// the crate's blocking.
 macro_rules! in_blocks {
     ($n:expr, $f:ident($($arg:expr),*)) => {
-        for start in (0..$n).step_by(ROWS) {
-            if start + ROWS <= $n {
-                $f::<ROWS>($($arg,)* start);
+        for start in (0..$n).step_by(TOKEN_BLOCK) {
+            if start + TOKEN_BLOCK <= $n {
+                $f::<TOKEN_BLOCK>($($arg,)* start);
             } else {
                 for i in start..$n {
                     $f::<1>($($arg,)* i);
@@ -85,8 +85,8 @@ macro_rules! in_blocks {
 }
 
 /// The first `R` rows of a block buffer.
-fn rows<T, const R: usize>(b: &mut [T; ROWS]) -> &mut [T; R] {
-    b.first_chunk_mut::<R>().expect("R <= ROWS")
+fn rows<T, const R: usize>(b: &mut [T; TOKEN_BLOCK]) -> &mut [T; R] {
+    b.first_chunk_mut::<R>().expect("R <= TOKEN_BLOCK")
 }
 
 /// Rows `start .. start + R` of a token table.
@@ -111,23 +111,23 @@ fn tokenise(model: &Model<'_>, s: &mut Scratch, frame: &Frame<'_>) {
     s.x[0] = *w.cls;
     add_assign(&mut s.x[0], &w.pos[0]);
     add_assign(&mut s.x[0], &w.modality[0]);
-    // Image tokens ROWS patches at a time (PATCHES is a multiple of ROWS).
-    let embed = |proj: &Linear<'_, PATCH_DIM, DIM>, patch: &[[f32; PATCH_DIM]; ROWS], x: &mut [[f32; DIM]], first: usize, m: usize| {
+    // Image tokens TOKEN_BLOCK patches at a time (PATCHES is a multiple of TOKEN_BLOCK).
+    let embed = |proj: &Linear<'_, PATCH_DIM, DIM>, patch: &[[f32; PATCH_DIM]; TOKEN_BLOCK], x: &mut [[f32; DIM]], first: usize, m: usize| {
         linear_rows(proj, patch, tokens_at(x, first));
-        for r in 0..ROWS {
+        for r in 0..TOKEN_BLOCK {
             add_assign(&mut x[first + r], &w.pos[first + r]);
             add_assign(&mut x[first + r], &w.modality[m]);
         }
     };
-    for b in (0..PATCHES).step_by(ROWS) {
-        for r in 0..ROWS {
+    for b in (0..PATCHES).step_by(TOKEN_BLOCK) {
+        for r in 0..TOKEN_BLOCK {
             gather_patch(&mut s.patch[r], frame.visible, b + r, |v| (v as f32 / 255.0 - n.visible_mean) / n.visible_std);
         }
         embed(&w.visible, &s.patch, &mut s.x, 1 + b, 1);
     }
     let Some(fusion) = &w.fusion else { return };
-    for b in (0..PATCHES).step_by(ROWS) {
-        for r in 0..ROWS {
+    for b in (0..PATCHES).step_by(TOKEN_BLOCK) {
+        for r in 0..TOKEN_BLOCK {
             gather_patch(&mut s.patch[r], frame.thermal, b + r, |c| (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std);
         }
         embed(&fusion.thermal, &s.patch, &mut s.x, 1 + PATCHES + b, 2);
@@ -341,7 +341,7 @@ fn kernels(c: &mut Criterion) {
             gelu(black_box(&mut yh))
         })
     });
-    let block: [[f32; MAX_TOKENS]; ROWS] = std::array::from_fn(|r| std::array::from_fn(|i| ((i + r) as f32 * 0.7).sin() * 3.0));
+    let block: [[f32; MAX_TOKENS]; TOKEN_BLOCK] = std::array::from_fn(|r| std::array::from_fn(|i| ((i + r) as f32 * 0.7).sin() * 3.0));
     let mut rs = block;
     g.bench_function("softmax_130x4", |b| {
         b.iter(|| {

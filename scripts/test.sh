@@ -3,7 +3,7 @@
 #   1. cargo test --workspace (debug): unit, integration, doc tests, golden tiers 1-2;
 #   2. the golden conformance tests again in release and with -C target-cpu=native (tier 2
 #      and 3, and the flight crate's kernel unit tests in the native build;
-#      must be bit-identical in every build, DESIGN.md §5);
+#      must be bit-identical in every build, docs/architecture.md, golden tiers);
 #   3. the flight crate for thumbv7em-none-eabihf (Cortex-M7);
 #   4. clippy -D warnings and rustdoc without warnings;
 #   5. the suites in scripts/ci.d/ (bench, ffi, firmware, fuzz smoke, int8, onnx).

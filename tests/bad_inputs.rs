@@ -1,4 +1,4 @@
-//! The bad-input matrix (DESIGN.md §11): every combination of hostile range, visible and
+//! The bad-input matrix (docs/architecture.md, reliability): every combination of hostile range, visible and
 //! thermal inputs gives finite outputs or outputs flagged invalid, never a panic, and a
 //! range that is not a usable measurement is treated as a null return and flagged.
 

@@ -1,5 +1,5 @@
 //! Every load failure yields its own typed error, and no single-byte corruption of a blob
-//! loads silently (DESIGN.md §4, §11).
+//! loads silently (docs/blob-format.md; docs/architecture.md, reliability).
 
 use std::path::PathBuf;
 use tmf_host::aligned::AlignedBytes;

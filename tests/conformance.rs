@@ -1,4 +1,4 @@
-//! Tiers 1 and 2 of the golden vectors (DESIGN.md §5) for both modality sets.
+//! Tiers 1 and 2 of the golden vectors (docs/architecture.md, golden tiers) for both modality sets.
 //!
 //! Tier 1: the crate agrees with the float64 PyTorch reference within
 //! `tmf_host::fixtures::TIER1_TOLERANCE` on every output. Tier 2: the crate reproduces the

@@ -1,4 +1,4 @@
-//! Tier 3 of the golden vectors (DESIGN.md §5): the crate's integer-only int8 forward pass
+//! Tier 3 of the golden vectors (docs/architecture.md, golden tiers): the crate's integer-only int8 forward pass
 //! reproduces, bit for bit, the Q16 head outputs of the independent numpy reference
 //! (`training/int8_ref.py`, written from `docs/int8-spec.md`) on every fixture case of both
 //! modality sets; and the int8 path keeps the f32 path's API semantics.
@@ -156,7 +156,7 @@ fn int8_flags_and_observer_match_the_f32_semantics() {
 
 #[test]
 fn int8_run_state_fits_the_budget() {
-    // DESIGN.md §10: int8 RAM ≤ 64 KiB (aim 48 KiB) including stack; the run state is most of it.
+    // the budgets in docs/architecture.md: int8 RAM ≤ 64 KiB (aim 48 KiB) including stack; the run state is most of it.
     assert_eq!(Int8RunState::BYTES, 37_548);
     // Much smaller than the f32 run state (114 592 bytes): under 40 % of it.
     const { assert!(Int8RunState::BYTES * 5 < tmf_nostd::RunState::BYTES * 2) };

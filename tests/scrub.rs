@@ -1,4 +1,4 @@
-//! SEU scrubbing (DESIGN.md §11): a clean blob scrubs clean, every single-bit flip is found
+//! SEU scrubbing (docs/architecture.md, reliability): a clean blob scrubs clean, every single-bit flip is found
 //! within one cycle and the failing tensor is named.
 
 use std::path::PathBuf;

@@ -56,7 +56,7 @@ const VARIANTS: &[Variant] = &[
         inputs: "fixtures/tier1/visual.safetensors",
         expected: "fixtures/tier2/visual.json",
     },
-    // int8: tier 3 holds its own inputs and expectations in one file (DESIGN.md §5 tier 3).
+    // int8: tier 3 holds its own inputs and expectations in one file (tier 3, docs/architecture.md).
     Variant {
         name: "fusion-int8",
         precision: "int8",

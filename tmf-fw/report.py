@@ -7,7 +7,7 @@ Per variant (model-precision) it combines the flash slices: figures from the ELF
 (readelf) and from the decoded defmt lines `tmf-fw: start|case|summary key=value ...`.
 Exits 1 if any slice is missing its summary, a case is not bit-exact, cases are missing or
 duplicated, the instruction counter was not calibrated (qemu without -icount), or a figure is
-over a DESIGN.md §10 must (RAM, int8 flash, instruction spread).
+over a budget must (docs/architecture.md) (RAM, int8 flash, instruction spread).
 """
 import json
 import re
@@ -18,7 +18,7 @@ from pathlib import Path
 FLASH = (0x0000_0000, 2 * 1024 * 1024)  # memory.x FLASH
 DTCM = (0x2000_0000, 128 * 1024)  # memory.x RAM
 BUDGETS_KIB = {"f32": {"must": 192, "aim": 128}, "int8": {"must": 64, "aim": 48}}
-# Flash (code + weights): DESIGN.md §10 budgets only the int8 image.
+# Flash (code + weights): the budgets (docs/architecture.md) cover only the int8 image.
 FLASH_BUDGETS_KIB = {"int8": {"must": 512, "aim": 384}}
 SPREAD_MUST_PCT = 1.0
 SPREAD_AIM_PCT = {"int8": 0.0}
@@ -139,7 +139,7 @@ def main():
         }
         report["entries"].append(entry)
         for what in over_the_must(entry):
-            print(f"report.py: {variant}: {what} is over DESIGN.md §10's must", file=sys.stderr)
+            print(f"report.py: {variant}: {what} is over the budget's must (docs/architecture.md)", file=sys.stderr)
             ok = False
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "report.md").write_text(markdown(report))
@@ -152,7 +152,7 @@ def main():
 
 
 def over_the_must(e):
-    """The DESIGN.md §10 musts an entry breaks (each fails the run: the budgets are checked, not
+    """The budget musts (docs/architecture.md) an entry breaks (each fails the run: the budgets are checked, not
     only reported)."""
     p = e["precision"]
     over = []
@@ -190,7 +190,7 @@ def markdown(report):
             f"| {e['instructions_per_inference']:,} | {e['instructions_spread_pct']:.3f} % (≤ {SPREAD_MUST_PCT} %) "
             f"| {e['fixtures_bit_exact']}/{e['fixtures_total']} |"
         )
-    lines += ["", "Against DESIGN.md §10 (must / aim):", ""]
+    lines += ["", "Against the budgets (docs/architecture.md) (must / aim):", ""]
     for e in report["entries"]:
         p = e["precision"]
         b = BUDGETS_KIB.get(p, {"must": 0, "aim": 0})

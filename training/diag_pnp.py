@@ -1,4 +1,4 @@
-"""Diagnostic (issue 4): is the attitude in the features even though the rotation head does not
+"""Diagnostic: is the attitude in the features even though the rotation head does not
 learn it? A finished run's training-only keypoint head (`Trainee.aux`, `train.py`) predicts, from
 every image token entering the last layer, where the 11 Tango keypoints project. This script
 averages those predictions per frame, solves PnP (OpenCV, EPnP then Levenberg-Marquardt) against

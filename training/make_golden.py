@@ -1,4 +1,4 @@
-"""Write the tier-1 golden vectors (DESIGN.md §5): a fixed-seed TMF-Net per modality set,
+"""Write the tier-1 golden vectors (docs/architecture.md, golden tiers): a fixed-seed TMF-Net per modality set,
 exported to safetensors, and reference outputs computed by the PyTorch model in float64 on
 the same (f32) weights, so the expectation carries no f32 rounding of its own.
 

@@ -1,4 +1,4 @@
-"""PyTorch reference TMF-Net (DESIGN.md §3), with the same semantics as `tmf-nostd`.
+"""PyTorch reference TMF-Net (docs/architecture.md), with the same semantics as `tmf-nostd`.
 
 Written from the spec, not from the Rust code. Differences from the crate are only in
 floating-point summation order (PyTorch's kernels choose their own), which tier 1 bounds.

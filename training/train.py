@@ -1,4 +1,4 @@
-"""Train TMF-Net-S (fusion) or the visual baseline on simulator shards (DESIGN.md §7).
+"""Train TMF-Net-S (fusion) or the visual baseline on simulator shards (training/README.md).
 
     python training/train.py --config training/configs/fusion.json \
         --train data/train --val data/val --out runs/fusion [--threads 2]
@@ -137,7 +137,7 @@ def losses(model, batch, cfg, train: bool, gen: torch.Generator | None = None, s
     if cfg.get("lambda_aux_keypoints", 0.0) > 0:
         # `aux_symmetric`: per sample the minimum over the body's near-symmetries about z (the
         # keypoints of q ∘ s, identities permuted), so features that cannot yet tell the
-        # symmetric faces apart are not pulled to their average (training/README.md, session 6).
+        # symmetric faces apart are not pulled to their average (training/README.md).
         syms = BODY_Z_SYMMETRY if cfg.get("aux_symmetric", False) else BODY_Z_SYMMETRY[:1]
         per = []
         for sym in syms:

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Bench suite, light (issue 8): the criterion benches compile (release, sharing artifacts with
+# Bench suite, light: the criterion benches compile (release, sharing artifacts with
 # the release conformance run) and the peer/cost-growth drivers parse. It does NOT time
 # anything and does not build benches/peers (tract): the timed runs are slow and need a
 # quiet machine, so they are run by hand (docs/perf/README.md).

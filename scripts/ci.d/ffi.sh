@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# C ABI suite (issue 10), run by scripts/test.sh after the workspace tests; also runs alone.
+# C ABI suite, run by scripts/test.sh after the workspace tests; also runs alone.
 #   1. include/tmf.h is what cbindgen generates from tmf-ffi/src/lib.rs (fails if stale);
 #   2. the staticlib builds for the host and for thumbv7em-none-eabihf, exports exactly the
 #      functions the header declares, and its own code references no panic path;

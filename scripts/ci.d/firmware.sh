@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Firmware suite (issue 7): the flight crate on a Cortex-M7 under qemu mps2-an500.
+# Firmware suite: the flight crate on a Cortex-M7 under qemu mps2-an500.
 #   1. installs what it needs, idempotently: the thumbv7em-none-eabihf target, qemu-system-arm
 #      (Debian), defmt-print (crates.io, pinned), readelf (binutils);
 #   2. checks that the panic-never mechanism bites: an image with one deliberately reachable

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Tier 3 from the numpy side (DESIGN.md §5): the independent integer reference
+# Tier 3 from the numpy side (docs/architecture.md, golden tiers): the independent integer reference
 # training/int8_ref.py must reproduce fixtures/tier3 bit for bit. numpy + safetensors only
 # (no torch). The Rust side of tier 3 is tests/int8_conformance.rs (run by cargo test).
 set -euo pipefail

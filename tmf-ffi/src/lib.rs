@@ -33,7 +33,7 @@
 //! rejected at load (100–199, one code per [`tmf_nostd::Error`] variant), an int8 blob's
 //! quantisation rejected at load (200–299). Range 300–399 (weight scrubbing) is reserved for
 //! functions that do not exist yet. A failing call changes nothing the caller owns except the optional
-//! diagnostic output it was given (DESIGN.md §11).
+//! diagnostic output it was given (docs/architecture.md, reliability).
 //!
 //! ## Panics
 //!

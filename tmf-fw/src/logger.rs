@@ -1,7 +1,7 @@
 //! A `defmt` global logger writing the encoded frames to the semihosting console.
 //!
 //! Why not the `defmt-semihosting` crate: its logger calls `panic!` on re-entrant use, and a
-//! reachable panic fails the panic-never release link (issue 7, item 5). This one has no panic
+//! reachable panic fails the panic-never release link. This one has no panic
 //! path: the firmware logs from thread mode only (no interrupt handler logs), so re-entry
 //! cannot happen, and if it ever did the run ends with a failure exit instead.
 

@@ -1,4 +1,4 @@
-//! TMF-Net on a Cortex-M7 (issue 7): runs every golden case compiled into this image through
+//! TMF-Net on a Cortex-M7: runs every golden case compiled into this image through
 //! the flight crate, compares the output bits with the frozen ones, reports instruction counts
 //! and peak stack over defmt, and exits qemu with success only if every case is bit-exact.
 //!

@@ -1,4 +1,4 @@
-//! `tmf eval`: Table I, the illumination-cycle figure and sensor-lock rates (DESIGN.md §8),
+//! `tmf eval`: Table I, the illumination-cycle figure and sensor-lock rates (docs/architecture.md),
 //! computed by running the flight crate on a seeded simulator scenario set.
 //!
 //! The scenario set is generated on the fly by `tmf-sim` from `(seed, frame index)`, so it is

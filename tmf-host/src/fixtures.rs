@@ -1,4 +1,4 @@
-//! Golden vectors (DESIGN.md §5).
+//! Golden vectors (docs/architecture.md, golden tiers).
 //!
 //! - Tier 1 (`fixtures/tier1/M.safetensors`): inputs and float64 PyTorch outputs, written by
 //!   `training/make_golden.py`. The crate must agree within [`TIER1_TOLERANCE`].

@@ -4,7 +4,7 @@
 //! - [`convert`]: safetensors → blob (`tmf convert`);
 //! - [`aligned`]: loads a blob file into a 16-byte-aligned buffer for in-place views;
 //! - [`images`]: reads and checks visible / thermal PNGs (`tmf infer`);
-//! - [`fixtures`]: the golden-vector tiers (DESIGN.md §5) and their comparison;
+//! - [`fixtures`]: the golden-vector tiers (docs/architecture.md, golden tiers) and their comparison;
 //! - [`quantise`]: post-training int8 quantisation and calibration (`tmf convert --int8`);
 //! - [`report`]: the JSON form of an estimate;
 //! - [`engines`], [`eval`], [`plot`]: `tmf eval` (Table I, Fig. 3) on simulator scenarios;

@@ -1,4 +1,4 @@
-//! Compile-time configuration of TMF-Net-S (DESIGN.md §3).
+//! Compile-time configuration of TMF-Net-S (docs/architecture.md).
 //!
 //! Every buffer in the crate is sized from these constants; a blob whose recorded
 //! [`ModelConfig`] differs from [`COMPILED`] is rejected at load

@@ -1,4 +1,4 @@
-//! The f32 kernels. Each fixes its operation order (DESIGN.md §5, tier 2): sums run in
+//! The f32 kernels. Each fixes its operation order (tier 2, docs/architecture.md): sums run in
 //! increasing index order, no fused multiply-add, transcendental functions from `libm`.
 
 use crate::config::{DIM, HEAD_DIM, MAX_TOKENS};
@@ -58,7 +58,7 @@ fn linear_tiled<const I: usize, const O: usize, const R: usize, const T: usize>(
 }
 
 /// Outputs per register tile of [`linear_rows`], chosen per target so that the
-/// `ROWS × TILE` accumulators fill the vector registers without spilling: four AVX-512
+/// `TOKEN_BLOCK × TILE` accumulators fill the vector registers without spilling: four AVX-512
 /// registers per row, two AVX, two SSE, and four scalar FPU registers elsewhere (Cortex-M7).
 /// The bits do not depend on it.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
@@ -74,7 +74,7 @@ pub const TILE: usize = 8;
 pub const TILE: usize = 4;
 
 /// Tokens per block of [`linear_rows`] in the encoder and the patch embedding.
-pub const ROWS: usize = 4;
+pub const TOKEN_BLOCK: usize = 4;
 
 /// LayerNorm over one token: biased variance, `((x - mean) * rstd) * g + b`. One row of
 /// [`layer_norm_rows`].
@@ -205,8 +205,8 @@ pub fn softmax_rows<const R: usize>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize)
 /// not vectorise). The maximum of a set does not depend on the order, except which of `+0` and
 /// `-0` is kept when both are the maximum; the softmax only subtracts it from each entry and
 /// exponentiates, where the two give the same bits (`expf(±0) = 1`, `v − ±0 = v` otherwise).
-/// Scalar cores: the serial fold (on the M7 the partial maxima cost +0.4 % instructions and
-/// raised the f32 spread, fusion 1.653 → 1.809 %).
+/// Scalar cores: the serial fold (on the M7 the partial maxima cost instructions and widen the
+/// f32 instruction spread across inputs; `tmf-fw/README.md`).
 #[cfg(not(target_arch = "x86_64"))]
 #[inline]
 fn row_max(row: &[f32]) -> f32 {
@@ -319,9 +319,9 @@ pub fn expf(x: f32) -> f32 {
 /// `v`, computed on every path: on scalar cores through [`core::hint::black_box`], so that LLVM
 /// cannot move the work behind a value into the branches that use it. In [`expf`] it did, and
 /// the inputs that select a cheap result (`|x| ≤ 2^-14`: every softmax row's maximum, and all
-/// the equal scores of a flat image) skipped the evaluation: the Cortex-M7's f32 instruction
-/// count varied by 1.65 % with the image, over DESIGN.md §10's 1 % (0.125 % with this, for
-/// +0.4 % instructions; `tmf-fw/README.md`). `black_box` is best-effort by its own contract and
+/// the equal scores of a flat image) skip the evaluation, and the Cortex-M7's f32 instruction
+/// count would vary with the image by more than the 1 % budget (`docs/architecture.md`; figures
+/// in `tmf-fw/README.md`). `black_box` is best-effort by its own contract and
 /// changes no value, only what is computed: `tmf-fw/report.sh` measures the spread and fails
 /// over 1 %. On x86_64 the identity: there the softmax's loop over [`expf`] vectorises, which an
 /// opaque value would prevent, and the budget is the M7's.
@@ -466,14 +466,14 @@ mod tests {
         let w: [[f32; 67]; 5] = core::array::from_fn(|i| core::array::from_fn(|o| 1.0 / (1.0 + (i * 67 + o) as f32) - 0.3));
         let b: [f32; 67] = core::array::from_fn(|o| 0.1 / (3.0 + o as f32));
         let l = Linear::<5, 67> { w: &w, b: &b };
-        let x: [[f32; 5]; ROWS] = core::array::from_fn(|r| core::array::from_fn(|i| 1.7 / (1.0 + (r * 5 + i) as f32) - 0.4));
+        let x: [[f32; 5]; TOKEN_BLOCK] = core::array::from_fn(|r| core::array::from_fn(|i| 1.7 / (1.0 + (r * 5 + i) as f32) - 0.4));
         // Every target's tile width, whichever this build uses.
-        let mut tiled = [[[0.0f32; 67]; ROWS]; 5];
+        let mut tiled = [[[0.0f32; 67]; TOKEN_BLOCK]; 5];
         linear_rows(&l, &x, &mut tiled[0]);
-        linear_tiled::<5, 67, ROWS, 4>(&l, &x, &mut tiled[1]);
-        linear_tiled::<5, 67, ROWS, 8>(&l, &x, &mut tiled[2]);
-        linear_tiled::<5, 67, ROWS, 16>(&l, &x, &mut tiled[3]);
-        linear_tiled::<5, 67, ROWS, 64>(&l, &x, &mut tiled[4]);
+        linear_tiled::<5, 67, TOKEN_BLOCK, 4>(&l, &x, &mut tiled[1]);
+        linear_tiled::<5, 67, TOKEN_BLOCK, 8>(&l, &x, &mut tiled[2]);
+        linear_tiled::<5, 67, TOKEN_BLOCK, 16>(&l, &x, &mut tiled[3]);
+        linear_tiled::<5, 67, TOKEN_BLOCK, 64>(&l, &x, &mut tiled[4]);
         for (r, xr) in x.iter().enumerate() {
             let mut one = [0.0f32; 67];
             linear(&l, xr, &mut one);
@@ -488,17 +488,17 @@ mod tests {
     #[test]
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn attention_kernels_give_the_bits_of_the_plain_sums() {
-        let q: [[f32; HEAD_DIM]; ROWS] = core::array::from_fn(|r| core::array::from_fn(|d| 0.9 / (1.0 + (d + 5 * r) as f32) - 0.2));
+        let q: [[f32; HEAD_DIM]; TOKEN_BLOCK] = core::array::from_fn(|r| core::array::from_fn(|d| 0.9 / (1.0 + (d + 5 * r) as f32) - 0.2));
         let kt: [[f32; MAX_TOKENS]; HEAD_DIM] =
             core::array::from_fn(|d| core::array::from_fn(|j| 1.3 / (2.0 + (d * MAX_TOKENS + j) as f32) - 0.01));
         let v: [[f32; DIM]; MAX_TOKENS] = core::array::from_fn(|j| core::array::from_fn(|c| 0.7 / (1.0 + (j + 3 * c) as f32) - 0.05));
         // Whole tiles, a remainder, no whole tile at all, and every model's token count.
         for n in [1, TILE - 1, TILE, TILE + 1, 2 * TILE + 3, 65, MAX_TOKENS].map(|n| n.min(MAX_TOKENS)) {
-            let mut rows = [[f32::NAN; MAX_TOKENS]; ROWS];
+            let mut rows = [[f32::NAN; MAX_TOKENS]; TOKEN_BLOCK];
             attention_scores_rows(&q, &kt, 0.25, &mut rows, n);
             let mut one = [[f32::NAN; MAX_TOKENS]; 1];
-            attention_scores_rows(core::array::from_ref(&q[ROWS - 1]), &kt, 0.25, &mut one, n);
-            assert_eq!(one[0].map(f32::to_bits), rows[ROWS - 1].map(f32::to_bits), "one row = the block's row");
+            attention_scores_rows(core::array::from_ref(&q[TOKEN_BLOCK - 1]), &kt, 0.25, &mut one, n);
+            assert_eq!(one[0].map(f32::to_bits), rows[TOKEN_BLOCK - 1].map(f32::to_bits), "one row = the block's row");
             for (r, row) in rows.iter().enumerate() {
                 for (j, &got) in row[..n].iter().enumerate() {
                     let plain = q[r].iter().zip(&kt).fold(0.0f32, |s, (qd, kd)| s + qd * kd[j]) * 0.25;

@@ -1,6 +1,6 @@
 //! # tmf-nostd — the TMF-Net flight core
 //!
-//! A `no_std`, allocation-free, panic-free f32 forward pass of TMF-Net-S (DESIGN.md §3):
+//! A `no_std`, allocation-free, panic-free f32 forward pass of TMF-Net-S (docs/architecture.md):
 //! visible and thermal patch tokens, a Fourier-encoded LRF range token, a pre-LayerNorm
 //! transformer encoder, and translation, rotation and pointing (Δq) heads.
 //!

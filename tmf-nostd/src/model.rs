@@ -4,7 +4,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::kernels::{add_assign, attention_context_rows, attention_scores_rows, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, ROWS};
+use crate::kernels::{add_assign, attention_context_rows, attention_scores_rows, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, TOKEN_BLOCK};
 use crate::output::{Estimate, Flags, HeadOutputs};
 use crate::state::RunState;
 use crate::weights::{Head, Layer, Linear, Weights};
@@ -244,20 +244,20 @@ impl<'a> Model<'a> {
         observer: &mut O,
     ) {
         let eps = self.norm.layernorm_eps;
-        // Keys and values of every token, then the queries, each `ROWS` tokens at a time
+        // Keys and values of every token, then the queries, each `TOKEN_BLOCK` tokens at a time
         // (the rest one by one): a block shares every weight load, and no output's operations
         // change. Each query reads only its own row of x (plus K, V computed first), so the
         // residual stream is updated in place, block by block.
         for (start, whole) in blocks(tokens) {
             if whole {
-                key_values::<ROWS>(layer, eps, s, start);
+                key_values::<TOKEN_BLOCK>(layer, eps, s, start);
             } else {
                 key_values::<1>(layer, eps, s, start);
             }
         }
         for (start, whole) in blocks(queries) {
             if whole {
-                query_block::<ROWS, O>(layer, eps, l, tokens, s, start, observer);
+                query_block::<TOKEN_BLOCK, O>(layer, eps, l, tokens, s, start, observer);
             } else {
                 query_block::<1, O>(layer, eps, l, tokens, s, start, observer);
             }
@@ -318,7 +318,7 @@ pub(crate) fn gather_patch<T: Copy, U>(patch: &mut [U; PATCH_DIM], image: &[T; P
 }
 
 /// Tokens `first .. first + PATCHES`: the patch projection of `image` (each pixel mapped by
-/// `pixel`) plus positional and modality embeddings, `ROWS` patches at a time.
+/// `pixel`) plus positional and modality embeddings, `TOKEN_BLOCK` patches at a time.
 #[allow(clippy::too_many_arguments)]
 fn embed_image<T: Copy>(
     proj: &Linear<'_, PATCH_DIM, DIM>,
@@ -326,17 +326,17 @@ fn embed_image<T: Copy>(
     pixel: impl Fn(T) -> f32,
     modality: Option<&[f32; DIM]>,
     pos: &[[f32; DIM]],
-    patch: &mut [[f32; PATCH_DIM]; ROWS],
+    patch: &mut [[f32; PATCH_DIM]; TOKEN_BLOCK],
     x: &mut [[f32; DIM]; MAX_TOKENS],
     first: usize,
 ) {
     let xs = x.get_mut(first..first + PATCHES).unwrap_or(&mut []);
     let ps = pos.get(first..first + PATCHES).unwrap_or(&[]);
-    for (b, (xb, pb)) in xs.chunks_exact_mut(ROWS).zip(ps.chunks_exact(ROWS)).enumerate() {
+    for (b, (xb, pb)) in xs.chunks_exact_mut(TOKEN_BLOCK).zip(ps.chunks_exact(TOKEN_BLOCK)).enumerate() {
         for (r, pr) in patch.iter_mut().enumerate() {
-            gather_patch(pr, image, b * ROWS + r, &pixel);
+            gather_patch(pr, image, b * TOKEN_BLOCK + r, &pixel);
         }
-        if let Ok(xb) = <&mut [[f32; DIM]; ROWS]>::try_from(xb) {
+        if let Ok(xb) = <&mut [[f32; DIM]; TOKEN_BLOCK]>::try_from(xb) {
             linear_rows(proj, patch, xb);
             for (xr, p) in xb.iter_mut().zip(pb) {
                 add_assign(xr, p);
@@ -348,13 +348,13 @@ fn embed_image<T: Copy>(
     }
 }
 
-const _: () = assert!(PATCHES.is_multiple_of(ROWS), "image tokens come in whole blocks");
+const _: () = assert!(PATCHES.is_multiple_of(TOKEN_BLOCK), "image tokens come in whole blocks");
 
-/// How `0..n` is cut into work: `(start, true)` for each whole block of `ROWS` rows, then
+/// How `0..n` is cut into work: `(start, true)` for each whole block of `TOKEN_BLOCK` rows, then
 /// `(i, false)` for each remaining row.
 fn blocks(n: usize) -> impl Iterator<Item = (usize, bool)> {
-    let whole = n - n % ROWS;
-    (0..whole).step_by(ROWS).map(|start| (start, true)).chain((whole..n).map(|i| (i, false)))
+    let whole = n - n % TOKEN_BLOCK;
+    (0..whole).step_by(TOKEN_BLOCK).map(|start| (start, true)).chain((whole..n).map(|i| (i, false)))
 }
 
 /// LayerNorm 1, key and value of the `R` tokens from `start` into `kt` and `v`.

@@ -59,7 +59,7 @@ pub struct Estimate {
 }
 
 impl Estimate {
-    /// The output contract of every inference (DESIGN.md §11): each output is finite or its
+    /// The output contract of every inference (docs/architecture.md, reliability): each output is finite or its
     /// validity flag is clear, and the pointing error is finite.
     ///
     /// ```

@@ -1,7 +1,7 @@
 //! The mutable working memory of one forward pass (the weights are elsewhere, immutable).
 
 use crate::config::*;
-use crate::kernels::ROWS;
+use crate::kernels::TOKEN_BLOCK;
 
 /// All working memory of a forward pass, owned by the caller so that flight software
 /// decides where it lives (a `static`, the stack, a particular RAM region).
@@ -21,21 +21,21 @@ pub struct RunState {
     pub(crate) kt: [[f32; MAX_TOKENS]; DIM],
     /// `[tokens, DIM]` values of the current layer.
     pub(crate) v: [[f32; DIM]; MAX_TOKENS],
-    /// `[ROWS, tokens]` attention scores, then weights, of one block of queries and one head.
-    pub(crate) scores: [[f32; MAX_TOKENS]; ROWS],
-    /// `[ROWS, PATCH_DIM]` normalised image patches of one block of tokens.
-    pub(crate) patch: [[f32; PATCH_DIM]; ROWS],
-    /// `[ROWS, DIM]` normalised tokens of one block (row 0 also the final CLS state).
-    pub(crate) h: [[f32; DIM]; ROWS],
-    /// `[ROWS, DIM]` queries of one block.
-    pub(crate) q: [[f32; DIM]; ROWS],
-    /// `[ROWS, DIM]` attention contexts of one block (heads side by side).
-    pub(crate) ctx: [[f32; DIM]; ROWS],
-    /// `[ROWS, DIM]` keys on their way into `kt`, then output projections before they join
+    /// `[TOKEN_BLOCK, tokens]` attention scores, then weights, of one block of queries and one head.
+    pub(crate) scores: [[f32; MAX_TOKENS]; TOKEN_BLOCK],
+    /// `[TOKEN_BLOCK, PATCH_DIM]` normalised image patches of one block of tokens.
+    pub(crate) patch: [[f32; PATCH_DIM]; TOKEN_BLOCK],
+    /// `[TOKEN_BLOCK, DIM]` normalised tokens of one block (row 0 also the final CLS state).
+    pub(crate) h: [[f32; DIM]; TOKEN_BLOCK],
+    /// `[TOKEN_BLOCK, DIM]` queries of one block.
+    pub(crate) q: [[f32; DIM]; TOKEN_BLOCK],
+    /// `[TOKEN_BLOCK, DIM]` attention contexts of one block (heads side by side).
+    pub(crate) ctx: [[f32; DIM]; TOKEN_BLOCK],
+    /// `[TOKEN_BLOCK, DIM]` keys on their way into `kt`, then output projections before they join
     /// the residual stream.
-    pub(crate) proj: [[f32; DIM]; ROWS],
-    /// `[ROWS, MLP_HIDDEN]` MLP hidden activations of one block.
-    pub(crate) hidden: [[f32; MLP_HIDDEN]; ROWS],
+    pub(crate) proj: [[f32; DIM]; TOKEN_BLOCK],
+    /// `[TOKEN_BLOCK, MLP_HIDDEN]` MLP hidden activations of one block.
+    pub(crate) hidden: [[f32; MLP_HIDDEN]; TOKEN_BLOCK],
     /// `[FOURIER_FEATURES]` the Fourier features `γ(r)`.
     pub(crate) gamma: [f32; FOURIER_FEATURES],
     /// `[RANGE_HIDDEN]` the range MLP's hidden activation; also the output heads' (same width).
@@ -54,13 +54,13 @@ impl RunState {
             x: [[0.0; DIM]; MAX_TOKENS],
             kt: [[0.0; MAX_TOKENS]; DIM],
             v: [[0.0; DIM]; MAX_TOKENS],
-            scores: [[0.0; MAX_TOKENS]; ROWS],
-            patch: [[0.0; PATCH_DIM]; ROWS],
-            h: [[0.0; DIM]; ROWS],
-            q: [[0.0; DIM]; ROWS],
-            ctx: [[0.0; DIM]; ROWS],
-            proj: [[0.0; DIM]; ROWS],
-            hidden: [[0.0; MLP_HIDDEN]; ROWS],
+            scores: [[0.0; MAX_TOKENS]; TOKEN_BLOCK],
+            patch: [[0.0; PATCH_DIM]; TOKEN_BLOCK],
+            h: [[0.0; DIM]; TOKEN_BLOCK],
+            q: [[0.0; DIM]; TOKEN_BLOCK],
+            ctx: [[0.0; DIM]; TOKEN_BLOCK],
+            proj: [[0.0; DIM]; TOKEN_BLOCK],
+            hidden: [[0.0; MLP_HIDDEN]; TOKEN_BLOCK],
             gamma: [0.0; FOURIER_FEATURES],
             small: [0.0; RANGE_HIDDEN],
         }

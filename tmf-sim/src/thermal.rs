@@ -384,7 +384,7 @@ pub fn random_rotation<R: rand::Rng>(rng: &mut R) -> UnitQuaternion<f64> {
     ))
 }
 
-/// Default element properties; MLI patches draw α and ε within the DESIGN ranges (crinkled foil varies).
+/// Default element properties; MLI patches draw α and ε within the ranges of `tmf-sim/README.md` (crinkled foil varies).
 pub fn element_props<R: rand::Rng>(rng: &mut R) -> Vec<ElementProps> {
     let mut v = Vec::with_capacity(N_ELEMENTS);
     for f in 0..N_FACES {

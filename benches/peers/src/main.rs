@@ -1,4 +1,4 @@
-//! The Rust engines of the side-by-side latency comparison (issue 8), behind a line protocol
+//! The Rust engines of the side-by-side latency comparison, behind a line protocol
 //! so that `benches/compare_peers.py` can interleave them with ONNX Runtime and PyTorch,
 //! which run in the Python driver process.
 //!
@@ -101,13 +101,11 @@ impl Engine for CrateF32 {
     }
 }
 
-#[cfg(tmf_int8)]
 struct CrateInt8 {
     model: tmf_nostd::Int8Model<'static>,
     state: Box<tmf_nostd::Int8RunState>,
 }
 
-#[cfg(tmf_int8)]
 impl Engine for CrateInt8 {
     fn infer(&mut self, c: &Case) -> Result<Outputs> {
         let frame = tmf_nostd::Frame { visible: &c.visible, thermal: &c.thermal, range_m: c.range_m };
@@ -188,13 +186,10 @@ fn engines(a: &Args) -> Result<Vec<(&'static str, Box<dyn Engine>)>> {
     let model = tmf_nostd::Model::new_checked(blob).map_err(|e| anyhow!("{}: {e}", a.blob_f32.display()))?;
     out.push(("crate-f32", Box::new(CrateF32 { model, state: Box::new(tmf_nostd::RunState::new()) })));
     match &a.blob_int8 {
-        #[cfg(tmf_int8)]
         Some(path) => {
             let model = tmf_nostd::Int8Model::new_checked(read_aligned(path)?).map_err(|e| anyhow!("{}: {e}", path.display()))?;
             out.push(("crate-int8", Box::new(CrateInt8 { model, state: Box::new(tmf_nostd::Int8RunState::new()) })));
         }
-        #[cfg(not(tmf_int8))]
-        Some(path) => bail!("{} given, but this tree's tmf-nostd has no int8 engine (Int8Model)", path.display()),
         None => {}
     }
     out.push(("tract-f32", Box::new(tract_engine(&a.onnx)?)));

@@ -10,7 +10,8 @@
 //! **Why `unsafe` is allowed here (and only here).** LLVM auto-vectorises each output's dot
 //! product but reduces each output horizontally on its own, which costs as many instructions
 //! as its multiply-adds, and it never forms the 4-way `vpdpbusd` from the crate's loops
-//! (`docs/perf/README.md`, fifth pass: the linear layers were 43 % of the native int8 pass).
+//! (`docs/perf/README.md`: without these kernels the linear layers are the largest part of the
+//! native int8 pass).
 //! Calling a `#[target_feature]` function from a function without the attribute is `unsafe`
 //! in Rust even when the build enables the features globally, so each entry point below holds
 //! one `unsafe` call whose soundness rests on `cfg(tmf_avx512)`. The intrinsics themselves

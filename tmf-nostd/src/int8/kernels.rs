@@ -38,9 +38,9 @@ pub fn sat16(v: i64) -> i16 {
 }
 
 /// Output channels per block of [`accumulate`]: eight accumulators fit the Cortex-M7's registers
-/// (Cortex-M7 fusion int8, instructions per frame: 4 → 114.2 M, 8 → 107.2 M, 16 → 117.3 M as they
-/// spill); x86 is indifferent. The bits do not depend on it.
-pub const ROWS: usize = 8;
+/// (four leave registers idle, sixteen spill: both cost more instructions, `tmf-fw/README.md`);
+/// x86 is indifferent. The bits do not depend on it.
+pub const CHANNEL_BLOCK: usize = 8;
 
 /// `Σ_i x_i · w_i` (exact in `i32` by the load-time bounds; order irrelevant).
 ///
@@ -73,20 +73,20 @@ fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
 /// `acc_o = bias_o + Σ_i x_i · w[o][i]` (exact; order irrelevant), into `acc[..O]`.
 ///
 /// The `[out, in]` layout makes each output a dot product over contiguous memory. On x86_64
-/// each output of a block of [`ROWS`] is its own reduction (vectorised over the inputs); on
-/// scalar cores such as the Cortex-M7 the block walks the inputs once with [`ROWS`]
+/// each output of a block of [`CHANNEL_BLOCK`] is its own reduction (vectorised over the inputs); on
+/// scalar cores such as the Cortex-M7 the block walks the inputs once with [`CHANNEL_BLOCK`]
 /// accumulators in registers (each input loaded once per block). Integer sums are exact, so
 /// both orders give the same bits.
 #[inline]
 pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
     // Widened once per call: both loop forms read `i16` inputs.
     let x: [i16; I] = x.map(Into::into);
-    let blocks = O / ROWS;
-    for ((ab, wb), bb) in acc.chunks_exact_mut(ROWS).zip(l.w.chunks_exact(ROWS)).zip(l.rq[0].chunks_exact(ROWS)).take(blocks) {
+    let blocks = O / CHANNEL_BLOCK;
+    for ((ab, wb), bb) in acc.chunks_exact_mut(CHANNEL_BLOCK).zip(l.w.chunks_exact(CHANNEL_BLOCK)).zip(l.rq[0].chunks_exact(CHANNEL_BLOCK)).take(blocks) {
         block(&x, wb, ab, bb);
     }
     // Outputs past the last whole block (the 3- and 4-wide heads): one dot product each.
-    for ((a, w), b) in acc.iter_mut().zip(l.w.iter()).zip(l.rq[0].iter()).take(O).skip(blocks * ROWS) {
+    for ((a, w), b) in acc.iter_mut().zip(l.w.iter()).zip(l.rq[0].iter()).take(O).skip(blocks * CHANNEL_BLOCK) {
         *a = b.wrapping_add(dot(&x, w));
     }
 }
@@ -115,7 +115,7 @@ impl<'l, 'a, const I: usize, const O: usize> Linear<'l, 'a, I, O> {
     }
 }
 
-/// One block of [`ROWS`] outputs: `acc_j = bias_j + x · w_j`.
+/// One block of [`CHANNEL_BLOCK`] outputs: `acc_j = bias_j + x · w_j`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
@@ -128,7 +128,7 @@ fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i
 #[cfg(not(target_arch = "x86_64"))]
 #[inline(always)]
 fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
-    let mut s = [0i32; ROWS];
+    let mut s = [0i32; CHANNEL_BLOCK];
     for (s, b) in s.iter_mut().zip(bias.iter()) {
         *s = *b;
     }

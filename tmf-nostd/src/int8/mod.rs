@@ -1,4 +1,4 @@
-//! The integer-only int8 forward pass (DESIGN.md §5 tier 3; the arithmetic is specified in
+//! The integer-only int8 forward pass (tier 3, docs/architecture.md; the arithmetic is specified in
 //! `docs/int8-spec.md`, which an independent numpy implementation, `training/int8_ref.py`,
 //! follows bit for bit).
 //!
