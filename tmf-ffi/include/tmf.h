@@ -443,8 +443,8 @@ extern "C" {
  * it once at start-up, not per frame.
  *
  * The precision is detected from the blob: an f32 or an int8 blob is accepted (see
- * `tmf_model_get_info`'s `precision`). An int8 blob is checked structurally twice (the f32
- * binding is tried first and declines it after the CRCs), so its load reads the blob twice.
+ * `tmf_model_get_info`'s `precision`): the blob is parsed and its CRCs checked once, then
+ * bound as the precision its tensor table names.
  *
  * On success `*model` is loaded. On failure it is left exactly as it was (a previously loaded
  * model stays usable), and the returned code says why.

@@ -73,6 +73,7 @@ extern crate std;
 
 use core::ffi::c_char;
 use core::mem::{align_of, size_of};
+use tmf_nostd::blob::Precision;
 use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState, PIXELS};
 
 /// Version of this C ABI: bumped whenever a struct layout, a function signature or the
@@ -485,8 +486,8 @@ unsafe fn loaded<'m>(model: *const tmf_model) -> Result<&'m Core, tmf_status> {
 /// it once at start-up, not per frame.
 ///
 /// The precision is detected from the blob: an f32 or an int8 blob is accepted (see
-/// `tmf_model_get_info`'s `precision`). An int8 blob is checked structurally twice (the f32
-/// binding is tried first and declines it after the CRCs), so its load reads the blob twice.
+/// `tmf_model_get_info`'s `precision`): the blob is parsed and its CRCs checked once, then
+/// bound as the precision its tensor table names.
 ///
 /// On success `*model` is loaded. On failure it is left exactly as it was (a previously loaded
 /// model stays usable), and the returned code says why.
@@ -535,13 +536,11 @@ fn load(model: *mut tmf_model, blob: *const u8, blob_len: usize) -> (tmf_status,
     // the `'static` lifetime stands for here; `u8` needs no alignment and every byte is a
     // valid `u8`; `blob_len <= isize::MAX` (checked).
     let bytes: &'static [u8] = unsafe { core::slice::from_raw_parts(blob, blob_len) };
-    // Precision detection: the f32 binding declines an int8 blob with `WrongPrecision` (after
-    // the structural checks, which are the same for both), and only then is int8 tried.
-    let core = match Model::new_checked(bytes) {
-        Ok(m) => Ok(Core::F32(m)),
-        Err(tmf_nostd::Error::WrongPrecision) => Int8Model::new_checked(bytes).map(Core::Int8),
-        Err(e) => Err(e),
-    };
+    // One parse (structure and every CRC), then the binding its precision names.
+    let core = tmf_nostd::blob::Blob::parse(bytes).and_then(|blob| match blob.precision() {
+        Precision::F32 => Model::from_blob(&blob).map(Core::F32),
+        Precision::Int8 => Int8Model::from_blob(&blob).map(Core::Int8),
+    });
     match core {
         Ok(m) => {
             // SAFETY: `model` is non-null, aligned (checked) and writable (precondition);

@@ -214,6 +214,16 @@ fn read_u32(bytes: &[u8], at: usize) -> Option<u32> {
     Some(u32::from_le_bytes(b))
 }
 
+/// The arithmetic a blob was made for, told by its patch projection's dtype (`i8`: int8).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Precision {
+    /// f32 weights: [`crate::Model`].
+    F32,
+    /// int8 weights with integer requantisation: [`crate::Int8Model`].
+    Int8,
+}
+
 impl<'a> Blob<'a> {
     /// Validate `bytes` as a blob. The checks, in order: buffer alignment, preamble
     /// length, magic, version, header length, header decode, data placement, total length,
@@ -319,6 +329,18 @@ impl<'a> Blob<'a> {
             return Err(Error::NonZeroPadding { index: count });
         }
         Ok(Blob { data, info: header, table, count, header_len })
+    }
+
+    /// Which precision the blob holds, so a caller picks the model type after one parse.
+    pub fn precision(&self) -> Precision {
+        let int8 = self
+            .entries()
+            .any(|t| (t.name == "visible.proj.wt" || t.name == "visible.proj.w") && t.dtype == DType::I8);
+        if int8 {
+            Precision::Int8
+        } else {
+            Precision::F32
+        }
     }
 
     /// The fixed part of the header.

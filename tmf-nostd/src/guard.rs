@@ -25,8 +25,9 @@
 //! # Ok::<(), tmf_nostd::Error>(())
 //! ```
 
-use crate::model::{forward, Walk};
-use crate::{Error, Estimate, Frame};
+use crate::output::Estimate;
+use crate::walk::{forward, Frame, Walk};
+use crate::Error;
 
 /// Consistency test between the LRF range and the image-only range estimate.
 #[derive(Clone, Copy, Debug, PartialEq)]

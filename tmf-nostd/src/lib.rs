@@ -7,10 +7,12 @@
 //! Layers, bottom up:
 //! - [`config`]: the compile-time sizes and the [`ModalitySet`];
 //! - [`crop`]: sensor frames (512×512) to network inputs, integer-only: the 4×4 binning and the crop;
-//! - [`blob`]: the weight-blob wire format (structure, alignment, checksums);
+//! - [`blob`]: the weight-blob wire format (structure, alignment, checksums) and its [`blob::Precision`];
+//! - `bind`: what binding a blob shares across precisions (configuration, normalisation, tensor lookup);
 //! - [`weights`]: typed fixed-size views of every tensor, bound to the compiled configuration;
 //! - [`kernels`]: the f32 kernels, with a fixed operation order (bit-reproducible);
-//! - [`Model`], [`RunState`], [`Frame`], [`Estimate`]: the forward pass;
+//! - `walk`: the one model walk both precisions run ([`Frame`] in, [`Estimate`] out);
+//! - [`Model`], [`RunState`]: the f32 network's stages;
 //! - [`int8`]: the integer-only int8 forward pass ([`Int8Model`], [`Int8RunState`]),
 //!   specified in `docs/int8-spec.md`, sharing the model walk with the f32 path; on x86_64
 //!   builds with AVX-512 VNNI (`cfg(tmf_avx512)`; GELU also needs VBMI, `build.rs`) its kernels have
@@ -30,6 +32,7 @@
 #[cfg(target_endian = "big")]
 compile_error!("the blob stores little-endian tensors that are viewed in place");
 
+mod bind;
 pub mod blob;
 pub mod config;
 pub mod crop;
@@ -41,12 +44,14 @@ mod model;
 mod output;
 pub mod scrub;
 mod state;
+mod walk;
 pub mod weights;
 
 pub use blob::Normalisation;
 pub use config::{ModalitySet, ModelConfig, IMAGE, PIXELS};
 pub use error::{Error, TensorName};
 pub use int8::{Int8Model, Int8RunState};
-pub use model::{AttentionObserver, Frame, Model, ThermalImage, VisibleImage};
+pub use model::Model;
+pub use walk::{AttentionObserver, Frame, ThermalImage, VisibleImage};
 pub use output::{Estimate, Flags, HeadOutputs};
 pub use state::RunState;

@@ -1,10 +1,10 @@
-//! The blob, layer 2: typed, fixed-size, zero-copy views of every tensor the compiled
+//! The blob, layer 3 (f32): typed, fixed-size, zero-copy views of every tensor the compiled
 //! model needs. Names and shapes are listed in `docs/blob-format.md`.
 
-use crate::blob::{Blob, DType, MAX_TENSORS};
+use crate::bind::{fc_name, name, Picker};
+use crate::blob::{Blob, DType, Precision};
 use crate::config::*;
 use crate::error::{Error, TensorName};
-use core::fmt::Write;
 
 /// A linear layer `y = x W + b`, weights stored `[in, out]` so that the forward pass
 /// accumulates one input at a time across all outputs (vectorises without reassociation).
@@ -103,48 +103,9 @@ pub struct Weights<'a> {
     pub pointing: Head<'a, POINTING_OUT>,
 }
 
-/// Looks tensors up by name, checks dtype and shape, and remembers which table rows were
-/// used so that leftovers can be rejected.
-pub(crate) struct Picker<'b, 'a> {
-    pub(crate) blob: &'b Blob<'a>,
-    pub(crate) used: [bool; MAX_TENSORS],
-}
-
-pub(crate) fn name(prefix: &str, layer: Option<usize>, suffix: &str) -> TensorName {
-    let mut s = TensorName::new();
-    // A name that does not fit is truncated; it then matches nothing and reports missing.
-    let _ = match layer {
-        Some(l) => write!(s, "{prefix}.{l}.{suffix}"),
-        None if suffix.is_empty() => write!(s, "{prefix}"),
-        None => write!(s, "{prefix}.{suffix}"),
-    };
-    s
-}
-
 impl<'a> Picker<'_, 'a> {
     fn slice(&mut self, name: TensorName, shape: &[usize]) -> Result<&'a [f32], Error> {
         self.typed(name, shape, DType::F32)
-    }
-
-    /// The tensor `name`, which must have exactly `dtype` and `shape`, viewed as `T`.
-    pub(crate) fn typed<T: bytemuck::Pod>(&mut self, name: TensorName, shape: &[usize], dtype: DType) -> Result<&'a [T], Error> {
-        let (index, entry) = self
-            .blob
-            .entries()
-            .enumerate()
-            .find(|(_, t)| t.name == name)
-            .ok_or_else(|| Error::MissingTensor { name: name.clone() })?;
-        let shape_ok = entry.shape.len() == shape.len()
-            && entry.shape.iter().zip(shape).all(|(&a, &b)| a as usize == b);
-        if entry.dtype != dtype || !shape_ok {
-            return Err(Error::ShapeMismatch { name });
-        }
-        if let Some(u) = self.used.get_mut(index) {
-            *u = true;
-        }
-        self.blob
-            .tensor_as(&entry, dtype)
-            .ok_or(Error::ShapeMismatch { name })
     }
 
     fn vector<const N: usize>(&mut self, name: TensorName) -> Result<&'a [f32; N], Error> {
@@ -204,38 +165,13 @@ impl<'a> Picker<'_, 'a> {
             fc2: self.linear("layers", at, "mlp.fc2")?,
         })
     }
-
-    /// Every table row must have been picked exactly once.
-    pub(crate) fn finish(&self) -> Result<(), Error> {
-        let n = self.blob.len();
-        match self.used.iter().take(n).position(|u| !u) {
-            Some(index) => Err(Error::UnexpectedTensor { index: index as u16 }),
-            None => Ok(()),
-        }
-    }
-}
-
-pub(crate) fn fc_name(which: &str, k: u8) -> heapless::String<24> {
-    let mut s = heapless::String::new();
-    let _ = write!(s, "{which}.fc{k}");
-    s
 }
 
 impl<'a> Weights<'a> {
     /// Bind every tensor of a structurally valid blob to the compiled configuration.
     pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
-        let header = blob.info();
-        if header.config != COMPILED {
-            return Err(Error::ConfigMismatch);
-        }
-        if !header.norm.is_valid() {
-            return Err(Error::BadNormalisation);
-        }
-        if crate::int8::weights::is_int8(blob) {
-            return Err(Error::WrongPrecision);
-        }
-        let modalities = header.modalities;
-        let mut p = Picker { blob, used: [false; MAX_TENSORS] };
+        let mut p = Picker::new(blob, Precision::F32)?;
+        let modalities = blob.info().modalities;
         let visible = p.linear("visible.proj", None, "")?;
         let fusion = if modalities.fused() {
             Some(FusionWeights {

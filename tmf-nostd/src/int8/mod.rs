@@ -21,7 +21,7 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::model::{forward, gather_patch, AttentionObserver, Frame, Walk};
+use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
 use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Embedding, Linear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
 use weights::{QHead, QLayer, SIN_TABLE};
@@ -67,8 +67,13 @@ impl<'a> Int8Model<'a> {
     /// Validate an int8 `blob` and bind it (16-byte aligned buffer; tensors read in place).
     /// An f32 blob is rejected with [`Error::WrongPrecision`].
     pub fn new_checked(blob: &'a [u8]) -> Result<Self, Error> {
-        let blob = Blob::parse(blob)?;
-        let weights = Int8Weights::bind(&blob)?;
+        Self::from_blob(&Blob::parse(blob)?)
+    }
+
+    /// Bind an already parsed blob ([`Error::WrongPrecision`] for an f32 one; see
+    /// [`Blob::precision`]).
+    pub fn from_blob(blob: &Blob<'a>) -> Result<Self, Error> {
+        let weights = Int8Weights::bind(blob)?;
         let header = blob.info();
         Ok(Int8Model { weights, modalities: header.modalities, norm: header.norm })
     }

@@ -2,10 +2,10 @@
 //! compiled configuration, with every quantisation parameter range-checked once at load so
 //! that no integer operation of the forward pass can overflow.
 
-use crate::blob::{Blob, DType, MAX_TENSORS};
+use crate::bind::{fc_name, name, Picker};
+use crate::blob::{Blob, DType, Precision};
 use crate::config::*;
 use crate::error::{Error, TensorName};
-use crate::weights::{fc_name, name, Picker};
 
 /// Entries of the shared sine table (one full turn).
 pub const SIN_TABLE: usize = 1024;
@@ -213,26 +213,12 @@ impl<'a> Picker<'_, 'a> {
 /// Whether a structurally valid blob holds an int8 model (its visible projection is `I8`).
 /// The `[in, out]` `.w` name of the first int8 layout counts too, so that such a blob is
 /// refused by `Int8Model` as missing `visible.proj.wt`, not as an f32 blob.
-pub fn is_int8(blob: &Blob<'_>) -> bool {
-    blob.entries().any(|t| (t.name == "visible.proj.wt" || t.name == "visible.proj.w") && t.dtype == DType::I8)
-}
-
 impl<'a> Int8Weights<'a> {
     /// Bind every tensor of a structurally valid int8 blob to the compiled configuration
     /// and check every quantisation parameter's range.
     pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
-        let header = blob.info();
-        if header.config != COMPILED {
-            return Err(Error::ConfigMismatch);
-        }
-        if !header.norm.is_valid() {
-            return Err(Error::BadNormalisation);
-        }
-        if !is_int8(blob) {
-            return Err(Error::WrongPrecision);
-        }
-        let modalities = header.modalities;
-        let mut p = Picker { blob, used: [false; MAX_TENSORS] };
+        let mut p = Picker::new(blob, Precision::Int8)?;
+        let modalities = blob.info().modalities;
         let visible = p.q_linear(name("visible.proj", None, ""))?;
         let fusion = if modalities.fused() {
             Some(QFusion {
