@@ -14,15 +14,26 @@ use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
 /// A loaded model. Construction validates the blob completely; after that, inference
 /// cannot fail or panic (no-panic-after-check contract).
 ///
-/// ```no_run
-/// # fn blob() -> &'static [u8] { &[] }
-/// use tmf_nostd::{Frame, Model, RunState};
-/// let model = Model::new_checked(blob())?;
-/// let mut state = RunState::new();
-/// let (visible, thermal) = ([0u8; tmf_nostd::PIXELS], [0u16; tmf_nostd::PIXELS]);
+/// ```
+/// use tmf_nostd::{Error, Frame, Model, RunState};
+/// #[repr(C, align(16))] // tensors are viewed in place: the blob must be 16-byte aligned
+/// struct Aligned<T: ?Sized>(T);
+/// static BLOB: &Aligned<[u8]> =
+///     &Aligned(*include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/blobs/fusion-random.f32.postcard")));
+///
+/// let model = Model::new_checked(&BLOB.0)?;
+/// let mut state = Box::new(RunState::new()); // 114 592 bytes: keep it off a small stack
+/// let (visible, thermal) = ([90u8; tmf_nostd::PIXELS], [5000u16; tmf_nostd::PIXELS]);
 /// let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m: Some(8.0) });
-/// assert!(est.flags.valid());
-/// # Ok::<(), tmf_nostd::Error>(())
+/// assert!(est.flags.valid() && est.flags.range_used);
+/// // A NaN range is a null return, flagged; the estimate is still made from the images.
+/// let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m: Some(f32::NAN) });
+/// assert!(est.flags.range_rejected && !est.flags.range_used);
+/// // An int8 blob is a typed error here (`Int8Model` binds it), never a misread.
+/// static INT8: &Aligned<[u8]> =
+///     &Aligned(*include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/blobs/fusion-random.int8.postcard")));
+/// assert_eq!(Model::new_checked(&INT8.0).err(), Some(Error::WrongPrecision));
+/// # Ok::<(), Error>(())
 /// ```
 #[derive(Clone, Copy, Debug)]
 pub struct Model<'a> {

@@ -45,6 +45,10 @@ struct Cli {
     /// Frames per shard file.
     #[arg(long, default_value_t = 2000)]
     frames_per_shard: u64,
+    /// Write full 128×128 frames instead (the pilot's full-frame control), with the window
+    /// `(256, 256, 512)`: the whole sensor frame.
+    #[arg(long)]
+    full_frame: bool,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -68,16 +72,14 @@ fn main() -> anyhow::Result<()> {
         let (frames, windows): (Vec<_>, Vec<_>) = (first..last)
             .into_par_iter()
             .map(|i| {
-                let (f, w) = sim.frame_in(cli.seed, i, Some(&jitter));
+                let (f, w) = sim.frame_in(cli.seed, i, (!cli.full_frame).then_some(&jitter));
+                let full = tmf_sim::CropWindow {
+                    u: 256.0,
+                    v: 256.0,
+                    side: 512.0,
+                };
                 pb.inc(1);
-                (
-                    f,
-                    w.unwrap_or(tmf_sim::CropWindow {
-                        u: f64::NAN,
-                        v: f64::NAN,
-                        side: f64::NAN,
-                    }),
-                )
+                (f, w.unwrap_or(full))
             })
             .unzip();
         let k = first / cli.frames_per_shard;

@@ -41,15 +41,20 @@ pub const HEAD_FRAC_BITS: i32 = 16;
 /// configuration, every tensor and every quantisation parameter's range); after that,
 /// inference cannot fail or panic.
 ///
-/// ```no_run
-/// # fn blob() -> &'static [u8] { &[] }
+/// ```
 /// use tmf_nostd::{Frame, Int8Model, Int8RunState};
-/// let model = Int8Model::new_checked(blob())?;
-/// let mut state = Int8RunState::new();
-/// let (visible, thermal) = ([0u8; tmf_nostd::PIXELS], [0u16; tmf_nostd::PIXELS]);
+/// #[repr(C, align(16))] // tensors are viewed in place: the blob must be 16-byte aligned
+/// struct Aligned<T: ?Sized>(T);
+/// static BLOB: &Aligned<[u8]> =
+///     &Aligned(*include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/blobs/fusion-random.int8.postcard")));
+///
+/// let model = Int8Model::new_checked(&BLOB.0)?;
+/// let mut state = Box::new(Int8RunState::new());
+/// let (visible, thermal) = ([90u8; tmf_nostd::PIXELS], [5000u16; tmf_nostd::PIXELS]);
 /// let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m: Some(8.0) });
+/// assert!(est.flags.range_used);
 /// let q16 = state.head_q16(); // the integer outputs behind est.raw
-/// # let _ = (est, q16);
+/// assert_eq!(q16.len(), 11);
 /// # Ok::<(), tmf_nostd::Error>(())
 /// ```
 #[derive(Clone, Copy, Debug)]
