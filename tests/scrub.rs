@@ -15,7 +15,7 @@ fn read(path: &str) -> AlignedBytes {
 fn a_clean_blob_scrubs_clean_and_cycles() {
     for path in ["fixtures/blobs/fusion-random.f32.postcard", "fixtures/blobs/fusion-random.int8.postcard"] {
         let blob = read(path);
-        let mut s = Scrubber::new(blob.as_bytes()).unwrap();
+        let mut s = Scrubber::new_checked(blob.as_bytes()).unwrap();
         let n = decode_header(blob.as_bytes()).unwrap().tensors.len() as u16;
         assert_eq!(s.steps(), n + 2, "{path}");
         for i in 0..s.steps() {
@@ -38,7 +38,7 @@ fn every_bit_of_a_small_blob_is_covered() {
         Tensor { name: "c".into(), shape: vec![1, 1, 4], data: vec![f32::MIN_POSITIVE, 0.0, -0.0, 7.0] },
     ];
     let mut blob = AlignedBytes::from_bytes(&encode(&meta, &tensors).unwrap());
-    let reference = Scrubber::new(blob.as_bytes()).unwrap();
+    let reference = Scrubber::new_checked(blob.as_bytes()).unwrap();
     for bit in 0..blob.as_bytes().len() * 8 {
         blob.as_bytes_mut()[bit / 8] ^= 1 << (bit % 8);
         assert!(reference.clone().cycle(blob.as_bytes()).is_err(), "bit {bit} not detected");
@@ -51,7 +51,7 @@ fn every_bit_of_a_small_blob_is_covered() {
 fn flips_in_the_real_blob_are_found_and_named() {
     let mut blob = read("fixtures/blobs/fusion-random.int8.postcard");
     let header = decode_header(blob.as_bytes()).unwrap();
-    let reference = Scrubber::new(blob.as_bytes()).unwrap();
+    let reference = Scrubber::new_checked(blob.as_bytes()).unwrap();
     let len = blob.as_bytes().len();
     // Every header byte (one bit each), the trailer, and a stride of the data section.
     let data_offset = header.info.data_offset as usize;

@@ -21,6 +21,7 @@ Variants (each one change from `symtb`, except `plain`):
             crop camera, then the tie-break applied.
 - `curric`: `symtb`, but training frames are drawn only from allocentric attitudes within θ of the
             identity, θ widening from 60° to 180° over the first half of the time budget.
+- `kpconv`, `kpcurric`: `kpsym` with the convolutional stem, or with the curriculum.
 
 The budget is the process's CPU time (`time.process_time`), not wall time, so runs side by side on a
 shared machine get equal compute whatever else runs; with one thread the two agree on an idle core.
@@ -48,7 +49,10 @@ from torch import nn
 from tmf_net import Config, EncoderLayer, Head, TMFNet
 from train import BODY_Z_SYMMETRY, KEYPOINTS, quat_to_matrix
 
-VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric")
+VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric", "kpconv", "kpcurric")
+KEYPOINT_HEAD = ("kpsym", "kpconv", "kpcurric")
+CONV_STEM = ("conv", "kpconv")
+CURRICULUM = ("curric", "kpcurric")
 SENSOR_F = 256.0 / math.tan(math.radians(15.0))  # 512×512 sensor, 30° field of view
 CROP = 128
 SYM_R = quat_to_matrix(BODY_Z_SYMMETRY)  # [4,3,3] S_k
@@ -136,17 +140,17 @@ class PilotNet(nn.Module):
         cfg = Config()
         d = cfg.dim
         self.variant, self.mean, self.std, self.patch = variant, mean, std, cfg.patch
-        self.stem = ConvStem(d) if variant == "conv" else nn.Linear(cfg.patch * cfg.patch, d)
+        self.stem = ConvStem(d) if variant in CONV_STEM else nn.Linear(cfg.patch * cfg.patch, d)
         self.cls = nn.Parameter(torch.randn(d) * 0.02)
         self.pos = nn.Parameter(torch.randn(1 + cfg.patches, d) * 0.02)
         self.layers = nn.ModuleList(EncoderLayer(cfg, 1e-5) for _ in range(cfg.layers))
         self.norm = nn.LayerNorm(d)
-        self.main = Head(cfg, 22 if variant == "kpsym" else 6)
+        self.main = Head(cfg, 22 if variant in KEYPOINT_HEAD else 6)
         self.tie = Head(cfg, 4)
 
     def forward(self, vis):
         x = (vis.float() / 255.0 - self.mean) / self.std
-        tok = self.stem(x) if self.variant == "conv" else self.stem(TMFNet.patchify_static(x, self.patch))
+        tok = self.stem(x) if self.variant in CONV_STEM else self.stem(TMFNet.patchify_static(x, self.patch))
         x = torch.cat([self.cls.expand(len(tok), 1, -1), tok], 1) + self.pos
         for layer in self.layers:
             x = layer(x)
@@ -157,7 +161,7 @@ class PilotNet(nn.Module):
 def loss_fn(variant: str, out, tie, b):
     """Returns (loss, k*): k* the symmetry the main head's answer is closest to (the tie-break label)."""
     r_gt = b["r_allo"]
-    if variant == "kpsym":
+    if variant in KEYPOINT_HEAD:
         kp = out.float().view(-1, 11, 2)
         per = torch.stack([F.smooth_l1_loss(kp, (keypoints_px(b["r_cam"] @ SYM_R[k], b["t"], b["crop"]) - 64) / 64,
                                             beta=0.02, reduction="none").mean((1, 2)) for k in range(4)], 1)
@@ -192,7 +196,7 @@ def validate(net, variant, val, batch=250):
     net.train()
     main = torch.cat([o[0] for o in outs]).float()
     tie = torch.cat([o[1] for o in outs]).float()
-    if variant == "kpsym":
+    if variant in KEYPOINT_HEAD:
         kp = (main.view(-1, 11, 2) * 64 + 64).numpy()
         r = torch.from_numpy(pnp_allo(kp, val["crop"].numpy(), val["r_ray"].numpy())).float()
     else:
@@ -276,7 +280,7 @@ def main():
     run, run_n = 0.0, 0
     while True:
         p = elapsed / budget
-        theta = 60 + 120 * min(1.0, p / 0.5) if a.variant == "curric" else 180.0
+        theta = 60 + 120 * min(1.0, p / 0.5) if a.variant in CURRICULUM else 180.0
         pool = torch.nonzero(allo_deg <= theta + 1e-3)[:, 0] if theta < 180 else None
         if pool is None:
             idx = torch.randint(len(tr["q"]), (a.batch,), generator=g)

@@ -49,7 +49,7 @@ fuzz_target!(|data: &[u8]| {
         let mut state = Box::new(Int8RunState::new());
         assert!(model.infer(&mut state, &frame).finite_or_flagged());
     }
-    match Scrubber::new(bytes) {
+    match Scrubber::new_checked(bytes) {
         Ok(mut scrub) => assert!(scrub.cycle(bytes).is_ok(), "scrubber rejects the blob it accepted"),
         Err(_) => assert!(!accepted, "a loader accepted a blob the scrubber rejects"),
     }

@@ -32,7 +32,7 @@ pub struct Campaign {
 /// Run `flips` trials on `blob`.
 pub fn campaign(blob: &[u8], flips: usize, seed: u64) -> anyhow::Result<Campaign> {
     let pristine = AlignedBytes::from_bytes(blob);
-    let reference = Scrubber::new(pristine.as_bytes()).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
+    let reference = Scrubber::new_checked(pristine.as_bytes()).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut copy = pristine.clone();
     let mut c = Campaign { blob_bytes: blob.len(), flips, detected: 0, detection_rate: 0.0, by_verdict: BTreeMap::new(), by_tensor_class: BTreeMap::new(), seed };

@@ -39,7 +39,7 @@ use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
 pub struct Model<'a> {
     weights: Weights<'a>,
     modalities: ModalitySet,
-    norm: Normalisation,
+    input_norm: Normalisation,
 }
 
 /// `√HEAD_DIM`, found at compile time (HEAD_DIM must be a perfect square).
@@ -66,7 +66,7 @@ impl<'a> Model<'a> {
     pub fn from_blob(blob: &Blob<'a>) -> Result<Self, Error> {
         let weights = Weights::bind(blob)?;
         let header = blob.info();
-        Ok(Model { weights, modalities: header.modalities, norm: header.norm })
+        Ok(Model { weights, modalities: header.modalities, input_norm: header.norm })
     }
 
     /// Which sensors this model consumes.
@@ -76,7 +76,7 @@ impl<'a> Model<'a> {
 
     /// The blob's input normalisation.
     pub fn normalisation(&self) -> &Normalisation {
-        &self.norm
+        &self.input_norm
     }
 
     /// The bound weights.
@@ -108,7 +108,7 @@ impl<'a> Model<'a> {
     /// Fill `state.x[..tokens]` with `[CLS, T_v, (T_t, T_r)]` plus positional and modality embeddings.
     fn embed_tokens(&self, s: &mut RunState, frame: &Frame<'_>, range: Option<f32>) {
         let w = &self.weights;
-        let n = &self.norm;
+        let n = &self.input_norm;
         let RunState { x, patch, gamma, small, .. } = s;
         let mut modality = w.modality.iter();
         if let (Some(x0), Some(pos), Some(m)) = (x.first_mut(), w.pos.first(), modality.next()) {
@@ -156,7 +156,7 @@ impl<'a> Model<'a> {
         queries: usize,
         observer: &mut O,
     ) {
-        let eps = self.norm.layernorm_eps;
+        let eps = self.input_norm.layernorm_eps;
         // Keys and values of every token, then the queries, each `TOKEN_BLOCK` tokens at a time
         // (the rest one by one): a block shares every weight load, and no output's operations
         // change. Each query reads only its own row of x (plus K, V computed first), so the
@@ -181,7 +181,7 @@ impl<'a> Model<'a> {
         let w = &self.weights;
         let RunState { x, h: [h, ..], small, .. } = s;
         if let Some(cls) = x.first() {
-            layer_norm(&w.norm, self.norm.layernorm_eps, cls, h);
+            layer_norm(&w.norm, self.input_norm.layernorm_eps, cls, h);
         }
         HeadOutputs {
             translation: head(&w.translation, h, small),
@@ -199,7 +199,7 @@ impl Walk for Model<'_> {
     }
 
     fn range_scale_m(&self) -> f32 {
-        self.norm.range_scale_m
+        self.input_norm.range_scale_m
     }
 
     fn embed(&self, s: &mut RunState, frame: &Frame<'_>, range: Option<f32>) {

@@ -59,7 +59,7 @@ pub struct ScrubProgress {
 /// # fn blob() -> &'static [u8] { &[] }
 /// # fn f() -> Result<(), tmf_nostd::Error> {
 /// let blob = blob();
-/// let mut scrub = tmf_nostd::scrub::Scrubber::new(blob)?;
+/// let mut scrub = tmf_nostd::scrub::Scrubber::new_checked(blob)?;
 /// // e.g. once per frame, after inference:
 /// if let Err(e) = scrub.step(blob) { /* reload the weights from a good copy: {e:?} */ }
 /// # Ok(()) }
@@ -78,7 +78,7 @@ pub struct Scrubber {
 
 impl Scrubber {
     /// Validate `bytes` fully (as `Model::new_checked` does) and take the reference values.
-    pub fn new(bytes: &[u8]) -> Result<Self, Error> {
+    pub fn new_checked(bytes: &[u8]) -> Result<Self, Error> {
         let blob = Blob::parse(bytes)?;
         let info = blob.info();
         let start = info.data_offset as usize;

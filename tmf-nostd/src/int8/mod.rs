@@ -61,7 +61,7 @@ pub const HEAD_FRAC_BITS: i32 = 16;
 pub struct Int8Model<'a> {
     weights: Int8Weights<'a>,
     modalities: ModalitySet,
-    norm: Normalisation,
+    input_norm: Normalisation,
 }
 
 struct Run<'m, 'a> {
@@ -80,7 +80,7 @@ impl<'a> Int8Model<'a> {
     pub fn from_blob(blob: &Blob<'a>) -> Result<Self, Error> {
         let weights = Int8Weights::bind(blob)?;
         let header = blob.info();
-        Ok(Int8Model { weights, modalities: header.modalities, norm: header.norm })
+        Ok(Int8Model { weights, modalities: header.modalities, input_norm: header.norm })
     }
 
     /// Which sensors this model consumes.
@@ -91,7 +91,7 @@ impl<'a> Int8Model<'a> {
     /// The blob's normalisation record (only `range_scale_m` is used by the int8 path: the
     /// input normalisation is folded into the patch-projection biases by `tmf convert`).
     pub fn normalisation(&self) -> &Normalisation {
-        &self.norm
+        &self.input_norm
     }
 
     /// The bound weights.
@@ -130,7 +130,7 @@ impl Walk for Run<'_, '_> {
     }
 
     fn range_scale_m(&self) -> f32 {
-        self.m.norm.range_scale_m
+        self.m.input_norm.range_scale_m
     }
 
     fn embed(&self, s: &mut Int8RunState, frame: &Frame<'_>, range: Option<f32>) {
