@@ -2,8 +2,12 @@
 
 use crate::camera::{Camera, IMG, NPIX};
 use crate::geometry::Tango;
-use crate::render::{normal, tir_sensor, uniform, visible_sensor, Scene, TirSensor, VisibleSensor};
-use crate::thermal::{environment, random_rotation, OrbitParams, PlanckLut, ThermalHistories};
+use crate::render::{
+    normal, tir_sensor, uniform, visible_sensor, Radiance, Scene, TirSensor, VisibleSensor,
+};
+use crate::thermal::{
+    environment, random_rotation, Environment, OrbitParams, PlanckLut, ThermalHistories,
+};
 use nalgebra::{Matrix3, Rotation3, Unit, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -238,6 +242,38 @@ impl CropWindow {
     }
 }
 
+/// One frame's drawn scenario: everything the renderer, the LRF and the labels need.
+struct Scenario {
+    case: Case,
+    /// Tumble history index.
+    hist: usize,
+    /// Orbit angle from the sub-solar point (rad).
+    u: f64,
+    /// Time into the orbit (s).
+    tau: f64,
+    /// Centroid in the camera frame (m).
+    c_c: Vector3<f64>,
+    q: UnitQuaternion<f64>,
+    t: Vector3<f64>,
+    /// Inertial → body rotation of the tumble at `tau`.
+    r_ib: UnitQuaternion<f64>,
+    sun_b: Vector3<f64>,
+    nadir_b: Vector3<f64>,
+    env: Environment,
+}
+
+/// One LRF measurement.
+struct Lrf {
+    /// Jittered beam direction (camera frame, unit).
+    beam: Vector3<f64>,
+    /// True distance along the beam, `None` on a miss.
+    r_true: Option<f64>,
+    /// Measured range (NaN on a miss).
+    range_m: f32,
+    /// The return is an injected short outlier.
+    outlier: bool,
+}
+
 /// The generator: configuration plus everything precomputed once (geometry, thermal histories, tables).
 ///
 /// Every field of `config` except `orbit` is read per frame, so the case, mix, envelope, LRF and sensor settings
@@ -357,15 +393,39 @@ impl Simulator {
 
     /// [`Simulator::frame`], or with `crop` the same scene rendered in a jittered crop window (the pose,
     /// lighting and LRF are those of the full frame; images, mask and saturation are the window's).
+    ///
+    /// The stages draw from the frame's RNG in a fixed order (scenario, exposure and sensor noise, LRF),
+    /// so each frame's bytes depend only on `(config, seed, index)`.
     pub fn frame_in(
         &self,
         seed: u64,
         index: u64,
         crop: Option<&CropJitter>,
     ) -> (Frame, Option<CropWindow>) {
-        let cfg = &self.config;
         let mut rng = frame_rng(seed, index);
-        let case = match cfg.case {
+        let sc = self.scenario(&mut rng);
+        let window = crop.map(|j| self.crop_window(j, &sc.c_c, seed, index));
+        let cam = window.map_or(self.camera, |w| w.camera(&self.camera));
+        let (rad, k, visible, thermal) = self.images(&sc, &cam, window.as_ref(), &mut rng);
+        let lrf = self.lrf(&(sc.q, sc.t), &mut rng);
+        let labels = self.labels(index, &sc, &lrf, &rad.mask, &visible);
+        let frame = Frame {
+            visible,
+            thermal,
+            labels,
+            pose: (sc.q, sc.t),
+            mask: rad.mask,
+            earth_frac: rad.earth_frac,
+            exposure: k,
+            beam_c: lrf.beam,
+        };
+        (frame, window)
+    }
+
+    /// The lighting case: the configured one, or a draw with the mixed-case probabilities.
+    fn draw_case(&self, rng: &mut ChaCha8Rng) -> Case {
+        let cfg = &self.config;
+        match cfg.case {
             CaseSel::A => Case::A,
             CaseSel::B => Case::B,
             CaseSel::C => Case::C,
@@ -383,39 +443,48 @@ impl Simulator {
                 }
                 pick
             }
-        };
+        }
+    }
+
+    /// Sun direction (body frame) and environment at tumble history `hist`, orbit angle `u`.
+    fn sun_body(&self, hist: usize, u: f64) -> (Vector3<f64>, Environment) {
+        let period = self.config.orbit.period_s;
+        let env = environment(u, self.thermal.vf.rho);
+        let tau = (u / TAU * period).rem_euclid(period);
+        (
+            self.thermal
+                .attitude(hist, tau)
+                .inverse_transform_vector(&env.sun_i),
+            env,
+        )
+    }
+
+    /// Case, orbit time, target position and attitude (a solar-array glint in part of case C, the
+    /// lighting-constrained uniform attitude otherwise, fully uniform in eclipse).
+    fn scenario(&self, rng: &mut ChaCha8Rng) -> Scenario {
+        let cfg = &self.config;
+        let case = self.draw_case(rng);
         let mut hist = rng.random_range(0..self.thermal.len());
-        let period = cfg.orbit.period_s;
         let draw_u = |rng: &mut ChaCha8Rng, r: (f64, f64)| uniform(rng, r.0, r.1).to_radians();
         let mut u = match case {
-            Case::A => draw_u(&mut rng, cfg.sunlit_u_deg),
-            Case::C => draw_u(&mut rng, cfg.saturated_u_deg),
-            Case::B => draw_u(&mut rng, cfg.eclipse_u_deg),
+            Case::A => draw_u(rng, cfg.sunlit_u_deg),
+            Case::C => draw_u(rng, cfg.saturated_u_deg),
+            Case::B => draw_u(rng, cfg.eclipse_u_deg),
             Case::Cycle => {
-                let x = uniform(&mut rng, 0.0, PI);
+                let x = uniform(rng, 0.0, PI);
                 cfg.cycle_fixed_deg.map_or(x, f64::to_radians)
             }
         };
         // Target position: distance and off-axis angle scaled by the apparent size (so the miss rate is
         // roughly range-independent), capped to keep the target mostly in view.
-        let d = uniform(&mut rng, cfg.range_m.0, cfg.range_m.1);
+        let d = uniform(rng, cfg.range_m.0, cfg.range_m.1);
         let app = (cfg.r_app_m / d).atan();
-        let beta = (uniform(&mut rng, cfg.offset_mult.0, cfg.offset_mult.1) * app)
+        let beta = (uniform(rng, cfg.offset_mult.0, cfg.offset_mult.1) * app)
             .min(cfg.max_offset_deg.to_radians());
-        let phi = uniform(&mut rng, 0.0, TAU);
+        let phi = uniform(rng, 0.0, TAU);
         let c_dir = Vector3::new(beta.sin() * phi.cos(), beta.sin() * phi.sin(), beta.cos());
         let c_c = c_dir * d;
 
-        let sun_b_at = |hist: usize, u: f64| {
-            let env = environment(u, self.thermal.vf.rho);
-            let tau = (u / TAU * period).rem_euclid(period);
-            (
-                self.thermal
-                    .attitude(hist, tau)
-                    .inverse_transform_vector(&env.sun_i),
-                env,
-            )
-        };
         let glint = case == Case::C && rng.random::<f64>() < cfg.glint_prob;
         let mut q: Option<UnitQuaternion<f64>> = None;
         if glint {
@@ -424,20 +493,20 @@ impl Simulator {
             // directions (a specular glint), with up to 2° of lobe jitter.
             for _ in 0..64 {
                 let hh = rng.random_range(0..self.thermal.len());
-                let uu = draw_u(&mut rng, cfg.saturated_u_deg);
-                let (s_b, _) = sun_b_at(hh, uu);
+                let uu = draw_u(rng, cfg.saturated_u_deg);
+                let (s_b, _) = self.sun_body(hh, uu);
                 if s_b.z > 50f64.to_radians().cos() {
                     u = uu;
                     hist = hh;
                     let v = -c_dir;
                     let half = s_b.z.clamp(-1.0, 1.0).acos();
-                    let ax = random_perp(&v, &mut rng);
+                    let ax = random_perp(&v, rng);
                     let h = UnitQuaternion::from_axis_angle(&ax, half) * v;
                     let s_c = h * (2.0 * h.dot(&v)) - v;
-                    let tilt_axis = random_perp(&h, &mut rng);
+                    let tilt_axis = random_perp(&h, rng);
                     let tilt = UnitQuaternion::from_axis_angle(
                         &tilt_axis,
-                        uniform(&mut rng, 0.0, 2f64.to_radians()),
+                        uniform(rng, 0.0, 2f64.to_radians()),
                     );
                     let h = tilt * h;
                     q = triad(&Vector3::z(), &s_b, &h, &s_c)
@@ -446,20 +515,20 @@ impl Simulator {
                 }
             }
         }
-        let (sun_b, env) = sun_b_at(hist, u);
+        let (sun_b, env) = self.sun_body(hist, u);
         let q = match (q, case) {
             (Some(q), _) => q,
-            (None, Case::B) => random_rotation(&mut rng),
+            (None, Case::B) => random_rotation(rng),
             (None, _) => {
                 // Sun in the camera's rear cone (uniform on the cap), then a uniform spin about the sun line:
                 // this is the uniform attitude distribution conditioned on the lighting constraint.
-                let z = uniform(&mut rng, -1.0, cfg.sun_behind_max_z);
-                let a = uniform(&mut rng, 0.0, TAU);
+                let z = uniform(rng, -1.0, cfg.sun_behind_max_z);
+                let a = uniform(rng, 0.0, TAU);
                 let r = (1.0 - z * z).max(0.0).sqrt();
                 let s_c = Vector3::new(r * a.cos(), r * a.sin(), z);
                 let spin = UnitQuaternion::from_axis_angle(
                     &Unit::new_normalize(sun_b),
-                    uniform(&mut rng, 0.0, TAU),
+                    uniform(rng, 0.0, TAU),
                 );
                 let align = UnitQuaternion::rotation_between(&sun_b, &s_c).unwrap_or_else(|| {
                     UnitQuaternion::from_axis_angle(&Unit::new_normalize(perp(&sun_b)), PI)
@@ -467,37 +536,64 @@ impl Simulator {
                 align * spin
             }
         };
+        let period = cfg.orbit.period_s;
         let tau = (u / TAU * period).rem_euclid(period);
         let r_ib = self.thermal.attitude(hist, tau);
         let nadir_b = r_ib.inverse_transform_vector(&env.nadir_i);
         let t = c_c - q * self.tango.centroid_body();
-        let temps = self.thermal.surface_temps(hist, tau);
-        let window = crop.map(|j| {
-            let mut r = domain_rng(b"tmf-sim/crop/v1", seed, index);
-            let f = self.camera.f * SENSOR_PX / IMG as f64;
-            let side =
-                f * j.extent_m / c_c.norm() * (1.0 + uniform(&mut r, -j.scale_frac, j.scale_frac));
-            CropWindow {
-                u: f * c_c.x / c_c.z
-                    + SENSOR_PX / 2.0
-                    + side * uniform(&mut r, -j.centre_frac, j.centre_frac),
-                v: f * c_c.y / c_c.z
-                    + SENSOR_PX / 2.0
-                    + side * uniform(&mut r, -j.centre_frac, j.centre_frac),
-                side,
-            }
-        });
-        let cam = window.map_or(self.camera, |w| w.camera(&self.camera));
-        let scene = Scene {
-            tango: &self.tango,
-            cam: &cam,
+        Scenario {
+            case,
+            hist,
+            u,
+            tau,
+            c_c,
             q,
             t,
             r_ib,
             sun_b,
             nadir_b,
-            sun_frac: env.sun_frac,
-            albedo_scale: env.albedo_scale,
+            env,
+        }
+    }
+
+    /// The jittered crop window around the true centroid (its own RNG stream).
+    fn crop_window(&self, j: &CropJitter, c_c: &Vector3<f64>, seed: u64, index: u64) -> CropWindow {
+        let mut r = domain_rng(b"tmf-sim/crop/v1", seed, index);
+        let f = self.camera.f * SENSOR_PX / IMG as f64;
+        let side =
+            f * j.extent_m / c_c.norm() * (1.0 + uniform(&mut r, -j.scale_frac, j.scale_frac));
+        CropWindow {
+            u: f * c_c.x / c_c.z
+                + SENSOR_PX / 2.0
+                + side * uniform(&mut r, -j.centre_frac, j.centre_frac),
+            v: f * c_c.y / c_c.z
+                + SENSOR_PX / 2.0
+                + side * uniform(&mut r, -j.centre_frac, j.centre_frac),
+            side,
+        }
+    }
+
+    /// Render the scene through `cam`, expose, apply both sensor models, fill what lies outside
+    /// the sensor frame (crop windows only).
+    fn images(
+        &self,
+        sc: &Scenario,
+        cam: &Camera,
+        window: Option<&CropWindow>,
+        rng: &mut ChaCha8Rng,
+    ) -> (Radiance, f64, Vec<u8>, Vec<u16>) {
+        let cfg = &self.config;
+        let temps = self.thermal.surface_temps(sc.hist, sc.tau);
+        let scene = Scene {
+            tango: &self.tango,
+            cam,
+            q: sc.q,
+            t: sc.t,
+            r_ib: sc.r_ib,
+            sun_b: sc.sun_b,
+            nadir_b: sc.nadir_b,
+            sun_frac: sc.env.sun_frac,
+            albedo_scale: sc.env.albedo_scale,
             solar: cfg.orbit.solar,
             albedo: cfg.orbit.albedo,
             orbit_r: cfg.orbit.radius(),
@@ -507,25 +603,28 @@ impl Simulator {
             planck: &self.planck,
         };
         let rad = scene.render();
-        let k = self.exposure(case, &rad.vis, &rad.mask, &mut rng);
-        let mut visible = visible_sensor(&rad.vis, k, &cfg.visible, &mut rng);
-        let mut thermal = tir_sensor(&rad.tir, &cfg.tir, &self.planck, &mut rng);
-        if let Some(w) = &window {
+        let k = self.exposure(sc.case, &rad.vis, &rad.mask, rng);
+        let mut visible = visible_sensor(&rad.vis, k, &cfg.visible, rng);
+        let mut thermal = tir_sensor(&rad.tir, &cfg.tir, &self.planck, rng);
+        if let Some(w) = window {
             for (i, (v, t)) in visible.iter_mut().zip(thermal.iter_mut()).enumerate() {
                 if !w.inside_sensor(i % IMG, i / IMG) {
                     (*v, *t) = (0, 0);
                 }
             }
         }
+        (rad, k, visible, thermal)
+    }
 
-        // LRF: boresight beam with Gaussian pointing jitter.
+    /// The LRF: a boresight beam with Gaussian pointing jitter, range noise, short outliers.
+    fn lrf(&self, pose: &(UnitQuaternion<f64>, Vector3<f64>), rng: &mut ChaCha8Rng) -> Lrf {
+        let cfg = &self.config;
         let j = cfg.lrf_jitter_deg.to_radians();
-        let beam = Vector3::new(j * normal(&mut rng), j * normal(&mut rng), 1.0).normalize();
-        let pose = (q, t);
-        let r_true = self.tango.ray_hit(&Vector3::zeros(), &beam, &pose);
-        let noise = normal(&mut rng);
+        let beam = Vector3::new(j * normal(rng), j * normal(rng), 1.0).normalize();
+        let r_true = self.tango.ray_hit(&Vector3::zeros(), &beam, pose);
+        let noise = normal(rng);
         let out_draw: f64 = rng.random();
-        let out_frac = uniform(&mut rng, cfg.outlier_frac.0, cfg.outlier_frac.1);
+        let out_frac = uniform(rng, cfg.outlier_frac.0, cfg.outlier_frac.1);
         let (range_m, outlier) = match r_true {
             Some(r) if out_draw < cfg.outlier_prob => ((r * out_frac) as f32, true),
             Some(r) => (
@@ -534,20 +633,38 @@ impl Simulator {
             ),
             None => (f32::NAN, false),
         };
+        Lrf {
+            beam,
+            r_true,
+            range_m,
+            outlier,
+        }
+    }
 
-        let n_t = rad.mask.iter().filter(|&&m| m).count();
+    /// The frame's labels.
+    fn labels(
+        &self,
+        index: u64,
+        sc: &Scenario,
+        lrf: &Lrf,
+        mask: &[bool],
+        visible: &[u8],
+    ) -> Labels {
+        let (q, t, u) = (sc.q, sc.t, sc.u);
+        let (r_true, range_m, outlier) = (lrf.r_true, lrf.range_m, lrf.outlier);
+        let n_t = mask.iter().filter(|&&m| m).count();
         let n_sat = visible
             .iter()
-            .zip(&rad.mask)
+            .zip(mask)
             .filter(|(&v, &m)| m && v == 255)
             .count();
         let centroid_c = q * self.tango.centroid_body() + t;
-        let sun_c = q * sun_b;
+        let sun_c = q * sc.sun_b;
         let uf = u.rem_euclid(TAU);
         let cycle = if uf > PI { TAU - uf } else { uf };
-        let labels = Labels {
+        Labels {
             frame_index: index as i64,
-            case,
+            case: sc.case,
             cycle_deg: cycle.to_degrees() as f32,
             range_m,
             range_valid: r_true.is_some(),
@@ -563,18 +680,7 @@ impl Simulator {
             } else {
                 0.0
             },
-        };
-        let frame = Frame {
-            visible,
-            thermal,
-            labels,
-            pose,
-            mask: rad.mask,
-            earth_frac: rad.earth_frac,
-            exposure: k,
-            beam_c: beam,
-        };
-        (frame, window)
+        }
     }
 
     /// Exposure rule per case (README §Cases): A/B/cycle use a target-metering auto-exposure with highlight
