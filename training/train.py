@@ -208,7 +208,7 @@ def plot(log_path, png_path, title):
     fig.suptitle(title); fig.tight_layout(); fig.savefig(png_path, dpi=110); plt.close(fig)
 
 
-def main():
+def parse_args():
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", required=True)
     ap.add_argument("--train", required=True)
@@ -216,9 +216,133 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--threads", type=int, default=0, help="torch threads per process (0: torch default)")
     ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (smoke tests)")
-    args = ap.parse_args()
-    cfg = json.load(open(args.config))
+    return ap.parse_args()
 
+
+def load_data(args):
+    """Training and validation shards, patchified once (a permutation: commutes with normalisation)."""
+    train, val = load_dir(args.train), load_dir(args.val)
+    for d in (train, val):
+        for k in ("visible", "thermal"):
+            d[k] = TMFNet.patchify_static(d[k])
+    return train, val
+
+
+def build(cfg, train):
+    """The exported network (its input normalisation from the training set), the trainee with the
+    auxiliary head, the optimiser and the run's generator."""
+    norm = Normalisation(**stats(train), range_scale_m=R_SCALE)
+    torch.manual_seed(cfg["seed"])
+    g = torch.Generator().manual_seed(cfg["seed"])
+    model = TMFNet(Config(), cfg["modalities"], norm, fourier_sigma=cfg["fourier_sigma"], generator=g)
+    trainee = Trainee(model)  # the aux head is created after the model: the model's init is unchanged
+    opt = torch.optim.AdamW(trainee.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+    return model, trainee, opt, g
+
+
+class Run:
+    """Where a run stands (step, best validation score, time spent) and its files in `out`:
+    `checkpoint.pt` (resumable), `best.pt`, `log.csv`."""
+
+    def __init__(self, out, trainee, opt, g, cfg):
+        self.trainee, self.opt, self.g, self.cfg = trainee, opt, g, cfg
+        self.ckpt_path, self.best_path = os.path.join(out, "checkpoint.pt"), os.path.join(out, "best.pt")
+        self.log_path = os.path.join(out, "log.csv")
+        self.step, self.best, self.elapsed = 0, math.inf, 0.0
+
+    def resume_or_start(self, rank):
+        if os.path.exists(self.ckpt_path):
+            ck = torch.load(self.ckpt_path, weights_only=False)
+            self.trainee.load_state_dict(ck["model"]); self.opt.load_state_dict(ck["opt"])
+            self.step, self.best, self.elapsed = ck["step"], ck["best"], ck["elapsed"]
+            self.g.set_state(ck["gen"])
+            if rank == 0:
+                print(f"resumed at step {self.step} ({self.elapsed / 60:.1f} min)")
+        elif rank == 0:
+            with open(self.log_path, "w") as f:
+                f.write("step,epoch,lr,train_loss,val_t_err_m,val_rot_err_deg,elapsed_s,val_rot_err_sym_deg\n")
+
+    def save(self, path):
+        torch.save({"model": self.trainee.state_dict(), "opt": self.opt.state_dict(), "step": self.step,
+                    "best": self.best, "elapsed": self.elapsed, "gen": self.g.get_state(), "config": self.cfg},
+                   path + ".tmp")
+        os.replace(path + ".tmp", path)
+
+
+def lr_schedule(cfg, total_steps, budget):
+    """Linear warm-up, then cosine over whichever budget runs out first, steps or wall time, so a
+    run cut by the time budget still ends annealed."""
+    def lr_at(s, elapsed):
+        if s < cfg["warmup_steps"]:
+            return cfg["lr"] * (s + 1) / cfg["warmup_steps"]
+        p = min(1.0, max((s - cfg["warmup_steps"]) / max(1, total_steps - cfg["warmup_steps"]),
+                         elapsed / budget))
+        return cfg["min_lr"] + 0.5 * (cfg["lr"] - cfg["min_lr"]) * (1 + math.cos(math.pi * p))
+    return lr_at
+
+
+def train_loop(run, net, model, train, val, cfg, rank, world, max_steps):
+    """Epochs of shuffled batches until the step or time budget (or `max_steps`) is spent;
+    validates at each epoch end and at the last step, logs every 50 steps, checkpoints every 200."""
+    n = len(train["t"])
+    steps_per_epoch = n // (cfg["batch"] * world)
+    total_steps = steps_per_epoch * cfg["epochs"]
+    budget = cfg["time_budget_min"] * 60
+    lr_at = lr_schedule(cfg, total_steps, budget)
+    t0 = time.time() - run.elapsed
+    run_loss, run_n = 0.0, 0
+    while True:
+        epoch = run.step // steps_per_epoch
+        # The permutation depends only on (seed, epoch): resuming mid-epoch continues it.
+        perm = torch.randperm(n, generator=torch.Generator().manual_seed(cfg["seed"] * 1000 + epoch))
+        perm = perm[rank::world]
+        for i in range(run.step % steps_per_epoch, steps_per_epoch):
+            idx = perm[i * cfg["batch"]:(i + 1) * cfg["batch"]]
+            batch = {k: v[idx] for k, v in train.items()}
+            for pg in run.opt.param_groups:
+                pg["lr"] = lr_at(run.step, run.elapsed)
+            loss, _ = losses(net, batch, cfg, True, run.g, symmetric=run.step < cfg.get("symmetric_steps", 0))
+            run.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(run.trainee.parameters(), 1.0)
+            run.opt.step()
+            run.step += 1
+            run_loss += loss.item(); run_n += 1
+            run.elapsed = time.time() - t0
+            last = run.step >= total_steps or run.elapsed > budget or (max_steps and run.step >= max_steps)
+            end_of_epoch = i == steps_per_epoch - 1
+            if rank == 0 and (run.step % 50 == 0 or last or end_of_epoch):
+                vt = vr = vs = ""
+                if end_of_epoch or last:
+                    vt, vr, vs = metrics(model, val)
+                    if vt / 0.1 + vr / 1.0 < run.best:  # 10 cm ~ 1 degree
+                        run.best = vt / 0.1 + vr / 1.0
+                        run.save(run.best_path)
+                with open(run.log_path, "a") as f:
+                    f.write(f"{run.step},{epoch},{lr_at(run.step, run.elapsed):.6g},{run_loss / max(run_n, 1):.6g},"
+                            f"{vt},{vr},{run.elapsed:.1f},{vs}\n")
+                print(f"step {run.step}/{total_steps} epoch {epoch} loss {run_loss / max(run_n, 1):.4f}"
+                      + (f" val t {vt:.3f} m rot {vr:.2f} deg (mod sym {vs:.2f})" if vt != "" else "")
+                      + f" {run.elapsed / 60:.1f} min", flush=True)
+                run_loss, run_n = 0.0, 0
+            if rank == 0 and (run.step % 200 == 0 or last):
+                run.save(run.ckpt_path)
+            if last:
+                return
+
+
+def export_best(run, model, out, cfg):
+    """The curve, then the best validation checkpoint (the latest if none) as safetensors."""
+    plot(run.log_path, os.path.join(out, "curve.png"), f"TMF-Net-S {cfg['modalities']}")
+    ck = torch.load(run.best_path if os.path.exists(run.best_path) else run.ckpt_path, weights_only=False)
+    run.trainee.load_state_dict(ck["model"])
+    export_safetensors(model.eval(), os.path.join(out, "model.safetensors"))
+    print(f"exported {out}/model.safetensors (best val score {run.best:.3f}) after {run.elapsed / 60:.1f} min")
+
+
+def main():
+    args = parse_args()
+    cfg = json.load(open(args.config))
     ddp = "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1
     if ddp:
         dist.init_process_group("gloo")
@@ -227,100 +351,15 @@ def main():
     if args.threads:
         torch.set_num_threads(args.threads)
     os.makedirs(args.out, exist_ok=True)
-
-    train = load_dir(args.train)
-    val = load_dir(args.val)
-    for d in (train, val):  # patchify once, not every step (a permutation: commutes with normalisation)
-        for k in ("visible", "thermal"):
-            d[k] = TMFNet.patchify_static(d[k])
-    norm = Normalisation(**stats(train), range_scale_m=R_SCALE)
-    torch.manual_seed(cfg["seed"])
-    g = torch.Generator().manual_seed(cfg["seed"])
-    model = TMFNet(Config(), cfg["modalities"], norm, fourier_sigma=cfg["fourier_sigma"], generator=g)
-    trainee = Trainee(model)  # the aux head is created after the model: the model's init is unchanged
-    opt = torch.optim.AdamW(trainee.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
-    n = len(train["t"])
-    steps_per_epoch = n // (cfg["batch"] * world)
-    total_steps = steps_per_epoch * cfg["epochs"]
-
-    ckpt_path = os.path.join(args.out, "checkpoint.pt")
-    best_path = os.path.join(args.out, "best.pt")
-    log_path = os.path.join(args.out, "log.csv")
-    step, best, elapsed = 0, math.inf, 0.0
-    budget = cfg["time_budget_min"] * 60
-    if os.path.exists(ckpt_path):
-        ck = torch.load(ckpt_path, weights_only=False)
-        trainee.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"])
-        step, best, elapsed = ck["step"], ck["best"], ck["elapsed"]
-        g.set_state(ck["gen"])
-        if rank == 0:
-            print(f"resumed at step {step} ({elapsed / 60:.1f} min)")
-    elif rank == 0:
-        with open(log_path, "w") as f:
-            f.write("step,epoch,lr,train_loss,val_t_err_m,val_rot_err_deg,elapsed_s,val_rot_err_sym_deg\n")
+    train, val = load_data(args)
+    model, trainee, opt, g = build(cfg, train)
+    run = Run(args.out, trainee, opt, g, cfg)
+    run.resume_or_start(rank)
     net = torch.nn.parallel.DistributedDataParallel(trainee) if ddp else trainee
     net.train()
-
-    def lr_at(s):
-        if s < cfg["warmup_steps"]:
-            return cfg["lr"] * (s + 1) / cfg["warmup_steps"]
-        # Cosine over whichever budget runs out first, steps or wall time, so a run cut by
-        # the time budget still ends annealed.
-        p = min(1.0, max((s - cfg["warmup_steps"]) / max(1, total_steps - cfg["warmup_steps"]),
-                         elapsed / budget))
-        return cfg["min_lr"] + 0.5 * (cfg["lr"] - cfg["min_lr"]) * (1 + math.cos(math.pi * p))
-
-    def save(path):
-        torch.save({"model": trainee.state_dict(), "opt": opt.state_dict(), "step": step, "best": best,
-                    "elapsed": elapsed, "gen": g.get_state(), "config": cfg}, path + ".tmp")
-        os.replace(path + ".tmp", path)
-
-    t0 = time.time() - elapsed
-    run_loss, run_n = 0.0, 0
-    done = False
-    while not done:
-        epoch = step // steps_per_epoch
-        # The permutation depends only on (seed, epoch): resuming mid-epoch continues it.
-        perm = torch.randperm(n, generator=torch.Generator().manual_seed(cfg["seed"] * 1000 + epoch))
-        perm = perm[rank::world]
-        for i in range(step % steps_per_epoch, steps_per_epoch):
-            idx = perm[i * cfg["batch"]:(i + 1) * cfg["batch"]]
-            batch = {k: v[idx] for k, v in train.items()}
-            for pg in opt.param_groups:
-                pg["lr"] = lr_at(step)
-            loss, _ = losses(net, batch, cfg, True, g, symmetric=step < cfg.get("symmetric_steps", 0))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(trainee.parameters(), 1.0)
-            opt.step()
-            step += 1
-            run_loss += loss.item(); run_n += 1
-            elapsed = time.time() - t0
-            last = step >= total_steps or elapsed > budget or (args.max_steps and step >= args.max_steps)
-            end_of_epoch = i == steps_per_epoch - 1
-            if rank == 0 and (step % 50 == 0 or last or end_of_epoch):
-                vt = vr = vs = ""
-                if end_of_epoch or last:
-                    vt, vr, vs = metrics(model, val)
-                    if vt / 0.1 + vr / 1.0 < best:  # 10 cm ~ 1 degree
-                        best = vt / 0.1 + vr / 1.0
-                        save(best_path)
-                with open(log_path, "a") as f:
-                    f.write(f"{step},{epoch},{lr_at(step):.6g},{run_loss / max(run_n, 1):.6g},{vt},{vr},{elapsed:.1f},{vs}\n")
-                print(f"step {step}/{total_steps} epoch {epoch} loss {run_loss / max(run_n, 1):.4f}"
-                      + (f" val t {vt:.3f} m rot {vr:.2f} deg (mod sym {vs:.2f})" if vt != "" else "") + f" {elapsed / 60:.1f} min", flush=True)
-                run_loss, run_n = 0.0, 0
-            if rank == 0 and (step % 200 == 0 or last):
-                save(ckpt_path)
-            if last:
-                done = True
-                break
+    train_loop(run, net, model, train, val, cfg, rank, world, args.max_steps)
     if rank == 0:
-        plot(log_path, os.path.join(args.out, "curve.png"), f"TMF-Net-S {cfg['modalities']}")
-        ck = torch.load(best_path if os.path.exists(best_path) else ckpt_path, weights_only=False)
-        trainee.load_state_dict(ck["model"])
-        export_safetensors(model.eval(), os.path.join(args.out, "model.safetensors"))
-        print(f"exported {args.out}/model.safetensors (best val score {best:.3f}) after {elapsed / 60:.1f} min")
+        export_best(run, model, args.out, cfg)
     if ddp:
         dist.destroy_process_group()
 
