@@ -8,7 +8,7 @@ use crate::guard::{forward_guarded, RangeGuard};
 use crate::kernels::{add_assign, attention_context_rows, attention_scores_rows, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, TOKEN_BLOCK};
 use crate::output::{Estimate, HeadOutputs};
 use crate::state::RunState;
-use crate::weights::{Head, Layer, Linear, Weights};
+use crate::weights::{Head, Layer, Linear, RangeEncoder, Weights};
 use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
 
 /// A loaded model. Construction validates the blob completely; after that, inference
@@ -126,18 +126,7 @@ impl<'a> Model<'a> {
         if let (Some(x), Some(pos)) = (x.get_mut(slot), w.pos.get(slot)) {
             let enc = &fusion.range;
             match range {
-                Some(r) => {
-                    let r = r / n.range_scale_m;
-                    let (cos, sin) = gamma.split_at_mut(FOURIER);
-                    for ((b, c), si) in enc.b.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
-                        let arg = core::f32::consts::TAU * b * r;
-                        *c = libm::cosf(arg);
-                        *si = libm::sinf(arg);
-                    }
-                    linear(&enc.fc1, gamma, small);
-                    gelu(small);
-                    linear(&enc.fc2, small, x);
-                }
+                Some(r) => range_encoding(enc, r / n.range_scale_m, gamma, small, x),
                 None => *x = *enc.null,
             }
             add_assign(x, pos);
@@ -320,6 +309,39 @@ fn query_block<const R: usize, O: AttentionObserver>(
     for (xi, pi) in xb.iter_mut().zip(pb.iter()) {
         add_assign(xi, pi);
     }
+    mlp_rows(layer, eps, xb, hb, fb, pb);
+}
+
+/// The Fourier range encoding: `γ(r̃) = [cos 2πB r̃, sin 2πB r̃]` with the static kernel B, then
+/// the range MLP (`fc1`, GELU, `fc2`) into the range token `out`. `r̃` is the range over the
+/// blob's range scale.
+fn range_encoding(
+    enc: &RangeEncoder<'_>,
+    r_norm: f32,
+    gamma: &mut [f32; FOURIER_FEATURES],
+    hidden: &mut [f32; RANGE_HIDDEN],
+    out: &mut [f32; DIM],
+) {
+    let (cos, sin) = gamma.split_at_mut(FOURIER);
+    for ((b, c), si) in enc.b.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
+        let arg = core::f32::consts::TAU * b * r_norm;
+        *c = libm::cosf(arg);
+        *si = libm::sinf(arg);
+    }
+    linear(&enc.fc1, gamma, hidden);
+    gelu(hidden);
+    linear(&enc.fc2, hidden, out);
+}
+
+/// The encoder layer's MLP on a block of `R` tokens: `x += fc2(GELU(fc1(LN2(x))))`.
+fn mlp_rows<const R: usize>(
+    layer: &Layer<'_>,
+    eps: f32,
+    xb: &mut [[f32; DIM]; R],
+    hb: &mut [[f32; DIM]; R],
+    fb: &mut [[f32; MLP_HIDDEN]; R],
+    pb: &mut [[f32; DIM]; R],
+) {
     layer_norm_rows(&layer.ln2, eps, xb, hb);
     linear_rows(&layer.fc1, hb, fb);
     for fi in fb.iter_mut() {

@@ -157,17 +157,7 @@ impl Walk for Run<'_, '_> {
             let enc = &fusion.range;
             // The range MLP also runs for a null return (on r = 0, then replaced by the null
             // token), so a frame costs the same instructions with or without a range.
-            let rq = range.map_or(0, range_fixed);
-            let (cos, sin) = gamma.split_at_mut(FOURIER);
-            for ((ph, c), si) in enc.phase.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
-                let phase = (*ph as u32).wrapping_mul(rq);
-                let idx = (phase.wrapping_add(1 << 21) >> 22) as usize;
-                *si = enc.sin.get(idx % SIN_TABLE).copied().unwrap_or(0);
-                *c = enc.sin.get((idx + SIN_TABLE / 4) % SIN_TABLE).copied().unwrap_or(0);
-            }
-            linear_i8(&Linear::new(&enc.fc1), gamma, acc, small);
-            gelu(enc.gelu, small);
-            linear_embed(&Embedding::new(&enc.fc2), &small.map(i16::from), acc, e, xt);
+            range_encoding(enc, range.map_or(0, range_fixed), gamma, small, acc, e, xt);
             // A mask, not a branch, for the same reason.
             let measured = 0i16.wrapping_sub(i16::from(range.is_some()));
             for ((xo, nl), a) in xt.iter_mut().zip(enc.null.iter()).zip(e.iter()) {
@@ -242,9 +232,46 @@ fn encoder_layer<O: AttentionObserver>(
             *c = sat8(requant(sc as i64, m_ctx, s_ctx));
         }
         linear_residual(&wo, ctx, acc, xi);
-        layer_norm(&layer.ln2, xi, h);
-        linear_i8(&fc1, h, acc, hidden);
-        gelu(layer.gelu, hidden);
-        linear_residual(&fc2, hidden, acc, xi);
+        mlp(layer, &fc1, &fc2, xi, h, hidden, acc);
     }
+}
+
+/// The Fourier range encoding in integers (`docs/int8-spec.md`): the phases `B·r` in fixed point
+/// index the shared sine table for `[cos, sin]`, then the range MLP (`fc1`, GELU, `fc2`) plus the
+/// token's embeddings `add` into `out`.
+fn range_encoding(
+    enc: &weights::QRange<'_>,
+    r_fixed: u32,
+    gamma: &mut [i8; FOURIER_FEATURES],
+    hidden: &mut [i8; RANGE_HIDDEN],
+    acc: &mut [i32],
+    add: &[i16; DIM],
+    out: &mut [i16; DIM],
+) {
+    let (cos, sin) = gamma.split_at_mut(FOURIER);
+    for ((ph, c), si) in enc.phase.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
+        let phase = (*ph as u32).wrapping_mul(r_fixed);
+        let idx = (phase.wrapping_add(1 << 21) >> 22) as usize;
+        *si = enc.sin.get(idx % SIN_TABLE).copied().unwrap_or(0);
+        *c = enc.sin.get((idx + SIN_TABLE / 4) % SIN_TABLE).copied().unwrap_or(0);
+    }
+    linear_i8(&Linear::new(&enc.fc1), gamma, acc, hidden);
+    gelu(enc.gelu, hidden);
+    linear_embed(&Embedding::new(&enc.fc2), &hidden.map(i16::from), acc, add, out);
+}
+
+/// The encoder layer's MLP on one token: `x += fc2(GELU(fc1(LN2(x))))`.
+fn mlp(
+    layer: &QLayer<'_>,
+    fc1: &Linear<'_, '_, DIM, MLP_HIDDEN>,
+    fc2: &Linear<'_, '_, MLP_HIDDEN, DIM>,
+    x: &mut [i16; DIM],
+    h: &mut [i8; DIM],
+    hidden: &mut [i8; MLP_HIDDEN],
+    acc: &mut [i32],
+) {
+    layer_norm(&layer.ln2, x, h);
+    linear_i8(fc1, h, acc, hidden);
+    gelu(layer.gelu, hidden);
+    linear_residual(fc2, hidden, acc, x);
 }
