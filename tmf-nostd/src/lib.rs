@@ -7,6 +7,8 @@
 //! Layers, bottom up:
 //! - [`config`]: the compile-time sizes and the [`ModalitySet`];
 //! - [`crop`]: sensor frames (512×512) to network inputs, integer-only: the 4×4 binning and the crop;
+//! - [`pipeline_geometry`]: the crop window for a centroid and distance, `q_ray`, and the decode of
+//!   crop-relative outputs into a camera-frame pose;
 //! - [`blob`]: the weight-blob wire format (structure, alignment, checksums) and its [`blob::Precision`];
 //! - `bind`: what binding a blob shares across precisions (configuration, normalisation, tensor lookup);
 //! - [`weights`]: typed fixed-size views of every tensor, bound to the compiled configuration;
@@ -42,6 +44,7 @@ pub mod int8;
 pub mod kernels;
 mod model;
 mod output;
+pub mod pipeline_geometry;
 pub mod scrub;
 mod state;
 mod walk;

@@ -1,0 +1,23 @@
+//! The flight crate's copies of the simulator's geometry agree with it: Tango's centroid and the
+//! sensor camera's focal length.
+
+use tmf_nostd::pipeline_geometry::{CENTROID_BODY_M, SENSOR_CENTRE_PX, SENSOR_FOCAL_PX};
+
+#[test]
+fn centroid_matches_the_simulator_geometry() {
+    let c = tmf_sim::Tango::new().centroid_body();
+    for (a, b) in CENTROID_BODY_M.iter().zip(c.iter()) {
+        assert!(
+            (f64::from(*a) - b).abs() < 1e-7,
+            "{CENTROID_BODY_M:?} vs {c:?}"
+        );
+    }
+}
+
+#[test]
+fn sensor_camera_is_the_simulator_camera_at_512_px() {
+    // The simulator's 128×128 camera is the sensor frame binned 4×4: same field of view.
+    let cam = tmf_sim::Camera::default();
+    assert!((cam.f * 4.0 - f64::from(SENSOR_FOCAL_PX)).abs() < 1e-3);
+    assert!((cam.cx * 4.0 - f64::from(SENSOR_CENTRE_PX)).abs() < 1e-9);
+}
