@@ -98,7 +98,7 @@ def crop_camera(crop: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.T
 
 def keypoints_px(r_cam: torch.Tensor, t: torch.Tensor, crop: torch.Tensor) -> torch.Tensor:
     """[N,3,3], [N,3], [N,3] → [N,11,2] keypoints projected into the crop (pixels)."""
-    p = r_cam @ KEYPOINTS.T + t[:, :, None]  # [N,3,11]
+    p = r_cam @ KEYPOINTS.T.to(r_cam.device) + t[:, :, None]  # [N,3,11]
     f, cx, cy = crop_camera(crop)
     uv = p[:, :2] / p[:, 2:].clamp_min(0.1)
     return torch.stack([f[:, None] * uv[:, 0] + cx[:, None], f[:, None] * uv[:, 1] + cy[:, None]], -1)
@@ -161,15 +161,16 @@ class PilotNet(nn.Module):
 def loss_fn(variant: str, out, tie, b):
     """Returns (loss, k*): k* the symmetry the main head's answer is closest to (the tie-break label)."""
     r_gt = b["r_allo"]
+    sym = SYM_R.to(r_gt.device)
     if variant in KEYPOINT_HEAD:
         kp = out.float().view(-1, 11, 2)
-        per = torch.stack([F.smooth_l1_loss(kp, (keypoints_px(b["r_cam"] @ SYM_R[k], b["t"], b["crop"]) - 64) / 64,
+        per = torch.stack([F.smooth_l1_loss(kp, (keypoints_px(b["r_cam"] @ sym[k], b["t"], b["crop"]) - 64) / 64,
                                             beta=0.02, reduction="none").mean((1, 2)) for k in range(4)], 1)
     else:
         r = gram_schmidt(out.float())
-        per = torch.stack([((r - r_gt @ SYM_R[k]) ** 2).sum((1, 2)) for k in range(4)], 1)  # chordal²
+        per = torch.stack([((r - r_gt @ sym[k]) ** 2).sum((1, 2)) for k in range(4)], 1)  # chordal²
     if variant == "plain":
-        return per[:, 0].mean(), torch.zeros(len(per), dtype=torch.long)
+        return per[:, 0].mean(), torch.zeros(len(per), dtype=torch.long, device=per.device)
     lmin, kstar = per.min(1)
     return lmin.mean() + 0.5 * F.cross_entropy(tie.float(), kstar), kstar
 
@@ -190,12 +191,13 @@ def pnp_allo(kp: np.ndarray, crop: np.ndarray, r_ray: np.ndarray) -> np.ndarray:
 
 
 def validate(net, variant, val, batch=250):
+    dev = next(net.parameters()).device
     net.eval()
     with torch.no_grad():
-        outs = [net(val["visible"][s:s + batch]) for s in range(0, len(val["q"]), batch)]
+        outs = [net(val["visible"][s:s + batch].to(dev)) for s in range(0, len(val["q"]), batch)]
     net.train()
-    main = torch.cat([o[0] for o in outs]).float()
-    tie = torch.cat([o[1] for o in outs]).float()
+    main = torch.cat([o[0] for o in outs]).float().cpu()
+    tie = torch.cat([o[1] for o in outs]).float().cpu()
     if variant in KEYPOINT_HEAD:
         kp = (main.view(-1, 11, 2) * 64 + 64).numpy()
         r = torch.from_numpy(pnp_allo(kp, val["crop"].numpy(), val["r_ray"].numpy())).float()
@@ -250,7 +252,8 @@ def main():
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--val-every", type=int, default=500)
-    ap.add_argument("--bf16", action="store_true", help="bf16 autocast (AMX / AVX-512 BF16 CPUs)")
+    ap.add_argument("--bf16", action="store_true", help="bf16 autocast (AMX / AVX-512 BF16 CPUs, CUDA)")
+    ap.add_argument("--device", default="cpu", help="cpu or cuda; on cuda the budget is wall time")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (smoke tests)")
     a = ap.parse_args()
@@ -259,7 +262,10 @@ def main():
     tr, va = load(a.train), load(a.val)
     v = tr["visible"][:4096].float() / 255
     torch.manual_seed(a.seed)
-    net = PilotNet(a.variant, float(v.mean()), float(v.std()))
+    dev = torch.device(a.device)
+    net = PilotNet(a.variant, float(v.mean()), float(v.std())).to(dev)
+    # CPU: the process's CPU time (equal compute beside other work); CUDA: wall time.
+    clock = time.process_time if dev.type == "cpu" else time.time
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.05)
     budget, warm = a.minutes * 60, 300
     ck_path, log_path = os.path.join(a.out, "checkpoint.pt"), os.path.join(a.out, "log.csv")
@@ -275,7 +281,7 @@ def main():
             csv.writer(f).writerow(FIELDS)
         json.dump(vars(a), open(os.path.join(a.out, "args.json"), "w"), indent=1)
     allo_deg = angle_deg(tr["r_allo"], torch.eye(3).expand_as(tr["r_allo"]))
-    t0 = time.process_time() - elapsed
+    t0 = clock() - elapsed
     w0 = time.time()
     run, run_n = 0.0, 0
     while True:
@@ -286,11 +292,11 @@ def main():
             idx = torch.randint(len(tr["q"]), (a.batch,), generator=g)
         else:
             idx = pool[torch.randint(len(pool), (a.batch,), generator=g)]
-        b = {k: tr[k][idx] for k in ("visible", "r_allo", "r_cam", "t", "crop")}
+        b = {k: tr[k][idx].to(dev, non_blocking=True) for k in ("visible", "r_allo", "r_cam", "t", "crop")}
         lr = a.lr * (step + 1) / warm if step < warm else 2e-5 + 0.5 * (a.lr - 2e-5) * (1 + math.cos(math.pi * min(1, p)))
         for pg in opt.param_groups:
             pg["lr"] = lr
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=a.bf16):
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=a.bf16):
             out, tie = net(b["visible"])
         loss, _ = loss_fn(a.variant, out, tie, b)
         opt.zero_grad(set_to_none=True)
@@ -299,7 +305,7 @@ def main():
         opt.step()
         step += 1
         run += loss.item(); run_n += 1
-        elapsed = time.process_time() - t0
+        elapsed = clock() - t0
         last = elapsed >= budget or (a.max_steps and step >= a.max_steps)
         if step % a.val_every == 0 or last:
             m = validate(net, a.variant, va)
