@@ -27,8 +27,8 @@ def rows(path):
 
 
 def at_minute(rs, minute):
-    """The last validation row at or before `minute` CPU minutes."""
-    before = [r for r in rs if r["elapsed_s"] <= minute * 60 + 1e-6]
+    """The last validation row by `minute` CPU minutes (half a minute of slack)."""
+    before = [r for r in rs if r["elapsed_s"] <= minute * 60 + 30]  # the final row lands just past the budget
     return before[-1] if before else None
 
 
@@ -51,8 +51,11 @@ def main():
             if os.path.exists(src):
                 shutil.copy(src, dst)
     common = min(v[-1]["elapsed_s"] for v in runs.values()) / 60
+    marks = (10, 20, 30, 45)
     summary = {"common_cpu_minutes": round(common, 2),
-               "runs": {k: {"last": v[-1], "at_common": at_minute(v, common)} for k, v in runs.items()}}
+               "runs": {k: {"last": v[-1], "at_common": at_minute(v, common),
+                            "at_minutes": {str(m): at_minute(v, m) for m in marks if v[-1]["elapsed_s"] >= m * 60 - 30}}
+                        for k, v in runs.items()}}
     json.dump(summary, open(os.path.join(a.out, "summary.json"), "w"), indent=1)
 
     import matplotlib
@@ -74,6 +77,10 @@ def main():
     fig.suptitle("crop pilot: validation (2 000 frames, case A; dotted: a random attitude / chance)")
     fig.tight_layout()
     fig.savefig(os.path.join(a.out, "curves.png"), dpi=100)
+    print("φ modulo the symmetry, median (°), at CPU minutes " + ", ".join(map(str, marks)))
+    for k, v in summary["runs"].items():
+        print(f"{k:12s} " + "  ".join(f"{v['at_minutes'][str(m)]['sym_median']:5.1f}" if str(m) in v["at_minutes"] else "    -"
+                                     for m in marks))
     for k, v in summary["runs"].items():
         r = v["last"]
         print(f"{k:12s} {r['elapsed_s'] / 60:5.1f} min  step {int(r['step']):6d}  φ {r['phi_mean']:5.1f} / "
