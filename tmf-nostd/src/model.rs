@@ -315,6 +315,7 @@ fn query_block<const R: usize, O: AttentionObserver>(
 /// The Fourier range encoding: `γ(r̃) = [cos 2πB r̃, sin 2πB r̃]` with the static kernel B, then
 /// the range MLP (`fc1`, GELU, `fc2`) into the range token `out`. `r̃` is the range over the
 /// blob's range scale.
+#[inline(always)]
 fn range_encoding(
     enc: &RangeEncoder<'_>,
     r_norm: f32,
@@ -334,6 +335,7 @@ fn range_encoding(
 }
 
 /// The encoder layer's MLP on a block of `R` tokens: `x += fc2(GELU(fc1(LN2(x))))`.
+#[inline(always)]
 fn mlp_rows<const R: usize>(
     layer: &Layer<'_>,
     eps: f32,

@@ -239,6 +239,7 @@ fn encoder_layer<O: AttentionObserver>(
 /// The Fourier range encoding in integers (`docs/int8-spec.md`): the phases `B·r` in fixed point
 /// index the shared sine table for `[cos, sin]`, then the range MLP (`fc1`, GELU, `fc2`) plus the
 /// token's embeddings `add` into `out`.
+#[inline(always)] // a call here costs the M7 ~1 % of the pass (measured); inlined, the walk is as before
 fn range_encoding(
     enc: &weights::QRange<'_>,
     r_fixed: u32,
@@ -261,6 +262,7 @@ fn range_encoding(
 }
 
 /// The encoder layer's MLP on one token: `x += fc2(GELU(fc1(LN2(x))))`.
+#[inline(always)]
 fn mlp(
     layer: &QLayer<'_>,
     fc1: &Linear<'_, '_, DIM, MLP_HIDDEN>,
