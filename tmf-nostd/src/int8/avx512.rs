@@ -324,7 +324,7 @@ fn reduce16(t: &[__m512i; OUTS]) -> __m512i {
 /// The bias of a layer with `128 · Σ_i w[o][i]` taken off: the `i8` kernels feed the inputs
 /// as `vpdpbusd`'s unsigned operand, `x + 128` (a sign-bit flip once per input register, not
 /// once per weight register), so `Σ (x + 128) w − 128 Σ w = Σ x w`, exact in `i32` (|Σ x w|,
-/// 128 |Σ w| ≤ 2^22 for I ≤ 256). Computed once per layer ([`super::kernels::Linear::new`], for the layers [`handles`] accepts).
+/// 128 |Σ w| ≤ 2^22 for I ≤ 256). Computed once per layer ([`super::kernels::PreparedLinear::new`], for the layers [`handles`] accepts).
 #[inline]
 pub fn offset_bias<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O]) -> [i32; O] {
     offset_by(w, bias, 128)

@@ -94,18 +94,18 @@ pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLine
 /// An `i8`-input linear layer ready to be applied to many tokens: on AVX-512 builds it holds
 /// the bias that `int8::avx512`'s kernel needs (computed once, here), elsewhere just the
 /// layer. The encoder builds one per layer and sublayer; one-off uses build it in place.
-pub struct Linear<'l, 'a, const I: usize, const O: usize> {
+pub struct PreparedLinear<'l, 'a, const I: usize, const O: usize> {
     l: &'l QLinear<'a, I, O>,
     /// `[O]` bias − 128 · `Σ_i w[o][i]`.
     #[cfg(tmf_avx512)]
     offset: [i32; O],
 }
 
-impl<'l, 'a, const I: usize, const O: usize> Linear<'l, 'a, I, O> {
+impl<'l, 'a, const I: usize, const O: usize> PreparedLinear<'l, 'a, I, O> {
     /// Prepare `l`.
     #[inline]
     pub fn new(l: &'l QLinear<'a, I, O>) -> Self {
-        Linear {
+        PreparedLinear {
             l,
             // Only for the layers the AVX-512 kernel takes (the heads' 3- and 4-wide outputs
             // and the range MLP's 32-input layer stay portable).
@@ -152,7 +152,7 @@ fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x
 
 /// `y = sat8(requant(x W + b))`.
 #[inline]
-pub fn linear_i8<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, x: &[i8; I], acc: &mut [i32], y: &mut [i8; O]) {
+pub fn linear_i8<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O>, x: &[i8; I], acc: &mut [i32], y: &mut [i8; O]) {
     #[cfg(tmf_avx512)]
     if super::avx512::handles(I, O) {
         return super::avx512::linear(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::I8(y));
@@ -164,15 +164,15 @@ pub fn linear_i8<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, x: &[
 }
 
 /// A token embedding (`i16` inputs: patch pixels or thermal counts less their zero points,
-/// the range MLP's hidden layer) ready for many tokens: a [`Linear`] whose AVX-512 bias is the
+/// the range MLP's hidden layer) ready for many tokens: a [`PreparedLinear`] whose AVX-512 bias is the
 /// one `int8::avx512::linear_i16` needs (`− 32768 · Σ_i w[o][i]` instead of `− 128 · …`).
-pub struct Embedding<'l, 'a, const I: usize>(Linear<'l, 'a, I, DIM>);
+pub struct Embedding<'l, 'a, const I: usize>(PreparedLinear<'l, 'a, I, DIM>);
 
 impl<'l, 'a, const I: usize> Embedding<'l, 'a, I> {
     /// Prepare `l`.
     #[inline]
     pub fn new(l: &'l QLinear<'a, I, DIM>) -> Self {
-        Embedding(Linear {
+        Embedding(PreparedLinear {
             l,
             #[cfg(tmf_avx512)]
             offset: if super::avx512::handles(I, DIM) { super::avx512::offset_bias_i16(l.w, &l.rq[0]) } else { [0; DIM] },
@@ -198,7 +198,7 @@ pub fn linear_embed<const I: usize>(l: &Embedding<'_, '_, I>, x: &[i16; I], acc:
 
 /// `x = sat16(x + requant(h W + b))`: a sublayer joining the residual stream.
 #[inline]
-pub fn linear_residual<const I: usize>(l: &Linear<'_, '_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
+pub fn linear_residual<const I: usize>(l: &PreparedLinear<'_, '_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
     #[cfg(tmf_avx512)]
     if super::avx512::handles(I, DIM) {
         return super::avx512::linear(l.l.w, &l.offset, l.l.rq, h, super::avx512::Out::Residual(x));
@@ -211,7 +211,7 @@ pub fn linear_residual<const I: usize>(l: &Linear<'_, '_, I, DIM>, h: &[i8; I], 
 
 /// `y = sat32(requant(h W + b))`: a head output in Q16 fixed point.
 #[inline]
-pub fn linear_q16<const I: usize, const O: usize>(l: &Linear<'_, '_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
+pub fn linear_q16<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
     accumulate(l.l, h, acc);
     for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
         *yo = v.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
@@ -647,7 +647,7 @@ mod tests {
             }),
         ];
         let l = QLinear { w: &w, rq: &rq };
-        let lin = Linear::new(&l);
+        let lin = PreparedLinear::new(&l);
         for _ in 0..8 {
             let x: [i8; I] = core::array::from_fn(|_| (rng() >> 56) as i8);
             let res: [i16; O] = core::array::from_fn(|_| (rng() >> 48) as i16);
@@ -661,7 +661,7 @@ mod tests {
                 let mut r = [0i16; DIM];
                 r.iter_mut().zip(res.iter()).for_each(|(d, s)| *d = *s);
                 let lr = QLinear { w: bytemuck::cast_ref::<_, [[i8; I]; DIM]>(&w), rq: bytemuck::cast_ref::<_, [[i32; DIM]; 3]>(&rq) };
-                linear_residual(&Linear::new(&lr), &x, &mut acc, &mut r);
+                linear_residual(&PreparedLinear::new(&lr), &x, &mut acc, &mut r);
                 for (o, &v) in r.iter().enumerate() {
                     assert_eq!(v, sat16(res[o] as i64 + want(o)), "[{O}, {I}] residual output {o}");
                 }

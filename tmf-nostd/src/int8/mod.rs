@@ -23,7 +23,7 @@ use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
 use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Embedding, Linear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
+use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Embedding, PreparedLinear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
@@ -189,9 +189,9 @@ impl Walk for Run<'_, '_> {
 /// One head: Q16 outputs into `q16` (kept in the run state) and their exact f32 value.
 fn head<const K: usize>(hd: &QHead<'_, K>, h: &[i8; DIM], hidden: &mut [i8; HEAD_HIDDEN], acc: &mut [i32], q16: &mut [i32]) -> [f32; K] {
     let mut out = [0i32; K];
-    linear_i8(&Linear::new(&hd.fc1), h, acc, hidden);
+    linear_i8(&PreparedLinear::new(&hd.fc1), h, acc, hidden);
     gelu(hd.gelu, hidden);
-    linear_q16(&Linear::new(&hd.fc2), hidden, acc, &mut out);
+    linear_q16(&PreparedLinear::new(&hd.fc2), hidden, acc, &mut out);
     for (d, v) in q16.iter_mut().zip(out.iter()) {
         *d = *v;
     }
@@ -209,8 +209,8 @@ fn encoder_layer<O: AttentionObserver>(
     observer: &mut O,
 ) {
     let Int8RunState { x, kt, v, scores, h, key, q, ctx, hidden, acc, .. } = s;
-    let (wk, wv, wq, wo) = (Linear::new(&layer.k), Linear::new(&layer.v), Linear::new(&layer.q), Linear::new(&layer.out));
-    let (fc1, fc2) = (Linear::new(&layer.fc1), Linear::new(&layer.fc2));
+    let (wk, wv, wq, wo) = (PreparedLinear::new(&layer.k), PreparedLinear::new(&layer.v), PreparedLinear::new(&layer.q), PreparedLinear::new(&layer.out));
+    let (fc1, fc2) = (PreparedLinear::new(&layer.fc1), PreparedLinear::new(&layer.fc2));
     for (j, xj) in x.iter().enumerate().take(tokens) {
         layer_norm(&layer.ln1, xj, h);
         linear_i8(&wk, h, acc, key);
@@ -256,7 +256,7 @@ fn range_encoding(
         *si = enc.sin.get(idx % SIN_TABLE).copied().unwrap_or(0);
         *c = enc.sin.get((idx + SIN_TABLE / 4) % SIN_TABLE).copied().unwrap_or(0);
     }
-    linear_i8(&Linear::new(&enc.fc1), gamma, acc, hidden);
+    linear_i8(&PreparedLinear::new(&enc.fc1), gamma, acc, hidden);
     gelu(enc.gelu, hidden);
     linear_embed(&Embedding::new(&enc.fc2), &hidden.map(i16::from), acc, add, out);
 }
@@ -265,8 +265,8 @@ fn range_encoding(
 #[inline(always)]
 fn mlp(
     layer: &QLayer<'_>,
-    fc1: &Linear<'_, '_, DIM, MLP_HIDDEN>,
-    fc2: &Linear<'_, '_, MLP_HIDDEN, DIM>,
+    fc1: &PreparedLinear<'_, '_, DIM, MLP_HIDDEN>,
+    fc2: &PreparedLinear<'_, '_, MLP_HIDDEN, DIM>,
     x: &mut [i16; DIM],
     h: &mut [i8; DIM],
     hidden: &mut [i8; MLP_HIDDEN],
