@@ -31,7 +31,7 @@ const _: () = assert!(cfg!(target_feature = "avx512vbmi"), "cfg(tmf_avx512_vbmi)
 
 use core::arch::x86_64::*;
 
-use super::kernels::{div_u48, softmax_probability, softmax_term};
+use super::arith::{div_u48, softmax_probability, softmax_term};
 use super::weights::EXP2_TABLE;
 #[cfg(tmf_avx512_vbmi)]
 use super::weights::GELU_TABLE;
