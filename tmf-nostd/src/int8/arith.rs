@@ -144,9 +144,18 @@ pub(crate) fn softmax_probability(e: u32, recip: u64) -> i32 {
 
 #[cfg(test)]
 #[allow(clippy::indexing_slicing, clippy::unwrap_used)] // a test may panic: that is how it fails
-mod tests {
+pub(super) mod tests {
     use super::*;
-    use crate::int8::kernels::tests::xorshift;
+
+    /// A xorshift64 stream: reproducible test inputs (also for `int8::kernels`' tests).
+    pub(in crate::int8) fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        }
+    }
 
     #[test]
     fn round_shift_is_round_half_up() {

@@ -365,19 +365,11 @@ pub fn softmax_portable(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [
 
 
 #[cfg(test)]
-pub(super) mod tests {
+mod tests {
     use super::*;
     use crate::config::{MLP_HIDDEN, PATCH_DIM as PATCH};
 
-    /// A xorshift64 stream: reproducible test inputs (also for `int8::arith`'s tests).
-    pub(in crate::int8) fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
-        move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            seed
-        }
-    }
+    use crate::int8::arith::tests::xorshift;
 
 
     /// One layer's accumulators (the portable [`accumulate`]; the AVX-512 linear kernels are
