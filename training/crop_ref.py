@@ -1,6 +1,7 @@
 """Independent numpy reference of the sensor binning and crop, written from `docs/crop-spec.md`.
 
     python training/crop_ref.py --out fixtures/crop/crop.safetensors
+    python training/crop_ref.py --check fixtures/crop/crop.safetensors   # CI: the fixture is this file's
 
 writes the crop golden vectors: two pseudo-random sensor frames (visible u8, thermal u16, from the
 xorshift32 stream below so the fixture need not store them), their 4×4 binnings, and crops for a set of
@@ -97,8 +98,9 @@ WINDOWS = [
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="fixtures/crop/crop.safetensors")
+    ap.add_argument("--check", help="recompute and compare with this fixture instead of writing")
     a = ap.parse_args()
-    from safetensors.numpy import save_file
+    from safetensors.numpy import load_file, save_file
 
     raw = xorshift_frame(1)
     vis = (raw % 256).astype(np.uint8)
@@ -117,6 +119,14 @@ def main():
         t[f"{name}.window"] = np.array([x0, y0, s], dtype=np.int32)
         t[f"{name}.visible"] = crop(vis, x0, y0, s)
         t[f"{name}.thermal"] = crop(tir, x0, y0, s)
+    if a.check:
+        have = load_file(a.check)
+        bad = sorted(k for k in set(t) | set(have) if k not in t or k not in have
+                     or t[k].dtype != have[k].dtype or not np.array_equal(t[k], have[k], equal_nan=t[k].dtype.kind == "f"))
+        if bad:
+            raise SystemExit(f"crop_ref: {a.check} differs from the reference in {bad}")
+        print(f"crop_ref: {a.check} matches the numpy reference ({len(names)} windows, bit for bit)")
+        return
     os.makedirs(os.path.dirname(a.out), exist_ok=True)
     save_file(t, a.out, metadata={"generator": "training/crop_ref.py", "frame": "xorshift32 seed 1",
                                   "windows": ",".join(names)})

@@ -6,3 +6,6 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 python3 -c 'import numpy, safetensors' 2>/dev/null || python3 -m pip install --quiet numpy==2.4.6 safetensors==0.8.0
 python3 training/int8_ref.py --check fixtures/tier3
+# The binning and crop: the committed fixture is what the numpy reference of docs/crop-spec.md
+# computes (the Rust side is tests/crop_conformance.rs).
+python3 training/crop_ref.py --check fixtures/crop/crop.safetensors
