@@ -57,8 +57,9 @@ impl Sample for u16 {
 /// use tmf_nostd::crop::{bin4, SENSOR_PIXELS};
 /// let frame = vec![200u8; SENSOR_PIXELS];
 /// let mut out = [0u8; tmf_nostd::PIXELS];
-/// bin4(frame.as_slice().try_into().unwrap(), &mut out);
+/// bin4(frame.as_slice().try_into()?, &mut out);
 /// assert!(out.iter().all(|&p| p == 200));
+/// # Ok::<(), core::array::TryFromSliceError>(())
 /// ```
 pub fn bin4<P: Sample>(src: &[P; SENSOR_PIXELS], dst: &mut [P; PIXELS]) {
     for (r, out_row) in dst.chunks_exact_mut(IMAGE).enumerate() {
@@ -127,13 +128,13 @@ impl CropWindow {
         let half = s as f32 * 0.5;
         let lo = 1 - s as i32;
         let corner = |c: f32| {
-            let x = if c.is_finite() {
+            if c.is_finite() {
                 // Clamped in f32 first so the cast is exact; the bounds are integers.
                 libm::roundf(c - half).clamp(lo as f32, (SENSOR - 1) as f32) as i32
             } else {
+                // Inside the bounds for every side up to SIDE_MAX.
                 (SENSOR / 2) as i32 - (s / 2) as i32
-            };
-            x.clamp(lo, SENSOR as i32 - 1)
+            }
         };
         CropWindow {
             x0: corner(u),
@@ -192,9 +193,10 @@ fn taps(origin: i32, side: u32, k: usize) -> (i64, [u32; MAX_TAPS]) {
 /// let frame = vec![1000u16; SENSOR_PIXELS];
 /// let mut out = [0u16; tmf_nostd::PIXELS];
 /// // Half of this window lies left of the frame: those pixels are the fill value, 0.
-/// let w = CropWindow::new_checked(-256, 0, 512).unwrap();
-/// crop(frame.as_slice().try_into().unwrap(), &w, &mut out);
+/// let w = CropWindow::new_checked(-256, 0, 512)?;
+/// crop(frame.as_slice().try_into()?, &w, &mut out);
 /// assert_eq!((out[0], out[127]), (0, 1000));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 pub fn crop<P: Sample>(src: &[P; SENSOR_PIXELS], window: &CropWindow, dst: &mut [P; PIXELS]) {
     let s2 = u64::from(window.side) * u64::from(window.side);

@@ -7,7 +7,7 @@
 //! Every function is total: non-finite inputs give a flagged result, never a panic.
 
 use crate::crop::{CropWindow, SENSOR};
-use nalgebra::{Unit, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
 /// Focal length of the 512×512 sensor frame (pixels): `256 / tan 15°` (30° field of view).
 pub const SENSOR_FOCAL_PX: f32 = 955.404_1;
@@ -48,25 +48,14 @@ pub fn pixel_ray(u: f32, v: f32) -> Vector3<f32> {
     d / libm::sqrtf(d.dot(&d))
 }
 
-/// Shortest-arc rotation taking +z onto `dir` (identity for `dir` along +z, a half turn about x for
-/// `-z`, identity for a zero or non-finite vector).
+/// Shortest-arc rotation taking +z onto `dir` (nalgebra's `rotation_between`; a half turn about x
+/// for `-z`, identity for a zero or non-finite vector).
 pub fn shortest_arc_from_z(dir: &Vector3<f32>) -> UnitQuaternion<f32> {
-    let n = libm::sqrtf(dir.dot(dir));
-    if !(n.is_finite() && n > 0.0) {
+    if !(dir.iter().all(|x| x.is_finite()) && dir.norm_squared() > 0.0) {
         return UnitQuaternion::identity();
     }
-    let d = dir / n;
-    let axis = Vector3::z().cross(&d);
-    let s = libm::sqrtf(axis.dot(&axis));
-    if s < 1e-7 {
-        return if d.z > 0.0 {
-            UnitQuaternion::identity()
-        } else {
-            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), core::f32::consts::PI)
-        };
-    }
-    let angle = libm::atan2f(s, d.z);
-    UnitQuaternion::from_axis_angle(&Unit::new_unchecked(axis / s), angle)
+    UnitQuaternion::rotation_between(&Vector3::z(), dir)
+        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), core::f32::consts::PI))
 }
 
 /// `q_ray`: the rotation taking +z onto the ray through `window`'s centre. A pose network on the
@@ -113,10 +102,11 @@ pub struct DecodedPose {
 /// use nalgebra::{UnitQuaternion, Vector3};
 /// use tmf_nostd::crop::CropWindow;
 /// use tmf_nostd::pipeline_geometry::{crop_distance, decode, CropRelative};
-/// let w = CropWindow::new_checked(170, 170, 172).unwrap();
+/// let w = CropWindow::new_checked(170, 170, 172)?;
 /// let out = CropRelative { offset: [0.0, 0.0], log_depth_ratio: 0.0, rotation_allo: UnitQuaternion::identity() };
 /// let p = decode(&w, &out);
 /// assert!(p.valid && (p.centroid_m - Vector3::new(0.0, 0.0, crop_distance(&w))).norm() < 1e-4);
+/// # Ok::<(), tmf_nostd::Error>(())
 /// ```
 pub fn decode(window: &CropWindow, out: &CropRelative) -> DecodedPose {
     let side = window.side() as f32;
