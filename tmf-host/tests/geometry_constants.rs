@@ -1,5 +1,5 @@
-//! The flight crate's copies of the simulator's geometry agree with it: Tango's centroid and the
-//! sensor camera's focal length.
+//! The flight crate's copies of the simulator's geometry agree with it: Tango's centroid, the sensor
+//! camera's focal length and the 11 keypoints.
 
 use tmf_nostd::pipeline_geometry::{CENTROID_BODY_M, SENSOR_CENTRE_PX, SENSOR_FOCAL_PX};
 
@@ -20,4 +20,16 @@ fn sensor_camera_is_the_simulator_camera_at_512_px() {
     let cam = tmf_sim::Camera::default();
     assert!((cam.f * 4.0 - f64::from(SENSOR_FOCAL_PX)).abs() < 1e-3);
     assert!((cam.cx * 4.0 - f64::from(SENSOR_CENTRE_PX)).abs() < 1e-9);
+}
+
+#[test]
+fn keypoints_match_the_simulator_geometry() {
+    let tango = tmf_sim::Tango::new();
+    let sim = tango.keypoints_body();
+    assert_eq!(sim.len(), tmf_nostd::pnp::KEYPOINTS);
+    for (a, b) in tmf_nostd::pnp::TANGO_KEYPOINTS_M.iter().zip(sim) {
+        for (x, y) in a.iter().zip(b.iter()) {
+            assert!((f64::from(*x) - y).abs() < 1e-7, "{a:?} vs {b:?}");
+        }
+    }
 }
