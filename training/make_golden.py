@@ -14,6 +14,13 @@ random weights do not reach), on the synthetic cases plus real simulator frames:
     python training/make_golden.py --trained weights --frames SHARD.safetensors --out fixtures
 
 writes fixtures/tier1/trained-{fusion,visual}.safetensors for weights/{tmf-net-s,visual-baseline}.
+
+The crop pose network (`CropPoseNet`: convolutional visible stem, keypoint and tie-break heads):
+
+    python training/make_golden.py --crop --out fixtures
+
+writes fixtures/models/crop-M-random.safetensors and fixtures/tier1/crop-M.safetensors (the same
+cases as 128×128 crops; expected raw keypoints and tie-break logits in float64).
 """
 from __future__ import annotations
 
@@ -26,17 +33,19 @@ import numpy as np
 import torch
 from safetensors.numpy import save_file
 
-from tmf_net import Config, Normalisation, TMFNet, export_safetensors, postprocess
+from tmf_net import Config, CropPoseNet, Normalisation, TMFNet, export_safetensors, postprocess
 
 SEEDS = {"fusion": 1234, "visual": 1235}
+CROP_SEEDS = {"fusion": 1236, "visual": 1237}
 NORM = Normalisation(visible_mean=0.2, visible_std=0.25, thermal_mean=0.3, thermal_std=0.2)
 FULL = 16383
 
 
-def random_model(modalities: str) -> TMFNet:
-    torch.manual_seed(SEEDS[modalities])
-    g = torch.Generator().manual_seed(SEEDS[modalities] + 1)
-    model = TMFNet(Config(), modalities, NORM, generator=g)
+def random_model(modalities: str, crop: bool = False) -> TMFNet | CropPoseNet:
+    seed = (CROP_SEEDS if crop else SEEDS)[modalities]
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed + 1)
+    model = (CropPoseNet if crop else TMFNet)(Config(), modalities, NORM, generator=g)
     with torch.no_grad():
         # Non-trivial LayerNorm affines so the golden vectors exercise g and b too.
         for name, p in model.named_parameters():
@@ -132,15 +141,41 @@ def write_tier1(model, modalities, cs, path, model_ref, seed):
     return ref, vis, tir, rng_m, present
 
 
+def write_crop_tier1(model, modalities, cs, path, model_ref, seed):
+    vis = np.stack([c[1] for c in cs])
+    tir = np.stack([c[2] for c in cs])
+    rng_m = np.array([c[3] for c in cs], np.float32)
+    present = np.array([c[4] for c in cs], bool)
+    ref = model.double()
+    with torch.no_grad():
+        kp, tie, used = ref(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
+                            torch.from_numpy(rng_m.astype(np.float64)), torch.from_numpy(present))
+    tensors = {"visible": vis, "thermal": tir, "range_m": rng_m, "range_present": present.astype(np.uint8),
+               "expected.raw.keypoints": kp.numpy(), "expected.raw.tie_break": tie.numpy(),
+               "expected.range_used": used.numpy().astype(np.uint8)}
+    meta = {"cases": json.dumps([c[0] for c in cs]), "modalities": modalities, "model": model_ref, "seed": seed,
+            "stage": "crop", "reference": f"training/tmf_net.py CropPoseNet in float64, torch {torch.__version__}"}
+    save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, path, metadata=meta)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="fixtures")
+    ap.add_argument("--crop", action="store_true", help="write the crop pose network's fixtures only")
     ap.add_argument("--trained", help="directory of the shipped safetensors: write the trained tiers instead")
     ap.add_argument("--frames", help="simulator shard whose frames join the trained tiers")
     args = ap.parse_args()
     os.makedirs(f"{args.out}/models", exist_ok=True)
     os.makedirs(f"{args.out}/tier1", exist_ok=True)
     cs = cases()
+    if args.crop:
+        for modalities in CROP_SEEDS:
+            model = random_model(modalities, crop=True)
+            export_safetensors(model, f"{args.out}/models/crop-{modalities}-random.safetensors")
+            write_crop_tier1(model, modalities, cs, f"{args.out}/tier1/crop-{modalities}.safetensors",
+                             f"models/crop-{modalities}-random.safetensors", str(CROP_SEEDS[modalities]))
+            print(f"crop-{modalities}", "cases", len(cs), "params", sum(p.numel() for p in model.parameters()))
+        return
     if args.trained:
         from tmf_net import load_safetensors
         if not args.frames:

@@ -46,7 +46,7 @@ import torch.nn.functional as F
 from safetensors.numpy import load_file
 from torch import nn
 
-from tmf_net import Config, EncoderLayer, Head, TMFNet
+from tmf_net import Config, ConvStem, EncoderLayer, Head, TMFNet
 from train import BODY_Z_SYMMETRY, KEYPOINTS, quat_to_matrix
 
 VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric", "kpconv", "kpcurric")
@@ -115,23 +115,6 @@ def gram_schmidt(x: torch.Tensor) -> torch.Tensor:
 def angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     tr = (a.transpose(1, 2) @ b).diagonal(dim1=1, dim2=2).sum(-1)
     return torch.rad2deg(torch.acos(((tr - 1) / 2).clamp(-1, 1)))
-
-
-class ConvStem(nn.Module):
-    """Four 3×3 stride-2 convolutions: [B,1,128,128] → [B,64 tokens,D]."""
-
-    def __init__(self, d: int):
-        super().__init__()
-        ch = [1, 16, 32, 64, d]
-        self.convs = nn.ModuleList(nn.Conv2d(ch[i], ch[i + 1], 3, stride=2, padding=1) for i in range(4))
-
-    def forward(self, x):
-        x = x[:, None]
-        for i, c in enumerate(self.convs):
-            x = c(x)
-            if i < 3:
-                x = F.gelu(x)
-        return x.flatten(2).transpose(1, 2)
 
 
 class PilotNet(nn.Module):

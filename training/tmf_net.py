@@ -194,6 +194,95 @@ class TMFNet(nn.Module):
         return self.translation(c), self.rotation(c), self.pointing(c), used
 
 
+class ConvStem(nn.Module):
+    """The crop pose network's visible stem: four 3×3 stride-2 convolutions with zero padding,
+    1 → 16 → 32 → 64 → D channels, GELU after the first three: [B, 128, 128] → [B, 64 tokens, D]
+    (the 8×8 grid row-major, as the patch tokens)."""
+
+    CHANNELS = (1, 16, 32, 64)
+
+    def __init__(self, d: int):
+        super().__init__()
+        ch = [*self.CHANNELS, d]
+        self.convs = nn.ModuleList(nn.Conv2d(ch[i], ch[i + 1], 3, stride=2, padding=1) for i in range(4))
+
+    def forward(self, x):
+        x = x[:, None]
+        for i, c in enumerate(self.convs):
+            x = c(x)
+            if i < 3:
+                x = F.gelu(x)
+        return x.flatten(2).transpose(1, 2)
+
+
+KEYPOINT_COUNT = 11
+
+
+class CropPoseNet(nn.Module):
+    """The pose network of locate → crop → estimate, on 128×128 crops: `[CLS, T_v (convolutional
+    stem), T_t (16-px patches), T_r]` (fusion) or `[CLS, T_v]` (visual), TMF-Net-S's encoder, and two
+    heads on the final CLS state: the 11 keypoints in crop pixels normalised as `(px − 64) / 64`
+    (22 values, `u, v` per point) and the 4-way symmetry tie-break logits. The thermal tokens keep
+    the patch projection: a second convolutional stem would take the network over its 50 M MAC
+    budget, and the symmetry-breaking detail is in the visible image."""
+
+    def __init__(self, cfg: Config = Config(), modalities: str = "fusion",
+                 norm: Normalisation = Normalisation(), fourier_sigma: float = 4.0,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        assert modalities in MODALITIES
+        self.cfg, self.modalities, self.norm = cfg, modalities, norm
+        d, pdim = cfg.dim, cfg.patch * cfg.patch
+        self.fused = modalities == "fusion"
+        self.tokens = 1 + cfg.patches + (cfg.patches + 1 if self.fused else 0)
+        self.visible_stem = ConvStem(d)
+        if self.fused:
+            self.thermal_proj = Linear(pdim, d)
+            b = torch.randn(cfg.fourier, generator=generator) * fourier_sigma
+            self.register_buffer("fourier_b", b.float())
+            self.range_fc1 = Linear(2 * cfg.fourier, cfg.range_hidden)
+            self.range_fc2 = Linear(cfg.range_hidden, d)
+            self.range_null = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
+        self.cls = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
+        self.pos = nn.Parameter(torch.randn(self.tokens, d, generator=generator) * 0.02)
+        self.modality = nn.Parameter(torch.randn(4 if self.fused else 2, d, generator=generator) * 0.02)
+        self.layers = nn.ModuleList(EncoderLayer(cfg, norm.layernorm_eps) for _ in range(cfg.layers))
+        self.norm_f = nn.LayerNorm(d, eps=norm.layernorm_eps)
+        self.keypoints = Head(cfg, 2 * KEYPOINT_COUNT)
+        self.tie_break = Head(cfg, 4)
+
+    fourier = TMFNet.fourier
+
+    def forward(self, visible: torch.Tensor, thermal: torch.Tensor | None = None,
+                range_m: torch.Tensor | None = None, range_present: torch.Tensor | None = None,
+                attn_out: list | None = None, cls_only_last: bool = False):
+        """visible: [B,128,128] u8 crop; thermal: [B,128,128] counts; range_m: [B] metres;
+        range_present: [B] bool. Returns (keypoints [B,22], tie-break logits [B,4], ranges used)."""
+        n = self.norm
+        dt = self.cls.dtype
+        v = (visible.to(dt) / 255.0 - n.visible_mean) / n.visible_std
+        toks = [self.cls.expand(v.shape[0], 1, -1) + self.pos[0] + self.modality[0]]
+        toks.append(self.visible_stem(v) + self.pos[1:1 + self.cfg.patches] + self.modality[1])
+        used = torch.zeros(v.shape[0], dtype=torch.bool)
+        if self.fused:
+            t = (thermal.to(dt) / n.thermal_full_scale - n.thermal_mean) / n.thermal_std
+            s = 1 + self.cfg.patches
+            toks.append(self.thermal_proj(TMFNet.patchify_static(t, self.cfg.patch)) + self.pos[s:s + self.cfg.patches]
+                        + self.modality[2])
+            r = range_m.to(dt)
+            used = range_present & torch.isfinite(r) & (r > 0)
+            safe = torch.where(used, r, torch.ones_like(r))
+            enc = self.range_fc2(F.gelu(self.range_fc1(self.fourier(safe / n.range_scale_m))))
+            rt = torch.where(used[:, None], enc, self.range_null.expand_as(enc))
+            toks.append((rt + self.pos[-1] + self.modality[3])[:, None, :])
+        x = torch.cat(toks, dim=1)
+        for i, layer in enumerate(self.layers):
+            last = i == len(self.layers) - 1
+            x = layer(x, attn_out, 1 if (last and cls_only_last) else None)
+        c = self.norm_f(x[:, 0])
+        return self.keypoints(c), self.tie_break(c), used
+
+
 def postprocess(t_raw, q_raw, dq_raw, range_scale_m: float, min_norm: float = 1e-6):
     """The crate's output semantics: t in metres; unit quaternions with w ≥ 0 (identity and
     invalid when the norm is ≤ min_norm or not finite); pointing error = 2·acos(w)."""
@@ -215,11 +304,17 @@ def postprocess(t_raw, q_raw, dq_raw, range_scale_m: float, min_norm: float = 1e
 
 
 # --- export ----------------------------------------------------------------------------------
-def blob_names(model: TMFNet) -> dict[str, str]:
+def blob_names(model: TMFNet | CropPoseNet) -> dict[str, str]:
     """PyTorch state-dict key → blob tensor name."""
     m = {"cls": "cls", "pos": "pos", "modality": "modality",
-         "visible_proj.weight": "visible.proj.w", "visible_proj.bias": "visible.proj.b",
          "norm_f.weight": "norm.g", "norm_f.bias": "norm.b"}
+    crop = isinstance(model, CropPoseNet)
+    if crop:
+        for i in range(4):
+            m[f"visible_stem.convs.{i}.weight"] = f"visible.stem.{i}.w"
+            m[f"visible_stem.convs.{i}.bias"] = f"visible.stem.{i}.b"
+    else:
+        m.update({"visible_proj.weight": "visible.proj.w", "visible_proj.bias": "visible.proj.b"})
     if model.fused:
         m.update({"thermal_proj.weight": "thermal.proj.w", "thermal_proj.bias": "thermal.proj.b",
                   "fourier_b": "fourier.b", "range_null": "range.null",
@@ -233,15 +328,16 @@ def blob_names(model: TMFNet) -> dict[str, str]:
                            ("fc1", "mlp.fc1"), ("fc2", "mlp.fc2")]:
             m[f"layers.{i}.{part}.weight"] = f"layers.{i}.{name}.w"
             m[f"layers.{i}.{part}.bias"] = f"layers.{i}.{name}.b"
-    for head in ("translation", "rotation", "pointing"):
+    for head in ("keypoints", "tie_break") if crop else ("translation", "rotation", "pointing"):
         for fc in ("fc1", "fc2"):
             m[f"{head}.{fc}.weight"] = f"head.{head}.{fc}.w"
             m[f"{head}.{fc}.bias"] = f"head.{head}.{fc}.b"
     return m
 
 
-def export_safetensors(model: TMFNet, path: str) -> None:
-    """Write the model as safetensors (f32), with the configuration in the metadata."""
+def export_safetensors(model: TMFNet | CropPoseNet, path: str) -> None:
+    """Write the model as safetensors (f32), with the configuration and stage in the metadata
+    (convolution weights keep PyTorch's `[out, in, kh, kw]`; `tmf convert` rearranges them)."""
     from safetensors.torch import save_file
 
     names = blob_names(model)
@@ -249,18 +345,20 @@ def export_safetensors(model: TMFNet, path: str) -> None:
     assert set(sd) == set(names), set(sd) ^ set(names)
     tensors = {names[k]: v.detach().float().contiguous() for k, v in sd.items()}
     meta = {"format": "tmf-net", "modalities": model.modalities,
+            "stage": "crop" if isinstance(model, CropPoseNet) else "full-frame",
             "config": json.dumps(asdict(model.cfg)), "norm": json.dumps(asdict(model.norm))}
     save_file(tensors, path, metadata=meta)
 
 
-def load_safetensors(path: str) -> TMFNet:
+def load_safetensors(path: str) -> TMFNet | CropPoseNet:
     """Inverse of `export_safetensors`."""
     from safetensors import safe_open
 
     with safe_open(path, framework="pt") as f:
         meta = f.metadata()
-        model = TMFNet(Config(**json.loads(meta["config"])), meta["modalities"],
-                       Normalisation(**json.loads(meta["norm"])))
+        cls = CropPoseNet if meta.get("stage") == "crop" else TMFNet
+        model = cls(Config(**json.loads(meta["config"])), meta["modalities"],
+                    Normalisation(**json.loads(meta["norm"])))
         inv = {v: k for k, v in blob_names(model).items()}
         sd = {inv[k]: f.get_tensor(k) for k in f.keys()}
     model.load_state_dict(sd)

@@ -1,8 +1,10 @@
 //! `tmf convert`: a safetensors file written by `training/tmf_net.py` → a weight blob.
 //!
-//! The safetensors metadata carries `modalities`, `config` and `norm` (JSON); tensor names
-//! are the blob names, with linear weights (`*.w`, rank 2) in PyTorch's `[out, in]` layout,
-//! transposed here to the blob's `[in, out]`.
+//! The safetensors metadata carries `modalities`, `config` and `norm` (JSON) and `stage`
+//! (`full-frame`, the default, or `crop`); tensor names are the blob names, with linear weights
+//! (`*.w`, rank 2) in PyTorch's `[out, in]` layout, transposed here to the blob's `[in, out]`, and
+//! convolution weights (`*.w`, rank 4) in PyTorch's `[out, in, kh, kw]`, rearranged to the blob's
+//! `[kh, kw, in, out]`.
 
 use crate::blob_writer::{encode, BlobMeta, Tensor};
 use anyhow::{anyhow, bail, Context};
@@ -32,6 +34,26 @@ struct NormJson {
     thermal_std: f32,
     range_scale_m: f32,
     layernorm_eps: f32,
+}
+
+/// Which network a TMF safetensors file holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// The full-frame network (`tmf_nostd::Model`).
+    FullFrame,
+    /// The crop pose network (`tmf_nostd::CropModel`).
+    Crop,
+}
+
+/// The `stage` metadata of a TMF safetensors file (absent: the full-frame network, as every file
+/// written before the crop network existed).
+pub fn read_stage(st_bytes: &[u8]) -> anyhow::Result<Stage> {
+    let (_, meta) = SafeTensors::read_metadata(st_bytes).context("not a safetensors file")?;
+    match meta.metadata().as_ref().and_then(|m| m.get("stage")).map(String::as_str) {
+        None | Some("full-frame") => Ok(Stage::FullFrame),
+        Some("crop") => Ok(Stage::Crop),
+        Some(other) => bail!("unknown stage `{other}` (expected `full-frame` or `crop`)"),
+    }
 }
 
 /// Parse the metadata of a TMF safetensors file.
@@ -94,6 +116,13 @@ pub fn read_tensors(st_bytes: &[u8]) -> anyhow::Result<Vec<Tensor>> {
                 }
             }
             (vec![shape[1], shape[0]], t)
+        } else if name.ends_with(".w") && shape.len() == 4 {
+            let [o, i, kh, kw] = [0, 1, 2, 3].map(|k| shape[k] as usize);
+            let mut t = vec![0f32; data.len()];
+            for (oc, ic, y, x) in itertools_product(o, i, kh, kw) {
+                t[((y * kw + x) * i + ic) * o + oc] = data[((oc * i + ic) * kh + y) * kw + x];
+            }
+            (vec![shape[2], shape[3], shape[1], shape[0]], t)
         } else {
             (shape, data)
         };
@@ -103,13 +132,23 @@ pub fn read_tensors(st_bytes: &[u8]) -> anyhow::Result<Vec<Tensor>> {
     Ok(out)
 }
 
-/// Convert safetensors bytes to a blob, and prove the result loads in the flight crate.
+/// Every index of an `a × b × c × d` array, row-major.
+fn itertools_product(a: usize, b: usize, c: usize, d: usize) -> impl Iterator<Item = (usize, usize, usize, usize)> {
+    (0..a).flat_map(move |i| (0..b).flat_map(move |j| (0..c).flat_map(move |k| (0..d).map(move |l| (i, j, k, l)))))
+}
+
+/// Convert safetensors bytes to a blob, and prove the result loads in the flight crate (as the
+/// network its `stage` names).
 pub fn safetensors_to_blob(st_bytes: &[u8]) -> anyhow::Result<Vec<u8>> {
     let meta = read_meta(st_bytes)?;
+    let stage = read_stage(st_bytes)?;
     let tensors = read_tensors(st_bytes)?;
     let blob = encode(&meta, &tensors)?;
     let aligned = crate::aligned::AlignedBytes::from_bytes(&blob);
-    tmf_nostd::Model::new_checked(aligned.as_bytes())
-        .map_err(|e| anyhow!("the converted blob does not load: {e}"))?;
+    let loaded = match stage {
+        Stage::FullFrame => tmf_nostd::Model::new_checked(aligned.as_bytes()).map(|_| ()),
+        Stage::Crop => tmf_nostd::CropModel::new_checked(aligned.as_bytes()).map(|_| ()),
+    };
+    loaded.map_err(|e| anyhow!("the converted blob does not load as a {stage:?} network: {e}"))?;
     Ok(blob)
 }

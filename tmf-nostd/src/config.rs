@@ -42,12 +42,27 @@ pub const TRANSLATION_OUT: usize = 3;
 pub const ROTATION_OUT: usize = 4;
 /// Outputs of the pointing head (a quaternion before normalisation).
 pub const POINTING_OUT: usize = 4;
+/// Channels after the crop pose network's first three stem convolutions (the fourth gives `DIM`).
+pub const STEM_C1: usize = 16;
+/// See [`STEM_C1`].
+pub const STEM_C2: usize = 32;
+/// See [`STEM_C1`].
+pub const STEM_C3: usize = 64;
+/// Output sides of the four stride-2 stem convolutions (the input is `IMAGE`).
+pub const STEM_SIDES: [usize; 4] = [IMAGE / 2, IMAGE / 4, IMAGE / 8, IMAGE / 16];
+/// Keypoints the crop pose network predicts.
+pub const KEYPOINT_COUNT: usize = 11;
+/// Outputs of the keypoint head: `(u, v)` per keypoint, as `(px − IMAGE/2) / (IMAGE/2)`.
+pub const KEYPOINT_OUT: usize = 2 * KEYPOINT_COUNT;
+/// Outputs of the tie-break head: logits over the body's four z-symmetries.
+pub const TIE_BREAK_OUT: usize = 4;
 /// Longest token sequence: `[CLS, T_v, T_t, T_r]`.
 pub const MAX_TOKENS: usize = 1 + 2 * PATCHES + 1;
 
 const _: () = assert!(IMAGE.is_multiple_of(PATCH), "patches must tile the image");
 const _: () = assert!(DIM.is_multiple_of(HEADS), "heads must split the width");
 const _: () = assert!(MAX_TOKENS <= u8::MAX as usize + 1, "token index fits a byte");
+const _: () = assert!(STEM_SIDES[3] == GRID, "the stem's output grid is the patch grid");
 
 /// The model configuration recorded in a blob header.
 ///
@@ -196,4 +211,50 @@ impl ModalitySet {
             + HEAD_HIDDEN * (TRANSLATION_OUT + ROTATION_OUT + POINTING_OUT);
         tokenise + range + encoder + heads
     }
+
+    /// Learned parameters of the crop pose network with this modality set (a convolutional visible
+    /// stem in place of the visible patch projection; keypoint and tie-break heads).
+    ///
+    /// ```
+    /// use tmf_nostd::ModalitySet;
+    /// assert_eq!(ModalitySet::Fusion.crop_parameters(), 301_722); // = training/tmf_net.py CropPoseNet
+    /// assert!(ModalitySet::Fusion.crop_parameters() <= 500_000);
+    /// ```
+    pub const fn crop_parameters(self) -> usize {
+        let full_heads = 3 * linear(DIM, HEAD_HIDDEN)
+            + linear(HEAD_HIDDEN, TRANSLATION_OUT)
+            + linear(HEAD_HIDDEN, ROTATION_OUT)
+            + linear(HEAD_HIDDEN, POINTING_OUT);
+        let crop_heads = 2 * linear(DIM, HEAD_HIDDEN) + linear(HEAD_HIDDEN, KEYPOINT_OUT) + linear(HEAD_HIDDEN, TIE_BREAK_OUT);
+        self.parameters() - linear(PATCH_DIM, DIM) - full_heads + stem_parameters() + crop_heads
+    }
+
+    /// Multiply-accumulates of one forward pass of the crop pose network, as this crate computes it.
+    ///
+    /// ```
+    /// use tmf_nostd::ModalitySet;
+    /// assert!(ModalitySet::Fusion.crop_macs() <= 50_000_000);
+    /// ```
+    pub const fn crop_macs(self) -> usize {
+        let full_heads = HEAD_HIDDEN * (TRANSLATION_OUT + ROTATION_OUT + POINTING_OUT) + 3 * DIM * HEAD_HIDDEN;
+        let crop_heads = 2 * DIM * HEAD_HIDDEN + HEAD_HIDDEN * (KEYPOINT_OUT + TIE_BREAK_OUT);
+        self.macs() - PATCHES * PATCH_DIM * DIM - full_heads + stem_macs() + crop_heads
+    }
+}
+
+/// Parameters of one 3×3 convolution `i → o` with bias.
+const fn conv3x3(i: usize, o: usize) -> usize {
+    9 * i * o + o
+}
+
+/// Parameters of the visible stem.
+const fn stem_parameters() -> usize {
+    conv3x3(1, STEM_C1) + conv3x3(STEM_C1, STEM_C2) + conv3x3(STEM_C2, STEM_C3) + conv3x3(STEM_C3, DIM)
+}
+
+/// Multiply-accumulates of the visible stem: per output pixel `9 · C_in · C_out` (zero-padding
+/// taps are skipped, so this is an upper bound by the border's share).
+const fn stem_macs() -> usize {
+    let [s1, s2, s3, s4] = STEM_SIDES;
+    9 * (s1 * s1 * STEM_C1 + s2 * s2 * STEM_C1 * STEM_C2 + s3 * s3 * STEM_C2 * STEM_C3 + s4 * s4 * STEM_C3 * DIM)
 }

@@ -81,7 +81,7 @@ impl Default for RangeGuard {
 
 /// [`forward`] behind the guard. Without a usable range (or for the visual baseline) this is
 /// exactly one ordinary pass; with one, an image-only pass decides whether to make the second.
-pub(crate) fn forward_guarded<W: Walk>(w: &W, state: &mut W::State, frame: &Frame<'_>, guard: &RangeGuard) -> Estimate {
+pub(crate) fn forward_guarded<W: Walk<Heads = crate::output::HeadOutputs>>(w: &W, state: &mut W::State, frame: &Frame<'_>, guard: &RangeGuard) -> Estimate {
     let usable = frame.range_m.filter(|r| r.is_finite() && *r > 0.0);
     let (Some(r), true) = (usable, w.modalities().fused()) else {
         return forward(w, state, frame, &mut ());

@@ -2,7 +2,36 @@
 //! increasing index order, no fused multiply-add, transcendental functions from `libm`.
 
 use crate::config::{DIM, HEAD_DIM, MAX_TOKENS};
-use crate::weights::{Linear, Norm};
+use crate::weights::{Conv3x3, Linear, Norm};
+
+/// One output row of a 3×3, stride-2, zero-padded convolution over rows of `[column][channel]`:
+/// output column `x` reads input columns `2x − 1 ..= 2x + 1` of the three input rows `rows`
+/// (`None`: a padding row). Every output is `(0 + Σ taps) + b_o`, the taps in the order kernel row,
+/// kernel column, input channel; padding taps are skipped (they would add `+0`).
+#[inline]
+pub fn conv3x3_s2_row<const I: usize, const O: usize, const WI: usize, const WO: usize>(
+    c: &Conv3x3<'_, I, O>,
+    rows: [Option<&[[f32; I]; WI]>; 3],
+    out: &mut [[f32; O]; WO],
+) {
+    for (x, o) in out.iter_mut().enumerate() {
+        *o = [0.0; O];
+        for (row, taps) in rows.iter().zip(c.w.chunks_exact(3)) {
+            let Some(row) = row else { continue };
+            for (kx, w) in taps.iter().enumerate() {
+                let Some(px) = (2 * x + kx).checked_sub(1).and_then(|col| row.get(col)) else { continue };
+                for (&p, wr) in px.iter().zip(w) {
+                    for (a, &wv) in o.iter_mut().zip(wr) {
+                        *a += p * wv;
+                    }
+                }
+            }
+        }
+        for (a, &b) in o.iter_mut().zip(c.b) {
+            *a += b;
+        }
+    }
+}
 
 /// `y = x W + b`: every output is `((0 + x_0 w_0o) + x_1 w_1o) + … + b_o`, inputs in
 /// increasing order, then the bias. One row of [`linear_rows`].

@@ -8,7 +8,7 @@ use crate::guard::{forward_guarded, RangeGuard};
 use crate::kernels::{add_assign, attention_context_rows, attention_scores_rows, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, TOKEN_BLOCK};
 use crate::output::{Estimate, HeadOutputs};
 use crate::state::RunState;
-use crate::weights::{Head, Layer, Linear, RangeEncoder, Weights};
+use crate::weights::{FusionWeights, Head, Layer, Linear, Norm, RangeEncoder, Weights};
 use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
 
 /// A loaded model. Construction validates the blob completely; after that, inference
@@ -109,69 +109,19 @@ impl<'a> Model<'a> {
     fn embed_tokens(&self, s: &mut RunState, frame: &Frame<'_>, range: Option<f32>) {
         let w = &self.weights;
         let n = &self.input_norm;
-        let RunState { x, patch, gamma, small, .. } = s;
-        let mut modality = w.modality.iter();
-        if let (Some(x0), Some(pos), Some(m)) = (x.first_mut(), w.pos.first(), modality.next()) {
-            *x0 = *w.cls;
-            add_assign(x0, pos);
-            add_assign(x0, m);
-        }
+        embed_cls(w.cls, w.pos, w.modality, s);
         let visible = |p: u8| (p as f32 / 255.0 - n.visible_mean) / n.visible_std;
-        embed_image(&w.visible, frame.visible, visible, modality.next(), w.pos, patch, x, 1);
-        let Some(fusion) = &w.fusion else { return };
-        let thermal = |c: u16| (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std;
-        embed_image(&fusion.thermal, frame.thermal, thermal, modality.next(), w.pos, patch, x, 1 + PATCHES);
-        let range_mod = modality.next();
-        let slot = 1 + 2 * PATCHES;
-        if let (Some(x), Some(pos)) = (x.get_mut(slot), w.pos.get(slot)) {
-            let enc = &fusion.range;
-            match range {
-                Some(r) => range_encoding(enc, r / n.range_scale_m, gamma, small, x),
-                None => *x = *enc.null,
-            }
-            add_assign(x, pos);
-            if let Some(m) = range_mod {
-                add_assign(x, m);
-            }
-        }
-    }
-
-    fn encoder_layer<O: AttentionObserver>(
-        &self,
-        s: &mut RunState,
-        layer: &Layer<'_>,
-        l: usize,
-        tokens: usize,
-        queries: usize,
-        observer: &mut O,
-    ) {
-        let eps = self.input_norm.layernorm_eps;
-        // Keys and values of every token, then the queries, each `TOKEN_BLOCK` tokens at a time
-        // (the rest one by one): a block shares every weight load, and no output's operations
-        // change. Each query reads only its own row of x (plus K, V computed first), so the
-        // residual stream is updated in place, block by block.
-        for (start, whole) in blocks(tokens) {
-            if whole {
-                key_values::<TOKEN_BLOCK>(layer, eps, s, start);
-            } else {
-                key_values::<1>(layer, eps, s, start);
-            }
-        }
-        for (start, whole) in blocks(queries) {
-            if whole {
-                query_block::<TOKEN_BLOCK, O>(layer, eps, l, tokens, s, start, observer);
-            } else {
-                query_block::<1, O>(layer, eps, l, tokens, s, start, observer);
-            }
+        let RunState { x, patch, .. } = s;
+        embed_image(&w.visible, frame.visible, visible, w.modality.get(1), w.pos, patch, x, 1);
+        if let Some(fusion) = &w.fusion {
+            embed_fusion(fusion, n, w.pos, w.modality, s, frame, range);
         }
     }
 
     fn raw_heads(&self, s: &mut RunState) -> HeadOutputs {
         let w = &self.weights;
-        let RunState { x, h: [h, ..], small, .. } = s;
-        if let Some(cls) = x.first() {
-            layer_norm(&w.norm, self.input_norm.layernorm_eps, cls, h);
-        }
+        final_norm(&w.norm, self.input_norm.layernorm_eps, s);
+        let RunState { h: [h, ..], small, .. } = s;
         HeadOutputs {
             translation: head(&w.translation, h, small),
             rotation: head(&w.rotation, h, small),
@@ -197,19 +147,96 @@ impl Walk for Model<'_> {
 
     fn layer<O: AttentionObserver>(&self, s: &mut RunState, l: usize, tokens: usize, queries: usize, observer: &mut O) {
         if let Some(layer) = self.weights.layers.get(l) {
-            self.encoder_layer(s, layer, l, tokens, queries, observer);
+            encoder_layer(layer, self.input_norm.layernorm_eps, s, l, tokens, queries, observer);
         }
     }
+
+    type Heads = HeadOutputs;
 
     fn heads(&self, s: &mut RunState) -> HeadOutputs {
         self.raw_heads(s)
     }
 }
 
+/// Token 0: CLS plus its positional and modality embeddings.
+pub(crate) fn embed_cls(cls: &[f32; DIM], pos: &[[f32; DIM]], modality: &[[f32; DIM]], s: &mut RunState) {
+    if let (Some(x0), Some(p), Some(m)) = (s.x.first_mut(), pos.first(), modality.first()) {
+        *x0 = *cls;
+        add_assign(x0, p);
+        add_assign(x0, m);
+    }
+}
+
+/// The fusion tokens after the visible ones: `T_t` (thermal patch projection) and `T_r` (the Fourier
+/// range encoding, or the learned null token without a usable range), with their embeddings.
+pub(crate) fn embed_fusion(
+    fusion: &FusionWeights<'_>,
+    n: &Normalisation,
+    pos: &[[f32; DIM]],
+    modality: &[[f32; DIM]],
+    s: &mut RunState,
+    frame: &Frame<'_>,
+    range: Option<f32>,
+) {
+    let RunState { x, patch, gamma, small, .. } = s;
+    let thermal = |c: u16| (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std;
+    embed_image(&fusion.thermal, frame.thermal, thermal, modality.get(2), pos, patch, x, 1 + PATCHES);
+    let slot = 1 + 2 * PATCHES;
+    if let (Some(x), Some(p)) = (x.get_mut(slot), pos.get(slot)) {
+        let enc = &fusion.range;
+        match range {
+            Some(r) => range_encoding(enc, r / n.range_scale_m, gamma, small, x),
+            None => *x = *enc.null,
+        }
+        add_assign(x, p);
+        if let Some(m) = modality.get(3) {
+            add_assign(x, m);
+        }
+    }
+}
+
+/// One pre-LN encoder layer over `tokens` keys, updating the first `queries` tokens.
+pub(crate) fn encoder_layer<O: AttentionObserver>(
+    layer: &Layer<'_>,
+    eps: f32,
+    s: &mut RunState,
+    l: usize,
+    tokens: usize,
+    queries: usize,
+    observer: &mut O,
+) {
+    // Keys and values of every token, then the queries, each `TOKEN_BLOCK` tokens at a time
+    // (the rest one by one): a block shares every weight load, and no output's operations
+    // change. Each query reads only its own row of x (plus K, V computed first), so the
+    // residual stream is updated in place, block by block.
+    for (start, whole) in blocks(tokens) {
+        if whole {
+            key_values::<TOKEN_BLOCK>(layer, eps, s, start);
+        } else {
+            key_values::<1>(layer, eps, s, start);
+        }
+    }
+    for (start, whole) in blocks(queries) {
+        if whole {
+            query_block::<TOKEN_BLOCK, O>(layer, eps, l, tokens, s, start, observer);
+        } else {
+            query_block::<1, O>(layer, eps, l, tokens, s, start, observer);
+        }
+    }
+}
+
+/// The final LayerNorm of the CLS state into `s.h[0]`, which the heads then read.
+pub(crate) fn final_norm(norm: &Norm<'_>, eps: f32, s: &mut RunState) {
+    let RunState { x, h: [h, ..], .. } = s;
+    if let Some(cls) = x.first() {
+        layer_norm(norm, eps, cls, h);
+    }
+}
+
 /// Tokens `first .. first + PATCHES`: the patch projection of `image` (each pixel mapped by
 /// `pixel`) plus positional and modality embeddings, `TOKEN_BLOCK` patches at a time.
 #[allow(clippy::too_many_arguments)]
-fn embed_image<T: Copy>(
+pub(crate) fn embed_image<T: Copy>(
     proj: &Linear<'_, PATCH_DIM, DIM>,
     image: &[T; PIXELS],
     pixel: impl Fn(T) -> f32,
@@ -355,7 +382,7 @@ fn mlp_rows<const R: usize>(
     }
 }
 
-fn head<const K: usize>(h: &Head<'_, K>, cls: &[f32; DIM], hidden: &mut [f32; HEAD_HIDDEN]) -> [f32; K] {
+pub(crate) fn head<const K: usize>(h: &Head<'_, K>, cls: &[f32; DIM], hidden: &mut [f32; HEAD_HIDDEN]) -> [f32; K] {
     let mut out = [0.0; K];
     linear(&h.fc1, cls, hidden);
     gelu(hidden);

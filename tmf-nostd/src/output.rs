@@ -1,6 +1,6 @@
 //! What a forward pass returns.
 
-use crate::config::{POINTING_OUT, ROTATION_OUT, TRANSLATION_OUT};
+use crate::config::{KEYPOINT_COUNT, KEYPOINT_OUT, POINTING_OUT, ROTATION_OUT, TIE_BREAK_OUT, TRANSLATION_OUT};
 use nalgebra::{UnitQuaternion, Vector3};
 
 /// The raw head outputs, before scaling and normalisation (what golden vectors compare).
@@ -73,4 +73,40 @@ impl Estimate {
         let p = self.pointing.coords.iter().all(|v| v.is_finite());
         (t || !self.flags.translation_valid) && (q || !self.flags.rotation_valid) && (p || !self.flags.pointing_valid) && self.pointing_error_rad.is_finite()
     }
+}
+
+/// The crop pose network's raw head outputs (what golden vectors compare).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct KeypointHeads {
+    /// `(u, v)` per keypoint as `(px − 64) / 64` in crop pixels.
+    pub keypoints: [f32; KEYPOINT_OUT],
+    /// Logits over the body's four z-symmetries.
+    pub tie_break: [f32; TIE_BREAK_OUT],
+}
+
+/// One pose estimate of the crop pose network: the keypoints, the pose solved from them on the crop's
+/// camera with the tie-break's symmetry undone, and what it was made of.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CropEstimate {
+    /// Target body origin in the camera frame, metres.
+    pub translation_m: Vector3<f32>,
+    /// Target attitude, unit, canonical `w ≥ 0`.
+    pub rotation: UnitQuaternion<f32>,
+    /// Target centroid in the camera frame, metres (`t + R c_B`).
+    pub centroid_m: Vector3<f32>,
+    /// Pointing correction Δq: shortest arc taking +z onto the centroid.
+    pub pointing: UnitQuaternion<f32>,
+    /// Angle of Δq, radians.
+    pub pointing_error_rad: f32,
+    /// The keypoints in crop pixels.
+    pub keypoints_px: [[f32; 2]; KEYPOINT_COUNT],
+    /// The symmetry the tie-break head chose (`0..4`, index into `pnp::BODY_Z_SYMMETRY`).
+    pub symmetry: u8,
+    /// RMS reprojection error of the pose solve (crop pixels).
+    pub rms_px: f32,
+    /// Raw head outputs.
+    pub raw: KeypointHeads,
+    /// Validity flags: translation, rotation and pointing valid when the pose solve succeeded.
+    pub flags: Flags,
 }

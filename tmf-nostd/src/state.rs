@@ -72,3 +72,55 @@ impl Default for RunState {
         Self::new()
     }
 }
+
+/// The crop pose network's visible-stem working memory: three-row rings of each stem layer's
+/// input, so that the stem streams row by row (a whole 64×64×16 first-layer map would be 256 KiB).
+#[derive(Clone)]
+pub(crate) struct StemState {
+    /// `[3, IMAGE, 1]` normalised image rows.
+    pub(crate) input: [[[f32; 1]; IMAGE]; 3],
+    /// `[3, 64, STEM_C1]` rows of the first convolution's output.
+    pub(crate) l1: [[[f32; STEM_C1]; STEM_SIDES[0]]; 3],
+    /// `[3, 32, STEM_C2]` rows of the second's.
+    pub(crate) l2: [[[f32; STEM_C2]; STEM_SIDES[1]]; 3],
+    /// `[3, 16, STEM_C3]` rows of the third's.
+    pub(crate) l3: [[[f32; STEM_C3]; STEM_SIDES[2]]; 3],
+}
+
+/// All working memory of one crop pose network pass ([`crate::CropModel`]): the encoder's
+/// [`RunState`] and the stem's rows. Its size is [`CropRunState::BYTES`].
+///
+/// ```
+/// let state = tmf_nostd::CropRunState::new();
+/// assert_eq!(core::mem::size_of_val(&state), tmf_nostd::CropRunState::BYTES);
+/// assert!(tmf_nostd::CropRunState::BYTES < tmf_nostd::RunState::BYTES + 40 * 1024);
+/// ```
+#[derive(Clone)]
+pub struct CropRunState {
+    pub(crate) enc: RunState,
+    pub(crate) stem: StemState,
+}
+
+impl CropRunState {
+    /// Size in bytes.
+    pub const BYTES: usize = core::mem::size_of::<CropRunState>();
+
+    /// A zeroed run state (`const`, so it can initialise a `static`).
+    pub const fn new() -> Self {
+        CropRunState {
+            enc: RunState::new(),
+            stem: StemState {
+                input: [[[0.0; 1]; IMAGE]; 3],
+                l1: [[[0.0; STEM_C1]; STEM_SIDES[0]]; 3],
+                l2: [[[0.0; STEM_C2]; STEM_SIDES[1]]; 3],
+                l3: [[[0.0; STEM_C3]; STEM_SIDES[2]]; 3],
+            },
+        }
+    }
+}
+
+impl Default for CropRunState {
+    fn default() -> Self {
+        Self::new()
+    }
+}

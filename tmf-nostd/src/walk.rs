@@ -62,11 +62,14 @@ impl AttentionObserver for () {
     fn attention_q15(&mut self, _: usize, _: usize, _: usize, _: &[i32]) {}
 }
 
-/// The stages of a network, shared by the f32 [`crate::Model`] and the int8 [`crate::Int8Model`]: range
-/// validation and flags, embedding, the layer schedule (only CLS in the last layer), the
-/// heads, and the post-processing of the raw head outputs into an [`Estimate`].
+/// The stages of a network, shared by the f32 [`crate::Model`] and the int8 [`crate::Int8Model`] and
+/// the crop pose network [`crate::CropModel`]: range validation and flags, embedding, the layer
+/// schedule (only CLS in the last layer), the heads; [`forward`] post-processes the full-frame
+/// network's raw head outputs into an [`Estimate`].
 pub(crate) trait Walk {
     type State;
+    /// The raw outputs of the heads.
+    type Heads;
     fn modalities(&self) -> ModalitySet;
     fn range_scale_m(&self) -> f32;
     /// Fill the residual stream with `[CLS, T_v, (T_t, T_r)]` plus embeddings.
@@ -74,11 +77,18 @@ pub(crate) trait Walk {
     /// Encoder layer `l` over `tokens` keys, updating the first `queries` tokens.
     fn layer<O: AttentionObserver>(&self, s: &mut Self::State, l: usize, tokens: usize, queries: usize, observer: &mut O);
     /// The raw head outputs from the final CLS state.
-    fn heads(&self, s: &mut Self::State) -> HeadOutputs;
+    fn heads(&self, s: &mut Self::State) -> Self::Heads;
 }
 
-/// Run `w` on `frame` (see [`Walk`]).
-pub(crate) fn forward<W: Walk, O: AttentionObserver>(w: &W, state: &mut W::State, frame: &Frame<'_>, observer: &mut O) -> Estimate {
+/// Run the full-frame network `w` on `frame` (see [`Walk`]).
+pub(crate) fn forward<W: Walk<Heads = HeadOutputs>, O: AttentionObserver>(w: &W, state: &mut W::State, frame: &Frame<'_>, observer: &mut O) -> Estimate {
+    let (raw, flags) = encode(w, state, frame, observer);
+    estimate(raw, flags, w.range_scale_m())
+}
+
+/// Validate the range, embed, run the encoder layers and the heads: the raw head outputs and the
+/// range flags.
+pub(crate) fn encode<W: Walk, O: AttentionObserver>(w: &W, state: &mut W::State, frame: &Frame<'_>, observer: &mut O) -> (W::Heads, Flags) {
     let modalities = w.modalities();
     let range = frame.range_m.filter(|r| r.is_finite() && *r > 0.0);
     let flags = Flags {
@@ -93,8 +103,7 @@ pub(crate) fn forward<W: Walk, O: AttentionObserver>(w: &W, state: &mut W::State
         let queries = if l + 1 == LAYERS { 1 } else { tokens };
         w.layer(state, l, tokens, queries, observer);
     }
-    let raw = w.heads(state);
-    estimate(raw, flags, w.range_scale_m())
+    (w.heads(state), flags)
 }
 
 /// Scale the translation, normalise the quaternions, set the validity flags.

@@ -77,6 +77,60 @@ pub struct FusionWeights<'a> {
     pub range: RangeEncoder<'a>,
 }
 
+/// A 3×3 convolution with bias, weights stored `[ky, kx, in, out]` (HWIO) so that the forward pass
+/// accumulates one input channel at a time across all output channels.
+#[derive(Clone, Copy, Debug)]
+pub struct Conv3x3<'a, const I: usize, const O: usize> {
+    /// `[9 = 3·ky + kx, I, O]`
+    pub w: &'a [[[f32; O]; I]; 9],
+    /// `[O]`
+    pub b: &'a [f32; O],
+}
+
+/// The crop pose network's visible stem: four 3×3 stride-2 convolutions, zero padding, GELU after
+/// the first three; `IMAGE²` grey pixels → the `GRID²` visible tokens.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvStem<'a> {
+    /// `1 → STEM_C1`
+    pub c1: Conv3x3<'a, 1, STEM_C1>,
+    /// `STEM_C1 → STEM_C2`
+    pub c2: Conv3x3<'a, STEM_C1, STEM_C2>,
+    /// `STEM_C2 → STEM_C3`
+    pub c3: Conv3x3<'a, STEM_C2, STEM_C3>,
+    /// `STEM_C3 → DIM`
+    pub c4: Conv3x3<'a, STEM_C3, DIM>,
+}
+
+/// The encoder and the token embeddings both networks share.
+#[derive(Clone, Copy, Debug)]
+pub struct Encoder<'a> {
+    /// `[DIM]` the CLS token.
+    pub cls: &'a [f32; DIM],
+    /// `[tokens, DIM]` learned 1-D positional embeddings, one row per sequence slot.
+    pub pos: &'a [[f32; DIM]],
+    /// `[modality_rows, DIM]` modality embeddings: CLS, visible, thermal, range.
+    pub modality: &'a [[f32; DIM]],
+    /// The encoder layers.
+    pub layers: [Layer<'a>; LAYERS],
+    /// Final norm applied to the CLS state before the heads.
+    pub norm: Norm<'a>,
+}
+
+/// Every weight of the crop pose network ([`crate::CropModel`]), borrowed from the blob.
+#[derive(Clone, Copy, Debug)]
+pub struct CropWeights<'a> {
+    /// Visible convolutional stem.
+    pub stem: ConvStem<'a>,
+    /// Present exactly when the blob's modality set is [`ModalitySet::Fusion`].
+    pub fusion: Option<FusionWeights<'a>>,
+    /// Embeddings, encoder, final norm.
+    pub encoder: Encoder<'a>,
+    /// Keypoint head (`(px − 64) / 64` per coordinate, `u, v` per keypoint).
+    pub keypoints: Head<'a, KEYPOINT_OUT>,
+    /// Tie-break head (logits over the four z-symmetries).
+    pub tie_break: Head<'a, TIE_BREAK_OUT>,
+}
+
 /// Every weight of a model, borrowed from the blob (immutable; the mutable working memory
 /// is [`crate::RunState`]).
 #[derive(Clone, Copy, Debug)]
@@ -152,6 +206,47 @@ impl<'a> Picker<'_, 'a> {
         })
     }
 
+    fn conv<const I: usize, const O: usize>(&mut self, i: usize) -> Result<Conv3x3<'a, I, O>, Error> {
+        let w = name("visible.stem", Some(i), "w");
+        let s = self.slice(w.clone(), &[3, 3, I, O])?;
+        let taps: &[[[f32; O]; I]] = bytemuck::try_cast_slice(s).map_err(|_| Error::ShapeMismatch { name: w.clone() })?;
+        Ok(Conv3x3 {
+            w: taps.try_into().map_err(|_| Error::ShapeMismatch { name: w })?,
+            b: self.vector(name("visible.stem", Some(i), "b"))?,
+        })
+    }
+
+    fn fusion(&mut self, modalities: ModalitySet) -> Result<Option<FusionWeights<'a>>, Error> {
+        if !modalities.fused() {
+            return Ok(None);
+        }
+        Ok(Some(FusionWeights {
+            thermal: self.linear("thermal.proj", None, "")?,
+            range: RangeEncoder {
+                b: self.vector(name("fourier.b", None, ""))?,
+                fc1: self.linear("range.fc1", None, "")?,
+                fc2: self.linear("range.fc2", None, "")?,
+                null: self.vector(name("range.null", None, ""))?,
+            },
+        }))
+    }
+
+    fn encoder(&mut self, modalities: ModalitySet) -> Result<Encoder<'a>, Error> {
+        let cls = self.vector(name("cls", None, ""))?;
+        let pos = self.rows(name("pos", None, ""), modalities.tokens())?;
+        let modality = self.rows(name("modality", None, ""), modalities.modality_rows())?;
+        let mut layers = heapless::Vec::<Layer<'a>, LAYERS>::new();
+        for l in 0..LAYERS {
+            // Capacity is LAYERS, so the push cannot fail; map it anyway rather than panic.
+            layers
+                .push(self.layer(l)?)
+                .map_err(|_| Error::ConfigMismatch)?;
+        }
+        let layers = layers.into_array().map_err(|_| Error::ConfigMismatch)?;
+        let norm = self.norm("norm", None, "")?;
+        Ok(Encoder { cls, pos, modality, layers, norm })
+    }
+
     fn layer(&mut self, l: usize) -> Result<Layer<'a>, Error> {
         let at = Some(l);
         Ok(Layer {
@@ -173,35 +268,27 @@ impl<'a> Weights<'a> {
         let mut p = Picker::new(blob, Precision::F32)?;
         let modalities = blob.info().modalities;
         let visible = p.linear("visible.proj", None, "")?;
-        let fusion = if modalities.fused() {
-            Some(FusionWeights {
-                thermal: p.linear("thermal.proj", None, "")?,
-                range: RangeEncoder {
-                    b: p.vector(name("fourier.b", None, ""))?,
-                    fc1: p.linear("range.fc1", None, "")?,
-                    fc2: p.linear("range.fc2", None, "")?,
-                    null: p.vector(name("range.null", None, ""))?,
-                },
-            })
-        } else {
-            None
-        };
-        let cls = p.vector(name("cls", None, ""))?;
-        let pos = p.rows(name("pos", None, ""), modalities.tokens())?;
-        let modality = p.rows(name("modality", None, ""), modalities.modality_rows())?;
-        let mut layers = heapless::Vec::<Layer<'a>, LAYERS>::new();
-        for l in 0..LAYERS {
-            // Capacity is LAYERS, so the push cannot fail; map it anyway rather than panic.
-            layers
-                .push(p.layer(l)?)
-                .map_err(|_| Error::ConfigMismatch)?;
-        }
-        let layers = layers.into_array().map_err(|_| Error::ConfigMismatch)?;
-        let norm = p.norm("norm", None, "")?;
+        let fusion = p.fusion(modalities)?;
+        let Encoder { cls, pos, modality, layers, norm } = p.encoder(modalities)?;
         let translation = p.head("translation")?;
         let rotation = p.head("rotation")?;
         let pointing = p.head("pointing")?;
         p.finish()?;
         Ok(Weights { visible, fusion, cls, pos, modality, layers, norm, translation, rotation, pointing })
+    }
+}
+
+impl<'a> CropWeights<'a> {
+    /// Bind every tensor of a structurally valid crop pose network blob to the compiled configuration.
+    pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
+        let mut p = Picker::new(blob, Precision::F32)?;
+        let modalities = blob.info().modalities;
+        let stem = ConvStem { c1: p.conv(0)?, c2: p.conv(1)?, c3: p.conv(2)?, c4: p.conv(3)? };
+        let fusion = p.fusion(modalities)?;
+        let encoder = p.encoder(modalities)?;
+        let keypoints = p.head("keypoints")?;
+        let tie_break = p.head("tie_break")?;
+        p.finish()?;
+        Ok(CropWeights { stem, fusion, encoder, keypoints, tie_break })
     }
 }

@@ -172,6 +172,8 @@ impl Walk for Run<'_, '_> {
         encoder_layer(s, layer, self.m.weights.exp2, l, tokens, queries, observer);
     }
 
+    type Heads = HeadOutputs;
+
     fn heads(&self, s: &mut Int8RunState) -> HeadOutputs {
         let w = &self.m.weights;
         let Int8RunState { x, h, small, acc, heads, .. } = s;

@@ -1,0 +1,258 @@
+//! The f32 crop pose network (stage 2 of locate → crop → estimate): on a 128×128 crop, the visible
+//! tokens from a streaming convolutional stem, the thermal and range tokens as in the full-frame
+//! network, the same encoder, and two heads on CLS — the 11 keypoints in crop pixels and the 4-way
+//! symmetry tie-break. The pose is then solved from the keypoints on the crop's camera
+//! ([`crate::pnp`]) and the chosen symmetry undone.
+//!
+//! Below: `model` (the shared embeddings, encoder layer and heads), `pnp`, `pipeline_geometry`.
+
+use crate::blob::{Blob, Normalisation};
+use crate::config::*;
+use crate::crop::CropWindow;
+use crate::error::Error;
+use crate::kernels::{add_assign, conv3x3_s2_row, gelu};
+use crate::model::{embed_cls, embed_fusion, encoder_layer, final_norm, head};
+use crate::output::{CropEstimate, Flags, KeypointHeads};
+use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M};
+use crate::pnp::{solve, PinholeCamera};
+use crate::state::{CropRunState, RunState, StemState};
+use crate::walk::{encode, AttentionObserver, Frame, VisibleImage, Walk};
+use crate::weights::{ConvStem, CropWeights};
+use nalgebra::Vector3;
+
+/// A loaded crop pose network. Construction validates the blob completely; after that, inference
+/// cannot fail or panic.
+///
+/// ```
+/// use tmf_nostd::crop::CropWindow;
+/// use tmf_nostd::{CropModel, CropRunState, Error, Frame};
+/// #[repr(C, align(16))] // tensors are viewed in place: the blob must be 16-byte aligned
+/// struct Aligned<T: ?Sized>(T);
+/// static BLOB: &Aligned<[u8]> =
+///     &Aligned(*include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/blobs/crop-fusion-random.f32.postcard")));
+///
+/// let model = CropModel::new_checked(&BLOB.0)?;
+/// let mut state = Box::new(CropRunState::new());
+/// let (visible, thermal) = ([90u8; tmf_nostd::PIXELS], [5000u16; tmf_nostd::PIXELS]);
+/// let window = CropWindow::new_checked(170, 170, 172)?; // the crop the frame was cut from
+/// let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m: Some(10.0) }, &window);
+/// assert!(est.flags.range_used && est.symmetry < 4);
+/// // A full-frame blob is not a crop pose network.
+/// static FULL: &Aligned<[u8]> =
+///     &Aligned(*include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/blobs/fusion-random.f32.postcard")));
+/// assert!(CropModel::new_checked(&FULL.0).is_err());
+/// # Ok::<(), Error>(())
+/// ```
+#[derive(Clone, Copy, Debug)]
+pub struct CropModel<'a> {
+    weights: CropWeights<'a>,
+    modalities: ModalitySet,
+    input_norm: Normalisation,
+}
+
+impl<'a> CropModel<'a> {
+    /// Validate `blob` (structure, checksums, configuration, every tensor) and bind it.
+    pub fn new_checked(blob: &'a [u8]) -> Result<Self, Error> {
+        Self::from_blob(&Blob::parse(blob)?)
+    }
+
+    /// Bind an already parsed blob.
+    pub fn from_blob(blob: &Blob<'a>) -> Result<Self, Error> {
+        let weights = CropWeights::bind(blob)?;
+        let header = blob.info();
+        Ok(CropModel { weights, modalities: header.modalities, input_norm: header.norm })
+    }
+
+    /// Which sensors this model consumes.
+    pub fn modalities(&self) -> ModalitySet {
+        self.modalities
+    }
+
+    /// The bound weights.
+    pub fn weights(&self) -> &CropWeights<'a> {
+        &self.weights
+    }
+
+    /// Run the network on `frame`, a crop cut from the sensor frame at `window`, and solve the pose.
+    pub fn infer(&self, state: &mut CropRunState, frame: &Frame<'_>, window: &CropWindow) -> CropEstimate {
+        self.infer_observed(state, frame, window, &mut ())
+    }
+
+    /// [`Self::infer`], reporting every attention row to `observer`.
+    pub fn infer_observed<O: AttentionObserver>(&self, state: &mut CropRunState, frame: &Frame<'_>, window: &CropWindow, observer: &mut O) -> CropEstimate {
+        let (raw, flags) = encode(self, state, frame, observer);
+        decode(raw, flags, window)
+    }
+}
+
+impl Walk for CropModel<'_> {
+    type State = CropRunState;
+    type Heads = KeypointHeads;
+
+    fn modalities(&self) -> ModalitySet {
+        self.modalities
+    }
+
+    fn range_scale_m(&self) -> f32 {
+        self.input_norm.range_scale_m
+    }
+
+    fn embed(&self, s: &mut CropRunState, frame: &Frame<'_>, range: Option<f32>) {
+        let w = &self.weights;
+        let e = &w.encoder;
+        let n = &self.input_norm;
+        embed_cls(e.cls, e.pos, e.modality, &mut s.enc);
+        let visible = |p: u8| (p as f32 / 255.0 - n.visible_mean) / n.visible_std;
+        if let Some(Ok(tokens)) = s.enc.x.get_mut(1..1 + PATCHES).map(<&mut [[f32; DIM]; PATCHES]>::try_from) {
+            visible_stem(&w.stem, frame.visible, visible, &mut s.stem, tokens);
+            let pos = e.pos.get(1..1 + PATCHES).unwrap_or(&[]);
+            for (t, p) in tokens.iter_mut().zip(pos) {
+                add_assign(t, p);
+                if let Some(m) = e.modality.get(1) {
+                    add_assign(t, m);
+                }
+            }
+        }
+        if let Some(fusion) = &w.fusion {
+            embed_fusion(fusion, n, e.pos, e.modality, &mut s.enc, frame, range);
+        }
+    }
+
+    fn layer<O: AttentionObserver>(&self, s: &mut CropRunState, l: usize, tokens: usize, queries: usize, observer: &mut O) {
+        if let Some(layer) = self.weights.encoder.layers.get(l) {
+            encoder_layer(layer, self.input_norm.layernorm_eps, &mut s.enc, l, tokens, queries, observer);
+        }
+    }
+
+    fn heads(&self, s: &mut CropRunState) -> KeypointHeads {
+        let w = &self.weights;
+        final_norm(&w.encoder.norm, self.input_norm.layernorm_eps, &mut s.enc);
+        let RunState { h: [h, ..], small, .. } = &mut s.enc;
+        KeypointHeads { keypoints: head(&w.keypoints, h, small), tie_break: head(&w.tie_break, h, small) }
+    }
+}
+
+/// The pose from the raw heads: keypoints to crop pixels, PnP on the crop's camera, the tie-break's
+/// symmetry undone, the centroid and pointing correction from the pose.
+fn decode(raw: KeypointHeads, mut flags: Flags, window: &CropWindow) -> CropEstimate {
+    let half = (IMAGE / 2) as f32;
+    let mut keypoints_px = [[0.0f32; 2]; KEYPOINT_COUNT];
+    for (p, uv) in keypoints_px.iter_mut().zip(raw.keypoints.chunks_exact(2)) {
+        for (o, &v) in p.iter_mut().zip(uv) {
+            *o = half + half * v;
+        }
+    }
+    // First maximum; NaN logits never win a comparison, so the choice stays in 0..4.
+    let mut symmetry = 0u8;
+    let mut best = f32::NEG_INFINITY;
+    for (k, &logit) in (0u8..).zip(raw.tie_break.iter()) {
+        if logit > best {
+            (best, symmetry) = (logit, k);
+        }
+    }
+    let camera = PinholeCamera::crop(window, IMAGE as u32);
+    let pose = solve(&keypoints_px, &camera).undo_symmetry(usize::from(symmetry));
+    let centroid = pose.translation_m + pose.rotation * Vector3::from(CENTROID_BODY_M);
+    let pointing = shortest_arc_from_z(&centroid);
+    flags.translation_valid = pose.valid;
+    flags.rotation_valid = pose.valid;
+    flags.pointing_valid = pose.valid;
+    CropEstimate {
+        translation_m: pose.translation_m,
+        rotation: pose.rotation,
+        centroid_m: centroid,
+        pointing,
+        pointing_error_rad: 2.0 * libm::acosf(pointing.w.clamp(-1.0, 1.0)),
+        keypoints_px,
+        symmetry,
+        rms_px: pose.rms_px,
+        raw,
+        flags,
+    }
+}
+
+/// Sides of the stem's input and of its four layers' outputs.
+const S0: usize = IMAGE;
+const S1: usize = STEM_SIDES[0];
+const S2: usize = STEM_SIDES[1];
+const S3: usize = STEM_SIDES[2];
+const S4: usize = STEM_SIDES[3];
+
+/// How many rows of each stem layer's output exist so far.
+#[derive(Default)]
+struct Made {
+    input: usize,
+    l1: usize,
+    l2: usize,
+    l3: usize,
+}
+
+/// The three input rows a stride-2 output row `r` reads (`2r − 1 ..= 2r + 1`), from a ring holding
+/// row `i` at `i % 3`; rows outside `0..height` are padding.
+fn taps<T>(ring: &[T; 3], r: usize, height: usize) -> [Option<&T>; 3] {
+    [(2 * r).checked_sub(1), Some(2 * r), Some(2 * r + 1)].map(|i| i.filter(|&i| i < height).and_then(|i| ring.get(i % 3)))
+}
+
+/// The visible stem, streamed: each output row of a layer is computed as soon as the three input
+/// rows it reads exist, and a row is overwritten only once no later row needs it. Writes the
+/// `GRID × GRID` visible tokens (without embeddings).
+fn visible_stem(stem: &ConvStem<'_>, image: &VisibleImage, pixel: impl Fn(u8) -> f32, st: &mut StemState, tokens: &mut [[f32; DIM]; PATCHES]) {
+    let mut made = Made::default();
+    for (r, row) in tokens.chunks_exact_mut(S4).enumerate() {
+        ensure_l3(stem, image, &pixel, st, &mut made, (2 * r + 2).min(S3));
+        if let Ok(out) = <&mut [[f32; DIM]; S4]>::try_from(row) {
+            conv3x3_s2_row(&stem.c4, taps(&st.l3, r, S3), out);
+        }
+    }
+}
+
+fn ensure_input(image: &VisibleImage, pixel: &impl Fn(u8) -> f32, st: &mut StemState, made: &mut Made, rows: usize) {
+    while made.input < rows {
+        let r = made.input;
+        if let (Some(dst), Some(src)) = (st.input.get_mut(r % 3), image.chunks_exact(S0).nth(r)) {
+            for (d, &p) in dst.iter_mut().zip(src) {
+                *d = [pixel(p)];
+            }
+        }
+        made.input += 1;
+    }
+}
+
+fn ensure_l1(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f32, st: &mut StemState, made: &mut Made, rows: usize) {
+    while made.l1 < rows {
+        let r = made.l1;
+        ensure_input(image, pixel, st, made, (2 * r + 2).min(S0));
+        let StemState { input, l1, .. } = st;
+        if let Some(out) = l1.get_mut(r % 3) {
+            conv3x3_s2_row(&stem.c1, taps(input, r, S0), out);
+            gelu(out.as_flattened_mut());
+        }
+        made.l1 += 1;
+    }
+}
+
+fn ensure_l2(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f32, st: &mut StemState, made: &mut Made, rows: usize) {
+    while made.l2 < rows {
+        let r = made.l2;
+        ensure_l1(stem, image, pixel, st, made, (2 * r + 2).min(S1));
+        let StemState { l1, l2, .. } = st;
+        if let Some(out) = l2.get_mut(r % 3) {
+            conv3x3_s2_row(&stem.c2, taps(l1, r, S1), out);
+            gelu(out.as_flattened_mut());
+        }
+        made.l2 += 1;
+    }
+}
+
+fn ensure_l3(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f32, st: &mut StemState, made: &mut Made, rows: usize) {
+    while made.l3 < rows {
+        let r = made.l3;
+        ensure_l2(stem, image, pixel, st, made, (2 * r + 2).min(S2));
+        let StemState { l2, l3, .. } = st;
+        if let Some(out) = l3.get_mut(r % 3) {
+            conv3x3_s2_row(&stem.c3, taps(l2, r, S2), out);
+            gelu(out.as_flattened_mut());
+        }
+        made.l3 += 1;
+    }
+}
