@@ -224,9 +224,25 @@ def plot(log_path, png_path, title):
     fig.suptitle(title); fig.tight_layout(); fig.savefig(png_path, dpi=100); plt.close(fig)
 
 
+def export_crop_net(net: PilotNet, path: str) -> None:
+    """A `kpconv` pilot network as the flight crate's crop pose network (visual): the same stem, encoder
+    and heads; the pilot has no modality embeddings, so they are zero."""
+    from tmf_net import CropPoseNet, Normalisation, export_safetensors
+    assert net.variant == "kpconv", "only the kpconv pilot has the crop pose network's structure"
+    out = CropPoseNet(Config(), "visual", Normalisation(visible_mean=net.mean, visible_std=net.std))
+    sd = {"visible_stem." + k[len("stem."):] if k.startswith("stem.") else
+          "norm_f." + k[len("norm."):] if k.startswith("norm.") else
+          "keypoints." + k[len("main."):] if k.startswith("main.") else
+          "tie_break." + k[len("tie."):] if k.startswith("tie.") else k: v for k, v in net.state_dict().items()}
+    sd["modality"] = torch.zeros_like(out.modality)
+    out.load_state_dict(sd)
+    export_safetensors(out.eval(), path)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--variant", choices=VARIANTS, required=True)
+    ap.add_argument("--export", help="write the checkpoint as the crate's crop pose network (safetensors) and stop")
     ap.add_argument("--train", required=True)
     ap.add_argument("--val", required=True)
     ap.add_argument("--out", required=True)
@@ -254,11 +270,17 @@ def main():
     ck_path, log_path = os.path.join(a.out, "checkpoint.pt"), os.path.join(a.out, "log.csv")
     step, elapsed = 0, 0.0
     g = torch.Generator().manual_seed(a.seed)
+    if a.export and not os.path.exists(ck_path):
+        raise SystemExit(f"--export: no checkpoint in {a.out}")
     if os.path.exists(ck_path):
         ck = torch.load(ck_path, weights_only=False)
         net.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"]); g.set_state(ck["gen"])
         step, elapsed = ck["step"], ck["elapsed"]
         print(f"resumed at step {step} ({elapsed / 60:.1f} min)")
+        if a.export:
+            export_crop_net(net, a.export)
+            print(f"exported {a.out} (step {step}) -> {a.export}")
+            return
     else:
         with open(log_path, "w") as f:
             csv.writer(f).writerow(FIELDS)

@@ -2,6 +2,7 @@
 //!
 //! - [`blob_writer`]: encodes the weight blob (the inverse of `tmf_nostd::blob`);
 //! - [`convert`]: safetensors → blob (`tmf convert`);
+//! - [`crop_eval`]: the crop pose network on crop windows with known poses (`tmf crop-eval`);
 //! - [`aligned`]: loads a blob file into a 16-byte-aligned buffer for in-place views;
 //! - [`images`]: reads and checks visible / thermal PNGs (`tmf infer`);
 //! - [`fixtures`]: the golden-vector tiers (docs/architecture.md, golden tiers) and their comparison;
@@ -14,6 +15,7 @@
 pub mod aligned;
 pub mod blob_writer;
 pub mod convert;
+pub mod crop_eval;
 pub mod engines;
 pub mod eval;
 pub mod faults;

@@ -43,6 +43,25 @@ enum Command {
     GuardEval(GuardEvalArgs),
     /// Generate a simulated multi-modal Tango dataset (safetensors shards + manifest).
     Simulate(tmf_sim::cli::SimulateArgs),
+    /// Score a crop pose network blob on crop windows with known poses (the crop pilot's data).
+    CropEval(CropEvalArgs),
+}
+
+#[derive(Args)]
+struct CropEvalArgs {
+    /// The crop pose network blob (f32).
+    #[arg(long)]
+    weights: PathBuf,
+    /// A directory of `shard-K.safetensors` with their windows in `crop-K.safetensors`
+    /// (`tmf-sim`'s `crop_pilot` example).
+    #[arg(long)]
+    crops: PathBuf,
+    /// Score at most this many frames (0: all).
+    #[arg(long, default_value_t = 0)]
+    frames: usize,
+    /// Write the scores as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -378,6 +397,17 @@ fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn crop_eval(a: &CropEvalArgs) -> anyhow::Result<()> {
+    let blob = AlignedBytes::read(&a.weights)?;
+    let r = tmf_host::crop_eval::crop_eval(&blob, &a.crops, a.frames).with_context(|| format!("weights {}", a.weights.display()))?;
+    let text = serde_json::to_string_pretty(&r)?;
+    if let Some(out) = &a.out {
+        std::fs::write(out, text.clone() + "\n").with_context(|| format!("cannot write {}", out.display()))?;
+    }
+    println!("{text}");
+    Ok(())
+}
+
 fn guard_eval(a: &GuardEvalArgs) -> anyhow::Result<()> {
     use tmf_nostd::guard::RangeGuard;
     if a.frames == 0 {
@@ -449,6 +479,7 @@ fn main() {
         Command::Faults(a) => faults(a),
         Command::GuardEval(a) => guard_eval(a),
         Command::Simulate(a) => tmf_sim::cli::run(a),
+        Command::CropEval(a) => crop_eval(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

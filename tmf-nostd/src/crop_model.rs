@@ -75,13 +75,15 @@ impl<'a> CropModel<'a> {
 
     /// Run the network on `frame`, a crop cut from the sensor frame at `window`, and solve the pose.
     pub fn infer(&self, state: &mut CropRunState, frame: &Frame<'_>, window: &CropWindow) -> CropEstimate {
-        self.infer_observed(state, frame, window, &mut ())
+        self.infer_observed(state, frame, &PinholeCamera::crop(window, IMAGE as u32), &mut ())
     }
 
-    /// [`Self::infer`], reporting every attention row to `observer`.
-    pub fn infer_observed<O: AttentionObserver>(&self, state: &mut CropRunState, frame: &Frame<'_>, window: &CropWindow, observer: &mut O) -> CropEstimate {
+    /// Run the network on `frame`, a 128×128 view whose pinhole camera is `camera` (for crops not cut
+    /// by [`crate::crop::crop`], such as the simulator's directly rendered windows), reporting every
+    /// attention row to `observer`.
+    pub fn infer_observed<O: AttentionObserver>(&self, state: &mut CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, observer: &mut O) -> CropEstimate {
         let (raw, flags) = encode(self, state, frame, observer);
-        decode(raw, flags, window)
+        decode(raw, flags, camera)
     }
 }
 
@@ -134,7 +136,7 @@ impl Walk for CropModel<'_> {
 
 /// The pose from the raw heads: keypoints to crop pixels, PnP on the crop's camera, the tie-break's
 /// symmetry undone, the centroid and pointing correction from the pose.
-fn decode(raw: KeypointHeads, mut flags: Flags, window: &CropWindow) -> CropEstimate {
+fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera) -> CropEstimate {
     let half = (IMAGE / 2) as f32;
     let mut keypoints_px = [[0.0f32; 2]; KEYPOINT_COUNT];
     for (p, uv) in keypoints_px.iter_mut().zip(raw.keypoints.chunks_exact(2)) {
@@ -150,8 +152,7 @@ fn decode(raw: KeypointHeads, mut flags: Flags, window: &CropWindow) -> CropEsti
             (best, symmetry) = (logit, k);
         }
     }
-    let camera = PinholeCamera::crop(window, IMAGE as u32);
-    let pose = solve(&keypoints_px, &camera).undo_symmetry(usize::from(symmetry));
+    let pose = solve(&keypoints_px, camera).undo_symmetry(usize::from(symmetry));
     let centroid = pose.translation_m + pose.rotation * Vector3::from(CENTROID_BODY_M);
     let pointing = shortest_arc_from_z(&centroid);
     flags.translation_valid = pose.valid;
