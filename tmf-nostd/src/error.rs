@@ -95,6 +95,8 @@ pub enum Error {
     /// A crop window's side is outside `SIDE_MIN..=SIDE_MAX` or it does not overlap the sensor frame
     /// ([`crate::crop::CropWindow::new_checked`]).
     BadCropWindow,
+    /// The locator and the pose network of a pipeline consume different modality sets.
+    PipelineMismatch,
 }
 
 impl core::fmt::Display for Error {
@@ -131,6 +133,7 @@ impl core::fmt::Display for Error {
             Error::WrongPrecision => f.write_str("blob precision (f32 / int8) differs from the model type"),
             Error::BadQuantisation { name } => write!(f, "tensor `{name}` has out-of-range quantisation parameters"),
             Error::BadCropWindow => f.write_str("crop window side out of range or window outside the sensor frame"),
+            Error::PipelineMismatch => f.write_str("the locator and the pose network consume different modality sets"),
         }
     }
 }

@@ -9,6 +9,8 @@
 //! - [`crop`]: sensor frames (512×512) to network inputs, integer-only: the 4×4 binning and the crop;
 //! - [`pipeline_geometry`]: the crop window for a centroid and distance, `q_ray`, and the decode of
 //!   crop-relative outputs into a camera-frame pose;
+//! - [`pipeline`]: locate → crop → estimate on 512×512 sensor frames (f32): the locator, the crop, the
+//!   crop pose network ([`CropModel`]) and the pose solve, in one [`pipeline::PipelineState`];
 //! - [`pnp`]: the camera-frame pose from Tango's 11 keypoints in an image (fixed-cost, total);
 //! - [`blob`]: the weight-blob wire format (structure, alignment, checksums) and its [`blob::Precision`];
 //! - `bind`: what binding a blob shares across precisions (configuration, normalisation, tensor lookup);
@@ -46,6 +48,7 @@ pub mod int8;
 pub mod kernels;
 mod model;
 mod output;
+pub mod pipeline;
 pub mod pipeline_geometry;
 pub mod pnp;
 pub mod scrub;

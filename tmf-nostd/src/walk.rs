@@ -3,7 +3,7 @@
 //! ([`forward`]: range validation, the layers with only CLS in the last one, post-processing into
 //! an [`Estimate`]), and the attention observer.
 //!
-//! Below: `config`, `output`, `kernels`. Above: `model` (f32), `int8`, `guard`.
+//! Below: `config`, `output`, `kernels`. Above: `model` (f32), `int8`, `guard`, `crop_model`.
 
 use crate::config::*;
 use crate::output::{Estimate, Flags, HeadOutputs};

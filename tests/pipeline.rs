@@ -1,0 +1,144 @@
+//! Locate → crop → estimate (`tmf_nostd::pipeline`) on 512×512 frames: each stage is what its
+//! parts compute on their own (binning, the guarded locator, the window, the integer crop, the crop
+//! pose network), the crop is sized by the admitted range or else by the locator, and bad input is
+//! flagged, never a panic.
+//!
+//! The sensor frames here are simulator frames upsampled 4× (each pixel a 4×4 block), so the
+//! binned frame is exactly the simulator's 128×128 frame the shipped locator was trained on.
+
+use std::path::PathBuf;
+use tmf_host::aligned::AlignedBytes;
+use tmf_nostd::crop::{crop, SENSOR, SENSOR_PIXELS};
+use tmf_nostd::guard::RangeGuard;
+use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
+use tmf_nostd::pipeline_geometry::crop_for;
+use tmf_nostd::{CropModel, CropRunState, Error, Frame, Model, RunState, IMAGE, PIXELS};
+use tmf_sim::{CaseSel, Config, Simulator};
+
+fn blob(path: &str) -> AlignedBytes {
+    AlignedBytes::read(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(path)).unwrap()
+}
+
+fn upsample<T: Copy + Default>(img: &[T]) -> Vec<T> {
+    let mut out = vec![T::default(); SENSOR_PIXELS];
+    for (i, o) in out.iter_mut().enumerate() {
+        let (r, c) = (i / SENSOR, i % SENSOR);
+        *o = img[(r / 4) * IMAGE + c / 4];
+    }
+    out
+}
+
+struct Sensor {
+    visible: Vec<u8>,
+    thermal: Vec<u16>,
+    binned: (Box<[u8; PIXELS]>, Box<[u16; PIXELS]>),
+    range: Option<f32>,
+}
+
+fn sensor(index: u64) -> Sensor {
+    let sim = Simulator::new(Config::new(CaseSel::A));
+    let f = sim.frame(4242, index);
+    let range = f.labels.range_valid.then_some(f.labels.range_m);
+    Sensor {
+        visible: upsample(&f.visible),
+        thermal: upsample(&f.thermal),
+        binned: (f.visible.clone().try_into().unwrap(), f.thermal.clone().try_into().unwrap()),
+        range,
+    }
+}
+
+impl Sensor {
+    fn frame(&self, range_m: Option<f32>) -> SensorFrame<'_> {
+        SensorFrame { visible: self.visible.as_slice().try_into().unwrap(), thermal: self.thermal.as_slice().try_into().unwrap(), range_m }
+    }
+}
+
+#[test]
+fn each_stage_is_what_its_parts_compute() {
+    let (loc, pose) = (blob("weights/tmf-net-s.f32.postcard"), blob("fixtures/blobs/crop-fusion-random.f32.postcard"));
+    let pipeline = Pipeline::new_checked(loc.as_bytes(), pose.as_bytes()).unwrap();
+    let locator = Model::new_checked(loc.as_bytes()).unwrap();
+    let pose_net = CropModel::new_checked(pose.as_bytes()).unwrap();
+    let mut state = Box::new(PipelineState::new());
+    let (mut rs, mut crs) = (Box::new(RunState::new()), Box::new(CropRunState::new()));
+    let mut sized_by_range = 0;
+    for index in 0..6 {
+        let s = sensor(index);
+        for range in [s.range, None] {
+            let est = pipeline.infer(&mut state, &s.frame(range));
+            // Stage 1: the guarded locator on the binned frame.
+            let binned = Frame { visible: &s.binned.0, thermal: &s.binned.1, range_m: range };
+            let want = locator.infer_guarded(&mut rs, &binned, &RangeGuard::DEFAULT);
+            assert_eq!(est.locator, want, "frame {index}");
+            // The window: the admitted range, else the locator's distance.
+            let admitted = want.flags.range_used.then_some(range).flatten();
+            assert_eq!(est.range_sized, admitted.is_some());
+            let d = admitted.unwrap_or(want.translation_m.norm());
+            assert_eq!(est.crop_distance_m, d);
+            assert_eq!(est.window, crop_for(&want.translation_m, d));
+            sized_by_range += usize::from(est.range_sized);
+            // Stage 2: the integer crop of both modalities, then the pose network with the admitted range.
+            let (mut cv, mut ct) = (Box::new([0u8; PIXELS]), Box::new([0u16; PIXELS]));
+            crop(s.visible.as_slice().try_into().unwrap(), &est.window, &mut cv);
+            crop(s.thermal.as_slice().try_into().unwrap(), &est.window, &mut ct);
+            assert!(state.crops().0 == &*cv && state.crops().1 == &*ct, "frame {index}: crop bytes");
+            let p = pose_net.infer(&mut crs, &Frame { visible: &cv, thermal: &ct, range_m: admitted }, &est.window);
+            assert_eq!(est.pose, p, "frame {index}");
+        }
+    }
+    assert!(sized_by_range >= 3, "the range sized only {sized_by_range} crops");
+}
+
+#[test]
+fn a_contended_range_does_not_size_the_crop() {
+    let (loc, pose) = (blob("weights/tmf-net-s.f32.postcard"), blob("fixtures/blobs/crop-fusion-random.f32.postcard"));
+    let pipeline = Pipeline::new_checked(loc.as_bytes(), pose.as_bytes()).unwrap();
+    let mut state = Box::new(PipelineState::new());
+    let s = sensor(1);
+    // A return far shorter than the images say (multipath, debris): the guard drops it.
+    let est = pipeline.infer(&mut state, &s.frame(Some(0.5)));
+    assert!(est.locator.flags.range_contended && !est.range_sized);
+    assert!(!est.pose.flags.range_used, "the pose network must not see a contended range");
+    assert_eq!(est.crop_distance_m, est.locator.translation_m.norm());
+}
+
+#[test]
+fn the_visual_pipeline_sizes_from_its_locator() {
+    let pose_st = std::fs::read(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/models/crop-visual-random.safetensors")).unwrap();
+    let pose = AlignedBytes::from_bytes(&tmf_host::convert::safetensors_to_blob(&pose_st).unwrap());
+    let loc = blob("weights/visual-baseline.f32.postcard");
+    let pipeline = Pipeline::new_checked(loc.as_bytes(), pose.as_bytes()).unwrap();
+    let mut state = Box::new(PipelineState::new());
+    let s = sensor(2);
+    let est = pipeline.infer(&mut state, &s.frame(Some(7.0)));
+    assert!(!est.range_sized && !est.locator.flags.range_used && !est.pose.flags.range_used);
+    assert_eq!(est.crop_distance_m, est.locator.translation_m.norm());
+}
+
+#[test]
+fn a_mismatched_pair_is_a_typed_error() {
+    let pose = blob("fixtures/blobs/crop-fusion-random.f32.postcard");
+    let visual = blob("fixtures/blobs/visual-random.f32.postcard");
+    assert_eq!(Pipeline::new_checked(visual.as_bytes(), pose.as_bytes()).err(), Some(Error::PipelineMismatch));
+    // Swapped: each blob is checked as the network its slot needs.
+    let fusion = blob("fixtures/blobs/fusion-random.f32.postcard");
+    assert!(matches!(Pipeline::new_checked(pose.as_bytes(), fusion.as_bytes()), Err(Error::MissingTensor { .. })));
+}
+
+#[test]
+fn extreme_frames_are_finite_or_flagged() {
+    let (loc, pose) = (blob("fixtures/blobs/fusion-random.f32.postcard"), blob("fixtures/blobs/crop-fusion-random.f32.postcard"));
+    let pipeline = Pipeline::new_checked(loc.as_bytes(), pose.as_bytes()).unwrap();
+    let mut state = Box::new(PipelineState::new());
+    for (v, t) in [(0u8, 0u16), (255, 16383), (255, 0)] {
+        let (vis, tir) = (vec![v; SENSOR_PIXELS], vec![t; SENSOR_PIXELS]);
+        for range in [None, Some(f32::NAN), Some(-3.0), Some(1e30), Some(3.0)] {
+            let f = SensorFrame { visible: vis.as_slice().try_into().unwrap(), thermal: tir.as_slice().try_into().unwrap(), range_m: range };
+            let e = pipeline.infer(&mut state, &f);
+            let p = &e.pose;
+            assert!(!p.flags.rotation_valid || p.rotation.coords.iter().all(|x| x.is_finite()), "{v} {t} {range:?}");
+            assert!(!p.flags.translation_valid || p.translation_m.iter().all(|x| x.is_finite()), "{v} {t} {range:?}");
+            assert!((32..=1024).contains(&e.window.side()));
+        }
+    }
+}
