@@ -22,6 +22,9 @@ Variants (each one change from `symtb`, except `plain`):
 - `curric`: `symtb`, but training frames are drawn only from allocentric attitudes within θ of the
             identity, θ widening from 60° to 180° over the first half of the time budget.
 - `kpconv`, `kpcurric`: `kpsym` with the convolutional stem, or with the curriculum.
+- `fusion`: the flight crate's crop pose network itself (`tmf_net.CropPoseNet`, fusion: the `kpconv`
+            visible stem, thermal patches, the LRF range token) with `kpsym`'s loss; 10 % of the training
+            frames have their range replaced by a null return so that the null token is learned.
 
 The budget is the process's CPU time (`time.process_time`), not wall time, so runs side by side on a
 shared machine get equal compute whatever else runs; with one thread the two agree on an idle core.
@@ -49,8 +52,9 @@ from torch import nn
 from tmf_net import Config, ConvStem, EncoderLayer, Head, TMFNet
 from train import BODY_Z_SYMMETRY, KEYPOINTS, quat_to_matrix
 
-VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric", "kpconv", "kpcurric")
-KEYPOINT_HEAD = ("kpsym", "kpconv", "kpcurric")
+VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric", "kpconv", "kpcurric", "fusion")
+KEYPOINT_HEAD = ("kpsym", "kpconv", "kpcurric", "fusion")
+RANGE_DROPOUT = 0.1  # `fusion`: share of training frames whose LRF return is replaced by a null one
 CONV_STEM = ("conv", "kpconv")
 CURRICULUM = ("curric", "kpcurric")
 SENSOR_F = 256.0 / math.tan(math.radians(15.0))  # 512×512 sensor, 30° field of view
@@ -65,7 +69,9 @@ def load(path: str) -> dict[str, torch.Tensor]:
     parts = [(load_file(s), load_file(s.replace("shard-", "crop-"))["crop"]) for s in shards]
     vis = np.concatenate([p["visible"] for p, _ in parts])
     out = {"visible": torch.from_numpy(vis)}
-    for k in ("q", "t", "centroid_c"):
+    out["thermal"] = torch.from_numpy(np.concatenate([p["thermal"] for p, _ in parts]).astype(np.int16))  # 14-bit counts
+    out["range_valid"] = torch.from_numpy(np.concatenate([p["range_valid"] for p, _ in parts]).astype(bool))
+    for k in ("q", "t", "centroid_c", "range_m"):
         out[k] = torch.from_numpy(np.concatenate([p[k] for p, _ in parts]))
     out["crop"] = torch.from_numpy(np.concatenate([c for _, c in parts]))
     r_cam = quat_to_matrix(out["q"])
@@ -131,7 +137,8 @@ class PilotNet(nn.Module):
         self.main = Head(cfg, 22 if variant in KEYPOINT_HEAD else 6)
         self.tie = Head(cfg, 4)
 
-    def forward(self, vis):
+    def forward(self, vis, *_):
+        """`vis` [B,128,128] u8 (the thermal image and range, passed to every variant, are unused)."""
         x = (vis.float() / 255.0 - self.mean) / self.std
         tok = self.stem(x) if self.variant in CONV_STEM else self.stem(TMFNet.patchify_static(x, self.patch))
         x = torch.cat([self.cls.expand(len(tok), 1, -1), tok], 1) + self.pos
@@ -139,6 +146,21 @@ class PilotNet(nn.Module):
             x = layer(x)
         c = self.norm(x[:, 0])
         return self.main(c), self.tie(c)
+
+
+class FusionNet(nn.Module):
+    """`fusion`: the crate's `CropPoseNet`, called like the other variants."""
+
+    def __init__(self, vis_mean: float, vis_std: float, tir_mean: float, tir_std: float):
+        super().__init__()
+        from tmf_net import CropPoseNet, Normalisation
+        self.variant = "fusion"
+        self.net = CropPoseNet(Config(), "fusion", Normalisation(visible_mean=vis_mean, visible_std=vis_std,
+                                                                 thermal_mean=tir_mean, thermal_std=tir_std))
+
+    def forward(self, vis, tir, rng, valid):
+        kp, tie, _ = self.net(vis, tir, rng, valid)
+        return kp, tie
 
 
 def loss_fn(variant: str, out, tie, b):
@@ -177,7 +199,8 @@ def validate(net, variant, val, batch=250):
     dev = next(net.parameters()).device
     net.eval()
     with torch.no_grad():
-        outs = [net(val["visible"][s:s + batch].to(dev)) for s in range(0, len(val["q"]), batch)]
+        outs = [net(*(val[k][s:s + batch].to(dev) for k in ("visible", "thermal", "range_m", "range_valid")))
+                for s in range(0, len(val["q"]), batch)]
     net.train()
     main = torch.cat([o[0] for o in outs]).float().cpu()
     tie = torch.cat([o[1] for o in outs]).float().cpu()
@@ -224,11 +247,14 @@ def plot(log_path, png_path, title):
     fig.suptitle(title); fig.tight_layout(); fig.savefig(png_path, dpi=100); plt.close(fig)
 
 
-def export_crop_net(net: PilotNet, path: str) -> None:
+def export_crop_net(net: nn.Module, path: str) -> None:
     """A `kpconv` pilot network as the flight crate's crop pose network (visual): the same stem, encoder
-    and heads; the pilot has no modality embeddings, so they are zero."""
+    and heads; the pilot has no modality embeddings, so they are zero. A `fusion` network is one."""
     from tmf_net import CropPoseNet, Normalisation, export_safetensors
-    assert net.variant == "kpconv", "only the kpconv pilot has the crop pose network's structure"
+    if net.variant == "fusion":
+        export_safetensors(net.net.eval(), path)
+        return
+    assert net.variant == "kpconv", "only the kpconv and fusion pilots have the crop pose network's structure"
     out = CropPoseNet(Config(), "visual", Normalisation(visible_mean=net.mean, visible_std=net.std))
     sd = {"visible_stem." + k[len("stem."):] if k.startswith("stem.") else
           "norm_f." + k[len("norm."):] if k.startswith("norm.") else
@@ -262,7 +288,11 @@ def main():
     v = tr["visible"][:4096].float() / 255
     torch.manual_seed(a.seed)
     dev = torch.device(a.device)
-    net = PilotNet(a.variant, float(v.mean()), float(v.std())).to(dev)
+    if a.variant == "fusion":
+        th = tr["thermal"][:4096].float() / 16383.0
+        net = FusionNet(float(v.mean()), float(v.std()), float(th.mean()), float(th.std())).to(dev)
+    else:
+        net = PilotNet(a.variant, float(v.mean()), float(v.std())).to(dev)
     # CPU: the process's CPU time (equal compute beside other work); CUDA: wall time.
     clock = time.process_time if dev.type == "cpu" else time.time
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.05)
@@ -297,12 +327,16 @@ def main():
             idx = torch.randint(len(tr["q"]), (a.batch,), generator=g)
         else:
             idx = pool[torch.randint(len(pool), (a.batch,), generator=g)]
-        b = {k: tr[k][idx].to(dev, non_blocking=True) for k in ("visible", "r_allo", "r_cam", "t", "crop")}
+        b = {k: tr[k][idx].to(dev, non_blocking=True)
+             for k in ("visible", "thermal", "range_m", "range_valid", "r_allo", "r_cam", "t", "crop")}
+        if a.variant == "fusion":
+            keep = torch.rand(a.batch, generator=g) >= RANGE_DROPOUT
+            b["range_valid"] = b["range_valid"] & keep.to(dev)
         lr = a.lr * (step + 1) / warm if step < warm else 2e-5 + 0.5 * (a.lr - 2e-5) * (1 + math.cos(math.pi * min(1, p)))
         for pg in opt.param_groups:
             pg["lr"] = lr
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=a.bf16):
-            out, tie = net(b["visible"])
+            out, tie = net(b["visible"], b["thermal"], b["range_m"], b["range_valid"])
         loss, _ = loss_fn(a.variant, out, tie, b)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -326,7 +360,8 @@ def main():
             torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": g.get_state(), "step": step,
                         "elapsed": elapsed, "variant": a.variant}, tmp)
             os.replace(tmp, ck_path)
-            plot(log_path, os.path.join(a.out, "curve.png"), f"pilot {a.variant} (crops, visible)")
+            plot(log_path, os.path.join(a.out, "curve.png"),
+                 f"pilot {a.variant} ({'crops, fusion' if a.variant == 'fusion' else 'crops, visible'})")
         if last:
             break
 
