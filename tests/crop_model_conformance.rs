@@ -1,14 +1,13 @@
-//! Tier 1 for the crop pose network (`tmf_nostd::CropModel`): its raw keypoint and tie-break
+//! The crop pose network (`tmf_nostd::CropModel`), tiers 1 and 2: its raw keypoint and tie-break
 //! outputs against the PyTorch reference (`training/tmf_net.py` `CropPoseNet`, float64, written by
-//! `training/make_golden.py --crop`) on every case, within the crate's tier-1 tolerance; the blob
-//! `tmf convert` makes from the fixture weights loads only as a crop pose network.
+//! `training/make_golden.py --crop`) within the crate's tier-1 tolerance, and every output (heads and
+//! the PnP decode) bit for bit against the frozen `fixtures/tier2/crop-M.json` in every build; the
+//! blob `tmf convert` makes from the fixture weights loads only as a crop pose network.
 
-use safetensors::SafeTensors;
 use std::path::{Path, PathBuf};
 use tmf_host::aligned::AlignedBytes;
-use tmf_host::fixtures::TIER1_TOLERANCE;
-use tmf_nostd::crop::CropWindow;
-use tmf_nostd::{CropModel, CropRunState, Error, Frame, Model, ThermalImage, VisibleImage, PIXELS};
+use tmf_host::fixtures::{self, CropTier1, Tier2, TIER1_TOLERANCE};
+use tmf_nostd::{CropModel, Error, Model};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -18,60 +17,59 @@ fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// The fixture weights as `tmf convert` makes them (only the fusion blob is committed).
 fn blob(modalities: &str) -> AlignedBytes {
     let st = read(&root().join(format!("fixtures/models/crop-{modalities}-random.safetensors")));
     AlignedBytes::from_bytes(&tmf_host::convert::safetensors_to_blob(&st).unwrap())
 }
 
-fn f64s(st: &SafeTensors<'_>, name: &str) -> Vec<f64> {
-    st.tensor(name).unwrap().data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect()
+fn tier1(modalities: &str) -> CropTier1 {
+    CropTier1::read(&root().join(format!("fixtures/tier1/crop-{modalities}.safetensors"))).unwrap()
 }
 
-fn check(modalities: &str) {
-    let blob = blob(modalities);
-    let model = CropModel::new_checked(blob.as_bytes()).unwrap();
-    let bytes = read(&root().join(format!("fixtures/tier1/crop-{modalities}.safetensors")));
-    let st = SafeTensors::deserialize(&bytes).unwrap();
-    let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
-    let names: Vec<String> = serde_json::from_str(&meta.metadata().as_ref().unwrap()["cases"]).unwrap();
-    let vis = st.tensor("visible").unwrap();
-    let tir = st.tensor("thermal").unwrap();
-    let range: Vec<f32> = st.tensor("range_m").unwrap().data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
-    let present = st.tensor("range_present").unwrap().data().to_vec();
-    let used = st.tensor("expected.range_used").unwrap().data().to_vec();
-    let (kp, tie) = (f64s(&st, "expected.raw.keypoints"), f64s(&st, "expected.raw.tie_break"));
-    assert!(names.len() >= 16, "{} cases", names.len());
-    let window = CropWindow::new_checked(170, 170, 172).unwrap();
-    let mut state = Box::new(CropRunState::new());
-    let mut worst = 0.0f64;
-    for (i, name) in names.iter().enumerate() {
-        let visible: Box<VisibleImage> = vis.data()[i * PIXELS..(i + 1) * PIXELS].to_vec().into_boxed_slice().try_into().unwrap();
-        let thermal: Vec<u16> = tir.data()[i * PIXELS * 2..(i + 1) * PIXELS * 2].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
-        let thermal: Box<ThermalImage> = thermal.into_boxed_slice().try_into().unwrap();
-        let frame = Frame { visible: &visible, thermal: &thermal, range_m: (present[i] != 0).then_some(range[i]) };
-        let est = model.infer(&mut state, &frame, &window);
-        assert_eq!(est.flags.range_used, used[i] != 0, "{name}: range used");
-        let got = est.raw.keypoints.iter().chain(&est.raw.tie_break);
-        let want = kp[i * 22..(i + 1) * 22].iter().chain(&tie[i * 4..(i + 1) * 4]);
-        for (k, (&g, &w)) in got.zip(want).enumerate() {
-            let e = (f64::from(g) - w).abs();
-            assert!(e <= TIER1_TOLERANCE, "{modalities} {name} output {k}: crate {g} vs PyTorch {w} ({e:.2e})");
-            worst = worst.max(e);
-        }
-        // The decode is total: the pose is finite or flagged.
-        assert!(!est.flags.rotation_valid || est.rotation.coords.iter().all(|v| v.is_finite()), "{name}");
+fn tier2(modalities: &str) -> Tier2 {
+    serde_json::from_slice(&read(&root().join(format!("fixtures/tier2/crop-{modalities}.json")))).unwrap()
+}
+
+#[test]
+fn tier1_matches_pytorch() {
+    for m in ["fusion", "visual"] {
+        let blob = blob(m);
+        let model = CropModel::new_checked(blob.as_bytes()).unwrap();
+        let t1 = tier1(m);
+        assert_eq!(t1.modalities, m);
+        assert!(t1.cases.len() >= 16, "{m}: {} cases", t1.cases.len());
+        let e = fixtures::crop_tier1_error(&model, &t1).unwrap();
+        eprintln!("crop-{m}: max |crate − PyTorch| {e:.2e}");
+        assert!(e <= TIER1_TOLERANCE, "crop-{m}: {e} exceeds {TIER1_TOLERANCE}");
     }
-    eprintln!("crop-{modalities}: {} cases, max |crate − PyTorch| {worst:.2e}", names.len());
 }
 
 #[test]
-fn crop_fusion_matches_pytorch() {
-    check("fusion");
+fn tier2_reproduces_frozen_bits() {
+    for m in ["fusion", "visual"] {
+        let blob = blob(m);
+        let model = CropModel::new_checked(blob.as_bytes()).unwrap();
+        let frozen = tier2(m);
+        assert_eq!(frozen.provenance.blob_sha256, fixtures::sha256_hex(blob.as_bytes()), "crop-{m}: tier 2 was frozen for another blob");
+        let bad = fixtures::crop_tier2_mismatches(&model, &tier1(m), &frozen).unwrap();
+        assert!(bad.is_empty(), "crop-{m}: bits differ on {bad:?}");
+    }
 }
 
 #[test]
-fn crop_visual_matches_pytorch() {
-    check("visual");
+fn tier2_detects_a_one_ulp_change() {
+    let blob = blob("fusion");
+    let model = CropModel::new_checked(blob.as_bytes()).unwrap();
+    let t1 = tier1("fusion");
+    // One flipped bit in a keypoint and one in the solved translation, in two different cases.
+    for (case, word) in [(2, 5), (9, 26)] {
+        let mut frozen = tier2("fusion");
+        let w = &mut frozen.cases[case].bits[word];
+        let v = u32::from_str_radix(w.trim_start_matches("0x"), 16).unwrap() ^ 1;
+        *w = format!("{v:#010x}");
+        assert_eq!(fixtures::crop_tier2_mismatches(&model, &t1, &frozen).unwrap(), vec![t1.cases[case].name.clone()]);
+    }
 }
 
 #[test]

@@ -4,12 +4,15 @@
 //!   `training/make_golden.py`. The crate must agree within [`TIER1_TOLERANCE`].
 //! - Tier 2 (`fixtures/tier2/M.json`): the crate's own f32 outputs, frozen as bits by
 //!   `tmf golden --freeze`, with their provenance. Every build must reproduce them exactly.
+//! - The crop pose network has both tiers too (`fixtures/tier1/crop-M.safetensors`, written by
+//!   `make_golden.py --crop`; `fixtures/tier2/crop-M.json`): [`CropTier1`], [`crop_bits`].
 
 use anyhow::{anyhow, bail, Context};
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-use tmf_nostd::{Estimate, Frame, Model, RunState, ThermalImage, VisibleImage, PIXELS};
+use tmf_nostd::crop::CropWindow;
+use tmf_nostd::{CropEstimate, CropModel, CropRunState, Estimate, Frame, Model, RunState, ThermalImage, VisibleImage, PIXELS};
 
 /// Tier-1 bound on `|crate − PyTorch(float64)|` for every raw head output, every quaternion
 /// component and `t / range_scale`.
@@ -76,36 +79,55 @@ fn row<const K: usize>(v: &[f64], i: usize) -> [f64; K] {
     out
 }
 
+/// The inputs of a tier-1 file: case names, images and ranges (as the crate receives them).
+struct Inputs {
+    names: Vec<String>,
+    modalities: String,
+    frames: Vec<(Box<VisibleImage>, Box<ThermalImage>, Option<f32>)>,
+}
+
+fn read_inputs(bytes: &[u8]) -> anyhow::Result<(SafeTensors<'_>, Inputs)> {
+    let st = SafeTensors::deserialize(bytes).context("tier-1 fixture is not safetensors")?;
+    let (_, meta) = SafeTensors::read_metadata(bytes)?;
+    let md = meta.metadata().clone().unwrap_or_default();
+    let names: Vec<String> = serde_json::from_str(md.get("cases").ok_or_else(|| anyhow!("no `cases` metadata"))?)?;
+    let modalities = md.get("modalities").cloned().unwrap_or_default();
+    let n = names.len();
+    let vis = tensor(&st, "visible")?;
+    let tir = tensor(&st, "thermal")?;
+    if vis.data().len() != n * PIXELS || tir.data().len() != n * PIXELS * 2 {
+        bail!("tier-1 fixture images do not match {n} cases");
+    }
+    let range: Vec<f32> = tensor(&st, "range_m")?.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let present = tensor(&st, "range_present")?.data().to_vec();
+    let mut frames = Vec::with_capacity(n);
+    for i in 0..n {
+        let visible: Box<VisibleImage> = vis.data()[i * PIXELS..(i + 1) * PIXELS].to_vec().into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?;
+        let thermal: Vec<u16> = tir.data()[i * PIXELS * 2..(i + 1) * PIXELS * 2].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+        let thermal: Box<ThermalImage> = thermal.into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?;
+        frames.push((visible, thermal, (present[i] != 0).then_some(range[i])));
+    }
+    Ok((st, Inputs { names, modalities, frames }))
+}
+
 impl Tier1 {
     /// Read a tier-1 fixture.
     pub fn read(path: &Path) -> anyhow::Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let st = SafeTensors::deserialize(&bytes).context("tier-1 fixture is not safetensors")?;
-        let (_, meta) = SafeTensors::read_metadata(&bytes)?;
-        let md = meta.metadata().clone().unwrap_or_default();
-        let names: Vec<String> = serde_json::from_str(md.get("cases").ok_or_else(|| anyhow!("no `cases` metadata"))?)?;
-        let modalities = md.get("modalities").cloned().unwrap_or_default();
-        let n = names.len();
-        let vis = tensor(&st, "visible")?;
-        let tir = tensor(&st, "thermal")?;
-        if vis.data().len() != n * PIXELS || tir.data().len() != n * PIXELS * 2 {
-            bail!("tier-1 fixture images do not match {n} cases");
-        }
-        let range: Vec<f32> = tensor(&st, "range_m")?.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-        let present = tensor(&st, "range_present")?.data().to_vec();
+        let (st, inputs) = read_inputs(&bytes)?;
         let used = tensor(&st, "expected.range_used")?.data().to_vec();
         let (rt, rr, rp) = (f64s(&st, "expected.raw.translation")?, f64s(&st, "expected.raw.rotation")?, f64s(&st, "expected.raw.pointing")?);
         let (q, dq) = (f64s(&st, "expected.rotation")?, f64s(&st, "expected.pointing")?);
-        let mut cases = Vec::with_capacity(n);
-        for (i, name) in names.into_iter().enumerate() {
-            let visible: Box<VisibleImage> = vis.data()[i * PIXELS..(i + 1) * PIXELS].to_vec().into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?;
-            let thermal: Vec<u16> = tir.data()[i * PIXELS * 2..(i + 1) * PIXELS * 2].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
-            let thermal: Box<ThermalImage> = thermal.into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?;
-            cases.push(Case {
+        let cases = inputs
+            .names
+            .into_iter()
+            .zip(inputs.frames)
+            .enumerate()
+            .map(|(i, (name, (visible, thermal, range_m)))| Case {
                 name,
                 visible,
                 thermal,
-                range_m: (present[i] != 0).then_some(range[i]),
+                range_m,
                 expected: Expected {
                     raw_translation: row(&rt, i),
                     raw_rotation: row(&rr, i),
@@ -114,10 +136,133 @@ impl Tier1 {
                     pointing: row(&dq, i),
                     range_used: used[i] != 0,
                 },
-            });
-        }
-        Ok(Tier1 { modalities, cases })
+            })
+            .collect();
+        Ok(Tier1 { modalities: inputs.modalities, cases })
     }
+}
+
+/// One crop-network golden input with its PyTorch expectation.
+#[derive(Clone, Debug)]
+pub struct CropCase {
+    /// Case name.
+    pub name: String,
+    /// Visible crop.
+    pub visible: Box<VisibleImage>,
+    /// Thermal crop.
+    pub thermal: Box<ThermalImage>,
+    /// Range input as the crate receives it.
+    pub range_m: Option<f32>,
+    /// PyTorch's raw keypoint head.
+    pub keypoints: [f64; 22],
+    /// PyTorch's raw tie-break head.
+    pub tie_break: [f64; 4],
+    /// Whether PyTorch's range token came from the measured range.
+    pub range_used: bool,
+}
+
+/// A crop-network tier-1 file (`make_golden.py --crop`).
+#[derive(Clone, Debug)]
+pub struct CropTier1 {
+    /// `fusion` or `visual`.
+    pub modalities: String,
+    /// The cases.
+    pub cases: Vec<CropCase>,
+}
+
+/// The crop window every crop golden case is decoded in (the raw heads do not depend on it; the pose
+/// solve does).
+pub fn crop_golden_window() -> CropWindow {
+    CropWindow::from_centre(256.0, 256.0, 172.0)
+}
+
+impl CropTier1 {
+    /// Read a crop-network tier-1 fixture.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let (st, inputs) = read_inputs(&bytes)?;
+        let used = tensor(&st, "expected.range_used")?.data().to_vec();
+        let (kp, tie) = (f64s(&st, "expected.raw.keypoints")?, f64s(&st, "expected.raw.tie_break")?);
+        let cases = inputs
+            .names
+            .into_iter()
+            .zip(inputs.frames)
+            .enumerate()
+            .map(|(i, (name, (visible, thermal, range_m)))| CropCase { name, visible, thermal, range_m, keypoints: row(&kp, i), tie_break: row(&tie, i), range_used: used[i] != 0 })
+            .collect();
+        Ok(CropTier1 { modalities: inputs.modalities, cases })
+    }
+
+    /// Whether `path` is a crop-network tier-1 file (its `stage` metadata is `crop`).
+    pub fn is_crop(path: &Path) -> bool {
+        let Ok(bytes) = std::fs::read(path) else { return false };
+        SafeTensors::read_metadata(&bytes).ok().and_then(|(_, m)| m.metadata().as_ref().and_then(|m| m.get("stage").cloned())).as_deref() == Some("crop")
+    }
+}
+
+/// Run the crop pose network on one case (decoded in [`crop_golden_window`]).
+pub fn crop_run(model: &CropModel<'_>, state: &mut CropRunState, case: &CropCase) -> CropEstimate {
+    model.infer(state, &Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m }, &crop_golden_window())
+}
+
+/// The largest `|crate − PyTorch|` over every raw output of every case; also checks the range flag.
+pub fn crop_tier1_error(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<f64> {
+    let mut state = Box::new(CropRunState::new());
+    let mut worst = 0.0f64;
+    for case in &fixture.cases {
+        let est = crop_run(model, &mut state, case);
+        if est.flags.range_used != case.range_used {
+            bail!("case {}: range_used {} but PyTorch used {}", case.name, est.flags.range_used, case.range_used);
+        }
+        worst = worst.max(max_err(&est.raw.keypoints, &case.keypoints)).max(max_err(&est.raw.tie_break, &case.tie_break));
+    }
+    Ok(worst)
+}
+
+/// The bits of every output of one crop estimate, in a fixed order: raw keypoints (22), raw
+/// tie-break (4), t (3), q (4), centroid (3), Δq (4), pointing error, RMS reprojection error; then the
+/// chosen symmetry and the flags (as [`bits`]) as one word each.
+pub fn crop_bits(e: &CropEstimate) -> Vec<u32> {
+    e.raw.keypoints.iter()
+        .chain(&e.raw.tie_break)
+        .chain(e.translation_m.iter())
+        .chain(&crate::report::wxyz(&e.rotation))
+        .chain(e.centroid_m.iter())
+        .chain(&crate::report::wxyz(&e.pointing))
+        .chain([&e.pointing_error_rad, &e.rms_px])
+        .map(|v| v.to_bits())
+        .chain([u32::from(e.symmetry), flag_word(&e.flags)])
+        .collect()
+}
+
+fn flag_word(f: &tmf_nostd::Flags) -> u32 {
+    [f.range_used, f.range_rejected, f.translation_valid, f.rotation_valid, f.pointing_valid]
+        .iter()
+        .enumerate()
+        .fold(0u32, |w, (i, &b)| w | (u32::from(b) << i))
+}
+
+/// Freeze the crop network's outputs on `fixture`.
+pub fn crop_freeze(model: &CropModel<'_>, fixture: &CropTier1, provenance: Provenance) -> Tier2 {
+    let mut state = Box::new(CropRunState::new());
+    let cases = fixture.cases.iter().map(|c| frozen_case(&c.name, &crop_bits(&crop_run(model, &mut state, c)))).collect();
+    Tier2 { provenance, cases }
+}
+
+/// Names of the crop cases whose outputs differ from the frozen bits (empty: all match).
+pub fn crop_tier2_mismatches(model: &CropModel<'_>, fixture: &CropTier1, frozen: &Tier2) -> anyhow::Result<Vec<String>> {
+    mismatches(&crop_freeze(model, fixture, frozen.provenance.clone()), frozen)
+}
+
+fn frozen_case(name: &str, bits: &[u32]) -> FrozenCase {
+    FrozenCase { name: name.to_string(), bits: bits.iter().map(|b| format!("{b:#010x}")).collect() }
+}
+
+fn mismatches(now: &Tier2, frozen: &Tier2) -> anyhow::Result<Vec<String>> {
+    if frozen.cases.len() != now.cases.len() {
+        bail!("tier 2 has {} cases, tier 1 has {}", frozen.cases.len(), now.cases.len());
+    }
+    Ok(now.cases.iter().zip(&frozen.cases).filter(|(a, b)| a != b).map(|(a, _)| a.name.clone()).collect())
 }
 
 /// Run the crate on one case.
@@ -176,11 +321,7 @@ pub fn tier1_errors(model: &Model<'_>, fixture: &Tier1) -> anyhow::Result<Tier1E
 /// raw rotation (4), raw pointing (4), t (3), q (4), Δq (4), pointing error; then the flags
 /// as one word (bit 0 range_used, 1 range_rejected, 2 translation, 3 rotation, 4 pointing).
 pub fn bits(e: &Estimate) -> Vec<u32> {
-    let f = e.flags;
-    let flags = [f.range_used, f.range_rejected, f.translation_valid, f.rotation_valid, f.pointing_valid]
-        .iter()
-        .enumerate()
-        .fold(0u32, |w, (i, &b)| w | (u32::from(b) << i));
+    let flags = flag_word(&e.flags);
     e.raw.translation.iter()
         .chain(&e.raw.rotation)
         .chain(&e.raw.pointing)
@@ -240,18 +381,14 @@ pub fn freeze(model: &Model<'_>, fixture: &Tier1, provenance: Provenance) -> Tie
     let cases = fixture
         .cases
         .iter()
-        .map(|c| FrozenCase { name: c.name.clone(), bits: bits(&run(model, &mut state, c)).iter().map(|b| format!("{b:#010x}")).collect() })
+        .map(|c| frozen_case(&c.name, &bits(&run(model, &mut state, c))))
         .collect();
     Tier2 { provenance, cases }
 }
 
 /// Names of the cases whose outputs differ from the frozen bits (empty: all match).
 pub fn tier2_mismatches(model: &Model<'_>, fixture: &Tier1, frozen: &Tier2) -> anyhow::Result<Vec<String>> {
-    if frozen.cases.len() != fixture.cases.len() {
-        bail!("tier 2 has {} cases, tier 1 has {}", frozen.cases.len(), fixture.cases.len());
-    }
-    let now = freeze(model, fixture, frozen.provenance.clone());
-    Ok(now.cases.iter().zip(&frozen.cases).filter(|(a, b)| a != b).map(|(a, _)| a.name.clone()).collect())
+    mismatches(&freeze(model, fixture, frozen.provenance.clone()), frozen)
 }
 
 /// One tier-3 (int8) golden case: inputs and the numpy reference's outputs.

@@ -318,6 +318,9 @@ fn info(weights: &Path) -> anyhow::Result<()> {
 }
 
 fn golden(a: &GoldenArgs) -> anyhow::Result<()> {
+    if fixtures::CropTier1::is_crop(&a.tier1) {
+        return golden_crop(a);
+    }
     let blob = load(&a.weights)?;
     let model = model(&blob)?;
     let tier1 = Tier1::read(&a.tier1)?;
@@ -326,6 +329,29 @@ fn golden(a: &GoldenArgs) -> anyhow::Result<()> {
     if errors.max() > fixtures::TIER1_TOLERANCE {
         bail!("tier 1 fails: {} > {}", errors.max(), fixtures::TIER1_TOLERANCE);
     }
+    tier2(a, &blob, |p| fixtures::freeze(&model, &tier1, p), |f| fixtures::tier2_mismatches(&model, &tier1, f))
+}
+
+/// `tmf golden` for the crop pose network (its tier-1 file says `stage: crop`).
+fn golden_crop(a: &GoldenArgs) -> anyhow::Result<()> {
+    let blob = AlignedBytes::read(&a.weights)?;
+    let model = tmf_nostd::CropModel::new_checked(blob.as_bytes()).map_err(|e| anyhow!("weights {}: {e}", a.weights.display()))?;
+    let tier1 = fixtures::CropTier1::read(&a.tier1)?;
+    let error = fixtures::crop_tier1_error(&model, &tier1)?;
+    println!("tier 1 (crop pose network): {} cases, max |crate - PyTorch(f64)|: {error:.3e}", tier1.cases.len());
+    if error > fixtures::TIER1_TOLERANCE {
+        bail!("tier 1 fails: {error} > {}", fixtures::TIER1_TOLERANCE);
+    }
+    tier2(a, &blob, |p| fixtures::crop_freeze(&model, &tier1, p), |f| fixtures::crop_tier2_mismatches(&model, &tier1, f))
+}
+
+/// Freeze (`--freeze`) or check (`--tier2`) the bits.
+fn tier2(
+    a: &GoldenArgs,
+    blob: &AlignedBytes,
+    freeze: impl Fn(Provenance) -> Tier2,
+    mismatches: impl Fn(&Tier2) -> anyhow::Result<Vec<String>>,
+) -> anyhow::Result<()> {
     if let Some(out) = &a.freeze {
         let provenance = Provenance {
             reason: a.reason.clone().unwrap_or_default(),
@@ -335,14 +361,14 @@ fn golden(a: &GoldenArgs) -> anyhow::Result<()> {
             blob_sha256: fixtures::sha256_hex(blob.as_bytes()),
             inputs: a.tier1.display().to_string(),
         };
-        let frozen = fixtures::freeze(&model, &tier1, provenance);
+        let frozen = freeze(provenance);
         std::fs::write(out, serde_json::to_string_pretty(&frozen)? + "\n").with_context(|| format!("cannot write {}", out.display()))?;
         println!("tier 2: froze {} cases into {}", frozen.cases.len(), out.display());
     }
     if let Some(path) = &a.tier2 {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let frozen: Tier2 = serde_json::from_str(&text).with_context(|| format!("{} is not a tier-2 file", path.display()))?;
-        let bad = fixtures::tier2_mismatches(&model, &tier1, &frozen)?;
+        let bad = mismatches(&frozen)?;
         if !bad.is_empty() {
             bail!("tier 2 fails on {} cases: {}", bad.len(), bad.join(", "));
         }
