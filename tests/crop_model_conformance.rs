@@ -85,3 +85,28 @@ fn a_blob_binds_only_as_the_network_it_holds() {
     let full = AlignedBytes::read(&root().join("fixtures/blobs/fusion-random.f32.postcard")).unwrap();
     assert!(matches!(CropModel::new_checked(full.as_bytes()), Err(Error::MissingTensor { .. })));
 }
+
+#[test]
+fn a_used_range_sets_the_centroid_depth() {
+    use tmf_nostd::pipeline_geometry::{CENTROID_BODY_M, LRF_CENTROID_OFFSET_M};
+    let blob = blob("fusion");
+    let model = CropModel::new_checked(blob.as_bytes()).unwrap();
+    let mut state = Box::new(tmf_nostd::CropRunState::new());
+    let t1 = tier1("fusion");
+    let case = t1.cases.iter().find(|c| c.name == "scene-0").unwrap();
+    let window = fixtures::crop_golden_window();
+    for r in [3.0f32, 8.5, 20.0] {
+        let frame = tmf_nostd::Frame { visible: &case.visible, thermal: &case.thermal, range_m: Some(r) };
+        let e = model.infer(&mut state, &frame, &window);
+        assert!(e.flags.range_used && e.flags.translation_valid);
+        assert!((e.centroid_m.z - (r + LRF_CENTROID_OFFSET_M)).abs() < 1e-5 * r, "{r}: {:?}", e.centroid_m);
+        let t = e.centroid_m - e.rotation * nalgebra::Vector3::from(CENTROID_BODY_M);
+        assert!((t - e.translation_m).norm() < 1e-5 * r);
+    }
+    // Without a range the depth is the PnP's own.
+    let frame = tmf_nostd::Frame { visible: &case.visible, thermal: &case.thermal, range_m: None };
+    let e = model.infer(&mut state, &frame, &window);
+    assert!(!e.flags.range_used);
+    let t = e.centroid_m - e.rotation * nalgebra::Vector3::from(CENTROID_BODY_M);
+    assert!((t - e.translation_m).norm() < 1e-4 * e.centroid_m.norm().max(1.0));
+}

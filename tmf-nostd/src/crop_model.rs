@@ -13,7 +13,7 @@ use crate::error::Error;
 use crate::kernels::{add_assign, conv3x3_s2_row, gelu};
 use crate::model::{embed_cls, embed_fusion, encoder_layer, final_norm, head};
 use crate::output::{CropEstimate, Flags, KeypointHeads};
-use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M};
+use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, LRF_CENTROID_OFFSET_M};
 use crate::pnp::{solve, PinholeCamera};
 use crate::state::{CropRunState, RunState, StemState};
 use crate::walk::{encode, AttentionObserver, Frame, VisibleImage, Walk};
@@ -83,7 +83,7 @@ impl<'a> CropModel<'a> {
     /// attention row to `observer`.
     pub fn infer_observed<O: AttentionObserver>(&self, state: &mut CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, observer: &mut O) -> CropEstimate {
         let (raw, flags) = encode(self, state, frame, observer);
-        decode(raw, flags, camera)
+        decode(raw, flags, camera, frame.range_m.filter(|_| flags.range_used))
     }
 }
 
@@ -135,8 +135,11 @@ impl Walk for CropModel<'_> {
 }
 
 /// The pose from the raw heads: keypoints to crop pixels, PnP on the crop's camera, the tie-break's
-/// symmetry undone, the centroid and pointing correction from the pose.
-fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera) -> CropEstimate {
+/// symmetry undone, the centroid and pointing correction from the pose. With a range the network
+/// used, the centroid's depth is the range plus [`LRF_CENTROID_OFFSET_M`] (kept on the PnP's ray):
+/// the depth is the direction a PnP on noisy keypoints constrains worst, and the rangefinder
+/// measures it.
+fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera, range_m: Option<f32>) -> CropEstimate {
     let half = (IMAGE / 2) as f32;
     let mut keypoints_px = [[0.0f32; 2]; KEYPOINT_COUNT];
     for (p, uv) in keypoints_px.iter_mut().zip(raw.keypoints.chunks_exact(2)) {
@@ -153,13 +156,19 @@ fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera) -> CropE
         }
     }
     let pose = solve(&keypoints_px, camera).undo_symmetry(usize::from(symmetry));
-    let centroid = pose.translation_m + pose.rotation * Vector3::from(CENTROID_BODY_M);
+    let c_b = Vector3::from(CENTROID_BODY_M);
+    let mut centroid = pose.translation_m + pose.rotation * c_b;
+    let mut translation = pose.translation_m;
+    if let (Some(r), true) = (range_m, pose.valid && centroid.z > 0.0) {
+        centroid *= (r + LRF_CENTROID_OFFSET_M) / centroid.z;
+        translation = centroid - pose.rotation * c_b;
+    }
     let pointing = shortest_arc_from_z(&centroid);
     flags.translation_valid = pose.valid;
     flags.rotation_valid = pose.valid;
     flags.pointing_valid = pose.valid;
     CropEstimate {
-        translation_m: pose.translation_m,
+        translation_m: translation,
         rotation: pose.rotation,
         centroid_m: centroid,
         pointing,

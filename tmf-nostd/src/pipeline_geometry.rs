@@ -16,6 +16,10 @@ pub const SENSOR_CENTRE_PX: f32 = SENSOR as f32 / 2.0;
 /// Object-space side of a crop (m): the antenna tips lie 0.73 m from the centroid, the rest is margin
 /// for locator error.
 pub const CROP_EXTENT_M: f32 = 1.8;
+/// How far (m) the target centroid's depth lies beyond the LRF return on average: the beam (the
+/// boresight) stops at the near surface. Measured on simulator frames with a valid, non-outlier
+/// return: 0.20 ± 0.16 m (`training/README.md`, crop pose network).
+pub const LRF_CENTROID_OFFSET_M: f32 = 0.20;
 /// Tango's geometric centroid in the body frame (m), as `tmf-sim` computes it from the solid geometry
 /// (checked against it by `tmf-host`'s tests).
 pub const CENTROID_BODY_M: [f32; 3] = [0.0, 0.009_496_761, 0.168_839_56];
