@@ -172,9 +172,9 @@ pub struct Labels {
 /// One generated frame.
 #[derive(Clone, Debug)]
 pub struct Frame {
-    /// Visible image, row-major 128×128 u8.
+    /// Visible image, row-major 128×128 u8 (512×512 from [`Simulator::sensor_frame`]).
     pub visible: Vec<u8>,
-    /// TIR image, row-major 128×128 14-bit counts.
+    /// TIR image, row-major 128×128 14-bit counts (512×512 from [`Simulator::sensor_frame`]).
     pub thermal: Vec<u16>,
     /// Labels.
     pub labels: Labels,
@@ -391,6 +391,22 @@ impl Simulator {
         self.frame_in(seed, index, None).0
     }
 
+    /// Frame `index` of the dataset with `seed` at the sensor's resolution: 512×512 images (and mask)
+    /// of the same field of view, the locate → crop → estimate pipeline's input. The scenario (pose,
+    /// lighting, temperatures) is that of [`Simulator::frame`]`(seed, index)`; the sensor noise is drawn
+    /// per sensor pixel, so the images' noise and the LRF draws that follow them are the sensor frame's
+    /// own. The optics blur and blooming act on sensor pixels.
+    pub fn sensor_frame(&self, seed: u64, index: u64) -> Frame {
+        let mut rng = frame_rng(seed, index);
+        let sc = self.scenario(&mut rng);
+        let k = SENSOR_PX / IMG as f64;
+        let cam = Camera { f: self.camera.f * k, cx: self.camera.cx * k, cy: self.camera.cy * k };
+        let (rad, exposure, visible, thermal) = self.images(&sc, &cam, SENSOR_PX as usize, None, &mut rng);
+        let lrf = self.lrf(&(sc.q, sc.t), &mut rng);
+        let labels = self.labels(index, &sc, &lrf, &rad.mask, &visible);
+        Frame { visible, thermal, labels, pose: (sc.q, sc.t), mask: rad.mask, earth_frac: rad.earth_frac, exposure, beam_c: lrf.beam }
+    }
+
     /// [`Simulator::frame`], or with `crop` the same scene rendered in a jittered crop window (the pose,
     /// lighting and LRF are those of the full frame; images, mask and saturation are the window's).
     ///
@@ -406,7 +422,7 @@ impl Simulator {
         let sc = self.scenario(&mut rng);
         let window = crop.map(|j| self.crop_window(j, &sc.c_c, seed, index));
         let cam = window.map_or(self.camera, |w| w.camera(&self.camera));
-        let (rad, k, visible, thermal) = self.images(&sc, &cam, window.as_ref(), &mut rng);
+        let (rad, k, visible, thermal) = self.images(&sc, &cam, IMG, window.as_ref(), &mut rng);
         let lrf = self.lrf(&(sc.q, sc.t), &mut rng);
         let labels = self.labels(index, &sc, &lrf, &rad.mask, &visible);
         let frame = Frame {
@@ -579,6 +595,7 @@ impl Simulator {
         &self,
         sc: &Scenario,
         cam: &Camera,
+        side: usize,
         window: Option<&CropWindow>,
         rng: &mut ChaCha8Rng,
     ) -> (Radiance, f64, Vec<u8>, Vec<u16>) {
@@ -587,6 +604,7 @@ impl Simulator {
         let scene = Scene {
             tango: &self.tango,
             cam,
+            side,
             q: sc.q,
             t: sc.t,
             r_ib: sc.r_ib,

@@ -1,6 +1,6 @@
 //! Ray-cast rendering of radiance (visible and 8–14 µm) and the two sensor models.
 
-use crate::camera::{Camera, IMG, NPIX};
+use crate::camera::Camera;
 use crate::geometry::{Hit, Material, Part, Tango, FACE_GRID};
 use crate::thermal::{EarthViewFactor, ElementProps, PlanckLut, R_EARTH};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -89,6 +89,8 @@ pub struct Scene<'a> {
     pub tango: &'a Tango,
     /// Camera.
     pub cam: &'a Camera,
+    /// Image side in pixels (the images are `side × side`).
+    pub side: usize,
     /// Pose body→camera.
     pub q: UnitQuaternion<f64>,
     /// Body origin in the camera frame.
@@ -232,9 +234,10 @@ fn optics(hit: &Hit, props: &ElementProps, footprint: f64) -> (f64, f64, f64, Ve
 impl Scene<'_> {
     /// Ray-cast both radiance images.
     pub fn render(&self) -> Radiance {
-        let mut vis = vec![0f32; NPIX];
-        let mut tir = vec![0f32; NPIX];
-        let mut mask = vec![false; NPIX];
+        let n = self.side;
+        let mut vis = vec![0f32; n * n];
+        let mut tir = vec![0f32; n * n];
+        let mut mask = vec![false; n * n];
         let qi = self.q.inverse();
         let o_b = qi * (-self.t);
         let sun_c = self.q * self.sun_b;
@@ -259,9 +262,9 @@ impl Scene<'_> {
                 f64::INFINITY,
             )
         };
-        for row in 0..IMG {
-            for col in 0..IMG {
-                let i = row * IMG + col;
+        for row in 0..n {
+            for col in 0..n {
+                let i = row * n + col;
                 let d_c = self.cam.pixel_ray(col, row);
                 let (uc, vc) = (col as f64 + 0.5, row as f64 + 0.5);
                 let inside = uc >= bbox.0 && uc <= bbox.1 && vc >= bbox.2 && vc <= bbox.3;
@@ -299,7 +302,7 @@ impl Scene<'_> {
             vis,
             tir,
             mask,
-            earth_frac: earth_px as f64 / NPIX as f64,
+            earth_frac: earth_px as f64 / (n * n) as f64,
         }
     }
 
@@ -382,14 +385,23 @@ pub fn visible_sensor<R: Rng>(rad: &[f32], k: f64, s: &VisibleSensor, rng: &mut 
         .collect()
 }
 
+/// The side of a square image of `len` pixels.
+fn side_of(len: usize) -> usize {
+    let n = (len as f64).sqrt().round() as usize;
+    assert_eq!(n * n, len, "images are square");
+    n
+}
+
 /// Column blooming: of the charge above full well, the fraction `spill` escapes the anti-blooming drain and
 /// spreads half up and half down the column into pixels with room; the rest (and what leaves the array) is lost.
 pub fn bloom(e: &mut [f64], fw: f64, spill: f64) {
-    for col in 0..IMG {
-        let mut excess = [0f64; IMG];
+    let n = side_of(e.len());
+    let mut excess = vec![0f64; n];
+    for col in 0..n {
+        excess.fill(0.0);
         let mut any = false;
         for (row, ex) in excess.iter_mut().enumerate() {
-            let v = &mut e[row * IMG + col];
+            let v = &mut e[row * n + col];
             if *v > fw {
                 *ex = (*v - fw) * spill;
                 *v = fw;
@@ -403,15 +415,15 @@ pub fn bloom(e: &mut [f64], fw: f64, spill: f64) {
         let mut carry = 0.0;
         for (row, ex) in excess.iter().enumerate() {
             carry = carry * BLOOM_DECAY + ex / 2.0;
-            let v = &mut e[row * IMG + col];
+            let v = &mut e[row * n + col];
             let take = (fw - *v).min(carry);
             *v += take;
             carry -= take;
         }
         carry = 0.0;
-        for row in (0..IMG).rev() {
+        for row in (0..n).rev() {
             carry = carry * BLOOM_DECAY + excess[row] / 2.0;
-            let v = &mut e[row * IMG + col];
+            let v = &mut e[row * n + col];
             let take = (fw - *v).min(carry);
             *v += take;
             carry -= take;
@@ -424,14 +436,15 @@ pub fn tir_sensor<R: Rng>(rad: &[f32], s: &TirSensor, planck: &PlanckLut, rng: &
     let sigma = s.netd_k * (planck.radiance(300.5) - planck.radiance(299.5));
     let gain = (16383.0 - 256.0 - s.offset_counts) / planck.radiance(s.t_max_k);
     let w = [1.0, 2.0, 1.0];
+    let n = side_of(rad.len());
     let at = |r: isize, c: isize| {
-        let r = r.clamp(0, IMG as isize - 1) as usize;
-        let c = c.clamp(0, IMG as isize - 1) as usize;
-        rad[r * IMG + c] as f64
+        let r = r.clamp(0, n as isize - 1) as usize;
+        let c = c.clamp(0, n as isize - 1) as usize;
+        rad[r * n + c] as f64
     };
-    let mut out = vec![0u16; NPIX];
-    for row in 0..IMG as isize {
-        for col in 0..IMG as isize {
+    let mut out = vec![0u16; n * n];
+    for row in 0..n as isize {
+        for col in 0..n as isize {
             let mut acc = 0.0;
             for (dr, wr) in w.iter().enumerate() {
                 for (dc, wc) in w.iter().enumerate() {
@@ -440,7 +453,7 @@ pub fn tir_sensor<R: Rng>(rad: &[f32], s: &TirSensor, planck: &PlanckLut, rng: &
             }
             let z: f64 = rng.sample(StandardNormal);
             let c = s.offset_counts + gain * (acc / 16.0 + sigma * z);
-            out[row as usize * IMG + col as usize] = c.round().clamp(0.0, 16383.0) as u16;
+            out[row as usize * n + col as usize] = c.round().clamp(0.0, 16383.0) as u16;
         }
     }
     out
@@ -468,6 +481,7 @@ pub fn uniform<R: Rng>(rng: &mut R, a: f64, b: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::camera::{IMG, NPIX};
     use rand::SeedableRng;
 
     #[test]
