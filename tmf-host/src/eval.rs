@@ -83,15 +83,27 @@ pub fn rotation_error_modulo_symmetry(q_hat: &UnitQuaternion<f64>, q: &UnitQuate
 
 /// Score one estimate against a simulator frame.
 pub fn score(sim: &Simulator, f: &tmf_sim::Frame, e: &Estimate) -> Record {
+    score_pose(sim, f, &e.translation_m, &e.rotation, &e.pointing, e.flags.valid())
+}
+
+/// [`score`] of a pose given by its parts (translation, rotation, pointing correction, validity).
+pub fn score_pose(
+    sim: &Simulator,
+    f: &tmf_sim::Frame,
+    translation_m: &Vector3<f32>,
+    rotation: &UnitQuaternion<f32>,
+    pointing: &UnitQuaternion<f32>,
+    valid: bool,
+) -> Record {
     let l = &f.labels;
     let t = Vector3::new(l.t[0] as f64, l.t[1] as f64, l.t[2] as f64);
-    let t_hat = e.translation_m.cast::<f64>();
+    let t_hat = translation_m.cast::<f64>();
     let q = nalgebra::Quaternion::new(l.q[0] as f64, l.q[1] as f64, l.q[2] as f64, l.q[3] as f64);
-    let q_hat = e.rotation.cast::<f64>();
+    let q_hat = rotation.cast::<f64>();
     let dot = q_hat.coords.dot(&q.coords).abs().min(1.0);
     let rot = 2.0 * dot.acos();
     let rot_sym = rotation_error_modulo_symmetry(&q_hat, &UnitQuaternion::new_normalize(q));
-    let dq_hat: UnitQuaternion<f64> = e.pointing.cast::<f64>();
+    let dq_hat: UnitQuaternion<f64> = pointing.cast::<f64>();
     let origin = Vector3::zeros();
     let c = Vector3::new(l.centroid_c[0], l.centroid_c[1], l.centroid_c[2]);
     let [along, across] = split_along_line_of_sight(&(t_hat - t), &c.cast::<f64>().normalize());
@@ -104,7 +116,7 @@ pub fn score(sim: &Simulator, f: &tmf_sim::Frame, e: &Estimate) -> Record {
         esa: (t_hat - t).norm() / t.norm() + rot,
         lock: sim.tango.ray_hit(&origin, &(dq_hat * f.beam_c), &f.pose).is_some(),
         lock_uncorrected: sim.tango.ray_hit(&origin, &f.beam_c, &f.pose).is_some(),
-        valid: e.flags.valid(),
+        valid,
         range_m: c.norm(),
         lrf_return: l.range_valid,
     }

@@ -9,6 +9,7 @@
 //! - [`quantise`]: post-training int8 quantisation and calibration (`tmf convert --int8`);
 //! - [`report`]: the JSON form of an estimate;
 //! - [`engines`], [`eval`], [`plot`]: `tmf eval` (Table I, Fig. 3) on simulator scenarios;
+//! - [`pipeline_eval`]: locate → crop → estimate on simulator sensor frames (`tmf pipeline-eval`);
 //! - [`faults`]: the single-bit-flip campaign against the SEU scrubber (`tmf faults`);
 //! - [`saliency`]: attention rollout and the Fig. 2 panels (`tmf saliency`).
 
@@ -22,6 +23,7 @@ pub mod faults;
 pub mod fixtures;
 pub mod guard_eval;
 pub mod images;
+pub mod pipeline_eval;
 pub mod plot;
 pub mod quantise;
 pub mod report;

@@ -45,6 +45,27 @@ enum Command {
     Simulate(tmf_sim::cli::SimulateArgs),
     /// Score a crop pose network blob on crop windows with known poses (the crop pilot's data).
     CropEval(CropEvalArgs),
+    /// Run locate → crop → estimate on 512×512 simulator sensor frames of each case and score it.
+    PipelineEval(PipelineEvalArgs),
+}
+
+#[derive(Args)]
+struct PipelineEvalArgs {
+    /// The locator: a full-frame network blob (f32).
+    #[arg(long, default_value = "weights/tmf-net-s.f32.postcard")]
+    locator: PathBuf,
+    /// The crop pose network blob (f32), of the locator's modality set.
+    #[arg(long)]
+    pose: PathBuf,
+    /// Frames per case.
+    #[arg(long, default_value_t = 100)]
+    frames: usize,
+    /// Scenario seed (default: `tmf eval`'s).
+    #[arg(long, default_value_t = tmf_host::eval::DEFAULT_SEED)]
+    seed: u64,
+    /// Write the scores as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -434,6 +455,22 @@ fn crop_eval(a: &CropEvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn pipeline_eval(a: &PipelineEvalArgs) -> anyhow::Result<()> {
+    if a.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    let (locator, pose) = (AlignedBytes::read(&a.locator)?, AlignedBytes::read(&a.pose)?);
+    let r = tmf_host::pipeline_eval::pipeline_eval(&locator, &pose, a.seed, a.frames)
+        .with_context(|| format!("locator {}, pose {}", a.locator.display(), a.pose.display()))?;
+    let j = serde_json::json!({ "locator": a.locator, "pose": a.pose, "seed": a.seed, "frames_per_case": a.frames, "cases": r });
+    let text = serde_json::to_string_pretty(&j)?;
+    if let Some(out) = &a.out {
+        std::fs::write(out, text.clone() + "\n").with_context(|| format!("cannot write {}", out.display()))?;
+    }
+    println!("{text}");
+    Ok(())
+}
+
 fn guard_eval(a: &GuardEvalArgs) -> anyhow::Result<()> {
     use tmf_nostd::guard::RangeGuard;
     if a.frames == 0 {
@@ -506,6 +543,7 @@ fn main() {
         Command::GuardEval(a) => guard_eval(a),
         Command::Simulate(a) => tmf_sim::cli::run(a),
         Command::CropEval(a) => crop_eval(a),
+        Command::PipelineEval(a) => pipeline_eval(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
