@@ -64,9 +64,12 @@ fn bad_magic() {
 
 #[test]
 fn unsupported_version() {
-    let mut blob = fusion_blob();
-    blob[8..12].copy_from_slice(&2u32.to_le_bytes());
-    assert_eq!(load(&blob), Err(Error::UnsupportedVersion { found: 2 }));
+    // Version 1 (no stage in the header) and a future version 3 are both refused by number.
+    for v in [1u32, 3] {
+        let mut blob = fusion_blob();
+        blob[8..12].copy_from_slice(&v.to_le_bytes());
+        assert_eq!(load(&blob), Err(Error::UnsupportedVersion { found: v }));
+    }
 }
 
 #[test]
@@ -242,7 +245,7 @@ fn bad_input_changes_nothing() {
 
 /// A small blob (three tensors) so that every byte can be flipped in every way cheaply.
 fn small_blob() -> Vec<u8> {
-    let meta = BlobMeta { config: COMPILED, modalities: ModalitySet::Visual, norm: Normalisation::IDENTITY };
+    let meta = BlobMeta { config: COMPILED, modalities: ModalitySet::Visual, stage: tmf_nostd::config::Stage::FullFrame, norm: Normalisation::IDENTITY };
     let tensors = vec![
         Tensor { name: "a".into(), shape: vec![3], data: vec![1.0, -2.0, 3.5] },
         Tensor { name: "layers.0.attn.q.w".into(), shape: vec![2, 5], data: (0..10).map(|i| i as f32 * 0.25).collect() },

@@ -81,9 +81,12 @@ fn the_committed_fixture_blob_is_what_convert_makes() {
 #[test]
 fn a_blob_binds_only_as_the_network_it_holds() {
     let crop = blob("fusion");
-    assert!(matches!(Model::new_checked(crop.as_bytes()), Err(Error::MissingTensor { .. })));
+    assert_eq!(Model::new_checked(crop.as_bytes()).err(), Some(Error::WrongStage));
+    assert_eq!(tmf_nostd::Int8Model::new_checked(crop.as_bytes()).err(), Some(Error::WrongPrecision));
     let full = AlignedBytes::read(&root().join("fixtures/blobs/fusion-random.f32.postcard")).unwrap();
-    assert!(matches!(CropModel::new_checked(full.as_bytes()), Err(Error::MissingTensor { .. })));
+    assert_eq!(CropModel::new_checked(full.as_bytes()).err(), Some(Error::WrongStage));
+    let parsed = tmf_nostd::blob::Blob::parse(crop.as_bytes()).unwrap();
+    assert_eq!(parsed.info().stage, tmf_nostd::config::Stage::Crop);
 }
 
 #[test]

@@ -122,7 +122,7 @@ fn a_mismatched_pair_is_a_typed_error() {
     assert_eq!(Pipeline::new_checked(visual.as_bytes(), pose.as_bytes()).err(), Some(Error::PipelineMismatch));
     // Swapped: each blob is checked as the network its slot needs.
     let fusion = blob("fixtures/blobs/fusion-random.f32.postcard");
-    assert!(matches!(Pipeline::new_checked(pose.as_bytes(), fusion.as_bytes()), Err(Error::MissingTensor { .. })));
+    assert_eq!(Pipeline::new_checked(pose.as_bytes(), fusion.as_bytes()).err(), Some(Error::WrongStage));
 }
 
 #[test]

@@ -58,12 +58,14 @@ def read_blob(path: str):
     b = open(path, "rb").read()
     assert b[:8] == b"TMFBLOB\0", "bad magic"
     version, hlen = struct.unpack_from("<II", b, 8)
-    assert version == 1, version
+    assert version == 2, version
     assert zlib.crc32(b[:-4]) == struct.unpack_from("<I", b, len(b) - 4)[0], "blob CRC"
     r = Reader(b[16:16 + hlen])
     config = [r.varint() for _ in range(9)]
     assert config == [128, 16, 64, 4, 4, 256, 16, 64, 64], config
     modalities = ["fusion", "visual"][r.varint()]
+    stage = ["full-frame", "crop"][r.varint()]
+    assert stage == "full-frame", f"the int8 reference runs the full-frame network, not a {stage} blob"
     keys = ["visible_mean", "visible_std", "thermal_full_scale", "thermal_mean", "thermal_std",
             "range_scale_m", "layernorm_eps"]
     norm = {k: r.f32() for k in keys}

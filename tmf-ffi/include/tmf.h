@@ -26,9 +26,10 @@
  * header/library mismatch.
  *
  * History: 1 — f32 only; 2 — `tmf_model_load` also accepts int8 blobs (`TMF_PRECISION_INT8`,
- * status codes 200–201). Layouts and sizes are unchanged from 1.
+ * status codes 200–201); 3 — status code 202 (`TMF_ERR_BLOB_WRONG_STAGE`: a crop pose network
+ * blob, blob format version 2). Layouts and sizes are unchanged from 1.
  */
-#define TMF_ABI_VERSION 2
+#define TMF_ABI_VERSION 3
 
 /**
  * Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
@@ -111,8 +112,8 @@
 /**
  * Result of every fallible call. `TMF_OK` is 0; errors are positive and grouped by range:
  * 1–99 caller errors, 100–199 blob rejected at load (in the order the loader checks, so one
- * corruption always gives the same code), 200–299 precision errors (an int8 blob's
- * quantisation), 300–399 reserved for weight scrubbing. Codes are never renumbered within an ABI version.
+ * corruption always gives the same code), 200–299 model-type errors (an int8 blob's
+ * quantisation, another network's blob), 300–399 reserved for weight scrubbing. Codes are never renumbered within an ABI version.
  */
 enum tmf_status
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
@@ -230,6 +231,11 @@ enum tmf_status
    * has a code.
    */
   TMF_ERR_BLOB_WRONG_PRECISION = 201,
+  /**
+   * The blob holds another network of the pipeline than this library's model (the crop pose
+   * network: its header's stage is `Crop`; `tmf_model_load` loads full-frame networks).
+   */
+  TMF_ERR_BLOB_WRONG_STAGE = 202,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L

@@ -31,7 +31,7 @@
 //!
 //! Every fallible function returns a [`tmf_status`]: `TMF_OK`, a caller error (1–99), a blob
 //! rejected at load (100–199, one code per [`tmf_nostd::Error`] variant), an int8 blob's
-//! quantisation rejected at load (200–299). Range 300–399 (weight scrubbing) is reserved for
+//! quantisation or a blob of another model type rejected at load (200–299). Range 300–399 (weight scrubbing) is reserved for
 //! functions that do not exist yet. A failing call changes nothing the caller owns except the optional
 //! diagnostic output it was given (docs/architecture.md, reliability).
 //!
@@ -81,8 +81,9 @@ use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, Ru
 /// header/library mismatch.
 ///
 /// History: 1 — f32 only; 2 — `tmf_model_load` also accepts int8 blobs (`TMF_PRECISION_INT8`,
-/// status codes 200–201). Layouts and sizes are unchanged from 1.
-pub const TMF_ABI_VERSION: u32 = 2;
+/// status codes 200–201); 3 — status code 202 (`TMF_ERR_BLOB_WRONG_STAGE`: a crop pose network
+/// blob, blob format version 2). Layouts and sizes are unchanged from 1.
+pub const TMF_ABI_VERSION: u32 = 3;
 
 /// Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
 pub const TMF_IMAGE_SIDE: usize = 128;
@@ -150,8 +151,8 @@ const _: () = assert!(
 
 /// Result of every fallible call. `TMF_OK` is 0; errors are positive and grouped by range:
 /// 1–99 caller errors, 100–199 blob rejected at load (in the order the loader checks, so one
-/// corruption always gives the same code), 200–299 precision errors (an int8 blob's
-/// quantisation), 300–399 reserved for weight scrubbing. Codes are never renumbered within an ABI version.
+/// corruption always gives the same code), 200–299 model-type errors (an int8 blob's
+/// quantisation, another network's blob), 300–399 reserved for weight scrubbing. Codes are never renumbered within an ABI version.
 #[repr(i32)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum tmf_status {
@@ -214,6 +215,9 @@ pub enum tmf_status {
     /// library's `tmf_model_load`, which detects the precision; kept so that every core error
     /// has a code.
     TMF_ERR_BLOB_WRONG_PRECISION = 201,
+    /// The blob holds another network of the pipeline than this library's model (the crop pose
+    /// network: its header's stage is `Crop`; `tmf_model_load` loads full-frame networks).
+    TMF_ERR_BLOB_WRONG_STAGE = 202,
 }
 
 /// Which sensors a loaded model consumes ([`tmf_model_get_info`]).
@@ -415,6 +419,7 @@ fn blob_status(e: &tmf_nostd::Error) -> (tmf_status, tmf_load_detail) {
             TMF_ERR_BLOB_BAD_QUANTISATION
         }
         E::WrongPrecision => TMF_ERR_BLOB_WRONG_PRECISION,
+        E::WrongStage => TMF_ERR_BLOB_WRONG_STAGE,
         // `Error` is non_exhaustive: a variant added to the core later maps here until this
         // ABI gives it a code of its own.
         _ => TMF_ERR_BLOB_OTHER,
@@ -762,7 +767,7 @@ pub extern "C" fn tmf_status_name(code: i32) -> *const c_char {
 }
 
 /// Every code with its NUL-terminated name; also the tests' list of all codes.
-const NAMES: [(tmf_status, &str); 26] = {
+const NAMES: [(tmf_status, &str); 27] = {
     use tmf_status::*;
     [
         (TMF_OK, "TMF_OK\0"),
@@ -791,6 +796,7 @@ const NAMES: [(tmf_status, &str); 26] = {
         (TMF_ERR_BLOB_OTHER, "TMF_ERR_BLOB_OTHER\0"),
         (TMF_ERR_BLOB_BAD_QUANTISATION, "TMF_ERR_BLOB_BAD_QUANTISATION\0"),
         (TMF_ERR_BLOB_WRONG_PRECISION, "TMF_ERR_BLOB_WRONG_PRECISION\0"),
+        (TMF_ERR_BLOB_WRONG_STAGE, "TMF_ERR_BLOB_WRONG_STAGE\0"),
     ]
 };
 
@@ -858,12 +864,13 @@ mod tests {
             (E::UnexpectedTensor { index: 127 }, TMF_ERR_BLOB_UNEXPECTED_TENSOR, 127, 0, ""),
             (E::BadQuantisation { name: name("layers.0.attn.qkv.w") }, TMF_ERR_BLOB_BAD_QUANTISATION, 0, 0, "layers.0.attn.qkv.w"),
             (E::WrongPrecision, TMF_ERR_BLOB_WRONG_PRECISION, 0, 0, ""),
+            (E::WrongStage, TMF_ERR_BLOB_WRONG_STAGE, 0, 0, ""),
         ];
         let mut seen = std::vec::Vec::new();
         for (error, code, value, stored, tensor) in cases {
             let (status, d) = blob_status(&error);
             assert_eq!(status, code, "{error:?}");
-            let range = if matches!(error, E::BadQuantisation { .. } | E::WrongPrecision) { 200..300 } else { 100..200 };
+            let range = if matches!(error, E::BadQuantisation { .. } | E::WrongPrecision | E::WrongStage) { 200..300 } else { 100..200 };
             assert!(range.contains(&(status as i32)), "{error:?}");
             assert_eq!((d.value, d.stored), (value, stored), "{error:?}");
             let bytes: std::vec::Vec<u8> = d.tensor.iter().take_while(|&&c| c != 0).map(|&c| c as u8).collect();

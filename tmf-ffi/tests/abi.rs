@@ -216,6 +216,16 @@ fn an_out_of_range_quantisation_parameter_has_its_own_code() {
 }
 
 #[test]
+fn a_crop_pose_network_blob_has_its_own_code() {
+    let crop = AlignedBytes::read(&root().join("fixtures/blobs/crop-fusion-random.f32.postcard")).unwrap();
+    let mut model = zeroed_model();
+    let (s, _) = load(&mut model, crop.as_bytes());
+    assert_eq!(s, TMF_ERR_BLOB_WRONG_STAGE);
+    assert!((200..300).contains(&(s as i32)));
+    assert_eq!(info_of(&model).0, TMF_ERR_NOT_LOADED, "a failed load leaves the model as it was");
+}
+
+#[test]
 fn load_reports_typed_errors_and_leaves_the_model_untouched() {
     let good = blob("fusion");
     let mut model = zeroed_model();
@@ -337,8 +347,8 @@ fn versions_and_status_names() {
         assert!(!names.contains(&name));
         names.push(name);
     }
-    assert_eq!(names.len(), 26);
-    for code in [-1, 7, 99, 116, 202, 299, 300, i32::MAX, i32::MIN] {
+    assert_eq!(names.len(), 27);
+    for code in [-1, 7, 99, 116, 203, 299, 300, i32::MAX, i32::MIN] {
         assert!(tmf_status_name(code).is_null(), "{code}");
     }
 }

@@ -10,6 +10,7 @@ use crate::blob_writer::{encode, BlobMeta, Tensor};
 use anyhow::{anyhow, bail, Context};
 use safetensors::{Dtype, SafeTensors};
 use serde::Deserialize;
+use tmf_nostd::config::Stage;
 use tmf_nostd::{ModalitySet, ModelConfig, Normalisation};
 
 #[derive(Deserialize)]
@@ -34,15 +35,6 @@ struct NormJson {
     thermal_std: f32,
     range_scale_m: f32,
     layernorm_eps: f32,
-}
-
-/// Which network a TMF safetensors file holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Stage {
-    /// The full-frame network (`tmf_nostd::Model`).
-    FullFrame,
-    /// The crop pose network (`tmf_nostd::CropModel`).
-    Crop,
 }
 
 /// The `stage` metadata of a TMF safetensors file (absent: the full-frame network, as every file
@@ -81,6 +73,7 @@ pub fn read_meta(st_bytes: &[u8]) -> anyhow::Result<BlobMeta> {
             head_hidden: c.head_hidden,
         },
         modalities,
+        stage: read_stage(st_bytes)?,
         norm: Normalisation {
             visible_mean: n.visible_mean,
             visible_std: n.visible_std,
@@ -141,13 +134,13 @@ fn itertools_product(a: usize, b: usize, c: usize, d: usize) -> impl Iterator<It
 /// network its `stage` names).
 pub fn safetensors_to_blob(st_bytes: &[u8]) -> anyhow::Result<Vec<u8>> {
     let meta = read_meta(st_bytes)?;
-    let stage = read_stage(st_bytes)?;
+    let stage = meta.stage;
     let tensors = read_tensors(st_bytes)?;
     let blob = encode(&meta, &tensors)?;
     let aligned = crate::aligned::AlignedBytes::from_bytes(&blob);
     let loaded = match stage {
-        Stage::FullFrame => tmf_nostd::Model::new_checked(aligned.as_bytes()).map(|_| ()),
         Stage::Crop => tmf_nostd::CropModel::new_checked(aligned.as_bytes()).map(|_| ()),
+        _ => tmf_nostd::Model::new_checked(aligned.as_bytes()).map(|_| ()),
     };
     loaded.map_err(|e| anyhow!("the converted blob does not load as a {stage:?} network: {e}"))?;
     Ok(blob)

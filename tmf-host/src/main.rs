@@ -305,35 +305,43 @@ fn int8_eval(a: &Int8EvalArgs) -> anyhow::Result<()> {
 }
 
 fn info(weights: &Path) -> anyhow::Result<()> {
+    use tmf_nostd::blob::{Blob, Precision};
+    use tmf_nostd::config::Stage;
     let raw = AlignedBytes::read(weights)?;
-    if let Ok(m8) = Int8Model::new_checked(raw.as_bytes()) {
-        let m = m8.modalities();
-        let out = serde_json::json!({
-            "precision": "int8",
-            "modalities": modality_name(m),
-            "tokens": m.tokens(),
-            "parameters": m.parameters(),
-            "macs": m.macs(),
-            "run_state_bytes": Int8RunState::BYTES,
-            "blob_bytes": raw.as_bytes().len(),
-            "blob_sha256": fixtures::sha256_hex(raw.as_bytes()),
-        });
-        println!("{}", serde_json::to_string_pretty(&out)?);
-        return Ok(());
-    }
-    let blob = load(weights)?;
-    let model = model(&blob)?;
-    let m = model.modalities();
-    let out = serde_json::json!({
+    let bad = |e: tmf_nostd::Error| anyhow!("weights {}: {e}", weights.display());
+    // One parse; the header says which model type binds it.
+    let blob = Blob::parse(raw.as_bytes()).map_err(bad)?;
+    let (precision, stage) = (blob.precision(), blob.info().stage);
+    let (m, params, macs, state, norm) = match (precision, stage) {
+        (Precision::Int8, _) => {
+            let m = Int8Model::from_blob(&blob).map_err(bad)?.modalities();
+            (m, m.parameters(), m.macs(), Int8RunState::BYTES, None)
+        }
+        (_, Stage::Crop) => {
+            let model = tmf_nostd::CropModel::from_blob(&blob).map_err(bad)?;
+            let m = model.modalities();
+            (m, m.crop_parameters(), m.crop_macs(), tmf_nostd::CropRunState::BYTES, None)
+        }
+        _ => {
+            let model = Model::from_blob(&blob).map_err(bad)?;
+            let m = model.modalities();
+            (m, m.parameters(), m.macs(), RunState::BYTES, Some(format!("{:?}", model.normalisation())))
+        }
+    };
+    let mut out = serde_json::json!({
+        "precision": if precision == Precision::Int8 { "int8" } else { "f32" },
+        "stage": if stage == Stage::Crop { "crop" } else { "full-frame" },
         "modalities": modality_name(m),
         "tokens": m.tokens(),
-        "parameters": m.parameters(),
-        "macs": m.macs(),
-        "run_state_bytes": RunState::BYTES,
-        "blob_bytes": blob.as_bytes().len(),
-        "blob_sha256": fixtures::sha256_hex(blob.as_bytes()),
-        "normalisation": format!("{:?}", model.normalisation()),
+        "parameters": params,
+        "macs": macs,
+        "run_state_bytes": state,
+        "blob_bytes": raw.as_bytes().len(),
+        "blob_sha256": fixtures::sha256_hex(raw.as_bytes()),
     });
+    if let Some(n) = norm {
+        out["normalisation"] = n.into();
+    }
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
 }

@@ -685,7 +685,7 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
     if frames.len() < 4 {
         bail!("need at least 4 calibration frames, got {}", frames.len());
     }
-    if crate::convert::read_stage(st_bytes)? == crate::convert::Stage::Crop {
+    if crate::convert::read_stage(st_bytes)? == tmf_nostd::config::Stage::Crop {
         bail!("int8 quantisation of the crop pose network is not implemented yet (convert it as f32)");
     }
     let meta = crate::convert::read_meta(st_bytes)?;

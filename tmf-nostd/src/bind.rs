@@ -6,7 +6,7 @@
 //! Below: `blob`, `config`, `error`. Above: `weights`, `int8::weights`.
 
 use crate::blob::{Blob, DType, Precision, MAX_TENSORS};
-use crate::config::COMPILED;
+use crate::config::{Stage, COMPILED};
 use crate::error::{Error, TensorName};
 use core::fmt::Write;
 
@@ -18,9 +18,10 @@ pub(crate) struct Picker<'b, 'a> {
 }
 
 impl<'b, 'a> Picker<'b, 'a> {
-    /// Start binding `blob` as `precision`: the configuration must be the compiled one, the
-    /// normalisation valid and the blob's precision `precision` (checked in that order).
-    pub(crate) fn new(blob: &'b Blob<'a>, precision: Precision) -> Result<Self, Error> {
+    /// Start binding `blob` as the `stage` network in `precision`: the configuration must be the
+    /// compiled one, the normalisation valid, the blob's precision `precision` and its stage `stage`
+    /// (checked in that order).
+    pub(crate) fn new(blob: &'b Blob<'a>, precision: Precision, stage: Stage) -> Result<Self, Error> {
         let header = blob.info();
         if header.config != COMPILED {
             return Err(Error::ConfigMismatch);
@@ -30,6 +31,9 @@ impl<'b, 'a> Picker<'b, 'a> {
         }
         if blob.precision() != precision {
             return Err(Error::WrongPrecision);
+        }
+        if header.stage != stage {
+            return Err(Error::WrongStage);
         }
         Ok(Picker { blob, used: [false; MAX_TENSORS] })
     }

@@ -110,6 +110,24 @@ const fn linear(i: usize, o: usize) -> usize {
     i * o + o
 }
 
+/// Which network of the pipeline a blob holds; recorded in the blob, checked when it is bound.
+///
+/// ```
+/// use tmf_nostd::config::Stage;
+/// assert_ne!(Stage::FullFrame, Stage::Crop);
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum Stage {
+    /// The full-frame network ([`crate::Model`], [`crate::Int8Model`]): 16-px patches of the whole
+    /// (binned) frame; translation, rotation and pointing heads. The pipeline's locator.
+    FullFrame,
+    /// The crop pose network ([`crate::CropModel`]): convolutional visible stem; keypoint and
+    /// tie-break heads.
+    Crop,
+}
+
 /// Which sensors a model consumes; recorded in the blob.
 ///
 /// ```

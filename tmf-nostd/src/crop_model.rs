@@ -37,10 +37,10 @@ use nalgebra::Vector3;
 /// let window = CropWindow::new_checked(170, 170, 172)?; // the crop the frame was cut from
 /// let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m: Some(10.0) }, &window);
 /// assert!(est.flags.range_used && est.symmetry < 4);
-/// // A full-frame blob is not a crop pose network.
+/// // A full-frame blob is not a crop pose network: its header says so.
 /// static FULL: &Aligned<[u8]> =
 ///     &Aligned(*include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/blobs/fusion-random.f32.postcard")));
-/// assert!(CropModel::new_checked(&FULL.0).is_err());
+/// assert_eq!(CropModel::new_checked(&FULL.0).err(), Some(Error::WrongStage));
 /// # Ok::<(), Error>(())
 /// ```
 #[derive(Clone, Copy, Debug)]

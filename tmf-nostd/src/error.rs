@@ -97,6 +97,9 @@ pub enum Error {
     BadCropWindow,
     /// The locator and the pose network of a pipeline consume different modality sets.
     PipelineMismatch,
+    /// The blob holds another network of the pipeline than the model type binding it (a crop pose
+    /// network given to [`crate::Model`], say).
+    WrongStage,
 }
 
 impl core::fmt::Display for Error {
@@ -134,6 +137,7 @@ impl core::fmt::Display for Error {
             Error::BadQuantisation { name } => write!(f, "tensor `{name}` has out-of-range quantisation parameters"),
             Error::BadCropWindow => f.write_str("crop window side out of range or window outside the sensor frame"),
             Error::PipelineMismatch => f.write_str("the locator and the pose network consume different modality sets"),
+            Error::WrongStage => f.write_str("blob holds another network (full-frame / crop) than the model type"),
         }
     }
 }

@@ -265,7 +265,7 @@ impl<'a> Picker<'_, 'a> {
 impl<'a> Weights<'a> {
     /// Bind every tensor of a structurally valid blob to the compiled configuration.
     pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
-        let mut p = Picker::new(blob, Precision::F32)?;
+        let mut p = Picker::new(blob, Precision::F32, Stage::FullFrame)?;
         let modalities = blob.info().modalities;
         let visible = p.linear("visible.proj", None, "")?;
         let fusion = p.fusion(modalities)?;
@@ -281,7 +281,7 @@ impl<'a> Weights<'a> {
 impl<'a> CropWeights<'a> {
     /// Bind every tensor of a structurally valid crop pose network blob to the compiled configuration.
     pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
-        let mut p = Picker::new(blob, Precision::F32)?;
+        let mut p = Picker::new(blob, Precision::F32, Stage::Crop)?;
         let modalities = blob.info().modalities;
         let stem = ConvStem { c1: p.conv(0)?, c2: p.conv(1)?, c3: p.conv(2)?, c4: p.conv(3)? };
         let fusion = p.fusion(modalities)?;

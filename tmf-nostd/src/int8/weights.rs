@@ -217,7 +217,7 @@ impl<'a> Int8Weights<'a> {
     /// Bind every tensor of a structurally valid int8 blob to the compiled configuration
     /// and check every quantisation parameter's range.
     pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
-        let mut p = Picker::new(blob, Precision::Int8)?;
+        let mut p = Picker::new(blob, Precision::Int8, Stage::FullFrame)?;
         let modalities = blob.info().modalities;
         let visible = p.q_linear(name("visible.proj", None, ""))?;
         let fusion = if modalities.fused() {
