@@ -39,6 +39,12 @@ pub struct CropEvalReport {
     pub t_err_mean_m: f64,
     /// See `t_err_mean_m`.
     pub t_err_median_m: f64,
+    /// Median translation error of the frames whose range the network used (the depth is the LRF's) (m).
+    pub t_err_median_range_m: f64,
+    /// Median translation error of the frames without a usable range (the depth is the PnP's) (m).
+    pub t_err_median_null_m: f64,
+    /// Share of frames whose range the network used.
+    pub range_used: f64,
     /// Share of frames whose pose solve was valid.
     pub valid: f64,
 }
@@ -76,6 +82,7 @@ pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Resul
     let mut state = Box::new(CropRunState::new());
     let sym: Vec<UnitQuaternion<f64>> = BODY_Z_SYMMETRY.iter().map(|q| UnitQuaternion::new_normalize(Quaternion::new(q[0], q[1], q[2], q[3]).cast())).collect();
     let (mut phi, mut phi_sym, mut t_err) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut t_err_range, mut t_err_null) = (Vec::new(), Vec::new());
     let (mut tie_ok, mut valid) = (0usize, 0usize);
     let pb = indicatif::ProgressBar::new(0);
     for shard in &shards {
@@ -105,7 +112,13 @@ pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Resul
             let q_hat: UnitQuaternion<f64> = est.rotation.cast();
             phi.push(q_hat.angle_to(&q_true).to_degrees());
             phi_sym.push(rotation_error_modulo_symmetry(&q_hat, &q_true).to_degrees());
-            t_err.push((est.translation_m.cast::<f64>() - t_true).norm());
+            let te = (est.translation_m.cast::<f64>() - t_true).norm();
+            t_err.push(te);
+            if est.flags.range_used {
+                t_err_range.push(te);
+            } else {
+                t_err_null.push(te);
+            }
             valid += usize::from(est.flags.rotation_valid);
             // The tie-break is right when the symmetry it undid is the one nearest the truth.
             let chosen = sym.get(usize::from(est.symmetry)).copied().unwrap_or_default();
@@ -134,6 +147,9 @@ pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Resul
         tie_break_accuracy: tie_ok as f64 / nf,
         t_err_mean_m: mean(&t_err),
         t_err_median_m: median(&mut t_err),
+        range_used: t_err_range.len() as f64 / nf,
+        t_err_median_range_m: median(&mut t_err_range),
+        t_err_median_null_m: median(&mut t_err_null),
         valid: valid as f64 / nf,
     })
 }
