@@ -142,3 +142,56 @@ fn extreme_frames_are_finite_or_flagged() {
         }
     }
 }
+
+/// The bits of one pipeline pass: the window (x0, y0, side), the CRC-32 of the visible and the thermal
+/// crop, the crop distance, whether the range sized it, the locator's estimate
+/// (`tmf_host::fixtures::bits`) and the pose (`crop_bits`).
+fn pipeline_bits(e: &tmf_nostd::pipeline::PipelineEstimate, crops: (&[u8; PIXELS], &[u16; PIXELS])) -> Vec<String> {
+    use tmf_nostd::blob::CRC32;
+    let thermal: Vec<u8> = crops.1.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let mut w = vec![e.window.x0() as u32, e.window.y0() as u32, e.window.side(), CRC32.checksum(crops.0), CRC32.checksum(&thermal)];
+    w.push(e.crop_distance_m.to_bits());
+    w.push(u32::from(e.range_sized));
+    w.extend(tmf_host::fixtures::bits(&e.locator));
+    w.extend(tmf_host::fixtures::crop_bits(&e.pose));
+    w.iter().map(|b| format!("{b:#010x}")).collect()
+}
+
+/// Tier 2 of the pipeline: the 20 tier-1 inputs upsampled 4× to sensor frames, through the fixture
+/// locator and crop pose network; every output frozen as bits in `fixtures/tier2/pipeline-fusion.json`
+/// (provenance recorded) and reproduced in every build. `TMF_BLESS_PIPELINE=1` re-freezes, with the
+/// reason in `TMF_BLESS_REASON`.
+#[test]
+fn pipeline_tier2_reproduces_frozen_bits() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let (loc, pose) = (blob("fixtures/blobs/fusion-random.f32.postcard"), blob("fixtures/blobs/crop-fusion-random.f32.postcard"));
+    let pipeline = Pipeline::new_checked(loc.as_bytes(), pose.as_bytes()).unwrap();
+    let tier1 = tmf_host::fixtures::Tier1::read(&root.join("fixtures/tier1/fusion.safetensors")).unwrap();
+    let mut state = Box::new(PipelineState::new());
+    let mut cases = Vec::new();
+    for c in &tier1.cases {
+        let (v, t) = (upsample(&c.visible[..]), upsample(&c.thermal[..]));
+        let f = SensorFrame { visible: v.as_slice().try_into().unwrap(), thermal: t.as_slice().try_into().unwrap(), range_m: c.range_m };
+        let e = pipeline.infer(&mut state, &f);
+        cases.push(tmf_host::fixtures::FrozenCase { name: c.name.clone(), bits: pipeline_bits(&e, state.crops()) });
+    }
+    let path = root.join("fixtures/tier2/pipeline-fusion.json");
+    if std::env::var_os("TMF_BLESS_PIPELINE").is_some() {
+        let provenance = tmf_host::fixtures::Provenance {
+            reason: std::env::var("TMF_BLESS_REASON").expect("TMF_BLESS_REASON: why the bits are re-frozen"),
+            rustc: String::from_utf8(std::process::Command::new("rustc").arg("--version").output().unwrap().stdout).unwrap().trim().to_string(),
+            target: std::env::consts::ARCH.to_string() + "-" + std::env::consts::OS,
+            profile: if cfg!(debug_assertions) { "debug" } else { "release" }.into(),
+            blob_sha256: tmf_host::fixtures::sha256_hex(&[loc.as_bytes(), pose.as_bytes()].concat()),
+            inputs: "fixtures/tier1/fusion.safetensors, each image upsampled 4× (pixel → 4×4 block)".into(),
+        };
+        let t2 = tmf_host::fixtures::Tier2 { provenance, cases };
+        std::fs::write(&path, serde_json::to_string_pretty(&t2).unwrap() + "\n").unwrap();
+        return;
+    }
+    let frozen: tmf_host::fixtures::Tier2 = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    assert_eq!(frozen.provenance.blob_sha256, tmf_host::fixtures::sha256_hex(&[loc.as_bytes(), pose.as_bytes()].concat()), "frozen for other blobs");
+    assert_eq!(frozen.cases.len(), cases.len());
+    let bad: Vec<&str> = cases.iter().zip(&frozen.cases).filter(|(a, b)| a != b).map(|(a, _)| a.name.as_str()).collect();
+    assert!(bad.is_empty(), "pipeline bits differ on {bad:?}");
+}

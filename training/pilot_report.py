@@ -51,7 +51,7 @@ def main():
             if os.path.exists(src):
                 shutil.copy(src, dst)
     common = min(v[-1]["elapsed_s"] for v in runs.values()) / 60
-    marks = (10, 20, 30, 45)
+    marks = (10, 20, 30, 45, 90, 160)
     summary = {"common_cpu_minutes": round(common, 2),
                "runs": {k: {"last": v[-1], "at_common": at_minute(v, common),
                             "at_minutes": {str(m): at_minute(v, m) for m in marks if v[-1]["elapsed_s"] >= m * 60 - 30}}
@@ -74,7 +74,8 @@ def main():
                           "tie-break accuracy")):
         a_.set_title(t); a_.set_xlabel("CPU minutes (one thread)"); a_.grid(alpha=.3)
     ax[0].legend(fontsize=8)
-    fig.suptitle("crop pilot: validation (2 000 frames, case A; dotted: a random attitude / chance)")
+    fig.suptitle("crop pilot: validation (2 000 frames; case A, except fusion: mixed cases and ±20 % jitter, "
+                 "its own set; dotted: a random attitude / chance)")
     fig.tight_layout()
     fig.savefig(os.path.join(a.out, "curves.png"), dpi=100)
     print("φ modulo the symmetry, median (°), at CPU minutes " + ", ".join(map(str, marks)))
