@@ -135,9 +135,7 @@ fn extreme_frames_are_finite_or_flagged() {
         for range in [None, Some(f32::NAN), Some(-3.0), Some(1e30), Some(3.0)] {
             let f = SensorFrame { visible: vis.as_slice().try_into().unwrap(), thermal: tir.as_slice().try_into().unwrap(), range_m: range };
             let e = pipeline.infer(&mut state, &f);
-            let p = &e.pose;
-            assert!(!p.flags.rotation_valid || p.rotation.coords.iter().all(|x| x.is_finite()), "{v} {t} {range:?}");
-            assert!(!p.flags.translation_valid || p.translation_m.iter().all(|x| x.is_finite()), "{v} {t} {range:?}");
+            assert!(e.pose.finite_or_flagged() && e.locator.finite_or_flagged(), "{v} {t} {range:?}");
             assert!((32..=1024).contains(&e.window.side()));
         }
     }

@@ -6,13 +6,14 @@
 //!   the header (shapes, offsets, alignment, quantisation parameters) reach the structural
 //!   checks behind the checksum instead of all dying at it.
 //!
-//! Properties checked: no panic; any blob a loader accepts runs one inference to finite or
-//! flagged-invalid outputs; a scrubber made from an accepted blob passes a full cycle over the
-//! unchanged bytes (the loader and the scrubber agree).
+//! Properties checked: no panic; any blob a loader (`Model`, `Int8Model`, `CropModel`) accepts
+//! runs one inference to finite or flagged-invalid outputs; a scrubber made from an accepted blob
+//! passes a full cycle over the unchanged bytes (the loader and the scrubber agree).
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use tmf_nostd::{blob::Blob, scrub::Scrubber, Frame, Int8Model, Int8RunState, Model, RunState, PIXELS};
+use tmf_nostd::crop::CropWindow;
+use tmf_nostd::{blob::Blob, scrub::Scrubber, CropModel, CropRunState, Frame, Int8Model, Int8RunState, Model, RunState, PIXELS};
 
 
 fuzz_target!(|data: &[u8]| {
@@ -48,6 +49,12 @@ fuzz_target!(|data: &[u8]| {
         accepted = true;
         let mut state = Box::new(Int8RunState::new());
         assert!(model.infer(&mut state, &frame).finite_or_flagged());
+    }
+    if let Ok(model) = CropModel::new_checked(bytes) {
+        accepted = true;
+        let mut state = Box::new(CropRunState::new());
+        let window = CropWindow::from_centre(256.0, 256.0, 172.0);
+        assert!(model.infer(&mut state, &frame, &window).finite_or_flagged());
     }
     match Scrubber::new_checked(bytes) {
         Ok(mut scrub) => assert!(scrub.cycle(bytes).is_ok(), "scrubber rejects the blob it accepted"),

@@ -110,3 +110,19 @@ pub struct CropEstimate {
     /// Validity flags: translation, rotation and pointing valid when the pose solve succeeded.
     pub flags: Flags,
 }
+
+impl CropEstimate {
+    /// The output contract of the crop pose network, as [`Estimate::finite_or_flagged`]: each output
+    /// (translation, rotation, centroid, pointing) is finite or its validity flag is clear, and the
+    /// pointing error and the reprojection error are not NaN.
+    pub fn finite_or_flagged(&self) -> bool {
+        let t = self.translation_m.iter().chain(self.centroid_m.iter()).all(|v| v.is_finite());
+        let q = self.rotation.coords.iter().all(|v| v.is_finite());
+        let p = self.pointing.coords.iter().all(|v| v.is_finite());
+        (t || !self.flags.translation_valid)
+            && (q || !self.flags.rotation_valid)
+            && (p || !self.flags.pointing_valid)
+            && self.pointing_error_rad.is_finite()
+            && !self.rms_px.is_nan()
+    }
+}
