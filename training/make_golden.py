@@ -118,11 +118,14 @@ def sim_frames(path: str):
     return out
 
 
+def stack(cs):
+    """The cases' inputs as arrays: visible, thermal, range (f32), range present."""
+    return (np.stack([c[1] for c in cs]), np.stack([c[2] for c in cs]), np.array([c[3] for c in cs], np.float32),
+            np.array([c[4] for c in cs], bool))
+
+
 def write_tier1(model, modalities, cs, path, model_ref, seed):
-    vis = np.stack([c[1] for c in cs])
-    tir = np.stack([c[2] for c in cs])
-    rng_m = np.array([c[3] for c in cs], np.float32)
-    present = np.array([c[4] for c in cs], bool)
+    vis, tir, rng_m, present = stack(cs)
     ref = model.double()
     with torch.no_grad():
         t_raw, q_raw, dq_raw, used = ref(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
@@ -142,10 +145,7 @@ def write_tier1(model, modalities, cs, path, model_ref, seed):
 
 
 def write_crop_tier1(model, modalities, cs, path, model_ref, seed):
-    vis = np.stack([c[1] for c in cs])
-    tir = np.stack([c[2] for c in cs])
-    rng_m = np.array([c[3] for c in cs], np.float32)
-    present = np.array([c[4] for c in cs], bool)
+    vis, tir, rng_m, present = stack(cs)
     ref = model.double()
     with torch.no_grad():
         kp, tie, used = ref(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),

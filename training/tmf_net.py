@@ -109,6 +109,59 @@ class Head(nn.Module):
         return self.fc2(F.gelu(self.fc1(x)))
 
 
+def add_shared_parts(m: nn.Module, fourier_sigma: float, generator: torch.Generator | None) -> None:
+    """What the full-frame network and the crop pose network share after their visible tokeniser:
+    the thermal projection and the range encoder (fusion), CLS, positions, modality embeddings,
+    the encoder and its final norm. Created in this order: the initial weights depend on it."""
+    cfg, d, pdim = m.cfg, m.cfg.dim, m.cfg.patch * m.cfg.patch
+    if m.fused:
+        m.thermal_proj = Linear(pdim, d)
+        # The static Gaussian kernel B: a buffer, never trained, stored exactly in the blob.
+        b = torch.randn(cfg.fourier, generator=generator) * fourier_sigma
+        m.register_buffer("fourier_b", b.float())
+        m.range_fc1 = Linear(2 * cfg.fourier, cfg.range_hidden)
+        m.range_fc2 = Linear(cfg.range_hidden, d)
+        m.range_null = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
+    m.cls = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
+    m.pos = nn.Parameter(torch.randn(m.tokens, d, generator=generator) * 0.02)
+    m.modality = nn.Parameter(torch.randn(4 if m.fused else 2, d, generator=generator) * 0.02)
+    m.layers = nn.ModuleList(EncoderLayer(cfg, m.norm.layernorm_eps) for _ in range(cfg.layers))
+    m.norm_f = nn.LayerNorm(d, eps=m.norm.layernorm_eps)
+
+
+def normalised_visible(m: nn.Module, visible: torch.Tensor) -> torch.Tensor:
+    """`(pixel / 255 − mean) / std` in the model's dtype."""
+    return (visible.to(m.cls.dtype) / 255.0 - m.norm.visible_mean) / m.norm.visible_std
+
+
+def encode_tokens(m: nn.Module, visible_tokens, patchify, thermal, range_m, range_present,
+                  attn_out=None, cls_only_last=False, features_out=None):
+    """`[CLS, T_v, (T_t, T_r)]` with their embeddings through the encoder: the final normed CLS
+    state and the mask of ranges used. `visible_tokens` [B, 64, D] come from the network's own
+    visible tokeniser; `patchify` makes the thermal patches."""
+    n, p = m.norm, m.cfg.patches
+    dt = m.cls.dtype
+    toks = [m.cls.expand(visible_tokens.shape[0], 1, -1) + m.pos[0] + m.modality[0]]
+    toks.append(visible_tokens + m.pos[1:1 + p] + m.modality[1])
+    used = torch.zeros(visible_tokens.shape[0], dtype=torch.bool)
+    if m.fused:
+        t = (thermal.to(dt) / n.thermal_full_scale - n.thermal_mean) / n.thermal_std
+        toks.append(m.thermal_proj(patchify(t)) + m.pos[1 + p:1 + 2 * p] + m.modality[2])
+        r = range_m.to(dt)
+        used = range_present & torch.isfinite(r) & (r > 0)
+        safe = torch.where(used, r, torch.ones_like(r))  # keeps NaN out of the graph
+        enc = m.range_fc2(F.gelu(m.range_fc1(m.fourier(safe / n.range_scale_m))))
+        rt = torch.where(used[:, None], enc, m.range_null.expand_as(enc))
+        toks.append((rt + m.pos[-1] + m.modality[3])[:, None, :])
+    x = torch.cat(toks, dim=1)
+    for i, layer in enumerate(m.layers):
+        last = i == len(m.layers) - 1
+        if features_out is not None and last:
+            features_out.append(x)
+        x = layer(x, attn_out, 1 if (last and cls_only_last) else None)
+    return m.norm_f(x[:, 0]), used
+
+
 class TMFNet(nn.Module):
     """TMF-Net-S. `modalities` is "fusion" ([CLS, T_v, T_t, T_r]) or "visual" ([CLS, T_v])."""
 
@@ -122,19 +175,7 @@ class TMFNet(nn.Module):
         self.fused = modalities == "fusion"
         self.tokens = 1 + cfg.patches + (cfg.patches + 1 if self.fused else 0)
         self.visible_proj = Linear(pdim, d)
-        if self.fused:
-            self.thermal_proj = Linear(pdim, d)
-            # The static Gaussian kernel B: a buffer, never trained, stored exactly in the blob.
-            b = torch.randn(cfg.fourier, generator=generator) * fourier_sigma
-            self.register_buffer("fourier_b", b.float())
-            self.range_fc1 = Linear(2 * cfg.fourier, cfg.range_hidden)
-            self.range_fc2 = Linear(cfg.range_hidden, d)
-            self.range_null = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
-        self.cls = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
-        self.pos = nn.Parameter(torch.randn(self.tokens, d, generator=generator) * 0.02)
-        self.modality = nn.Parameter(torch.randn(4 if self.fused else 2, d, generator=generator) * 0.02)
-        self.layers = nn.ModuleList(EncoderLayer(cfg, norm.layernorm_eps) for _ in range(cfg.layers))
-        self.norm_f = nn.LayerNorm(d, eps=norm.layernorm_eps)
+        add_shared_parts(self, fourier_sigma, generator)
         self.translation = Head(cfg, 3)
         self.rotation = Head(cfg, 4)
         self.pointing = Head(cfg, 4)
@@ -168,29 +209,9 @@ class TMFNet(nn.Module):
         to it (training's auxiliary keypoint head reads them; the crate never does). With
         `cls_only_last`, the last layer updates only CLS, as the crate does (same heads output)."""
         patchify = (lambda x: x) if patched else self.patchify
-        n = self.norm
-        dt = self.cls.dtype
-        v = (visible.to(dt) / 255.0 - n.visible_mean) / n.visible_std
-        toks = [self.cls.expand(v.shape[0], 1, -1) + self.pos[0] + self.modality[0]]
-        toks.append(self.visible_proj(patchify(v)) + self.pos[1:1 + self.cfg.patches] + self.modality[1])
-        used = torch.zeros(v.shape[0], dtype=torch.bool)
-        if self.fused:
-            t = (thermal.to(dt) / n.thermal_full_scale - n.thermal_mean) / n.thermal_std
-            s = 1 + self.cfg.patches
-            toks.append(self.thermal_proj(patchify(t)) + self.pos[s:s + self.cfg.patches] + self.modality[2])
-            r = range_m.to(dt)
-            used = range_present & torch.isfinite(r) & (r > 0)
-            safe = torch.where(used, r, torch.ones_like(r))  # keeps NaN out of the graph
-            enc = self.range_fc2(F.gelu(self.range_fc1(self.fourier(safe / n.range_scale_m))))
-            rt = torch.where(used[:, None], enc, self.range_null.expand_as(enc))
-            toks.append((rt + self.pos[-1] + self.modality[3])[:, None, :])
-        x = torch.cat(toks, dim=1)
-        for i, layer in enumerate(self.layers):
-            if features_out is not None and i == len(self.layers) - 1:
-                features_out.append(x)
-            last = i == len(self.layers) - 1
-            x = layer(x, attn_out, 1 if (last and cls_only_last) else None)
-        c = self.norm_f(x[:, 0])
+        v = normalised_visible(self, visible)
+        c, used = encode_tokens(self, self.visible_proj(patchify(v)), patchify, thermal, range_m, range_present,
+                                attn_out, cls_only_last, features_out)
         return self.translation(c), self.rotation(c), self.pointing(c), used
 
 
@@ -232,22 +253,11 @@ class CropPoseNet(nn.Module):
         super().__init__()
         assert modalities in MODALITIES
         self.cfg, self.modalities, self.norm = cfg, modalities, norm
-        d, pdim = cfg.dim, cfg.patch * cfg.patch
+        d = cfg.dim
         self.fused = modalities == "fusion"
         self.tokens = 1 + cfg.patches + (cfg.patches + 1 if self.fused else 0)
         self.visible_stem = ConvStem(d)
-        if self.fused:
-            self.thermal_proj = Linear(pdim, d)
-            b = torch.randn(cfg.fourier, generator=generator) * fourier_sigma
-            self.register_buffer("fourier_b", b.float())
-            self.range_fc1 = Linear(2 * cfg.fourier, cfg.range_hidden)
-            self.range_fc2 = Linear(cfg.range_hidden, d)
-            self.range_null = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
-        self.cls = nn.Parameter(torch.randn(d, generator=generator) * 0.02)
-        self.pos = nn.Parameter(torch.randn(self.tokens, d, generator=generator) * 0.02)
-        self.modality = nn.Parameter(torch.randn(4 if self.fused else 2, d, generator=generator) * 0.02)
-        self.layers = nn.ModuleList(EncoderLayer(cfg, norm.layernorm_eps) for _ in range(cfg.layers))
-        self.norm_f = nn.LayerNorm(d, eps=norm.layernorm_eps)
+        add_shared_parts(self, fourier_sigma, generator)
         self.keypoints = Head(cfg, 2 * KEYPOINT_COUNT)
         self.tie_break = Head(cfg, 4)
 
@@ -258,28 +268,10 @@ class CropPoseNet(nn.Module):
                 attn_out: list | None = None, cls_only_last: bool = False):
         """visible: [B,128,128] u8 crop; thermal: [B,128,128] counts; range_m: [B] metres;
         range_present: [B] bool. Returns (keypoints [B,22], tie-break logits [B,4], ranges used)."""
-        n = self.norm
-        dt = self.cls.dtype
-        v = (visible.to(dt) / 255.0 - n.visible_mean) / n.visible_std
-        toks = [self.cls.expand(v.shape[0], 1, -1) + self.pos[0] + self.modality[0]]
-        toks.append(self.visible_stem(v) + self.pos[1:1 + self.cfg.patches] + self.modality[1])
-        used = torch.zeros(v.shape[0], dtype=torch.bool)
-        if self.fused:
-            t = (thermal.to(dt) / n.thermal_full_scale - n.thermal_mean) / n.thermal_std
-            s = 1 + self.cfg.patches
-            toks.append(self.thermal_proj(TMFNet.patchify_static(t, self.cfg.patch)) + self.pos[s:s + self.cfg.patches]
-                        + self.modality[2])
-            r = range_m.to(dt)
-            used = range_present & torch.isfinite(r) & (r > 0)
-            safe = torch.where(used, r, torch.ones_like(r))
-            enc = self.range_fc2(F.gelu(self.range_fc1(self.fourier(safe / n.range_scale_m))))
-            rt = torch.where(used[:, None], enc, self.range_null.expand_as(enc))
-            toks.append((rt + self.pos[-1] + self.modality[3])[:, None, :])
-        x = torch.cat(toks, dim=1)
-        for i, layer in enumerate(self.layers):
-            last = i == len(self.layers) - 1
-            x = layer(x, attn_out, 1 if (last and cls_only_last) else None)
-        c = self.norm_f(x[:, 0])
+        v = normalised_visible(self, visible)
+        patchify = lambda x: TMFNet.patchify_static(x, self.cfg.patch)  # noqa: E731
+        c, used = encode_tokens(self, self.visible_stem(v), patchify, thermal, range_m, range_present,
+                                attn_out, cls_only_last)
         return self.keypoints(c), self.tie_break(c), used
 
 

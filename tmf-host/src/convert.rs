@@ -112,8 +112,14 @@ pub fn read_tensors(st_bytes: &[u8]) -> anyhow::Result<Vec<Tensor>> {
         } else if name.ends_with(".w") && shape.len() == 4 {
             let [o, i, kh, kw] = [0, 1, 2, 3].map(|k| shape[k] as usize);
             let mut t = vec![0f32; data.len()];
-            for (oc, ic, y, x) in itertools_product(o, i, kh, kw) {
-                t[((y * kw + x) * i + ic) * o + oc] = data[((oc * i + ic) * kh + y) * kw + x];
+            for oc in 0..o {
+                for ic in 0..i {
+                    for y in 0..kh {
+                        for x in 0..kw {
+                            t[((y * kw + x) * i + ic) * o + oc] = data[((oc * i + ic) * kh + y) * kw + x];
+                        }
+                    }
+                }
             }
             (vec![shape[2], shape[3], shape[1], shape[0]], t)
         } else {
@@ -123,11 +129,6 @@ pub fn read_tensors(st_bytes: &[u8]) -> anyhow::Result<Vec<Tensor>> {
     }
     out.sort_by(|a, b| a.name.cmp(&b.name));
     Ok(out)
-}
-
-/// Every index of an `a × b × c × d` array, row-major.
-fn itertools_product(a: usize, b: usize, c: usize, d: usize) -> impl Iterator<Item = (usize, usize, usize, usize)> {
-    (0..a).flat_map(move |i| (0..b).flat_map(move |j| (0..c).flat_map(move |k| (0..d).map(move |l| (i, j, k, l)))))
 }
 
 /// Convert safetensors bytes to a blob, and prove the result loads in the flight crate (as the

@@ -12,9 +12,8 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use safetensors::SafeTensors;
 use serde::Serialize;
 use std::path::Path;
-use tmf_nostd::pipeline_geometry::{SENSOR_CENTRE_PX, SENSOR_FOCAL_PX};
 use tmf_nostd::pnp::{PinholeCamera, BODY_Z_SYMMETRY};
-use tmf_nostd::{CropModel, CropRunState, IMAGE};
+use tmf_nostd::{CropModel, CropRunState};
 
 /// The scores of one run.
 #[derive(Clone, Debug, Serialize)]
@@ -54,12 +53,12 @@ fn f32s(st: &SafeTensors<'_>, name: &str, path: &Path) -> anyhow::Result<Vec<f32
     Ok(t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
 }
 
-/// The pinhole camera of a window `(u, v, side)` of the sensor frame (centre and side in sensor
-/// pixels) rendered at `IMAGE × IMAGE`.
+/// The flight crate's pinhole camera for a window of the sensor frame as the simulator rendered it
+/// (`tmf_sim::CropWindow::camera`: centre and side in sensor pixels, `IMAGE × IMAGE` samples).
 pub fn window_camera(u: f32, v: f32, side: f32) -> PinholeCamera {
-    let k = IMAGE as f32 / side;
-    let half = (IMAGE / 2) as f32;
-    PinholeCamera { focal_px: SENSOR_FOCAL_PX * k, cx_px: half - (u - SENSOR_CENTRE_PX) * k, cy_px: half - (v - SENSOR_CENTRE_PX) * k }
+    let w = tmf_sim::CropWindow { u: f64::from(u), v: f64::from(v), side: f64::from(side) };
+    let c = w.camera(&tmf_sim::Camera::default());
+    PinholeCamera { focal_px: c.f as f32, cx_px: c.cx as f32, cy_px: c.cy as f32 }
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -152,22 +151,4 @@ pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Resul
         t_err_median_null_m: median(&mut t_err_null),
         valid: valid as f64 / nf,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use tmf_nostd::crop::CropWindow;
-
-    #[test]
-    fn window_camera_is_the_flight_crop_camera_for_integer_windows() {
-        for (x0, y0, side) in [(170, 170, 172), (-40, 300, 96), (0, 0, 512), (400, -200, 1000)] {
-            let w = CropWindow::new_checked(x0, y0, side).unwrap();
-            let a = window_camera(w.centre_u(), w.centre_v(), side as f32);
-            let b = PinholeCamera::crop(&w, IMAGE as u32);
-            for (p, q) in [(a.focal_px, b.focal_px), (a.cx_px, b.cx_px), (a.cy_px, b.cy_px)] {
-                assert!((p - q).abs() <= 1e-3 * q.abs().max(1.0), "{x0} {y0} {side}: {a:?} vs {b:?}");
-            }
-        }
-    }
 }

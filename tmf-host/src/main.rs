@@ -455,8 +455,13 @@ fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
 fn crop_eval(a: &CropEvalArgs) -> anyhow::Result<()> {
     let blob = AlignedBytes::read(&a.weights)?;
     let r = tmf_host::crop_eval::crop_eval(&blob, &a.crops, a.frames).with_context(|| format!("weights {}", a.weights.display()))?;
-    let text = serde_json::to_string_pretty(&r)?;
-    if let Some(out) = &a.out {
+    report_json(&serde_json::to_value(&r)?, a.out.as_deref())
+}
+
+/// Print a measurement as pretty JSON, and write it to `out` too when given.
+fn report_json(value: &serde_json::Value, out: Option<&Path>) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    if let Some(out) = out {
         std::fs::write(out, text.clone() + "\n").with_context(|| format!("cannot write {}", out.display()))?;
     }
     println!("{text}");
@@ -471,12 +476,7 @@ fn pipeline_eval(a: &PipelineEvalArgs) -> anyhow::Result<()> {
     let r = tmf_host::pipeline_eval::pipeline_eval(&locator, &pose, a.seed, a.frames)
         .with_context(|| format!("locator {}, pose {}", a.locator.display(), a.pose.display()))?;
     let j = serde_json::json!({ "locator": a.locator, "pose": a.pose, "seed": a.seed, "frames_per_case": a.frames, "cases": r });
-    let text = serde_json::to_string_pretty(&j)?;
-    if let Some(out) = &a.out {
-        std::fs::write(out, text.clone() + "\n").with_context(|| format!("cannot write {}", out.display()))?;
-    }
-    println!("{text}");
-    Ok(())
+    report_json(&j, a.out.as_deref())
 }
 
 fn guard_eval(a: &GuardEvalArgs) -> anyhow::Result<()> {

@@ -1,5 +1,5 @@
 //! The flight crate's copies of the simulator's geometry agree with it: Tango's centroid, the sensor
-//! camera's focal length and the 11 keypoints.
+//! camera's focal length, the 11 keypoints and the crop camera.
 
 use tmf_nostd::pipeline_geometry::{CENTROID_BODY_M, SENSOR_CENTRE_PX, SENSOR_FOCAL_PX};
 
@@ -30,6 +30,20 @@ fn keypoints_match_the_simulator_geometry() {
     for (a, b) in tmf_nostd::pnp::TANGO_KEYPOINTS_M.iter().zip(sim) {
         for (x, y) in a.iter().zip(b.iter()) {
             assert!((f64::from(*x) - y).abs() < 1e-7, "{a:?} vs {b:?}");
+        }
+    }
+}
+
+#[test]
+fn the_simulators_window_camera_is_the_flight_crop_camera() {
+    use tmf_nostd::crop::CropWindow;
+    use tmf_nostd::pnp::PinholeCamera;
+    for (x0, y0, side) in [(170, 170, 172), (-40, 300, 96), (0, 0, 512), (400, -200, 1000)] {
+        let w = CropWindow::new_checked(x0, y0, side).unwrap();
+        let a = tmf_host::crop_eval::window_camera(w.centre_u(), w.centre_v(), side as f32);
+        let b = PinholeCamera::crop(&w, tmf_nostd::IMAGE as u32);
+        for (p, q) in [(a.focal_px, b.focal_px), (a.cx_px, b.cx_px), (a.cy_px, b.cy_px)] {
+            assert!((p - q).abs() <= 1e-3 * q.abs().max(1.0), "{x0} {y0} {side}: {a:?} vs {b:?}");
         }
     }
 }

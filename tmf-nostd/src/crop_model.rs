@@ -17,7 +17,7 @@ use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, LRF_CENTROI
 use crate::pnp::{solve, PinholeCamera};
 use crate::state::{CropRunState, RunState, StemState};
 use crate::walk::{encode, AttentionObserver, Frame, VisibleImage, Walk};
-use crate::weights::{ConvStem, CropWeights};
+use crate::weights::{Conv3x3, ConvStem, CropWeights};
 use nalgebra::Vector3;
 
 /// A loaded crop pose network. Construction validates the blob completely; after that, inference
@@ -233,10 +233,7 @@ fn ensure_l1(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f
         let r = made.l1;
         ensure_input(image, pixel, st, made, (2 * r + 2).min(S0));
         let StemState { input, l1, .. } = st;
-        if let Some(out) = l1.get_mut(r % 3) {
-            conv3x3_s2_row(&stem.c1, taps(input, r, S0), out);
-            gelu(out.as_flattened_mut());
-        }
+        gelu_row(&stem.c1, input, l1, r, S0);
         made.l1 += 1;
     }
 }
@@ -246,10 +243,7 @@ fn ensure_l2(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f
         let r = made.l2;
         ensure_l1(stem, image, pixel, st, made, (2 * r + 2).min(S1));
         let StemState { l1, l2, .. } = st;
-        if let Some(out) = l2.get_mut(r % 3) {
-            conv3x3_s2_row(&stem.c2, taps(l1, r, S1), out);
-            gelu(out.as_flattened_mut());
-        }
+        gelu_row(&stem.c2, l1, l2, r, S1);
         made.l2 += 1;
     }
 }
@@ -259,10 +253,22 @@ fn ensure_l3(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f
         let r = made.l3;
         ensure_l2(stem, image, pixel, st, made, (2 * r + 2).min(S2));
         let StemState { l2, l3, .. } = st;
-        if let Some(out) = l3.get_mut(r % 3) {
-            conv3x3_s2_row(&stem.c3, taps(l2, r, S2), out);
-            gelu(out.as_flattened_mut());
-        }
+        gelu_row(&stem.c3, l2, l3, r, S2);
         made.l3 += 1;
+    }
+}
+
+/// Output row `r` of one hidden stem layer into its ring: the convolution over the three input
+/// rows it reads (of an input `height` rows high), then GELU.
+fn gelu_row<const I: usize, const O: usize, const WI: usize, const WO: usize>(
+    conv: &Conv3x3<'_, I, O>,
+    input: &[[[f32; I]; WI]; 3],
+    output: &mut [[[f32; O]; WO]; 3],
+    r: usize,
+    height: usize,
+) {
+    if let Some(out) = output.get_mut(r % 3) {
+        conv3x3_s2_row(conv, taps(input, r, height), out);
+        gelu(out.as_flattened_mut());
     }
 }
