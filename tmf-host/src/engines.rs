@@ -1,17 +1,27 @@
 //! The shipped models as evaluation engines: every `(model, precision)` blob found in a
-//! weights directory, loaded once into the flight crate.
+//! weights directory, loaded once into the flight crate: the full-frame networks ([`Engine`]) and
+//! the locate → crop → estimate pipelines they are the locators of ([`PipelineEngine`]).
 
 use crate::aligned::AlignedBytes;
 use crate::fixtures::sha256_hex;
 use anyhow::{anyhow, bail};
 use std::path::{Path, PathBuf};
 use tmf_nostd::guard::RangeGuard;
+use tmf_nostd::pipeline::{Pipeline, PipelineEstimate, PipelineState, SensorFrame};
 use tmf_nostd::{AttentionObserver, Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState};
 
 /// The two shipped models: (report name, file stem).
 pub const MODELS: [(&str, &str); 2] = [("fusion", "tmf-net-s"), ("baseline", "visual-baseline")];
 /// Precisions, in report order; a precision is evaluated when its blobs exist.
 pub const PRECISIONS: [&str; 2] = ["f32", "int8"];
+/// The crop pose network of model `stem` in precision `precision` is `{stem}{CROP_SUFFIX}.{precision}.postcard`.
+pub const CROP_SUFFIX: &str = "-crop";
+
+/// A blob file read once and kept for the whole process (engines borrow it).
+fn leak(path: &Path) -> anyhow::Result<&'static [u8]> {
+    let bytes: &'static AlignedBytes = Box::leak(Box::new(AlignedBytes::read(path)?));
+    Ok(bytes.as_bytes())
+}
 
 /// One loaded blob.
 pub struct Engine {
@@ -35,13 +45,13 @@ enum Net {
 impl Engine {
     /// Load one blob. The bytes are leaked: engines live for the whole process.
     pub fn load(model: &'static str, precision: &'static str, path: &Path) -> anyhow::Result<Self> {
-        let bytes: &'static AlignedBytes = Box::leak(Box::new(AlignedBytes::read(path)?));
+        let bytes = leak(path)?;
         let net = match precision {
-            "f32" => Net::F32(Model::new_checked(bytes.as_bytes()).map_err(|e| anyhow!("weights {}: {e}", path.display()))?),
-            "int8" => Net::Int8(Int8Model::new_checked(bytes.as_bytes()).map_err(|e| anyhow!("weights {}: {e}", path.display()))?),
+            "f32" => Net::F32(Model::new_checked(bytes).map_err(|e| anyhow!("weights {}: {e}", path.display()))?),
+            "int8" => Net::Int8(Int8Model::new_checked(bytes).map_err(|e| anyhow!("weights {}: {e}", path.display()))?),
             other => bail!("weights {}: no {other} engine in this build", path.display()),
         };
-        Ok(Engine { model, precision, path: path.to_path_buf(), sha256: sha256_hex(bytes.as_bytes()), net })
+        Ok(Engine { model, precision, path: path.to_path_buf(), sha256: sha256_hex(bytes), net })
     }
 
     /// Run one frame (a fresh run state per call keeps engines shareable across threads).
@@ -97,4 +107,60 @@ pub fn discover(dir: &Path) -> anyhow::Result<Vec<Engine>> {
         }
     }
     Ok(out)
+}
+
+/// One locate → crop → estimate pipeline: a full-frame network as locator and a crop pose network.
+pub struct PipelineEngine {
+    /// `fusion` or `baseline`.
+    pub model: &'static str,
+    /// `f32` (the int8 crop pose network is not built yet).
+    pub precision: &'static str,
+    /// The locator blob.
+    pub locator_path: PathBuf,
+    /// The crop pose network blob.
+    pub pose_path: PathBuf,
+    /// SHA-256 of the crop pose network blob (the locator's is its [`Engine`]'s).
+    pub pose_sha256: String,
+    pipeline: Pipeline<'static>,
+}
+
+impl PipelineEngine {
+    /// Load and bind a locator blob and a crop pose network blob (f32).
+    pub fn load(model: &'static str, locator: &Path, pose: &Path) -> anyhow::Result<Self> {
+        let (locator_bytes, pose_bytes) = (leak(locator)?, leak(pose)?);
+        let pipeline = Pipeline::new_checked(locator_bytes, pose_bytes)
+            .map_err(|e| anyhow!("pipeline of locator {} and pose network {}: {e}", locator.display(), pose.display()))?;
+        Ok(PipelineEngine {
+            model,
+            precision: "f32",
+            locator_path: locator.to_path_buf(),
+            pose_path: pose.to_path_buf(),
+            pose_sha256: sha256_hex(pose_bytes),
+            pipeline,
+        })
+    }
+
+    /// Run one sensor frame (a fresh state per call keeps engines shareable across threads).
+    pub fn estimate(&self, frame: &SensorFrame<'_>) -> PipelineEstimate {
+        self.pipeline.infer(&mut Box::new(PipelineState::new()), frame)
+    }
+}
+
+/// The pipelines of `dir`: none when it holds no crop pose network; otherwise both models', each
+/// locator the model's full-frame f32 blob.
+pub fn discover_pipelines(dir: &Path) -> anyhow::Result<Vec<PipelineEngine>> {
+    let pose = |stem: &str| dir.join(format!("{stem}{CROP_SUFFIX}.f32.postcard"));
+    if MODELS.iter().all(|(_, stem)| !pose(stem).exists()) {
+        return Ok(Vec::new());
+    }
+    MODELS
+        .iter()
+        .map(|(m, stem)| {
+            let p = pose(stem);
+            if !p.exists() {
+                bail!("weights {}: missing (needed beside the other crop pose network)", p.display());
+            }
+            PipelineEngine::load(m, &dir.join(format!("{stem}.f32.postcard")), &p)
+        })
+        .collect()
 }

@@ -3,9 +3,11 @@
 //!
 //! The scenario set is generated on the fly by `tmf-sim` from `(seed, frame index)`, so it is
 //! identical on every machine: `frames` frames of each case A, B, C, and
-//! `cycle_frames` frames at each of [`CYCLE_ANGLES`] illumination-cycle angles.
+//! `cycle_frames` frames at each of [`CYCLE_ANGLES`] illumination-cycle angles. Each scenario is
+//! rendered twice: at the full-frame networks' 128×128, and as the 512×512 sensor frame the
+//! locate → crop → estimate pipelines read (same pose, lighting and LRF geometry).
 
-use crate::engines::Engine;
+use crate::engines::{Engine, PipelineEngine};
 use crate::plot;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -14,6 +16,8 @@ use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 use std::path::Path;
+use tmf_nostd::pipeline::{PipelineEstimate, SensorFrame};
+use tmf_nostd::pipeline_geometry::{CROP_EXTENT_M, SENSOR_FOCAL_PX};
 use tmf_nostd::{Estimate, Frame};
 use tmf_sim::{CaseSel, Config, Simulator};
 
@@ -58,6 +62,19 @@ pub struct Record {
     /// The frame's rangefinder returned a range (not a null return); the split of the
     /// translation table, whatever the model does with it.
     pub lrf_return: bool,
+    /// Where a pipeline's locator put the crop (`None` for a full-frame network).
+    pub placement: Option<Placement>,
+}
+
+/// How well a pipeline's locator placed the crop window on one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Placement {
+    /// `|proj(ĉ) − proj(c)| / side`: the window centre's error in crop units (0.1 = a tenth of the side).
+    pub centre_err: f64,
+    /// `|s / s* − 1|`, with `s*` the side the true centroid distance calls for.
+    pub scale_err: f64,
+    /// The side was set by the LRF range (admitted by the contention guard), not the locator's depth.
+    pub range_sized: bool,
 }
 
 /// `t̂ − t` split into its parts along and across the unit line of sight `u`: `[along, across]`
@@ -119,6 +136,25 @@ pub fn score_pose(
         valid,
         range_m: c.norm(),
         lrf_return: l.range_valid,
+        placement: None,
+    }
+}
+
+/// Score a pipeline's estimate against the sensor frame it ran on, with the crop placement.
+pub fn score_pipeline(sim: &Simulator, f: &tmf_sim::Frame, e: &PipelineEstimate) -> Record {
+    let p = &e.pose;
+    let valid = p.flags.translation_valid && p.flags.rotation_valid && p.flags.pointing_valid;
+    let c = Vector3::from(f.labels.centroid_c).cast::<f64>();
+    let proj = |v: &Vector3<f64>| nalgebra::Vector2::new(v.x / v.z, v.y / v.z) * f64::from(SENSOR_FOCAL_PX);
+    let side = f64::from(e.window.side());
+    let true_side = f64::from(SENSOR_FOCAL_PX * CROP_EXTENT_M) / c.norm();
+    Record {
+        placement: Some(Placement {
+            centre_err: (proj(&e.locator.translation_m.cast()) - proj(&c)).norm() / side,
+            scale_err: (side / true_side - 1.0).abs(),
+            range_sized: e.range_sized,
+        }),
+        ..score_pose(sim, f, &p.translation_m, &p.rotation, &p.pointing, valid)
     }
 }
 
@@ -128,6 +164,14 @@ pub fn run(engine: &Engine, f: &tmf_sim::Frame) -> anyhow::Result<Estimate> {
     let thermal = f.thermal.as_slice().try_into().context("simulator thermal image size")?;
     let range_m = f.labels.range_valid.then_some(f.labels.range_m);
     Ok(engine.estimate(&Frame { visible, thermal, range_m }))
+}
+
+/// Run a pipeline on a simulator sensor frame ([`Simulator::sensor_frame`]).
+pub fn run_pipeline(engine: &PipelineEngine, f: &tmf_sim::Frame) -> anyhow::Result<PipelineEstimate> {
+    let visible = f.visible.as_slice().try_into().context("simulator sensor visible image size")?;
+    let thermal = f.thermal.as_slice().try_into().context("simulator sensor thermal image size")?;
+    let range_m = f.labels.range_valid.then_some(f.labels.range_m);
+    Ok(engine.estimate(&SensorFrame { visible, thermal, range_m }))
 }
 
 /// Aggregate of a set of records.
@@ -153,12 +197,36 @@ pub struct Summary {
     pub invalid: usize,
     /// Frames.
     pub frames: usize,
+    /// Median translation error (m).
+    pub t_err_median_m: f64,
+    /// Median rotation error (deg).
+    pub rot_err_median_deg: f64,
+    /// Share of frames with a rotation error under 5°.
+    pub rot_lt5: f64,
+    /// Share of frames with a rotation error under 10°.
+    pub rot_lt10: f64,
+    /// Pipelines: median crop-centre error of the locator, in crop units ([`Placement::centre_err`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub locator_center_err: Option<f64>,
+    /// Pipelines: median `|s / s* − 1|` of the crop side ([`Placement::scale_err`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub locator_scale_err: Option<f64>,
+    /// Pipelines: share of frames whose crop the LRF range sized.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub range_sized: Option<f64>,
 }
 
-/// Means and rates of `records`.
+/// The median of `v` (the upper one of an even count; NaN when empty).
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Means, medians and rates of `records`.
 pub fn summarise<'a>(records: impl IntoIterator<Item = &'a Record>) -> Summary {
+    let records: Vec<&Record> = records.into_iter().collect();
     let mut s = Summary::default();
-    for r in records {
+    for r in &records {
         s.t_err_m += r.t_err_m;
         s.t_err_along_m += r.t_err_along_m;
         s.t_err_across_m += r.t_err_across_m;
@@ -179,11 +247,48 @@ pub fn summarise<'a>(records: impl IntoIterator<Item = &'a Record>) -> Summary {
     s.esa_score /= n;
     s.lock_rate /= n;
     s.lock_rate_uncorrected /= n;
+    let pick = |f: fn(&Record) -> f64| records.iter().map(|r| f(r)).collect::<Vec<_>>();
+    s.t_err_median_m = median(pick(|r| r.t_err_m));
+    s.rot_err_median_deg = median(pick(|r| r.rot_err_deg));
+    s.rot_lt5 = pick(|r| f64::from(u8::from(r.rot_err_deg < 5.0))).iter().sum::<f64>() / n;
+    s.rot_lt10 = pick(|r| f64::from(u8::from(r.rot_err_deg < 10.0))).iter().sum::<f64>() / n;
+    let placements: Vec<Placement> = records.iter().filter_map(|r| r.placement).collect();
+    if !placements.is_empty() {
+        s.locator_center_err = Some(median(placements.iter().map(|p| p.centre_err).collect()));
+        s.locator_scale_err = Some(median(placements.iter().map(|p| p.scale_err).collect()));
+        s.range_sized = Some(placements.iter().filter(|p| p.range_sized).count() as f64 / placements.len() as f64);
+    }
     s
 }
 
-/// What `tmf eval` computes, per engine (index into the engine list).
+/// What one column of the results is: a full-frame network or a pipeline, of a model and precision.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Label {
+    /// `fusion` or `baseline`.
+    pub model: &'static str,
+    /// `f32` or `int8`.
+    pub precision: &'static str,
+    /// Locate → crop → estimate on sensor frames (else the full-frame network on 128×128 frames).
+    pub pipeline: bool,
+    /// The blobs and their SHA-256: the network's, or the pipeline's crop pose network's.
+    pub weights: (String, String),
+}
+
+impl Label {
+    /// `fusion f32`, `fusion pipeline f32`: the name of a line in the figures.
+    pub fn name(&self) -> String {
+        if self.pipeline {
+            format!("{} pipeline {}", self.model, self.precision)
+        } else {
+            format!("{} {}", self.model, self.precision)
+        }
+    }
+}
+
+/// What `tmf eval` computes, per engine (index into [`Results::labels`]).
 pub struct Results {
+    /// The full-frame networks, then the pipelines.
+    pub labels: Vec<Label>,
     /// `[case A, B, C][engine]` records.
     pub cases: Vec<(String, Vec<Vec<Record>>)>,
     /// `[angle][engine]` records of the illumination cycle.
@@ -231,22 +336,28 @@ impl Options {
     }
 }
 
-fn run_set(sim: &Simulator, engines: &[Engine], seed: u64, n: usize, bar: &ProgressBar) -> anyhow::Result<Vec<Vec<Record>>> {
+fn run_set(sim: &Simulator, engines: &[Engine], pipelines: &[PipelineEngine], seed: u64, n: usize, bar: &ProgressBar) -> anyhow::Result<Vec<Vec<Record>>> {
     let per_frame: Vec<Vec<Record>> = (0..n as u64)
         .into_par_iter()
         .map(|i| {
             let f = sim.frame(seed, i);
-            let r = engines.iter().map(|e| Ok(score(sim, &f, &run(e, &f)?))).collect::<anyhow::Result<Vec<_>>>();
+            let mut r = engines.iter().map(|e| Ok(score(sim, &f, &run(e, &f)?))).collect::<anyhow::Result<Vec<_>>>()?;
+            if !pipelines.is_empty() {
+                let sensor = sim.sensor_frame(seed, i);
+                for p in pipelines {
+                    r.push(score_pipeline(sim, &sensor, &run_pipeline(p, &sensor)?));
+                }
+            }
             bar.inc(1);
-            r
+            Ok(r)
         })
         .collect::<anyhow::Result<_>>()?;
     // Transpose to [engine][frame].
-    Ok((0..engines.len()).map(|k| per_frame.iter().map(|r| r[k]).collect()).collect())
+    Ok((0..engines.len() + pipelines.len()).map(|k| per_frame.iter().map(|r| r[k]).collect()).collect())
 }
 
-/// Generate the scenario set and run every engine on it.
-pub fn evaluate(engines: &[Engine], opt: &Options) -> anyhow::Result<Results> {
+/// Generate the scenario set and run every engine and pipeline on it.
+pub fn evaluate(engines: &[Engine], pipelines: &[PipelineEngine], opt: &Options) -> anyhow::Result<Results> {
     let total = 3 * opt.frames + CYCLE_ANGLES.len() * opt.cycle_frames;
     let bar = ProgressBar::new(total as u64);
     bar.set_style(ProgressStyle::with_template("{msg:>8} [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})")?.progress_chars("=> "));
@@ -255,76 +366,104 @@ pub fn evaluate(engines: &[Engine], opt: &Options) -> anyhow::Result<Results> {
     for (name, sel) in [("A", CaseSel::A), ("B", CaseSel::B), ("C", CaseSel::C)] {
         bar.set_message(format!("case {name}"));
         sim.config.case = sel;
-        cases.push((name.to_string(), run_set(&sim, engines, opt.seed, opt.frames, &bar)?));
+        cases.push((name.to_string(), run_set(&sim, engines, pipelines, opt.seed, opt.frames, &bar)?));
     }
     sim.config.case = CaseSel::Cycle;
     let mut cycle = Vec::new();
     for angle in CYCLE_ANGLES {
         bar.set_message(format!("{angle:.0}°"));
         sim.config.cycle_fixed_deg = Some(angle);
-        cycle.push((angle, run_set(&sim, engines, opt.seed, opt.cycle_frames, &bar)?));
+        cycle.push((angle, run_set(&sim, engines, pipelines, opt.seed, opt.cycle_frames, &bar)?));
     }
     bar.finish_and_clear();
-    Ok(Results { cases, cycle, centroid_offset_m: sim.tango.centroid_body().norm() })
+    let labels = engines
+        .iter()
+        .map(|e| Label { model: e.model, precision: e.precision, pipeline: false, weights: (e.path.display().to_string(), e.sha256.clone()) })
+        .chain(pipelines.iter().map(|p| Label {
+            model: p.model,
+            precision: p.precision,
+            pipeline: true,
+            weights: (p.pose_path.display().to_string(), p.pose_sha256.clone()),
+        }))
+        .collect();
+    Ok(Results { labels, cases, cycle, centroid_offset_m: sim.tango.centroid_body().norm() })
 }
 
 fn pct(x: f64) -> String {
     format!("{:.1} %", 100.0 * x)
 }
 
-/// Table I (markdown) and the paper's figures.
-pub fn table1(engines: &[Engine], r: &Results, opt: &Options) -> String {
-    let mut s = String::new();
+/// The indices of `r.labels` that are pipelines (`pipeline`) or full-frame networks.
+fn of_kind(r: &Results, pipeline: bool) -> Vec<usize> {
+    (0..r.labels.len()).filter(|&k| r.labels[k].pipeline == pipeline).collect()
+}
+
+/// The per-case table, the range bins, the LRF split and the paired differences of the engines `ks`.
+fn section(s: &mut String, r: &Results, ks: &[usize], pipeline: bool) {
+    let placement_head = if pipeline { " crop centre err | crop scale err | LRF-sized |" } else { "" };
+    let placement_rule = if pipeline { "---:|---:|---:|" } else { "" };
     s.push_str(&format!(
-        "## Table I — TMF (flight crate), seed {}, {} frames per case\n\n",
-        opt.seed, opt.frames
+        "| case | model | precision | t_err mean (m) | t_err median (m) | φ_err mean (°) | φ_err median (°) | φ_err mod sym (°) | φ < 5° | φ < 10° | ESA score | lock rate | lock rate uncorrected |{placement_head} invalid | frames |\n"
     ));
-    s.push_str("| case | model | precision | t_err (m) | φ_err (°) | φ_err mod sym (°) | ESA score | lock rate | lock rate uncorrected | invalid | frames |\n");
-    s.push_str("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str(&format!("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|{placement_rule}---:|---:|\n"));
     for (case, per_engine) in &r.cases {
-        for (e, recs) in engines.iter().zip(per_engine) {
-            let m = summarise(recs);
+        for &k in ks {
+            let (e, m) = (&r.labels[k], summarise(&per_engine[k]));
+            let placement = match (m.locator_center_err, m.locator_scale_err, m.range_sized) {
+                (Some(c), Some(sc), Some(rs)) => format!(" {c:.3} | {sc:.3} | {} |", pct(rs)),
+                _ => String::new(),
+            };
             s.push_str(&format!(
-                "| {case} | {} | {} | {:.3} | {:.2} | {:.2} | {:.3} | {} | {} | {} | {} |\n",
-                e.model, e.precision, m.t_err_m, m.rot_err_deg, m.rot_err_sym_deg, m.esa_score, pct(m.lock_rate), pct(m.lock_rate_uncorrected), m.invalid, m.frames
+                "| {case} | {} | {} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {} | {} | {:.3} | {} | {} |{placement} {} | {} |\n",
+                e.model,
+                e.precision,
+                m.t_err_m,
+                m.t_err_median_m,
+                m.rot_err_deg,
+                m.rot_err_median_deg,
+                m.rot_err_sym_deg,
+                pct(m.rot_lt5),
+                pct(m.rot_lt10),
+                m.esa_score,
+                pct(m.lock_rate),
+                pct(m.lock_rate_uncorrected),
+                m.invalid,
+                m.frames
             ));
         }
     }
-    s.push_str(
-        "\nφ_err mod sym: against the nearest of the four poses that Tango's near-symmetry about its body z axis \
-         makes look alike (`eval::BODY_Z_SYMMETRY`). A uniformly random attitude scores 126.5° plain and 93.7° modulo the symmetry.\n",
-    );
-    s.push_str("\n### Per range bin (true centroid distance), cases A–C pooled\n\n");
-    s.push_str("| range (m) | model | precision | t_err (m) | φ_err (°) | φ_err mod sym (°) | frames |\n|---|---|---|---:|---:|---:|---:|\n");
+    if pipeline {
+        s.push_str(
+            "\nCrop centre err: the window centre's distance from the true centroid's image, over the side (median); crop scale \
+             err: |s / s* − 1| of the side against the one the true distance calls for (median); LRF-sized: the share of crops \
+             whose side the rangefinder set.\n",
+        );
+    }
+    s.push_str("\n#### Per range bin (true centroid distance), cases A–C pooled\n\n");
+    s.push_str("| range (m) | model | precision | t_err (m) | φ_err (°) | φ_err median (°) | φ_err mod sym (°) | frames |\n|---|---|---|---:|---:|---:|---:|---:|\n");
     for (lo, hi) in RANGE_BINS {
-        for (k, e) in engines.iter().enumerate() {
-            let m = r.range_bin(k, lo, hi);
+        for &k in ks {
+            let (e, m) = (&r.labels[k], r.range_bin(k, lo, hi));
             s.push_str(&format!(
-                "| {lo:.0}–{:.0} | {} | {} | {:.3} | {:.2} | {:.2} | {} |\n",
-                hi.floor(), e.model, e.precision, m.t_err_m, m.rot_err_deg, m.rot_err_sym_deg, m.frames
+                "| {lo:.0}–{:.0} | {} | {} | {:.3} | {:.2} | {:.2} | {:.2} | {} |\n",
+                hi.floor(), e.model, e.precision, m.t_err_m, m.rot_err_deg, m.rot_err_median_deg, m.rot_err_sym_deg, m.frames
             ));
         }
     }
-    s.push_str("\n### Translation error by rangefinder return, cases A–C pooled\n\n");
-    s.push_str("| LRF | model | precision | t_err (m) | along line of sight (m) | across (m) | frames |\n|---|---|---|---:|---:|---:|---:|\n");
+    s.push_str("\n#### Translation error by rangefinder return, cases A–C pooled\n\n");
+    s.push_str("| LRF | model | precision | t_err (m) | t_err median (m) | along line of sight (m) | across (m) | frames |\n|---|---|---|---:|---:|---:|---:|---:|\n");
     for (lrf_return, name) in LRF_RETURNS {
-        for (k, e) in engines.iter().enumerate() {
-            let m = r.by_lrf_return(k, lrf_return);
+        for &k in ks {
+            let (e, m) = (&r.labels[k], r.by_lrf_return(k, lrf_return));
             s.push_str(&format!(
-                "| {name} | {} | {} | {:.3} | {:.3} | {:.3} | {} |\n",
-                e.model, e.precision, m.t_err_m, m.t_err_along_m, m.t_err_across_m, m.frames
+                "| {name} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {} |\n",
+                e.model, e.precision, m.t_err_m, m.t_err_median_m, m.t_err_along_m, m.t_err_across_m, m.frames
             ));
         }
     }
-    s.push_str(&format!(
-        "\nAlong and across: the parts of t̂ − t along and across the line of sight to the true centroid (mean absolute value, \
-         mean norm). `t` locates the body origin, {:.3} m from the geometric centroid: an estimate that knows the centroid \
-         exactly and nothing of the attitude scores that much.\n",
-        r.centroid_offset_m
-    ));
-    let diffs = paired_differences(engines, r);
+    let diffs = paired_differences(r, pipeline);
     if !diffs.is_empty() {
-        s.push_str("\n### Fusion − baseline on the same frames (mean, 95 % paired-bootstrap interval)\n\n");
+        s.push_str("\n#### Fusion − baseline on the same frames (mean, 95 % paired-bootstrap interval)\n\n");
         s.push_str("| case | precision | Δ t_err (m) | Δ φ_err (°) | Δ φ_err mod sym (°) |\n|---|---|---|---|---|\n");
         let interval = |v: [f64; 3], digits: usize| format!("{:+.*} [{:+.*}, {:+.*}]", digits, v[0], digits, v[1], digits, v[2]);
         for d in &diffs {
@@ -335,6 +474,33 @@ pub fn table1(engines: &[Engine], r: &Results, opt: &Options) -> String {
         }
         s.push_str("\nAn interval that contains 0 means the case does not separate the two models.\n");
     }
+}
+
+/// Table I (markdown): the pipelines (when shipped), then the full-frame networks alone, then the paper's.
+pub fn table1(r: &Results, opt: &Options) -> String {
+    let mut s = String::new();
+    s.push_str(&format!("## Table I — TMF (flight crate), seed {}, {} frames per case\n\n", opt.seed, opt.frames));
+    let pipelines = of_kind(r, true);
+    if !pipelines.is_empty() {
+        s.push_str(&format!(
+            "### Locate → crop → estimate on {SENSOR}×{SENSOR} sensor frames ({CROP}×{CROP} crops sized for {CROP_EXTENT_M} m)\n\n",
+            SENSOR = tmf_nostd::crop::SENSOR,
+            CROP = tmf_nostd::IMAGE
+        ));
+        section(&mut s, r, &pipelines, true);
+        s.push_str(&format!("\n### The full-frame networks alone ({0}×{0} frames; the pipelines' locators)\n\n", tmf_nostd::IMAGE));
+    }
+    section(&mut s, r, &of_kind(r, false), false);
+    s.push_str(
+        "\nφ_err mod sym: against the nearest of the four poses that Tango's near-symmetry about its body z axis \
+         makes look alike (`eval::BODY_Z_SYMMETRY`). A uniformly random attitude scores 126.5° plain and 93.7° modulo the symmetry.\n",
+    );
+    s.push_str(&format!(
+        "\nAlong and across: the parts of t̂ − t along and across the line of sight to the true centroid (mean absolute value, \
+         mean norm). `t` locates the body origin, {:.3} m from the geometric centroid: an estimate that knows the centroid \
+         exactly and nothing of the attitude scores that much.\n",
+        r.centroid_offset_m
+    ));
     s.push_str("\n## Table I — paper (TMF-Net, Blender/MATLAB data)\n\n");
     s.push_str("| case | baseline t_err (m) | baseline φ_err (°) | fusion t_err (m) | fusion φ_err (°) |\n|---|---:|---:|---:|---:|\n");
     for (case, bt, bp, ft, fp) in PAPER {
@@ -377,12 +543,13 @@ fn bootstrap_mean(d: &[f64], seed: u64) -> [f64; 3] {
     [mean, at(0.025), at(0.975)]
 }
 
-/// Paired differences for every precision that has both a fusion and a baseline engine.
-pub fn paired_differences(engines: &[Engine], r: &Results) -> Vec<PairedDifference> {
+/// Paired differences of the pipelines (`pipeline`) or the full-frame networks, for every precision
+/// that has both a fusion and a baseline engine of that kind.
+pub fn paired_differences(r: &Results, pipeline: bool) -> Vec<PairedDifference> {
     let mut out = Vec::new();
     for (case, per_engine) in &r.cases {
         for precision in crate::engines::PRECISIONS {
-            let find = |m: &str| engines.iter().position(|e| e.model == m && e.precision == precision);
+            let find = |m: &str| r.labels.iter().position(|e| e.model == m && e.precision == precision && e.pipeline == pipeline);
             let (Some(f), Some(b)) = (find("fusion"), find("baseline")) else { continue };
             let paired = |err: fn(&Record) -> f64, seed| {
                 let d: Vec<f64> = per_engine[f].iter().zip(&per_engine[b]).map(|(x, y)| err(x) - err(y)).collect();
@@ -400,13 +567,14 @@ pub fn paired_differences(engines: &[Engine], r: &Results) -> Vec<PairedDifferen
     out
 }
 
-/// `eval.json`: `cases.<case>.<model>.<precision>.{…}`, `range_bins`, `lrf_return` (`range`/`null`),
-/// `centroid_offset_m`, `cycle`, seed, frames, blob hashes.
-pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
+/// `cases`, `range_bins`, `lrf_return` and `fusion_minus_baseline` of the engines of one kind.
+fn kind_json(r: &Results, pipeline: bool) -> Map<String, Value> {
+    let ks = of_kind(r, pipeline);
     // `{model: {precision: summary of engine k}}`, the shape of every per-set entry.
     let by_model = |summary: &dyn Fn(usize) -> Summary| {
         let mut models = Map::new();
-        for (k, e) in engines.iter().enumerate() {
+        for &k in &ks {
+            let e = &r.labels[k];
             let entry = models.entry(e.model).or_insert_with(|| json!({}));
             entry[e.precision] = serde_json::to_value(summary(k)).unwrap_or(Value::Null);
         }
@@ -422,45 +590,65 @@ pub fn json(engines: &[Engine], r: &Results, opt: &Options) -> Value {
         .iter()
         .map(|&(lrf_return, name)| (name.to_string(), by_model(&|k| r.by_lrf_return(k, lrf_return))))
         .collect();
+    let mut m = Map::new();
+    m.insert("cases".into(), Value::Object(cases));
+    m.insert("range_bins".into(), Value::Object(bins));
+    m.insert("lrf_return".into(), Value::Object(lrf));
+    m.insert("fusion_minus_baseline".into(), serde_json::to_value(paired_differences(r, pipeline)).unwrap_or(Value::Null));
+    m
+}
+
+/// `eval.json`: the full-frame networks' `cases.<case>.<model>.<precision>.{…}`, `range_bins`,
+/// `lrf_return` (`range`/`null`) and `fusion_minus_baseline`; `pipeline` (when pipelines ran): the
+/// sensor and crop sizes and the same four keys for the pipelines; `centroid_offset_m`, `cycle`
+/// (one entry per angle, keyed by [`Label::name`] with `_` for spaces), seed, frames, blob hashes.
+pub fn json(r: &Results, opt: &Options) -> Value {
     let cycle: Vec<Value> = r
         .cycle
         .iter()
         .map(|(angle, per_engine)| {
             let mut v = json!({ "angle_deg": angle });
-            for (e, recs) in engines.iter().zip(per_engine) {
+            for (e, recs) in r.labels.iter().zip(per_engine) {
                 let m = summarise(recs);
-                v[format!("{}_{}", e.model, e.precision)] = json!({ "t_err_m": m.t_err_m, "rot_err_deg": m.rot_err_deg, "frames": m.frames });
+                v[e.name().replace(' ', "_")] = json!({ "t_err_m": m.t_err_m, "rot_err_deg": m.rot_err_deg, "frames": m.frames });
             }
             v
         })
         .collect();
-    let weights: Map<String, Value> = engines.iter().map(|e| (e.path.display().to_string(), json!(e.sha256))).collect();
-    json!({
+    let weights: Map<String, Value> = r.labels.iter().map(|e| (e.weights.0.clone(), json!(e.weights.1))).collect();
+    let mut j = json!({
         "seed": opt.seed,
         "frames_per_case": opt.frames,
         "cycle_frames_per_angle": opt.cycle_frames,
-        "cases": cases,
-        "range_bins": bins,
-        "lrf_return": lrf,
         "centroid_offset_m": r.centroid_offset_m,
         "cycle": cycle,
-        "fusion_minus_baseline": serde_json::to_value(paired_differences(engines, r)).unwrap_or(Value::Null),
         "weights_sha256": weights,
         "generator": tmf_sim::GENERATOR_VERSION,
-    })
+    });
+    for (k, v) in kind_json(r, false) {
+        j[k] = v;
+    }
+    if !of_kind(r, true).is_empty() {
+        let mut p = kind_json(r, true);
+        p.insert("sensor_px".into(), json!(tmf_nostd::crop::SENSOR));
+        p.insert("crop_px".into(), json!(tmf_nostd::IMAGE));
+        p.insert("crop_extent_m".into(), json!(CROP_EXTENT_M));
+        j["pipeline"] = Value::Object(p);
+    }
+    j
 }
 
 /// Write `table1.md`, `eval.json` and the Fig. 3 PNGs into `out`.
-pub fn write(engines: &[Engine], r: &Results, opt: &Options, out: &Path) -> anyhow::Result<String> {
+pub fn write(r: &Results, opt: &Options, out: &Path) -> anyhow::Result<String> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let table = table1(engines, r, opt);
+    let table = table1(r, opt);
     std::fs::write(out.join("table1.md"), &table)?;
-    std::fs::write(out.join("eval.json"), serde_json::to_string_pretty(&json(engines, r, opt))? + "\n")?;
+    std::fs::write(out.join("eval.json"), serde_json::to_string_pretty(&json(r, opt))? + "\n")?;
     let series = |pick: fn(&Summary) -> f64| -> Vec<(String, Vec<(f64, f64)>)> {
-        engines
+        r.labels
             .iter()
             .enumerate()
-            .map(|(k, e)| (format!("{} {}", e.model, e.precision), r.cycle.iter().map(|(a, pe)| (*a, pick(&summarise(&pe[k])))).collect()))
+            .map(|(k, e)| (e.name(), r.cycle.iter().map(|(a, pe)| (*a, pick(&summarise(&pe[k])))).collect()))
             .collect()
     };
     plot::lines(&out.join("fig3_translation.png"), "Translation error across the illumination cycle", "illumination-cycle angle (°)", "t_err (m)", &series(|m| m.t_err_m))?;

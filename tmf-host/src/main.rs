@@ -193,13 +193,16 @@ struct ConvertArgs {
 
 #[derive(Args)]
 struct InferArgs {
-    /// The blob.
+    /// The blob: a full-frame network (f32 or int8), or with `--pose` the pipeline's locator (f32).
     #[arg(long)]
     weights: PathBuf,
-    /// Visible image: 8-bit greyscale PNG, 128×128.
+    /// The crop pose network blob (f32): run locate → crop → estimate on 512×512 sensor frames.
+    #[arg(long)]
+    pose: Option<PathBuf>,
+    /// Visible image: 8-bit greyscale PNG, 128×128 (512×512 with `--pose`).
     #[arg(long)]
     visible: PathBuf,
-    /// Thermal image: 16-bit greyscale PNG of counts, 128×128.
+    /// Thermal image: 16-bit greyscale PNG of counts, 128×128 (512×512 with `--pose`).
     #[arg(long)]
     thermal: PathBuf,
     /// LRF range in metres.
@@ -266,6 +269,9 @@ fn convert(a: &ConvertArgs) -> anyhow::Result<()> {
 }
 
 fn infer(a: &InferArgs) -> anyhow::Result<()> {
+    if let Some(pose) = &a.pose {
+        return infer_pipeline(a, pose);
+    }
     let visible = tmf_host::images::read_visible(&a.visible)?;
     let thermal = tmf_host::images::read_thermal(&a.thermal)?;
     let range_m = if a.no_range { None } else { a.range };
@@ -281,6 +287,20 @@ fn infer(a: &InferArgs) -> anyhow::Result<()> {
     let mut state = Box::new(RunState::new());
     let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m });
     println!("{}", serde_json::to_string_pretty(&EstimateJson::new(&est, model.modalities()))?);
+    Ok(())
+}
+
+fn infer_pipeline(a: &InferArgs, pose: &Path) -> anyhow::Result<()> {
+    use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
+    let visible = tmf_host::images::read_sensor_visible(&a.visible)?;
+    let thermal = tmf_host::images::read_sensor_thermal(&a.thermal)?;
+    let range_m = if a.no_range { None } else { a.range };
+    let (locator, pose_blob) = (AlignedBytes::read(&a.weights)?, AlignedBytes::read(pose)?);
+    let pipeline = Pipeline::new_checked(locator.as_bytes(), pose_blob.as_bytes())
+        .map_err(|e| anyhow!("locator {}, pose network {}: {e}", a.weights.display(), pose.display()))?;
+    let e = pipeline.infer(&mut Box::new(PipelineState::new()), &SensorFrame { visible: &visible, thermal: &thermal, range_m });
+    let json = tmf_host::report::PipelineJson::new(&e, pipeline.modalities());
+    println!("{}", serde_json::to_string_pretty(&json)?);
     Ok(())
 }
 
@@ -412,10 +432,11 @@ fn eval(a: &EvalArgs) -> anyhow::Result<()> {
         bail!("--frames must be at least 1");
     }
     let engines = tmf_host::engines::discover(&a.weights_dir)?;
+    let pipelines = tmf_host::engines::discover_pipelines(&a.weights_dir)?;
     let opt = eval::Options::new(a.seed, a.frames);
     let t0 = std::time::Instant::now();
-    let results = eval::evaluate(&engines, &opt)?;
-    let table = eval::write(&engines, &results, &opt, &a.out)?;
+    let results = eval::evaluate(&engines, &pipelines, &opt)?;
+    let table = eval::write(&results, &opt, &a.out)?;
     println!("{table}");
     println!(
         "wrote {0}/table1.md, {0}/eval.json, {0}/fig3_translation.png, {0}/fig3_rotation.png in {1:.1} s",

@@ -72,3 +72,57 @@ impl EstimateJson {
         }
     }
 }
+
+/// What `tmf infer --pose` prints: the pipeline's pose, the crop it read, the locator's estimate.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct PipelineJson {
+    /// `fusion` or `visual`.
+    pub modalities: &'static str,
+    /// Translation `t` (m), camera frame.
+    pub t_m: [f32; 3],
+    /// Rotation `q`, scalar first.
+    pub q_wxyz: [f32; 4],
+    /// Pointing correction Δq, scalar first.
+    pub dq_wxyz: [f32; 4],
+    /// Angle of Δq in degrees.
+    pub pointing_error_deg: f32,
+    /// Target centroid (m), camera frame.
+    pub centroid_m: [f32; 3],
+    /// The 11 keypoints in crop pixels.
+    pub keypoints_px: Vec<[f32; 2]>,
+    /// RMS reprojection error of the pose solve (crop pixels).
+    pub rms_px: f32,
+    /// Translation, rotation and pointing valid (the pose solve succeeded).
+    pub valid: bool,
+    /// The crop window in sensor pixels: `[x0, y0, side]`.
+    pub crop_window: [i64; 3],
+    /// The distance (m) the crop was sized for.
+    pub crop_distance_m: f32,
+    /// That distance is the LRF range (admitted by the contention guard).
+    pub range_sized: bool,
+    /// The locator's own estimate on the binned frame.
+    pub locator: EstimateJson,
+}
+
+impl PipelineJson {
+    /// Build from a pipeline estimate.
+    pub fn new(e: &tmf_nostd::pipeline::PipelineEstimate, modalities: ModalitySet) -> Self {
+        let p = &e.pose;
+        let v = |x: &nalgebra::Vector3<f32>| [x.x, x.y, x.z];
+        PipelineJson {
+            modalities: modality_name(modalities),
+            t_m: v(&p.translation_m),
+            q_wxyz: wxyz(&p.rotation),
+            dq_wxyz: wxyz(&p.pointing),
+            pointing_error_deg: p.pointing_error_rad.to_degrees(),
+            centroid_m: v(&p.centroid_m),
+            keypoints_px: p.keypoints_px.to_vec(),
+            rms_px: p.rms_px,
+            valid: p.flags.translation_valid && p.flags.rotation_valid && p.flags.pointing_valid,
+            crop_window: [i64::from(e.window.x0()), i64::from(e.window.y0()), i64::from(e.window.side())],
+            crop_distance_m: e.crop_distance_m,
+            range_sized: e.range_sized,
+            locator: EstimateJson::new(&e.locator, modalities),
+        }
+    }
+}

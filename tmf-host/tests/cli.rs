@@ -156,3 +156,41 @@ fn convert_int8_needs_calibration_frames() {
     let empty = tempfile::tempdir().unwrap();
     fails_with(&["convert", "--safetensors", st.to_str().unwrap(), "--int8", "--calib", empty.path().to_str().unwrap(), "--out", "x.postcard"], "no .safetensors files");
 }
+
+/// A simulator sensor frame as the two PNGs `tmf infer --pose` reads.
+fn sensor_pngs(dir: &Path, f: &tmf_sim::Frame) -> (String, String) {
+    let side = tmf_nostd::crop::SENSOR as u32;
+    let v = image::GrayImage::from_raw(side, side, f.visible.clone()).unwrap();
+    let t = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(side, side, f.thermal.clone()).unwrap();
+    let (vp, tp) = (dir.join("sensor-v.png"), dir.join("sensor-t.png"));
+    v.save(&vp).unwrap();
+    t.save(&tp).unwrap();
+    (vp.display().to_string(), tp.display().to_string())
+}
+
+#[test]
+fn infer_runs_the_pipeline_on_sensor_frames() {
+    use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
+    let im = images();
+    let sim = tmf_sim::Simulator::new(tmf_sim::Config::new(tmf_sim::CaseSel::A));
+    let f = sim.sensor_frame(5, 1);
+    let (v, t) = sensor_pngs(&im.dir, &f);
+    let locator = root().join("weights/tmf-net-s.f32.postcard").display().to_string();
+    let pose = root().join("fixtures/blobs/crop-fusion-random.f32.postcard").display().to_string();
+    let j = json(&tmf(&["infer", "--weights", &locator, "--pose", &pose, "--visible", &v, "--thermal", &t, "--range", "9.25"]));
+    // The same bits as the library on the same frame: the PNGs carry the frame unchanged.
+    let (lb, pb) = (tmf_host::aligned::AlignedBytes::read(Path::new(&locator)).unwrap(), tmf_host::aligned::AlignedBytes::read(Path::new(&pose)).unwrap());
+    let p = Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap();
+    let frame = SensorFrame { visible: f.visible.as_slice().try_into().unwrap(), thermal: f.thermal.as_slice().try_into().unwrap(), range_m: Some(9.25) };
+    let e = p.infer(&mut Box::new(PipelineState::new()), &frame);
+    let t_m: Vec<f32> = j["t_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+    assert_eq!(t_m, [e.pose.translation_m.x, e.pose.translation_m.y, e.pose.translation_m.z]);
+    assert_eq!(j["crop_window"][2].as_i64(), Some(i64::from(e.window.side())));
+    assert_eq!(j["range_sized"].as_bool(), Some(e.range_sized));
+    assert_eq!(j["keypoints_px"].as_array().unwrap().len(), 11);
+    assert_eq!(j["locator"]["modalities"], "fusion");
+    // Full-frame images are not sensor frames; a visual locator does not pair with a fusion pose network.
+    fails_with(&["infer", "--weights", &locator, "--pose", &pose, "--visible", &im.visible, "--thermal", &im.thermal, "--no-range"], "expected 512x512 pixels, got 128x128");
+    let visual = root().join("weights/visual-baseline.f32.postcard").display().to_string();
+    fails_with(&["infer", "--weights", &visual, "--pose", &pose, "--visible", &v, "--thermal", &t, "--no-range"], "different modality sets");
+}
