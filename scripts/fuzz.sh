@@ -2,12 +2,13 @@
 # Fuzz the flight crate with cargo-fuzz (libFuzzer, nightly) for a given time.
 #
 #   scripts/fuzz.sh TARGET SECONDS [extra libFuzzer flags]
-#   TARGET: blob_loader | inference
+#   TARGET: blob_loader | inference | pipeline
 #
 # The committed corpus is fuzz/corpus/TARGET; new interesting inputs are added to it (commit
 # the minimised corpus: `cargo +nightly fuzz cmin TARGET`). For blob_loader the shipped and
-# fixture blobs are also used as seeds (from a scratch directory, so they are not copied into
-# the committed corpus). A crash leaves its input in fuzz/artifacts/TARGET and fails the run.
+# fixture blobs are also used as seeds, and for pipeline a few frame headers and the crop pose
+# blobs in its loader mode (from a scratch directory, so they are not copied into the committed
+# corpus). A crash leaves its input in fuzz/artifacts/TARGET and fails the run.
 # Installs the nightly toolchain and cargo-fuzz when they are missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,9 +19,9 @@ rustup toolchain list | grep -q '^nightly' || rustup toolchain install nightly -
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked --version 0.13.2
 mkdir -p "fuzz/corpus/$target"
 seeds=()
+scratch=$(mktemp -d)
+trap 'rm -rf "$scratch"' EXIT
 if [ "$target" = blob_loader ]; then
-    scratch=$(mktemp -d)
-    trap 'rm -rf "$scratch"' EXIT
     # Input layout (fuzz_targets/blob_loader.rs): one mode byte, then the blob.
     for b in fixtures/blobs/*.postcard weights/*.postcard; do
         for mode in 0 1; do
@@ -28,7 +29,19 @@ if [ "$target" = blob_loader ]; then
         done
     done
     seeds=("$scratch")
-    set -- -max_len=1100000 "$@"
+    set -- -max_len=1300000 "$@"
+elif [ "$target" = pipeline ]; then
+    # Input layout (fuzz_targets/pipeline.rs): mode byte; inference: range bits, presence, pixels;
+    # loader (mode 2): a blob.
+    for mode in 0 1; do
+        printf "\\x0$mode\\x00\\x00\\x10\\x41\\x01\\x80\\x40\\x20\\x10" > "$scratch/frame-$mode"
+        printf "\\x0$mode\\x00\\x00\\xc0\\x7f\\x01\\xff\\x00" > "$scratch/nan-$mode"
+    done
+    for b in fixtures/blobs/crop-*.f32.postcard weights/*-crop.f32.postcard; do
+        { printf "\\x02"; cat "$b"; } > "$scratch/loader-$(basename "$b")"
+    done
+    seeds=("$scratch")
+    set -- -max_len=1300000 "$@"
 fi
 cd fuzz
 cargo +nightly fuzz run -O "$target" "corpus/$target" "${seeds[@]}" -- \

@@ -1,8 +1,10 @@
-//! The crop pose network (`tmf_nostd::CropModel`), tiers 1 and 2: its raw keypoint and tie-break
-//! outputs against the PyTorch reference (`training/tmf_net.py` `CropPoseNet`, float64, written by
-//! `training/make_golden.py --crop`) within the crate's tier-1 tolerance, and every output (heads and
-//! the PnP decode) bit for bit against the frozen `fixtures/tier2/crop-M.json` in every build; the
-//! blob `tmf convert` makes from the fixture weights loads only as a crop pose network.
+//! The crop pose network (`tmf_nostd::CropModel`), tiers 1 and 2, for the random-init fixture
+//! networks and the shipped ones: its raw keypoint and tie-break outputs against the PyTorch
+//! reference (`training/tmf_net.py` `CropPoseNet`, float64, written by `training/make_golden.py
+//! --crop`, with `--trained` for the shipped weights) within the crate's tier-1 tolerance, and every
+//! output (heads and the PnP decode) bit for bit against the frozen `fixtures/tier2/SET.json` in
+//! every build; the blob `tmf convert` makes from the fixture weights loads only as a crop pose
+//! network; the shipped crop blobs are their safetensors converted and bind with their locators.
 
 use std::path::{Path, PathBuf};
 use tmf_host::aligned::AlignedBytes;
@@ -17,43 +19,77 @@ fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// The golden sets: `(name, modality set, weights)`. `crop-fusion` / `crop-visual` are the
+/// random-init fixture networks, `trained-crop-*` the shipped crop pose networks (their
+/// activations have the trained ranges); the fixture names their tier-1 and tier-2 files.
+const SETS: [(&str, &str, &str); 4] = [
+    ("crop-fusion", "fusion", "fixtures/models/crop-fusion-random.safetensors"),
+    ("crop-visual", "visual", "fixtures/models/crop-visual-random.safetensors"),
+    ("trained-crop-fusion", "fusion", "weights/tmf-net-s-crop.safetensors"),
+    ("trained-crop-visual", "visual", "weights/visual-baseline-crop.safetensors"),
+];
+
+/// A set's weights as `tmf convert` makes them.
+fn convert(set: &str) -> AlignedBytes {
+    let (_, _, path) = SETS.iter().find(|s| s.0 == set).unwrap();
+    AlignedBytes::from_bytes(&tmf_host::convert::safetensors_to_blob(&read(&root().join(path))).unwrap())
+}
+
 /// The fixture weights as `tmf convert` makes them (only the fusion blob is committed).
 fn blob(modalities: &str) -> AlignedBytes {
-    let st = read(&root().join(format!("fixtures/models/crop-{modalities}-random.safetensors")));
-    AlignedBytes::from_bytes(&tmf_host::convert::safetensors_to_blob(&st).unwrap())
+    convert(&format!("crop-{modalities}"))
 }
 
-fn tier1(modalities: &str) -> CropTier1 {
-    CropTier1::read(&root().join(format!("fixtures/tier1/crop-{modalities}.safetensors"))).unwrap()
+fn tier1(set: &str) -> CropTier1 {
+    let set = if set.contains("crop") { set.to_string() } else { format!("crop-{set}") };
+    CropTier1::read(&root().join(format!("fixtures/tier1/{set}.safetensors"))).unwrap()
 }
 
-fn tier2(modalities: &str) -> Tier2 {
-    serde_json::from_slice(&read(&root().join(format!("fixtures/tier2/crop-{modalities}.json")))).unwrap()
+fn tier2(set: &str) -> Tier2 {
+    let set = if set.contains("crop") { set.to_string() } else { format!("crop-{set}") };
+    serde_json::from_slice(&read(&root().join(format!("fixtures/tier2/{set}.json")))).unwrap()
 }
 
 #[test]
 fn tier1_matches_pytorch() {
-    for m in ["fusion", "visual"] {
-        let blob = blob(m);
+    for (set, m, _) in SETS {
+        let blob = convert(set);
         let model = CropModel::new_checked(blob.as_bytes()).unwrap();
-        let t1 = tier1(m);
+        let t1 = tier1(set);
         assert_eq!(t1.modalities, m);
-        assert!(t1.cases.len() >= 16, "{m}: {} cases", t1.cases.len());
+        assert!(t1.cases.len() >= 16, "{set}: {} cases", t1.cases.len());
         let e = fixtures::crop_tier1_error(&model, &t1).unwrap();
-        eprintln!("crop-{m}: max |crate − PyTorch| {e:.2e}");
-        assert!(e <= TIER1_TOLERANCE, "crop-{m}: {e} exceeds {TIER1_TOLERANCE}");
+        eprintln!("{set}: max |crate − PyTorch| {e:.2e}");
+        let failures = fixtures::crop_tier1_failures(&model, &t1).unwrap();
+        let bounds = t1.tier1_bounds();
+        eprintln!("{set}: bounds (keypoints, tie-break) {bounds:?}");
+        assert!(failures.is_empty(), "{set}: (case, errors, bounds) {failures:?}");
+        // Only the trained sets record PyTorch's own f32 error; the keypoints, the head the pose
+        // comes from, are held to the tolerance in every set.
+        assert!(set.starts_with("trained") || t1.f32_reference_err.is_none(), "{set}");
+        assert_eq!(bounds[0], TIER1_TOLERANCE, "{set}: keypoint bound");
     }
 }
 
 #[test]
 fn tier2_reproduces_frozen_bits() {
-    for m in ["fusion", "visual"] {
-        let blob = blob(m);
+    for (set, _, _) in SETS {
+        let blob = convert(set);
         let model = CropModel::new_checked(blob.as_bytes()).unwrap();
-        let frozen = tier2(m);
-        assert_eq!(frozen.provenance.blob_sha256, fixtures::sha256_hex(blob.as_bytes()), "crop-{m}: tier 2 was frozen for another blob");
-        let bad = fixtures::crop_tier2_mismatches(&model, &tier1(m), &frozen).unwrap();
-        assert!(bad.is_empty(), "crop-{m}: bits differ on {bad:?}");
+        let frozen = tier2(set);
+        assert_eq!(frozen.provenance.blob_sha256, fixtures::sha256_hex(blob.as_bytes()), "{set}: tier 2 was frozen for another blob");
+        let bad = fixtures::crop_tier2_mismatches(&model, &tier1(set), &frozen).unwrap();
+        assert!(bad.is_empty(), "{set}: bits differ on {bad:?}");
+    }
+}
+
+#[test]
+fn the_shipped_crop_blobs_are_what_convert_makes_and_pair_with_their_locators() {
+    for (stem, set) in [("tmf-net-s", "trained-crop-fusion"), ("visual-baseline", "trained-crop-visual")] {
+        let shipped = AlignedBytes::read(&root().join(format!("weights/{stem}-crop.f32.postcard"))).unwrap();
+        assert!(shipped.as_bytes() == convert(set).as_bytes(), "weights/{stem}-crop.f32.postcard is stale: reconvert it");
+        let locator = AlignedBytes::read(&root().join(format!("weights/{stem}.f32.postcard"))).unwrap();
+        assert!(tmf_nostd::pipeline::Pipeline::new_checked(locator.as_bytes(), shipped.as_bytes()).is_ok(), "{stem}");
     }
 }
 

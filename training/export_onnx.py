@@ -3,8 +3,11 @@
     python training/export_onnx.py IN.safetensors OUT.onnx
 
 Inputs: `visible` uint8 [B,128,128], `thermal` int32 [B,128,128] (counts), `range_m` float32
-[B], `range_present` bool [B] (the visual baseline's graph has only `visible`). Outputs: `translation` [B,3] (t / range_scale), `rotation`
-[B,4], `pointing` [B,4] — the raw heads, as the flight crate's `HeadOutputs`.
+[B], `range_present` bool [B] (the visual baseline's graph has only `visible`). Outputs of a
+full-frame network: `translation` [B,3] (t / range_scale), `rotation` [B,4], `pointing` [B,4] —
+the raw heads, as the flight crate's `HeadOutputs`; of a crop pose network (its inputs are the
+128×128 crops): `keypoints` [B,22] (normalised crop pixels) and `tie_break` [B,4] logits, as the
+crate's `KeypointHeads` (the PnP that turns them into a pose is the crate's, not the graph's).
 After export the script runs both PyTorch and ONNX Runtime on random inputs and fails if
 they differ by more than ONNX_TOLERANCE.
 """
@@ -15,7 +18,7 @@ import sys
 import numpy as np
 import torch
 
-from tmf_net import load_safetensors
+from tmf_net import CropPoseNet, load_safetensors
 
 # Both engines compute in f32 with their own kernel orders; 1e-5 absolute on O(1) outputs
 # is ~30x the observed f32 disagreement (3e-7) and far below any semantic difference.
@@ -28,8 +31,12 @@ class Wrapped(torch.nn.Module):
         self.m = m
 
     def forward(self, visible, thermal, range_m, range_present):
-        t, q, dq, _ = self.m(visible, thermal, range_m, range_present)
-        return t, q, dq
+        out = self.m(visible, thermal, range_m, range_present)
+        return out[:2] if isinstance(self.m, CropPoseNet) else out[:3]
+
+
+def output_names(model) -> list[str]:
+    return ["keypoints", "tie_break"] if isinstance(model, CropPoseNet) else ["translation", "rotation", "pointing"]
 
 
 def export(src: str, dst: str) -> float:
@@ -39,9 +46,9 @@ def export(src: str, dst: str) -> float:
           torch.full((b,), 10.0), torch.ones(b, dtype=torch.bool))
     torch.onnx.export(Wrapped(model), ex, dst, opset_version=17, dynamo=False,
                       input_names=["visible", "thermal", "range_m", "range_present"],
-                      output_names=["translation", "rotation", "pointing"],
+                      output_names=output_names(model),
                       dynamic_axes={n: {0: "batch"} for n in ["visible", "thermal", "range_m", "range_present",
-                                                              "translation", "rotation", "pointing"]})
+                                                              *output_names(model)]})
     import onnxruntime as ort
 
     rng = np.random.default_rng(0)

@@ -20,7 +20,13 @@ The crop pose network (`CropPoseNet`: convolutional visible stem, keypoint and t
     python training/make_golden.py --crop --out fixtures
 
 writes fixtures/models/crop-M-random.safetensors and fixtures/tier1/crop-M.safetensors (the same
-cases as 128×128 crops; expected raw keypoints and tie-break logits in float64).
+cases as 128×128 crops; expected raw keypoints and tie-break logits in float64). And for the
+shipped crop pose networks, on the synthetic cases plus real crops (a crop shard of the pilot's
+`crop_pilot` example):
+
+    python training/make_golden.py --trained weights --crop --frames CROP_SHARD.safetensors --out fixtures
+
+writes fixtures/tier1/trained-crop-{fusion,visual}.safetensors for weights/{tmf-net-s,visual-baseline}-crop.
 """
 from __future__ import annotations
 
@@ -144,15 +150,25 @@ def write_tier1(model, modalities, cs, path, model_ref, seed):
     return ref, vis, tir, rng_m, present
 
 
-def write_crop_tier1(model, modalities, cs, path, model_ref, seed):
+def write_crop_tier1(model, modalities, cs, path, model_ref, seed, f32_reference=False):
+    """With `f32_reference`, also PyTorch's own float32 outputs (`reference_f32.raw.*`, stored as
+    float64): the crate's tier-1 bound on a case where f32 rounding alone moves the reference by
+    more than the tolerance (`CropCase::tier1_bound` in tmf-host/src/fixtures.rs)."""
     vis, tir, rng_m, present = stack(cs)
+    tensors = {}
+    if f32_reference:
+        with torch.no_grad():
+            kp32, tie32, _ = model.float()(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
+                                           torch.from_numpy(rng_m), torch.from_numpy(present))
+        tensors |= {"reference_f32.raw.keypoints": kp32.double().numpy(),
+                    "reference_f32.raw.tie_break": tie32.double().numpy()}
     ref = model.double()
     with torch.no_grad():
         kp, tie, used = ref(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
                             torch.from_numpy(rng_m.astype(np.float64)), torch.from_numpy(present))
-    tensors = {"visible": vis, "thermal": tir, "range_m": rng_m, "range_present": present.astype(np.uint8),
-               "expected.raw.keypoints": kp.numpy(), "expected.raw.tie_break": tie.numpy(),
-               "expected.range_used": used.numpy().astype(np.uint8)}
+    tensors |= {"visible": vis, "thermal": tir, "range_m": rng_m, "range_present": present.astype(np.uint8),
+                "expected.raw.keypoints": kp.numpy(), "expected.raw.tie_break": tie.numpy(),
+                "expected.range_used": used.numpy().astype(np.uint8)}
     meta = {"cases": json.dumps([c[0] for c in cs]), "modalities": modalities, "model": model_ref, "seed": seed,
             "stage": "crop", "reference": f"training/tmf_net.py CropPoseNet in float64, torch {torch.__version__}"}
     save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, path, metadata=meta)
@@ -168,7 +184,7 @@ def main():
     os.makedirs(f"{args.out}/models", exist_ok=True)
     os.makedirs(f"{args.out}/tier1", exist_ok=True)
     cs = cases()
-    if args.crop:
+    if args.crop and not args.trained:
         for modalities in CROP_SEEDS:
             model = random_model(modalities, crop=True)
             export_safetensors(model, f"{args.out}/models/crop-{modalities}-random.safetensors")
@@ -181,6 +197,13 @@ def main():
         if not args.frames:
             raise SystemExit("--trained needs --frames SHARD.safetensors")
         cs = cs + sim_frames(args.frames)
+        if args.crop:
+            for modalities, stem in TRAINED.items():
+                model = load_safetensors(f"{args.trained}/{stem}-crop.safetensors").eval()
+                write_crop_tier1(model, modalities, cs, f"{args.out}/tier1/trained-crop-{modalities}.safetensors",
+                                 f"weights/{stem}-crop.safetensors", "trained", f32_reference=True)
+                print(f"trained-crop-{modalities}: cases {len(cs)}")
+            return
         for modalities, stem in TRAINED.items():
             model = load_safetensors(f"{args.trained}/{stem}.safetensors").eval()
             write_tier1(model, modalities, cs, f"{args.out}/tier1/trained-{modalities}.safetensors",

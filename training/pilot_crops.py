@@ -285,25 +285,30 @@ def main():
     torch.set_num_threads(a.threads)
     os.makedirs(a.out, exist_ok=True)
     tr, va = load(a.train), load(a.val)
-    v = tr["visible"][:4096].float() / 255
+    ck_path, log_path = os.path.join(a.out, "checkpoint.pt"), os.path.join(a.out, "log.csv")
+    ck = torch.load(ck_path, weights_only=False) if os.path.exists(ck_path) else None
+    # The input normalisation is the first run's (kept in the checkpoint): a run resumed on other
+    # shards goes on with the statistics it was trained with. Checkpoints from before it was kept
+    # take it from the shards given.
+    norm = ck.get("norm") if ck else None
+    if norm is None:
+        v = tr["visible"][:4096].float() / 255
+        norm = [float(v.mean()), float(v.std())]
+        if a.variant == "fusion":
+            th = tr["thermal"][:4096].float() / 16383.0
+            norm += [float(th.mean()), float(th.std())]
     torch.manual_seed(a.seed)
     dev = torch.device(a.device)
-    if a.variant == "fusion":
-        th = tr["thermal"][:4096].float() / 16383.0
-        net = FusionNet(float(v.mean()), float(v.std()), float(th.mean()), float(th.std())).to(dev)
-    else:
-        net = PilotNet(a.variant, float(v.mean()), float(v.std())).to(dev)
+    net = (FusionNet(*norm) if a.variant == "fusion" else PilotNet(a.variant, *norm)).to(dev)
     # CPU: the process's CPU time (equal compute beside other work); CUDA: wall time.
     clock = time.process_time if dev.type == "cpu" else time.time
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.05)
     budget, warm = a.minutes * 60, 300
-    ck_path, log_path = os.path.join(a.out, "checkpoint.pt"), os.path.join(a.out, "log.csv")
     step, elapsed = 0, 0.0
     g = torch.Generator().manual_seed(a.seed)
-    if a.export and not os.path.exists(ck_path):
+    if a.export and ck is None:
         raise SystemExit(f"--export: no checkpoint in {a.out}")
-    if os.path.exists(ck_path):
-        ck = torch.load(ck_path, weights_only=False)
+    if ck is not None:
         net.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"]); g.set_state(ck["gen"])
         step, elapsed = ck["step"], ck["elapsed"]
         print(f"resumed at step {step} ({elapsed / 60:.1f} min)")
@@ -358,7 +363,7 @@ def main():
             run, run_n = 0.0, 0
             tmp = ck_path + ".tmp"
             torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": g.get_state(), "step": step,
-                        "elapsed": elapsed, "variant": a.variant}, tmp)
+                        "elapsed": elapsed, "variant": a.variant, "norm": norm}, tmp)
             os.replace(tmp, ck_path)
             plot(log_path, os.path.join(a.out, "curve.png"),
                  f"pilot {a.variant} ({'crops, fusion' if a.variant == 'fusion' else 'crops, visible'})")

@@ -1,17 +1,56 @@
 #!/usr/bin/env bash
-# Turn finished training runs into the shipped weights:
+# Turn finished training runs into the shipped weights.
+#
+# Full-frame networks (the pipeline's locators), from train.py runs:
+#   training/ship.sh RUNS [PYTHON]
 #   RUNS/fusion/model.safetensors  -> weights/tmf-net-s.{safetensors,onnx,f32.postcard}
 #   RUNS/visual/model.safetensors  -> weights/visual-baseline.{safetensors,onnx,f32.postcard}
-# Usage: training/ship.sh RUNS [PYTHON]
+#
+# Crop pose networks, from pilot_crops.py runs (their checkpoint.pt; the run's training shards,
+# named in its args.json, must be present: they give the input normalisation):
+#   training/ship.sh --crop FUSION_RUN VISUAL_RUN [PYTHON]
+#   FUSION_RUN (variant fusion)  -> weights/tmf-net-s-crop.{safetensors,onnx,f32.postcard}
+#   VISUAL_RUN (variant kpconv)  -> weights/visual-baseline-crop.{safetensors,onnx,f32.postcard}
+#   and their golden tiers fixtures/tier1/trained-crop-{fusion,visual}.safetensors, fixtures/tier2/trained-crop-*.json
 set -euo pipefail
 cd "$(dirname "$0")/.."
-runs=${1:?usage: training/ship.sh RUNS [PYTHON]}
-py=${2:-python3}
 mkdir -p weights
 cargo build --release -q -p tmf-host --bin tmf
+
+# safetensors -> ONNX (checked in ONNX Runtime) and the f32 blob (checked by loading it).
+finish() {
+  local stem=$1 py=$2
+  (cd training && "$py" export_onnx.py "../weights/$stem.safetensors" "../weights/$stem.onnx")
+  ./target/release/tmf convert --safetensors "weights/$stem.safetensors" --out "weights/$stem.f32.postcard"
+}
+
+if [ "${1:-}" = --crop ]; then
+  fusion=$(realpath "${2:?usage: training/ship.sh --crop FUSION_RUN VISUAL_RUN [PYTHON]}")
+  visual=$(realpath "${3:?usage: training/ship.sh --crop FUSION_RUN VISUAL_RUN [PYTHON]}")
+  py=${4:-python3}
+  for pair in "$fusion:tmf-net-s-crop" "$visual:visual-baseline-crop"; do
+    run=${pair%%:*}; stem=${pair#*:}
+    read -r variant train val < <("$py" -c 'import json, sys; a = json.load(open(sys.argv[1])); print(a["variant"], a["train"], a["val"])' "$run/args.json")
+    # args.json names the shards relative to training/, where the run was started.
+    (cd training && "$py" pilot_crops.py --variant "$variant" --train "$train" --val "$val" --out "$run" --export "../weights/$stem.safetensors")
+    finish "$stem" "$py"
+  done
+  # The shipped networks' golden tiers: PyTorch (tier 1, on the synthetic cases plus real crops of
+  # the fusion run's validation shard) and the crate's frozen bits (tier 2).
+  val=$("$py" -c 'import json, sys; print(json.load(open(sys.argv[1]))["val"])' "$fusion/args.json")
+  (cd training && "$py" make_golden.py --trained ../weights --crop --frames "$val/shard-00000.safetensors" --out ../fixtures)
+  for pair in fusion:tmf-net-s visual:visual-baseline; do
+    m=${pair%%:*}; stem=${pair#*:}
+    ./target/release/tmf golden --weights "weights/$stem-crop.f32.postcard" --tier1 "fixtures/tier1/trained-crop-$m.safetensors" \
+      --freeze "fixtures/tier2/trained-crop-$m.json" --reason "shipped crop pose network ($stem-crop), frozen when it shipped (training/ship.sh --crop); tier 1 within its bounds"
+  done
+  exit 0
+fi
+
+runs=${1:?usage: training/ship.sh RUNS [PYTHON]}
+py=${2:-python3}
 for pair in fusion:tmf-net-s visual:visual-baseline; do
   run=${pair%%:*}; stem=${pair#*:}
   cp "$runs/$run/model.safetensors" "weights/$stem.safetensors"
-  (cd training && "$py" export_onnx.py "../weights/$stem.safetensors" "../weights/$stem.onnx")
-  ./target/release/tmf convert --safetensors "weights/$stem.safetensors" --out "weights/$stem.f32.postcard"
+  finish "$stem" "$py"
 done

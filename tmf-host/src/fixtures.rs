@@ -168,6 +168,9 @@ pub struct CropTier1 {
     pub modalities: String,
     /// The cases.
     pub cases: Vec<CropCase>,
+    /// `[keypoints, tie-break]`: `max |PyTorch f32 − PyTorch f64|` of each head over all cases,
+    /// where the fixture records PyTorch's own f32 forward pass (the trained sets).
+    pub f32_reference_err: Option<[f64; 2]>,
 }
 
 /// The crop window every crop golden case is decoded in (the raw heads do not depend on it; the pose
@@ -183,6 +186,12 @@ impl CropTier1 {
         let (st, inputs) = read_inputs(&bytes)?;
         let used = tensor(&st, "expected.range_used")?.data().to_vec();
         let (kp, tie) = (f64s(&st, "expected.raw.keypoints")?, f64s(&st, "expected.raw.tie_break")?);
+        // Optional: PyTorch's f32 outputs (as float64), written for the trained sets.
+        let d = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        let f32_reference_err = match (f64s(&st, "reference_f32.raw.keypoints"), f64s(&st, "reference_f32.raw.tie_break")) {
+            (Ok(k), Ok(t)) if k.len() == kp.len() && t.len() == tie.len() => Some([d(&k, &kp), d(&t, &tie)]),
+            _ => None,
+        };
         let cases = inputs
             .names
             .into_iter()
@@ -190,7 +199,18 @@ impl CropTier1 {
             .enumerate()
             .map(|(i, (name, (visible, thermal, range_m)))| CropCase { name, visible, thermal, range_m, keypoints: row(&kp, i), tie_break: row(&tie, i), range_used: used[i] != 0 })
             .collect();
-        Ok(CropTier1 { modalities: inputs.modalities, cases })
+        Ok(CropTier1 { modalities: inputs.modalities, cases, f32_reference_err })
+    }
+
+    /// The tier-1 bounds `[keypoints, tie-break]`: [`TIER1_TOLERANCE`], or for a head whose
+    /// PyTorch f32 forward pass is farther than that from its f64 one on this fixture, that
+    /// distance. `TIER1_TOLERANCE` assumes the ~1e-6 error growth of well-conditioned weights; a
+    /// trained head can amplify f32 rounding beyond it (measured: the shipped visual crop network's
+    /// tie-break logits, up to 6.4 in magnitude, lie up to 2.0e-5 from float64 in PyTorch's own f32
+    /// pass, its keypoints within 3.6e-6), and the crate is then asked to be no less accurate than
+    /// the reference framework in the same precision.
+    pub fn tier1_bounds(&self) -> [f64; 2] {
+        self.f32_reference_err.map_or([TIER1_TOLERANCE; 2], |e| e.map(|v| v.max(TIER1_TOLERANCE)))
     }
 
     /// Whether `path` is a crop-network tier-1 file (its `stage` metadata is `crop`).
@@ -205,18 +225,31 @@ pub fn crop_run(model: &CropModel<'_>, state: &mut CropRunState, case: &CropCase
     model.infer(state, &Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m }, &crop_golden_window())
 }
 
-/// The largest `|crate − PyTorch|` over every raw output of every case; also checks the range flag.
-pub fn crop_tier1_error(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<f64> {
+/// `max |crate − PyTorch f64|` of each head `[keypoints, tie-break]` on each case: `(case, errors)`;
+/// also checks the range flag.
+pub fn crop_tier1_errors(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<Vec<(String, [f64; 2])>> {
     let mut state = Box::new(CropRunState::new());
-    let mut worst = 0.0f64;
+    let mut out = Vec::new();
     for case in &fixture.cases {
         let est = crop_run(model, &mut state, case);
         if est.flags.range_used != case.range_used {
             bail!("case {}: range_used {} but PyTorch used {}", case.name, est.flags.range_used, case.range_used);
         }
-        worst = worst.max(max_err(&est.raw.keypoints, &case.keypoints)).max(max_err(&est.raw.tie_break, &case.tie_break));
+        out.push((case.name.clone(), [max_err(&est.raw.keypoints, &case.keypoints), max_err(&est.raw.tie_break, &case.tie_break)]));
     }
-    Ok(worst)
+    Ok(out)
+}
+
+/// The largest `|crate − PyTorch|` over every raw output of every case; also checks the range flag.
+pub fn crop_tier1_error(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<f64> {
+    Ok(crop_tier1_errors(model, fixture)?.iter().flat_map(|c| c.1).fold(0.0, f64::max))
+}
+
+/// The cases with a head farther from PyTorch than its bound ([`CropTier1::tier1_bounds`]):
+/// `(case, errors, bounds)`; empty when tier 1 passes.
+pub fn crop_tier1_failures(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<Vec<(String, [f64; 2], [f64; 2])>> {
+    let bounds = fixture.tier1_bounds();
+    Ok(crop_tier1_errors(model, fixture)?.into_iter().filter(|(_, e)| e[0] > bounds[0] || e[1] > bounds[1]).map(|(n, e)| (n, e, bounds)).collect())
 }
 
 /// The bits of every output of one crop estimate, in a fixed order: raw keypoints (22), raw

@@ -388,8 +388,8 @@ fn golden_crop(a: &GoldenArgs) -> anyhow::Result<()> {
     let tier1 = fixtures::CropTier1::read(&a.tier1)?;
     let error = fixtures::crop_tier1_error(&model, &tier1)?;
     println!("tier 1 (crop pose network): {} cases, max |crate - PyTorch(f64)|: {error:.3e}", tier1.cases.len());
-    if error > fixtures::TIER1_TOLERANCE {
-        bail!("tier 1 fails: {error} > {}", fixtures::TIER1_TOLERANCE);
+    if let Some((case, e, bounds)) = fixtures::crop_tier1_failures(&model, &tier1)?.first() {
+        bail!("tier 1 fails: case {case}: errors (keypoints, tie-break) {e:?}, bounds {bounds:?}");
     }
     tier2(a, &blob, |p| fixtures::crop_freeze(&model, &tier1, p), |f| fixtures::crop_tier2_mismatches(&model, &tier1, f))
 }
