@@ -7,6 +7,7 @@
 #   scripts/make-int8.sh weights SHARD_DIR  weights/tmf-net-s.safetensors → weights/tmf-net-s.int8.postcard,
 #                                           weights/visual-baseline.safetensors → weights/visual-baseline.int8.postcard,
 #                                           calibrated on the simulator shards in SHARD_DIR
+#                                           (128×128: `tmf simulate --image render`)
 # Each conversion writes its calibration report (all range methods, the one kept) beside the blob.
 set -euo pipefail
 cd "$(dirname "$0")/.."

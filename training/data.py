@@ -24,6 +24,10 @@ def load_dir(path: str) -> dict[str, torch.Tensor]:
     if not files:
         raise SystemExit(f"no shards in {path}")
     parts = [load_file(f) for f in files]
+    side = parts[0]["visible"].shape[-1]
+    if side != 128:
+        raise SystemExit(f"{path}: {side}×{side} images; the networks read 128×128 "
+                         "(make the shards with `tmf simulate --image render` or `--image binned`)")
     out = {}
     for k in FIELDS:
         a = np.concatenate([p[k] for p in parts])

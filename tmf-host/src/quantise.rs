@@ -54,7 +54,11 @@ pub fn read_frames_file(path: &Path) -> anyhow::Result<Vec<InputFrame>> {
     }
     let n = vis.shape().first().copied().unwrap_or(0);
     if vis.shape() != [n, IMAGE, IMAGE] || tir.shape() != [n, IMAGE, IMAGE] || rng.shape() != [n] || valid.shape() != [n] {
-        bail!("{}: shapes must be [N,{IMAGE},{IMAGE}] and [N]", path.display());
+        bail!(
+            "{}: shapes must be [N,{IMAGE},{IMAGE}] and [N] (got visible {:?}; sensor frames are binned or rendered at {IMAGE}×{IMAGE} with `tmf simulate --image binned|render`)",
+            path.display(),
+            vis.shape()
+        );
     }
     let mut out = Vec::with_capacity(n);
     for i in 0..n {

@@ -2,7 +2,7 @@
 
 use crate::frame::{CaseSel, Config, Simulator};
 use crate::preview::contact_sheet;
-use crate::shard::{write_job, Plan};
+use crate::shard::{write_job, ImageKind, Plan};
 use anyhow::{bail, Context};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -50,6 +50,11 @@ pub struct SimulateArgs {
     /// Lighting case(s).
     #[arg(long, value_enum, default_value = "mixed")]
     pub case: CaseSel,
+    /// What the images are: 512×512 sensor frames (the pipeline's input), those binned 4×4 by the
+    /// flight crate (the pipeline locator's input), or 128×128 renders (the full-frame networks'
+    /// training data and the int8 calibration shards).
+    #[arg(long, value_enum, default_value = "sensor")]
+    pub image: ImageKind,
     /// Generate only job I of N (contiguous runs of shard files).
     #[arg(long, value_parser = parse_shard)]
     pub shard: Option<ShardSpec>,
@@ -112,7 +117,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         .context("progress template")?,
     );
     let t1 = Instant::now();
-    let manifest = pool.install(|| write_job(&sim, args.seed, &plan, &args.out, &|| pb.inc(1)))?;
+    let manifest = pool.install(|| write_job(&sim, args.seed, &plan, args.image, &args.out, &|| pb.inc(1)))?;
     pb.finish_and_clear();
     let secs = t1.elapsed().as_secs_f64();
     if args.preview > 0 {
@@ -127,9 +132,11 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
             contact_sheet(&sim, &frames, &path)?;
         }
     }
+    let side = args.image.side();
     println!(
-        "tmf-sim: {} frames in {} shard(s) -> {} in {:.2} s ({:.1} frames/s, {} thread(s); precompute {:.2} s)",
+        "tmf-sim: {} {} frames ({side}×{side}) in {} shard(s) -> {} in {:.2} s ({:.1} frames/s, {} thread(s); precompute {:.2} s)",
         n,
+        format!("{:?}", args.image).to_lowercase(),
         manifest.shards.len(),
         args.out.display(),
         secs,

@@ -14,8 +14,61 @@ use serde::Serialize;
 use sha2::{Digest, Sha256};
 use std::path::Path;
 
-/// Image side, for the tensor shapes.
-const S: usize = crate::camera::IMG;
+/// What the `visible` and `thermal` tensors of a dataset hold.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImageKind {
+    /// 512×512 sensor frames, as the cameras deliver them (the pipeline's input;
+    /// [`Simulator::sensor_frame`]).
+    Sensor,
+    /// The sensor frames binned 4×4 to 128×128 by the flight crate's integer binning
+    /// (`tmf_nostd::crop::bin4`): exactly what the pipeline's locator reads.
+    Binned,
+    /// 128×128 frames rendered at that resolution ([`Simulator::frame`]): what the full-frame
+    /// networks were trained on and what the int8 calibration shards hold.
+    Render,
+}
+
+impl ImageKind {
+    /// Image side in pixels.
+    pub fn side(self) -> usize {
+        match self {
+            ImageKind::Sensor => tmf_nostd::crop::SENSOR,
+            ImageKind::Binned | ImageKind::Render => crate::camera::IMG,
+        }
+    }
+
+    /// Frame `index` of dataset `seed` in this form.
+    pub fn frame(self, sim: &Simulator, seed: u64, index: u64) -> Frame {
+        match self {
+            ImageKind::Render => sim.frame(seed, index),
+            ImageKind::Sensor => sim.sensor_frame(seed, index),
+            ImageKind::Binned => bin(sim.sensor_frame(seed, index)),
+        }
+    }
+}
+
+/// A sensor frame binned by the flight crate; the labels are the sensor frame's (they do not
+/// depend on the resolution), the mask is the binned frame's majority.
+fn bin(mut f: Frame) -> Frame {
+    use tmf_nostd::crop::{bin4, SENSOR_PIXELS};
+    use tmf_nostd::PIXELS;
+    let (mut v, mut t) = (Box::new([0u8; PIXELS]), Box::new([0u16; PIXELS]));
+    if let (Ok(sv), Ok(st)) = (<&[u8; SENSOR_PIXELS]>::try_from(f.visible.as_slice()), <&[u16; SENSOR_PIXELS]>::try_from(f.thermal.as_slice())) {
+        bin4(sv, &mut v);
+        bin4(st, &mut t);
+    }
+    let side = tmf_nostd::crop::SENSOR;
+    f.mask = (0..PIXELS)
+        .map(|i| {
+            let (r, c) = (4 * (i / tmf_nostd::IMAGE), 4 * (i % tmf_nostd::IMAGE));
+            (0..16).filter(|k| f.mask[(r + k / 4) * side + c + k % 4]).count() >= 8
+        })
+        .collect();
+    f.visible = v.to_vec();
+    f.thermal = t.to_vec();
+    f
+}
 
 /// One shard file of the plan.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize)]
@@ -75,10 +128,12 @@ impl Plan {
     }
 }
 
-/// Name, dtype and per-frame shape of every tensor in a shard (the interface with training and evaluation).
+/// Name, dtype and per-frame shape of every tensor in a shard (the interface with training and
+/// evaluation); `visible` and `thermal` are `[side, side]` with the side of the dataset's [`ImageKind`]
+/// (the `0`s here).
 pub const TENSORS: [(&str, &str, &[usize]); 15] = [
-    ("visible", "U8", &[S, S]),
-    ("thermal", "U16", &[S, S]),
+    ("visible", "U8", &[0, 0]),
+    ("thermal", "U16", &[0, 0]),
     ("range_m", "F32", &[]),
     ("range_valid", "U8", &[]),
     ("range_true_m", "F32", &[]),
@@ -111,6 +166,8 @@ pub struct Manifest {
     pub job: [u64; 2],
     /// Every generator parameter (the case selection included).
     pub config: Config,
+    /// What the images are (sensor, binned or rendered at 128×128).
+    pub image: ImageKind,
     /// Tensor table: name, dtype, per-frame shape (the leading dimension is N).
     pub tensors: Vec<(String, String, Vec<usize>)>,
     /// The files this job wrote.
@@ -121,15 +178,27 @@ fn f32_bytes(v: impl Iterator<Item = f32>) -> Vec<u8> {
     v.flat_map(|x| x.to_le_bytes()).collect()
 }
 
-/// Encode frames (consecutive global indices) as one safetensors buffer.
+/// The per-frame shapes of [`TENSORS`] for images of `side × side`.
+pub fn tensor_shapes(side: usize) -> Vec<(String, String, Vec<usize>)> {
+    TENSORS
+        .iter()
+        .map(|(n, d, s)| (n.to_string(), d.to_string(), if s.len() == 2 { vec![side, side] } else { s.to_vec() }))
+        .collect()
+}
+
+/// Encode frames (consecutive global indices, square images of one side) as one safetensors buffer.
 pub fn encode_shard(frames: &[Frame]) -> anyhow::Result<Vec<u8>> {
     let n = frames.len();
+    let side = frames.first().map_or(0, |f| (f.visible.len() as f64).sqrt() as usize);
+    if frames.iter().any(|f| f.visible.len() != side * side || f.thermal.len() != side * side) {
+        anyhow::bail!("shard frames must all be square images of one side");
+    }
     let l = |f: &Frame| f.labels.clone();
     let data: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
         (
             "visible",
             Dtype::U8,
-            vec![n, S, S],
+            vec![n, side, side],
             frames
                 .iter()
                 .flat_map(|f| f.visible.iter().copied())
@@ -138,7 +207,7 @@ pub fn encode_shard(frames: &[Frame]) -> anyhow::Result<Vec<u8>> {
         (
             "thermal",
             Dtype::U16,
-            vec![n, S, S],
+            vec![n, side, side],
             frames
                 .iter()
                 .flat_map(|f| f.thermal.iter().flat_map(|x| x.to_le_bytes()))
@@ -252,6 +321,7 @@ pub fn write_job(
     sim: &Simulator,
     seed: u64,
     plan: &Plan,
+    image: ImageKind,
     out: &Path,
     on_frame: &(dyn Fn() + Sync),
 ) -> anyhow::Result<Manifest> {
@@ -264,7 +334,7 @@ pub fn write_job(
             .clone()
             .into_par_iter()
             .map(|i| {
-                let f = sim.frame(seed, i);
+                let f = image.frame(sim, seed, i);
                 on_frame();
                 f
             })
@@ -289,10 +359,8 @@ pub fn write_job(
         shards_total: plan.n_files(),
         job: [plan.job, plan.jobs],
         config: sim.config.clone(),
-        tensors: TENSORS
-            .iter()
-            .map(|(n, d, s)| (n.to_string(), d.to_string(), s.to_vec()))
-            .collect(),
+        image,
+        tensors: tensor_shapes(image.side()),
         shards,
     };
     let path = out.join(plan.manifest_name());

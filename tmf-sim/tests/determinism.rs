@@ -48,6 +48,8 @@ fn one_and_two_threads_and_shards_are_byte_identical() {
         "mixed",
         "--frames-per-shard",
         "12",
+        "--image",
+        "render",
     ];
     let with = |out: &Path, extra: &[&str]| {
         let mut v: Vec<&str> = vec!["--out", out.to_str().unwrap()];
@@ -181,11 +183,11 @@ fn shard_reads_back_with_the_documented_tensors() {
         .collect();
     want.sort();
     assert_eq!(names, want);
-    for (name, dtype, shape) in tmf_sim::shard::TENSORS {
+    for ((name, dtype, _), (_, _, shape)) in tmf_sim::shard::TENSORS.iter().zip(tmf_sim::shard::tensor_shapes(128)) {
         let t = st.tensor(name).unwrap();
-        assert_eq!(format!("{:?}", t.dtype()), dtype, "{name}");
+        assert_eq!(format!("{:?}", t.dtype()), *dtype, "{name}");
         let mut s = vec![6];
-        s.extend_from_slice(shape);
+        s.extend_from_slice(&shape);
         assert_eq!(t.shape(), &s[..], "{name}");
     }
     let vis = st.tensor("visible").unwrap();
@@ -216,4 +218,31 @@ fn shard_reads_back_with_the_documented_tensors() {
             assert!((r as f32 - f.labels.range_true_m).abs() < 1e-5);
         }
     }
+}
+
+#[test]
+fn the_default_dataset_is_sensor_frames() {
+    use safetensors::SafeTensors;
+    let out = tmp("sensor");
+    run(&args(&["--out", out.to_str().unwrap(), "--frames", "4", "--seed", "5"])).unwrap();
+    let bytes = std::fs::read(out.join("shard-00000.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(st.tensor("visible").unwrap().shape(), &[4, 512, 512]);
+    assert_eq!(st.tensor("thermal").unwrap().shape(), &[4, 512, 512]);
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["image"], "sensor");
+    assert_eq!(m["tensors"][0][2], serde_json::json!([512, 512]));
+    // The same frames as the library's sensor frames, and `--image binned` is their crate binning.
+    let sim = tmf_sim::Simulator::new(tmf_sim::Config::new(tmf_sim::CaseSel::Mixed));
+    let f = sim.sensor_frame(5, 2);
+    assert_eq!(&st.tensor("visible").unwrap().data()[2 * 512 * 512..3 * 512 * 512], &f.visible[..]);
+    let binned = tmp("binned");
+    run(&args(&["--out", binned.to_str().unwrap(), "--frames", "4", "--seed", "5", "--image", "binned"])).unwrap();
+    let bytes = std::fs::read(binned.join("shard-00000.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let mut want = [0u8; 128 * 128];
+    tmf_nostd::crop::bin4(f.visible.as_slice().try_into().unwrap(), &mut want);
+    assert_eq!(&st.tensor("visible").unwrap().data()[2 * 128 * 128..3 * 128 * 128], &want[..]);
+    let _ = std::fs::remove_dir_all(out);
+    let _ = std::fs::remove_dir_all(binned);
 }

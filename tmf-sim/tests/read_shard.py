@@ -16,9 +16,11 @@ import sys
 import numpy as np
 from safetensors.numpy import load_file
 
+# Image shapes come from the manifest's image kind: sensor 512×512, binned and render 128×128.
+SIDES = {"sensor": 512, "binned": 128, "render": 128}
 EXPECTED = {
-    "visible": (np.uint8, (128, 128)),
-    "thermal": (np.uint16, (128, 128)),
+    "visible": (np.uint8, None),
+    "thermal": (np.uint16, None),
     "range_m": (np.float32, ()),
     "range_valid": (np.uint8, ()),
     "range_true_m": (np.float32, ()),
@@ -49,7 +51,9 @@ def check_shard(path, entry, manifest):
     d = load_file(path)
     assert set(d) == set(EXPECTED), f"{path}: tensor names {sorted(d)}"
     n = entry["frames"]
+    side = SIDES[manifest["image"]]
     for name, (dtype, shape) in EXPECTED.items():
+        shape = (side, side) if shape is None else shape
         a = d[name]
         assert a.dtype == dtype, f"{name}: dtype {a.dtype}, want {dtype}"
         assert a.shape == (n,) + shape, f"{name}: shape {a.shape}, want {(n,) + shape}"
@@ -102,6 +106,8 @@ def main():
             manifest = json.load(f)
         names = [t[0] for t in manifest["tensors"]]
         assert names == list(EXPECTED), f"manifest tensor table {names}"
+        side = SIDES[manifest["image"]]
+        assert manifest["tensors"][0][2] == [side, side], f"manifest visible shape for {manifest['image']}"
         for entry in manifest["shards"]:
             parts.append(check_shard(os.path.join(root, entry["file"]), entry, manifest))
     cat = {k: np.concatenate([p[k] for p in parts]) for k in EXPECTED}
