@@ -27,9 +27,10 @@
  *
  * History: 1 — f32 only; 2 — `tmf_model_load` also accepts int8 blobs (`TMF_PRECISION_INT8`,
  * status codes 200–201); 3 — status code 202 (`TMF_ERR_BLOB_WRONG_STAGE`: a crop pose network
- * blob, blob format version 2). Layouts and sizes are unchanged from 1.
+ * blob, blob format version 2); 4 — the locate → crop → estimate pipeline (`tmf_pipeline_*`,
+ * `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203). The layouts of 1–3 are unchanged.
  */
-#define TMF_ABI_VERSION 3
+#define TMF_ABI_VERSION 4
 
 /**
  * Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
@@ -74,6 +75,37 @@
  * Bytes of [`tmf_load_detail`]`.tensor`: a 32-byte tensor name and its NUL.
  */
 #define TMF_TENSOR_NAME_BYTES 33
+
+/**
+ * Side of both sensor frames in pixels, the pipeline's input (`TMF_SENSOR_SIDE × TMF_SENSOR_SIDE`, row-major).
+ */
+#define TMF_SENSOR_SIDE 512
+
+/**
+ * Pixels per sensor frame: the length of `tmf_sensor_frame.visible` (bytes) and `.thermal` (`uint16_t`s).
+ */
+#define TMF_SENSOR_PIXELS 262144
+
+/**
+ * Size in bytes of [`tmf_pipeline`] (the same on 32- and 64-bit targets, sized for 64-bit pointers).
+ */
+#define TMF_PIPELINE_BYTES 4096
+
+/**
+ * Alignment in bytes of [`tmf_pipeline`].
+ */
+#define TMF_PIPELINE_ALIGN 8
+
+/**
+ * Size in bytes of [`tmf_pipeline_state`]: all working memory of one pipeline pass (the binned
+ * frames, then the crops, and both networks' activations).
+ */
+#define TMF_PIPELINE_STATE_BYTES 202144
+
+/**
+ * Alignment in bytes of [`tmf_pipeline_state`].
+ */
+#define TMF_PIPELINE_STATE_ALIGN 4
 
 /**
  * `tmf_estimate.flags` bit: the range token came from a measured range (clear: the learned
@@ -232,10 +264,16 @@ enum tmf_status
    */
   TMF_ERR_BLOB_WRONG_PRECISION = 201,
   /**
-   * The blob holds another network of the pipeline than this library's model (the crop pose
-   * network: its header's stage is `Crop`; `tmf_model_load` loads full-frame networks).
+   * The blob holds another network of the pipeline than the one it is loaded as (the crop pose
+   * network given to `tmf_model_load` or as a pipeline's locator, a full-frame network as its
+   * pose network).
    */
   TMF_ERR_BLOB_WRONG_STAGE = 202,
+  /**
+   * The two blobs of `tmf_pipeline_load` consume different modality sets (a visual locator
+   * with a fusion pose network, or the reverse).
+   */
+  TMF_ERR_PIPELINE_MISMATCH = 203,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L
@@ -438,6 +476,146 @@ typedef struct tmf_estimate {
   uint32_t flags;
 } tmf_estimate;
 
+/**
+ * Storage for one loaded locate → crop → estimate pipeline: typed views into the caller's two
+ * blobs (the locator, a full-frame network, and the crop pose network). Opaque; written only by
+ * [`tmf_pipeline_load`] / [`tmf_pipeline_unload`]. Zero-initialise it (`static tmf_pipeline p;`)
+ * so that an unloaded pipeline is recognised.
+ */
+typedef struct tmf_pipeline {
+  /**
+   * Opaque.
+   */
+  uint64_t _opaque[512];
+} tmf_pipeline;
+
+/**
+ * Why [`tmf_pipeline_load`] failed: which blob, and the blob's detail.
+ */
+typedef struct tmf_pipeline_load_detail {
+  /**
+   * 1: the locator blob; 2: the pose network blob; 0: neither alone (success, a NULL or
+   * misaligned argument, or `TMF_ERR_PIPELINE_MISMATCH`, which concerns the pair).
+   */
+  uint32_t blob;
+  /**
+   * The rejected blob's detail, as [`tmf_model_load`] gives it.
+   */
+  struct tmf_load_detail detail;
+} tmf_pipeline_load_detail;
+
+/**
+ * All working memory of one pipeline pass: the binned frames, then the crops, and both networks'
+ * activations. Opaque. Initialise once with [`tmf_pipeline_state_init`] (or zero-initialise it);
+ * its contents between calls do not matter. One state serves one [`tmf_pipeline_infer`] at a time.
+ */
+typedef struct tmf_pipeline_state {
+  /**
+   * Opaque.
+   */
+  uint32_t _opaque[50536];
+} tmf_pipeline_state;
+
+/**
+ * One set of sensor readings at the sensor's resolution, for [`tmf_pipeline_infer`].
+ */
+typedef struct tmf_sensor_frame {
+  /**
+   * Visible frame: `TMF_SENSOR_PIXELS` 8-bit grey values, row-major. Required.
+   */
+  const uint8_t *visible;
+  /**
+   * Thermal frame: `TMF_SENSOR_PIXELS` counts (14-bit full scale), row-major, 2-byte aligned.
+   * Required even for the visual pipeline, which ignores it.
+   */
+  const uint16_t *thermal;
+  /**
+   * LRF range in metres; read only when `range_present` is 1 (as `tmf_frame.range_m`).
+   */
+  float range_m;
+  /**
+   * 1: the LRF returned `range_m`; 0: null return. Any other value is rejected.
+   */
+  uint32_t range_present;
+} tmf_sensor_frame;
+
+/**
+ * What one pipeline pass found ([`tmf_pipeline_infer`]): the pose from the crop pose network's
+ * keypoints, the crop window it read, and the locator's own estimate. Quaternions are
+ * `w, x, y, z`, unit, with `w >= 0`. The first 46 words are the crop pose network's outputs in
+ * the order of the golden tier 2 (`docs/conformance.md`).
+ */
+typedef struct tmf_pipeline_estimate {
+  /**
+   * Raw keypoint head: the 11 keypoints `u, v` in crop pixels normalised as `(px − 64) / 64`.
+   */
+  float raw_keypoints[22];
+  /**
+   * Raw symmetry tie-break logits.
+   */
+  float raw_tie_break[4];
+  /**
+   * Target body origin in the camera frame, metres.
+   */
+  float translation_m[3];
+  /**
+   * Target attitude `q` (`w, x, y, z`).
+   */
+  float rotation[4];
+  /**
+   * Target centroid in the camera frame, metres (`t + R c_B`).
+   */
+  float centroid_m[3];
+  /**
+   * Pointing correction Δq (`w, x, y, z`): the shortest arc taking +z onto the centroid.
+   */
+  float pointing[4];
+  /**
+   * Angle of Δq in radians.
+   */
+  float pointing_error_rad;
+  /**
+   * RMS reprojection error of the pose solve, crop pixels.
+   */
+  float rms_px;
+  /**
+   * The body symmetry the tie-break head chose (0–3: 0°, 90°, 180°, 270° about the body z axis).
+   */
+  uint32_t symmetry;
+  /**
+   * `TMF_FLAG_*` bits of the pose. Use it only if `(flags & TMF_FLAGS_VALID) == TMF_FLAGS_VALID`.
+   */
+  uint32_t flags;
+  /**
+   * The 11 keypoints in crop pixels (`u, v`).
+   */
+  float keypoints_px[22];
+  /**
+   * Crop window in sensor pixels: left column (may be negative: the window may leave the frame).
+   */
+  int32_t crop_x0;
+  /**
+   * Crop window: top row.
+   */
+  int32_t crop_y0;
+  /**
+   * Crop window: side (32–1024 sensor pixels).
+   */
+  uint32_t crop_side;
+  /**
+   * The distance (m) the crop was sized for, before rounding and clamping.
+   */
+  float crop_distance_m;
+  /**
+   * 1: that distance is the LRF range (admitted by the contention guard); 0: the locator's.
+   */
+  uint32_t range_sized;
+  /**
+   * The locator's estimate on the 4×4-binned frame (its translation centres the crop).
+   */
+  struct tmf_estimate locator;
+} tmf_pipeline_estimate;
+
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus
@@ -535,6 +713,74 @@ tmf_status tmf_infer(const struct tmf_model *model,
                      struct tmf_run_state *state,
                      const struct tmf_frame *frame,
                      struct tmf_estimate *out);
+
+/**
+ * Validate a locator blob (a full-frame network, f32) and a crop pose network blob (f32) of the
+ * same modality set, and bind `pipeline` to them, with the shipped contention guard. Each blob is
+ * checked as [`tmf_model_load`] checks one (layout, shapes, every CRC); do it once at start-up.
+ *
+ * On success `*pipeline` is loaded; on failure it is left as it was and the code says why:
+ * `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED` (`pipeline`), `TMF_ERR_BLOB_TOO_LARGE`, a
+ * `TMF_ERR_BLOB_*` code for the blob `detail->blob` names (`TMF_ERR_BLOB_WRONG_PRECISION` for an
+ * int8 blob, `TMF_ERR_BLOB_WRONG_STAGE` for a blob of the other network), or
+ * `TMF_ERR_PIPELINE_MISMATCH`. `detail` may be NULL; otherwise it is always written.
+ *
+ * # Safety
+ * - `pipeline` is NULL or points to writable `tmf_pipeline` storage;
+ * - `locator` / `pose` are NULL or point to `locator_len` / `pose_len` readable bytes that **stay
+ *   valid and unmodified** for as long as `*pipeline` (or a copy of it) is used;
+ * - `detail` is NULL or points to a writable `tmf_pipeline_load_detail`;
+ * - none of these overlap.
+ */
+tmf_status tmf_pipeline_load(struct tmf_pipeline *pipeline,
+                             const uint8_t *locator,
+                             size_t locator_len,
+                             const uint8_t *pose,
+                             size_t pose_len,
+                             struct tmf_pipeline_load_detail *detail);
+
+/**
+ * Mark `pipeline` as not loaded (later calls return `TMF_ERR_NOT_LOADED`); call it before either
+ * blob's memory is reused. Returns `TMF_OK`, `TMF_ERR_NULL_POINTER` or `TMF_ERR_MISALIGNED`.
+ *
+ * # Safety
+ * `pipeline` is NULL or points to writable `tmf_pipeline` storage not in use by another thread.
+ */
+tmf_status tmf_pipeline_unload(struct tmf_pipeline *pipeline);
+
+/**
+ * Set a pipeline state to its initial (all-zero) contents; needed once for storage that is not
+ * zero-initialised. Returns `TMF_OK`, `TMF_ERR_NULL_POINTER` or `TMF_ERR_MISALIGNED`.
+ *
+ * # Safety
+ * `state` is NULL or points to writable `tmf_pipeline_state` storage not in use by another call.
+ */
+tmf_status tmf_pipeline_state_init(struct tmf_pipeline_state *state);
+
+/**
+ * Run locate → crop → estimate on one pair of sensor frames: the 4×4 binning, the locator
+ * behind the contention guard, the crop window (sized by the admitted LRF range, else by the
+ * locator's distance), the integer crop, the crop pose network and its pose solve. Deterministic
+ * (the same bits on every build and target), bounded time, no allocation; cannot fail once the
+ * arguments pass the checks.
+ *
+ * Returns `TMF_OK` (and writes `*out`), or — leaving `*out` and `*state` unchanged —
+ * `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED`, `TMF_ERR_NOT_LOADED`, `TMF_ERR_BAD_RANGE_FLAG`
+ * or `TMF_ERR_ALIASING`. Check `out->flags` before using the pose.
+ *
+ * # Safety
+ * - `pipeline` is NULL or points to a readable `tmf_pipeline` that is zero-initialised or was
+ *   written by `tmf_pipeline_load` / `tmf_pipeline_unload`, not written during the call;
+ * - `state` is NULL or points to a `tmf_pipeline_state` initialised by `tmf_pipeline_state_init`
+ *   or zero-initialised, used by no other call meanwhile;
+ * - `frame` is NULL or points to a readable `tmf_sensor_frame` whose `visible` and `thermal` are
+ *   NULL or point to `TMF_SENSOR_PIXELS` readable elements each, not written during the call;
+ * - `out` is NULL or points to a writable `tmf_pipeline_estimate`.
+ */
+tmf_status tmf_pipeline_infer(const struct tmf_pipeline *pipeline,
+                              struct tmf_pipeline_state *state,
+                              const struct tmf_sensor_frame *frame,
+                              struct tmf_pipeline_estimate *out);
 
 /**
  * The library version, e.g. `"0.1.0"`: a static NUL-terminated string (never NULL, never

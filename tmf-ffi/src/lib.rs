@@ -74,6 +74,8 @@ extern crate std;
 use core::ffi::c_char;
 use core::mem::{align_of, size_of};
 use tmf_nostd::blob::Precision;
+use tmf_nostd::crop::SENSOR_PIXELS;
+use tmf_nostd::pipeline::{Pipeline, PipelineEstimate, PipelineState, SensorFrame};
 use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState, PIXELS};
 
 /// Version of this C ABI: bumped whenever a struct layout, a function signature or the
@@ -82,8 +84,9 @@ use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, Ru
 ///
 /// History: 1 — f32 only; 2 — `tmf_model_load` also accepts int8 blobs (`TMF_PRECISION_INT8`,
 /// status codes 200–201); 3 — status code 202 (`TMF_ERR_BLOB_WRONG_STAGE`: a crop pose network
-/// blob, blob format version 2). Layouts and sizes are unchanged from 1.
-pub const TMF_ABI_VERSION: u32 = 3;
+/// blob, blob format version 2); 4 — the locate → crop → estimate pipeline (`tmf_pipeline_*`,
+/// `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203). The layouts of 1–3 are unchanged.
+pub const TMF_ABI_VERSION: u32 = 4;
 
 /// Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
 pub const TMF_IMAGE_SIDE: usize = 128;
@@ -112,6 +115,25 @@ pub const TMF_MODEL_ALIGN: usize = 8;
 
 /// Bytes of [`tmf_load_detail`]`.tensor`: a 32-byte tensor name and its NUL.
 pub const TMF_TENSOR_NAME_BYTES: usize = 33;
+
+/// Side of both sensor frames in pixels, the pipeline's input (`TMF_SENSOR_SIDE × TMF_SENSOR_SIDE`, row-major).
+pub const TMF_SENSOR_SIDE: usize = 512;
+
+/// Pixels per sensor frame: the length of `tmf_sensor_frame.visible` (bytes) and `.thermal` (`uint16_t`s).
+pub const TMF_SENSOR_PIXELS: usize = 262144;
+
+/// Size in bytes of [`tmf_pipeline`] (the same on 32- and 64-bit targets, sized for 64-bit pointers).
+pub const TMF_PIPELINE_BYTES: usize = 4096;
+
+/// Alignment in bytes of [`tmf_pipeline`].
+pub const TMF_PIPELINE_ALIGN: usize = 8;
+
+/// Size in bytes of [`tmf_pipeline_state`]: all working memory of one pipeline pass (the binned
+/// frames, then the crops, and both networks' activations).
+pub const TMF_PIPELINE_STATE_BYTES: usize = 202144;
+
+/// Alignment in bytes of [`tmf_pipeline_state`].
+pub const TMF_PIPELINE_STATE_ALIGN: usize = 4;
 
 /// `tmf_estimate.flags` bit: the range token came from a measured range (clear: the learned
 /// null token was used, or the model does not take a range).
@@ -145,6 +167,15 @@ const _: () = assert!(align_of::<tmf_model>() == TMF_MODEL_ALIGN);
 const _: () = assert!(size_of::<Loaded>() <= size_of::<tmf_model>());
 const _: () = assert!(align_of::<Loaded>() <= align_of::<tmf_model>());
 const _: () = assert!(TMF_TENSOR_NAME_BYTES == 32 + 1);
+const _: () = assert!(TMF_SENSOR_SIDE == tmf_nostd::crop::SENSOR && TMF_SENSOR_PIXELS == SENSOR_PIXELS);
+const _: () = assert!(TMF_PIPELINE_STATE_BYTES == PipelineState::BYTES);
+const _: () = assert!(size_of::<tmf_pipeline_state>() == size_of::<PipelineState>());
+const _: () = assert!(align_of::<tmf_pipeline_state>() == TMF_PIPELINE_STATE_ALIGN);
+const _: () = assert!(align_of::<tmf_pipeline_state>() >= align_of::<PipelineState>());
+const _: () = assert!(size_of::<tmf_pipeline>() == TMF_PIPELINE_BYTES);
+const _: () = assert!(align_of::<tmf_pipeline>() == TMF_PIPELINE_ALIGN);
+const _: () = assert!(size_of::<LoadedPipeline>() <= size_of::<tmf_pipeline>());
+const _: () = assert!(align_of::<LoadedPipeline>() <= align_of::<tmf_pipeline>());
 const _: () = assert!(
     TMF_FLAGS_VALID == TMF_FLAG_TRANSLATION_VALID | TMF_FLAG_ROTATION_VALID | TMF_FLAG_POINTING_VALID
 );
@@ -215,9 +246,13 @@ pub enum tmf_status {
     /// library's `tmf_model_load`, which detects the precision; kept so that every core error
     /// has a code.
     TMF_ERR_BLOB_WRONG_PRECISION = 201,
-    /// The blob holds another network of the pipeline than this library's model (the crop pose
-    /// network: its header's stage is `Crop`; `tmf_model_load` loads full-frame networks).
+    /// The blob holds another network of the pipeline than the one it is loaded as (the crop pose
+    /// network given to `tmf_model_load` or as a pipeline's locator, a full-frame network as its
+    /// pose network).
     TMF_ERR_BLOB_WRONG_STAGE = 202,
+    /// The two blobs of `tmf_pipeline_load` consume different modality sets (a visual locator
+    /// with a fusion pose network, or the reverse).
+    TMF_ERR_PIPELINE_MISMATCH = 203,
 }
 
 /// Which sensors a loaded model consumes ([`tmf_model_get_info`]).
@@ -420,6 +455,7 @@ fn blob_status(e: &tmf_nostd::Error) -> (tmf_status, tmf_load_detail) {
         }
         E::WrongPrecision => TMF_ERR_BLOB_WRONG_PRECISION,
         E::WrongStage => TMF_ERR_BLOB_WRONG_STAGE,
+        E::PipelineMismatch => TMF_ERR_PIPELINE_MISMATCH,
         // `Error` is non_exhaustive: a variant added to the core later maps here until this
         // ABI gives it a code of its own.
         _ => TMF_ERR_BLOB_OTHER,
@@ -439,9 +475,25 @@ fn overlaps(a: usize, a_len: usize, b: usize, b_len: usize) -> bool {
     a < b.saturating_add(b_len) && b < a.saturating_add(a_len)
 }
 
+/// Whether the two regions a call writes (`(address, length)`: its state and its output) overlap
+/// each other or any region it reads. Rust's `&mut` must not alias, so overlap is refused rather
+/// than left undefined.
+fn aliased(writes: [(usize, usize); 2], reads: &[(usize, usize)]) -> bool {
+    let [(a, a_len), (b, b_len)] = writes;
+    overlaps(a, a_len, b, b_len) || reads.iter().any(|&(r, r_len)| overlaps(a, a_len, r, r_len) || overlaps(b, b_len, r, r_len))
+}
+
+/// The LRF reading of a frame: `range_present` 0 is a null return, 1 a range, anything else refused.
+fn range_of(range_present: u32, range_m: f32) -> Result<Option<f32>, tmf_status> {
+    match range_present {
+        0 => Ok(None),
+        1 => Ok(Some(range_m)),
+        _ => Err(tmf_status::TMF_ERR_BAD_RANGE_FLAG),
+    }
+}
+
 fn estimate(e: &Estimate) -> tmf_estimate {
     let f = e.flags;
-    let bit = |on: bool, b: u32| if on { b } else { 0 };
     tmf_estimate {
         translation_m: [e.translation_m.x, e.translation_m.y, e.translation_m.z],
         rotation: [e.rotation.w, e.rotation.i, e.rotation.j, e.rotation.k],
@@ -450,12 +502,18 @@ fn estimate(e: &Estimate) -> tmf_estimate {
         raw_translation: e.raw.translation,
         raw_rotation: e.raw.rotation,
         raw_pointing: e.raw.pointing,
-        flags: bit(f.range_used, TMF_FLAG_RANGE_USED)
-            | bit(f.range_rejected, TMF_FLAG_RANGE_REJECTED)
-            | bit(f.translation_valid, TMF_FLAG_TRANSLATION_VALID)
-            | bit(f.rotation_valid, TMF_FLAG_ROTATION_VALID)
-            | bit(f.pointing_valid, TMF_FLAG_POINTING_VALID),
+        flags: estimate_flags(&f),
     }
+}
+
+/// The `TMF_FLAG_*` word of a core estimate's flags.
+fn estimate_flags(f: &tmf_nostd::Flags) -> u32 {
+    let bit = |on: bool, b: u32| if on { b } else { 0 };
+    bit(f.range_used, TMF_FLAG_RANGE_USED)
+        | bit(f.range_rejected, TMF_FLAG_RANGE_REJECTED)
+        | bit(f.translation_valid, TMF_FLAG_TRANSLATION_VALID)
+        | bit(f.rotation_valid, TMF_FLAG_ROTATION_VALID)
+        | bit(f.pointing_valid, TMF_FLAG_POINTING_VALID)
 }
 
 /// The loaded model in `model`, or why there is none.
@@ -690,24 +748,17 @@ pub unsafe extern "C" fn tmf_infer(
     if !f.thermal.is_aligned() {
         return TMF_ERR_MISALIGNED;
     }
-    let range_m = match f.range_present {
-        0 => None,
-        1 => Some(f.range_m),
-        _ => return TMF_ERR_BAD_RANGE_FLAG,
+    let range_m = match range_of(f.range_present, f.range_m) {
+        Ok(r) => r,
+        Err(s) => return s,
     };
-    // The call writes `*state` and `*out` and reads the rest; Rust's `&mut` must not alias any
-    // of it, so overlap is refused rather than left undefined.
-    let (st, st_len) = (state.addr(), size_of::<tmf_run_state>());
-    let (o, o_len) = (out.addr(), size_of::<tmf_estimate>());
     let reads = [
         (model.addr(), size_of::<tmf_model>()),
         (frame.addr(), size_of::<tmf_frame>()),
         (f.visible.addr(), PIXELS),
         (f.thermal.addr(), 2 * PIXELS),
     ];
-    if overlaps(st, st_len, o, o_len)
-        || reads.iter().any(|&(r, r_len)| overlaps(st, st_len, r, r_len) || overlaps(o, o_len, r, r_len))
-    {
+    if aliased([(state.addr(), size_of::<tmf_run_state>()), (out.addr(), size_of::<tmf_estimate>())], &reads) {
         return TMF_ERR_ALIASING;
     }
     // SAFETY: non-null (checked) and `PIXELS` readable bytes not written during the call
@@ -741,6 +792,325 @@ pub unsafe extern "C" fn tmf_infer(
     TMF_OK
 }
 
+/// Storage for one loaded locate → crop → estimate pipeline: typed views into the caller's two
+/// blobs (the locator, a full-frame network, and the crop pose network). Opaque; written only by
+/// [`tmf_pipeline_load`] / [`tmf_pipeline_unload`]. Zero-initialise it (`static tmf_pipeline p;`)
+/// so that an unloaded pipeline is recognised.
+#[repr(C)]
+pub struct tmf_pipeline {
+    /// Opaque.
+    pub _opaque: [u64; 512],
+}
+
+/// All working memory of one pipeline pass: the binned frames, then the crops, and both networks'
+/// activations. Opaque. Initialise once with [`tmf_pipeline_state_init`] (or zero-initialise it);
+/// its contents between calls do not matter. One state serves one [`tmf_pipeline_infer`] at a time.
+#[repr(C)]
+pub struct tmf_pipeline_state {
+    /// Opaque.
+    pub _opaque: [u32; 50536],
+}
+
+/// One set of sensor readings at the sensor's resolution, for [`tmf_pipeline_infer`].
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct tmf_sensor_frame {
+    /// Visible frame: `TMF_SENSOR_PIXELS` 8-bit grey values, row-major. Required.
+    pub visible: *const u8,
+    /// Thermal frame: `TMF_SENSOR_PIXELS` counts (14-bit full scale), row-major, 2-byte aligned.
+    /// Required even for the visual pipeline, which ignores it.
+    pub thermal: *const u16,
+    /// LRF range in metres; read only when `range_present` is 1 (as `tmf_frame.range_m`).
+    pub range_m: f32,
+    /// 1: the LRF returned `range_m`; 0: null return. Any other value is rejected.
+    pub range_present: u32,
+}
+
+/// What one pipeline pass found ([`tmf_pipeline_infer`]): the pose from the crop pose network's
+/// keypoints, the crop window it read, and the locator's own estimate. Quaternions are
+/// `w, x, y, z`, unit, with `w >= 0`. The first 46 words are the crop pose network's outputs in
+/// the order of the golden tier 2 (`docs/conformance.md`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct tmf_pipeline_estimate {
+    /// Raw keypoint head: the 11 keypoints `u, v` in crop pixels normalised as `(px − 64) / 64`.
+    pub raw_keypoints: [f32; 22],
+    /// Raw symmetry tie-break logits.
+    pub raw_tie_break: [f32; 4],
+    /// Target body origin in the camera frame, metres.
+    pub translation_m: [f32; 3],
+    /// Target attitude `q` (`w, x, y, z`).
+    pub rotation: [f32; 4],
+    /// Target centroid in the camera frame, metres (`t + R c_B`).
+    pub centroid_m: [f32; 3],
+    /// Pointing correction Δq (`w, x, y, z`): the shortest arc taking +z onto the centroid.
+    pub pointing: [f32; 4],
+    /// Angle of Δq in radians.
+    pub pointing_error_rad: f32,
+    /// RMS reprojection error of the pose solve, crop pixels.
+    pub rms_px: f32,
+    /// The body symmetry the tie-break head chose (0–3: 0°, 90°, 180°, 270° about the body z axis).
+    pub symmetry: u32,
+    /// `TMF_FLAG_*` bits of the pose. Use it only if `(flags & TMF_FLAGS_VALID) == TMF_FLAGS_VALID`.
+    pub flags: u32,
+    /// The 11 keypoints in crop pixels (`u, v`).
+    pub keypoints_px: [f32; 22],
+    /// Crop window in sensor pixels: left column (may be negative: the window may leave the frame).
+    pub crop_x0: i32,
+    /// Crop window: top row.
+    pub crop_y0: i32,
+    /// Crop window: side (32–1024 sensor pixels).
+    pub crop_side: u32,
+    /// The distance (m) the crop was sized for, before rounding and clamping.
+    pub crop_distance_m: f32,
+    /// 1: that distance is the LRF range (admitted by the contention guard); 0: the locator's.
+    pub range_sized: u32,
+    /// The locator's estimate on the 4×4-binned frame (its translation centres the crop).
+    pub locator: tmf_estimate,
+}
+
+/// Why [`tmf_pipeline_load`] failed: which blob, and the blob's detail.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct tmf_pipeline_load_detail {
+    /// 1: the locator blob; 2: the pose network blob; 0: neither alone (success, a NULL or
+    /// misaligned argument, or `TMF_ERR_PIPELINE_MISMATCH`, which concerns the pair).
+    pub blob: u32,
+    /// The rejected blob's detail, as [`tmf_model_load`] gives it.
+    pub detail: tmf_load_detail,
+}
+
+/// What `tmf_pipeline` holds once loaded; `pipeline` is valid only when `magic` is [`PIPELINE_LOADED`].
+#[repr(C)]
+struct LoadedPipeline {
+    magic: u64,
+    // 'static is the caller's promise in `tmf_pipeline_load` (both blobs outlive every use).
+    pipeline: Pipeline<'static>,
+}
+
+/// "TMF_PIPE" in ASCII.
+const PIPELINE_LOADED: u64 = u64::from_le_bytes(*b"TMF_PIPE");
+
+/// Validate a locator blob (a full-frame network, f32) and a crop pose network blob (f32) of the
+/// same modality set, and bind `pipeline` to them, with the shipped contention guard. Each blob is
+/// checked as [`tmf_model_load`] checks one (layout, shapes, every CRC); do it once at start-up.
+///
+/// On success `*pipeline` is loaded; on failure it is left as it was and the code says why:
+/// `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED` (`pipeline`), `TMF_ERR_BLOB_TOO_LARGE`, a
+/// `TMF_ERR_BLOB_*` code for the blob `detail->blob` names (`TMF_ERR_BLOB_WRONG_PRECISION` for an
+/// int8 blob, `TMF_ERR_BLOB_WRONG_STAGE` for a blob of the other network), or
+/// `TMF_ERR_PIPELINE_MISMATCH`. `detail` may be NULL; otherwise it is always written.
+///
+/// # Safety
+/// - `pipeline` is NULL or points to writable `tmf_pipeline` storage;
+/// - `locator` / `pose` are NULL or point to `locator_len` / `pose_len` readable bytes that **stay
+///   valid and unmodified** for as long as `*pipeline` (or a copy of it) is used;
+/// - `detail` is NULL or points to a writable `tmf_pipeline_load_detail`;
+/// - none of these overlap.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_pipeline_load(
+    pipeline: *mut tmf_pipeline,
+    locator: *const u8,
+    locator_len: usize,
+    pose: *const u8,
+    pose_len: usize,
+    detail: *mut tmf_pipeline_load_detail,
+) -> tmf_status {
+    let (status, d) = load_pipeline(pipeline, locator, locator_len, pose, pose_len);
+    if !detail.is_null() {
+        // SAFETY: non-null, and writable per the precondition; `write` needs no prior value.
+        unsafe { detail.write(d) };
+    }
+    status
+}
+
+fn load_pipeline(pipeline: *mut tmf_pipeline, locator: *const u8, locator_len: usize, pose: *const u8, pose_len: usize) -> (tmf_status, tmf_pipeline_load_detail) {
+    let none = tmf_pipeline_load_detail { blob: 0, detail: tmf_load_detail::NONE };
+    if pipeline.is_null() || locator.is_null() || pose.is_null() {
+        return (tmf_status::TMF_ERR_NULL_POINTER, none);
+    }
+    if !pipeline.is_aligned() {
+        return (tmf_status::TMF_ERR_MISALIGNED, none);
+    }
+    if locator_len > isize::MAX as usize || pose_len > isize::MAX as usize {
+        return (tmf_status::TMF_ERR_BLOB_TOO_LARGE, none);
+    }
+    // SAFETY: both non-null and, per `tmf_pipeline_load`'s contract, `*_len` readable bytes that
+    // stay valid and unmodified while the pipeline is used (the `'static`); `u8` needs no
+    // alignment and every byte is valid; both lengths `<= isize::MAX` (checked).
+    let (locator, pose): (&'static [u8], &'static [u8]) =
+        unsafe { (core::slice::from_raw_parts(locator, locator_len), core::slice::from_raw_parts(pose, pose_len)) };
+    let failed = |blob: u32, e: tmf_nostd::Error| {
+        let (status, detail) = blob_status(&e);
+        (status, tmf_pipeline_load_detail { blob, detail })
+    };
+    let locator = match Model::new_checked(locator) {
+        Ok(m) => m,
+        Err(e) => return failed(1, e),
+    };
+    let pose = match tmf_nostd::CropModel::new_checked(pose) {
+        Ok(m) => m,
+        Err(e) => return failed(2, e),
+    };
+    match Pipeline::new(locator, pose, tmf_nostd::guard::RangeGuard::DEFAULT) {
+        Ok(p) => {
+            // SAFETY: `pipeline` is non-null, aligned (checked) and writable (precondition);
+            // `LoadedPipeline` fits the storage's size and alignment (const asserts).
+            unsafe { pipeline.cast::<LoadedPipeline>().write(LoadedPipeline { magic: PIPELINE_LOADED, pipeline: p }) };
+            (tmf_status::TMF_OK, none)
+        }
+        Err(e) => failed(0, e),
+    }
+}
+
+/// Mark `pipeline` as not loaded (later calls return `TMF_ERR_NOT_LOADED`); call it before either
+/// blob's memory is reused. Returns `TMF_OK`, `TMF_ERR_NULL_POINTER` or `TMF_ERR_MISALIGNED`.
+///
+/// # Safety
+/// `pipeline` is NULL or points to writable `tmf_pipeline` storage not in use by another thread.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_pipeline_unload(pipeline: *mut tmf_pipeline) -> tmf_status {
+    if pipeline.is_null() {
+        return tmf_status::TMF_ERR_NULL_POINTER;
+    }
+    if !pipeline.is_aligned() {
+        return tmf_status::TMF_ERR_MISALIGNED;
+    }
+    // SAFETY: non-null, aligned (checked) and writable (precondition); zeroed storage is valid
+    // (an array of u64) and is what "never loaded" looks like.
+    unsafe { pipeline.write(tmf_pipeline { _opaque: [0; 512] }) };
+    tmf_status::TMF_OK
+}
+
+/// Set a pipeline state to its initial (all-zero) contents; needed once for storage that is not
+/// zero-initialised. Returns `TMF_OK`, `TMF_ERR_NULL_POINTER` or `TMF_ERR_MISALIGNED`.
+///
+/// # Safety
+/// `state` is NULL or points to writable `tmf_pipeline_state` storage not in use by another call.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_pipeline_state_init(state: *mut tmf_pipeline_state) -> tmf_status {
+    if state.is_null() {
+        return tmf_status::TMF_ERR_NULL_POINTER;
+    }
+    if !state.is_aligned() {
+        return tmf_status::TMF_ERR_MISALIGNED;
+    }
+    // SAFETY: non-null, aligned for `PipelineState` (checked; the storage's alignment is at least
+    // its, const assert) and writable for its size (equal, const assert); `write` reads nothing.
+    unsafe { state.cast::<PipelineState>().write(PipelineState::new()) };
+    tmf_status::TMF_OK
+}
+
+/// Run locate → crop → estimate on one pair of sensor frames: the 4×4 binning, the locator
+/// behind the contention guard, the crop window (sized by the admitted LRF range, else by the
+/// locator's distance), the integer crop, the crop pose network and its pose solve. Deterministic
+/// (the same bits on every build and target), bounded time, no allocation; cannot fail once the
+/// arguments pass the checks.
+///
+/// Returns `TMF_OK` (and writes `*out`), or — leaving `*out` and `*state` unchanged —
+/// `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED`, `TMF_ERR_NOT_LOADED`, `TMF_ERR_BAD_RANGE_FLAG`
+/// or `TMF_ERR_ALIASING`. Check `out->flags` before using the pose.
+///
+/// # Safety
+/// - `pipeline` is NULL or points to a readable `tmf_pipeline` that is zero-initialised or was
+///   written by `tmf_pipeline_load` / `tmf_pipeline_unload`, not written during the call;
+/// - `state` is NULL or points to a `tmf_pipeline_state` initialised by `tmf_pipeline_state_init`
+///   or zero-initialised, used by no other call meanwhile;
+/// - `frame` is NULL or points to a readable `tmf_sensor_frame` whose `visible` and `thermal` are
+///   NULL or point to `TMF_SENSOR_PIXELS` readable elements each, not written during the call;
+/// - `out` is NULL or points to a writable `tmf_pipeline_estimate`.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_pipeline_infer(
+    pipeline: *const tmf_pipeline,
+    state: *mut tmf_pipeline_state,
+    frame: *const tmf_sensor_frame,
+    out: *mut tmf_pipeline_estimate,
+) -> tmf_status {
+    use tmf_status::*;
+    if pipeline.is_null() || state.is_null() || frame.is_null() || out.is_null() {
+        return TMF_ERR_NULL_POINTER;
+    }
+    if !pipeline.is_aligned() || !state.is_aligned() || !frame.is_aligned() || !out.is_aligned() {
+        return TMF_ERR_MISALIGNED;
+    }
+    let loaded = pipeline.cast::<LoadedPipeline>();
+    // SAFETY: non-null and aligned (checked), readable (precondition); `LoadedPipeline` fits the
+    // storage (const asserts) and `magic`, its first field, is a u64 for which any initialised
+    // bytes are valid (zeroed or written by us, per the precondition).
+    if unsafe { core::ptr::addr_of!((*loaded).magic).read() } != PIPELINE_LOADED {
+        return TMF_ERR_NOT_LOADED;
+    }
+    // SAFETY: `magic == PIPELINE_LOADED` is written only by `tmf_pipeline_load`, with a valid
+    // `Pipeline` in the same write; `tmf_pipeline_unload` clears it; the blobs are still valid by
+    // `tmf_pipeline_load`'s contract; nothing writes the storage while this shared reference lives.
+    let p = unsafe { &(*loaded).pipeline };
+    // SAFETY: `frame` is non-null, aligned (checked) and readable (precondition); every bit
+    // pattern is a valid `tmf_sensor_frame` (two raw pointers, an f32, a u32).
+    let f = unsafe { frame.read() };
+    if f.visible.is_null() || f.thermal.is_null() {
+        return TMF_ERR_NULL_POINTER;
+    }
+    if !f.thermal.is_aligned() {
+        return TMF_ERR_MISALIGNED;
+    }
+    let range_m = match range_of(f.range_present, f.range_m) {
+        Ok(r) => r,
+        Err(s) => return s,
+    };
+    let reads = [
+        (pipeline.addr(), size_of::<tmf_pipeline>()),
+        (frame.addr(), size_of::<tmf_sensor_frame>()),
+        (f.visible.addr(), SENSOR_PIXELS),
+        (f.thermal.addr(), 2 * SENSOR_PIXELS),
+    ];
+    if aliased([(state.addr(), size_of::<tmf_pipeline_state>()), (out.addr(), size_of::<tmf_pipeline_estimate>())], &reads) {
+        return TMF_ERR_ALIASING;
+    }
+    // SAFETY: non-null (checked) and `SENSOR_PIXELS` readable bytes not written during the call
+    // (precondition); alignment 1, every byte valid.
+    let visible = unsafe { &*f.visible.cast::<[u8; SENSOR_PIXELS]>() };
+    // SAFETY: non-null and 2-byte aligned (checked), `SENSOR_PIXELS` readable `u16`s not written
+    // during the call (precondition); every bit pattern is a valid `u16`.
+    let thermal = unsafe { &*f.thermal.cast::<[u16; SENSOR_PIXELS]>() };
+    // SAFETY: non-null and aligned (checked); the storage has `PipelineState`'s size and at least
+    // its alignment (const asserts); initialised or zeroed (precondition), and `PipelineState` is
+    // only integer and f32 arrays, for which any initialised bytes are valid. Exclusive: no other
+    // call uses it (precondition) and it overlaps nothing else this call touches (checked).
+    let run = unsafe { &mut *state.cast::<PipelineState>() };
+    let e = p.infer(run, &SensorFrame { visible, thermal, range_m });
+    // SAFETY: `out` is non-null, aligned (checked) and writable (precondition), overlapping no
+    // live reference (checked).
+    unsafe { out.write(pipeline_estimate(&e)) };
+    TMF_OK
+}
+
+fn pipeline_estimate(e: &PipelineEstimate) -> tmf_pipeline_estimate {
+    let p = &e.pose;
+    let mut keypoints_px = [0.0; 22];
+    for (o, k) in keypoints_px.chunks_exact_mut(2).zip(&p.keypoints_px) {
+        o.copy_from_slice(k);
+    }
+    tmf_pipeline_estimate {
+        raw_keypoints: p.raw.keypoints,
+        raw_tie_break: p.raw.tie_break,
+        translation_m: [p.translation_m.x, p.translation_m.y, p.translation_m.z],
+        rotation: [p.rotation.w, p.rotation.i, p.rotation.j, p.rotation.k],
+        centroid_m: [p.centroid_m.x, p.centroid_m.y, p.centroid_m.z],
+        pointing: [p.pointing.w, p.pointing.i, p.pointing.j, p.pointing.k],
+        pointing_error_rad: p.pointing_error_rad,
+        rms_px: p.rms_px,
+        symmetry: u32::from(p.symmetry),
+        flags: estimate_flags(&p.flags),
+        keypoints_px,
+        crop_x0: e.window.x0(),
+        crop_y0: e.window.y0(),
+        crop_side: e.window.side(),
+        crop_distance_m: e.crop_distance_m,
+        range_sized: u32::from(e.range_sized),
+        locator: estimate(&e.locator),
+    }
+}
+
 /// The library version, e.g. `"0.1.0"`: a static NUL-terminated string (never NULL, never
 /// freed).
 #[no_mangle]
@@ -767,7 +1137,7 @@ pub extern "C" fn tmf_status_name(code: i32) -> *const c_char {
 }
 
 /// Every code with its NUL-terminated name; also the tests' list of all codes.
-const NAMES: [(tmf_status, &str); 27] = {
+const NAMES: [(tmf_status, &str); 28] = {
     use tmf_status::*;
     [
         (TMF_OK, "TMF_OK\0"),
@@ -797,6 +1167,7 @@ const NAMES: [(tmf_status, &str); 27] = {
         (TMF_ERR_BLOB_BAD_QUANTISATION, "TMF_ERR_BLOB_BAD_QUANTISATION\0"),
         (TMF_ERR_BLOB_WRONG_PRECISION, "TMF_ERR_BLOB_WRONG_PRECISION\0"),
         (TMF_ERR_BLOB_WRONG_STAGE, "TMF_ERR_BLOB_WRONG_STAGE\0"),
+        (TMF_ERR_PIPELINE_MISMATCH, "TMF_ERR_PIPELINE_MISMATCH\0"),
     ]
 };
 

@@ -245,9 +245,12 @@ pub fn crop_tier1_error(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::R
     Ok(crop_tier1_errors(model, fixture)?.iter().flat_map(|c| c.1).fold(0.0, f64::max))
 }
 
-/// The cases with a head farther from PyTorch than its bound ([`CropTier1::tier1_bounds`]):
-/// `(case, errors, bounds)`; empty when tier 1 passes.
-pub fn crop_tier1_failures(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<Vec<(String, [f64; 2], [f64; 2])>> {
+/// A crop tier-1 case outside its bound: `(case, errors, bounds)`, `[keypoints, tie-break]` each.
+pub type CropTier1Failure = (String, [f64; 2], [f64; 2]);
+
+/// The cases with a head farther from PyTorch than its bound ([`CropTier1::tier1_bounds`]); empty
+/// when tier 1 passes.
+pub fn crop_tier1_failures(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<Vec<CropTier1Failure>> {
     let bounds = fixture.tier1_bounds();
     Ok(crop_tier1_errors(model, fixture)?.into_iter().filter(|(_, e)| e[0] > bounds[0] || e[1] > bounds[1]).map(|(n, e)| (n, e, bounds)).collect())
 }
