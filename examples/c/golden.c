@@ -7,7 +7,11 @@
  *     the numpy reference's bits).
  * The golden file's word count (24 or 11) says which precision the blob must load as.
  *
- * usage: golden BLOB GOLDEN.bin [BLOB GOLDEN.bin ...]
+ *   - a pipeline (--pipeline LOCATOR POSE golden-pipeline-fusion.bin): the 512x512 sensor frames
+ *     through tmf_pipeline_infer, 73 words per case against the pipeline's frozen tier 2 (the crop
+ *     window, its distance and LRF sizing, the locator's 24 words, the pose network's 46).
+ *
+ * usage: golden [BLOB GOLDEN.bin | --pipeline LOCATOR POSE GOLDEN.bin] ...
  * Exits 0 only if every case of every pair matches bit-for-bit and the error checks pass.
  *
  * Everything the library touches is on the heap, sized exactly, so valgrind sees any read or
@@ -23,6 +27,7 @@
 #define WORDS 24      /* tier 2: every word of tmf_estimate */
 #define INT8_WORDS 11 /* tier 3: the raw heads, the first 11 words */
 #define NAME_BYTES 32
+#define PIPELINE_WORDS 73 /* window (3), distance, LRF sizing, locator (24), pose (46) */
 
 static unsigned failures;
 static unsigned passes;
@@ -102,6 +107,32 @@ static void words(const tmf_estimate *e, uint32_t out[WORDS])
     f[n++] = e->pointing_error_rad;
     memcpy(out, f, sizeof f);
     out[WORDS - 1] = e->flags;
+}
+
+/* The pipeline tier-2 word order (tests/pipeline.rs without the crop CRCs). */
+static void pipeline_words(const tmf_pipeline_estimate *e, uint32_t out[PIPELINE_WORDS])
+{
+    float pose[44];
+    size_t n = 0, i;
+    int32_t corner[2];
+    corner[0] = e->crop_x0;
+    corner[1] = e->crop_y0;
+    memcpy(out, corner, sizeof corner);
+    out[2] = e->crop_side;
+    memcpy(&out[3], &e->crop_distance_m, sizeof(float));
+    out[4] = e->range_sized;
+    words(&e->locator, &out[5]);
+    for (i = 0; i < 22; i++) pose[n++] = e->raw_keypoints[i];
+    for (i = 0; i < 4; i++) pose[n++] = e->raw_tie_break[i];
+    for (i = 0; i < 3; i++) pose[n++] = e->translation_m[i];
+    for (i = 0; i < 4; i++) pose[n++] = e->rotation[i];
+    for (i = 0; i < 3; i++) pose[n++] = e->centroid_m[i];
+    for (i = 0; i < 4; i++) pose[n++] = e->pointing[i];
+    pose[n++] = e->pointing_error_rad;
+    pose[n++] = e->rms_px;
+    memcpy(&out[5 + WORDS], pose, sizeof pose);
+    out[PIPELINE_WORDS - 2] = e->symmetry;
+    out[PIPELINE_WORDS - 1] = e->flags;
 }
 
 /* The failure paths a flight integrator relies on, from C: a misaligned and a corrupted blob
@@ -232,11 +263,114 @@ out_no_blob:
     free(model);
 }
 
+/* One pipeline golden file through a locator + pose blob pair; the pair errors from C. */
+static void run_pipeline(const char *locator_path, const char *pose_path, const char *golden_path)
+{
+    struct blob loc, pose;
+    tmf_pipeline *p = calloc(1, sizeof *p); /* zeroed: "not loaded" */
+    tmf_pipeline_state *state = malloc(sizeof *state); /* not zeroed: tmf_pipeline_state_init below */
+    uint8_t *visible = malloc(TMF_SENSOR_PIXELS);
+    uint16_t *thermal = malloc(TMF_SENSOR_PIXELS * sizeof *thermal);
+    tmf_pipeline_load_detail detail;
+    char magic[8];
+    uint32_t format, cases, nwords, pixels, c, bad = 0;
+    FILE *g = NULL;
+    tmf_status s;
+    int have_loc = 0, have_pose = 0;
+
+    if (!p || !state || !visible || !thermal) {
+        fprintf(stderr, "out of memory\n");
+        failures++;
+        goto out;
+    }
+    have_loc = read_blob(locator_path, &loc);
+    have_pose = have_loc && read_blob(pose_path, &pose);
+    if (!have_pose) {
+        failures++;
+        goto out;
+    }
+    /* A crop blob as the locator: refused, naming the blob; the storage stays "not loaded". */
+    s = tmf_pipeline_load(p, pose.bytes, pose.len, pose.bytes, pose.len, &detail);
+    check(s == TMF_ERR_BLOB_WRONG_STAGE && detail.blob == 1, "a crop blob as the locator gives TMF_ERR_BLOB_WRONG_STAGE, blob 1");
+    s = tmf_pipeline_load(p, loc.bytes, loc.len, pose.bytes, pose.len, &detail);
+    if (s != TMF_OK) {
+        fprintf(stderr, "%s + %s: %s (blob %u)\n", locator_path, pose_path, status_name(s), (unsigned)detail.blob);
+        failures++;
+        goto out;
+    }
+    check(tmf_pipeline_state_init(state) == TMF_OK, "tmf_pipeline_state_init");
+    g = fopen(golden_path, "rb");
+    if (!g) {
+        perror(golden_path);
+        failures++;
+        goto out;
+    }
+    if (fread(magic, 1, sizeof magic, g) != sizeof magic || memcmp(magic, "TMFPIPE", 8) != 0 ||
+        !read_u32(g, &format) || format != 1 || !read_u32(g, &cases) || !read_u32(g, &nwords) ||
+        nwords != PIPELINE_WORDS || !read_u32(g, &pixels) || pixels != TMF_SENSOR_PIXELS) {
+        fprintf(stderr, "%s: not a version-1 pipeline golden file for this header\n", golden_path);
+        failures++;
+        goto out;
+    }
+    for (c = 0; c < cases; c++) {
+        char name[NAME_BYTES + 1] = {0};
+        uint32_t expected[PIPELINE_WORDS], got[PIPELINE_WORDS];
+        tmf_sensor_frame frame;
+        tmf_pipeline_estimate est;
+        int w, first = -1;
+        if (fread(name, 1, NAME_BYTES, g) != NAME_BYTES || fread(visible, 1, TMF_SENSOR_PIXELS, g) != TMF_SENSOR_PIXELS ||
+            fread(thermal, sizeof *thermal, TMF_SENSOR_PIXELS, g) != TMF_SENSOR_PIXELS ||
+            fread(&frame.range_m, sizeof frame.range_m, 1, g) != 1 || !read_u32(g, &frame.range_present) ||
+            fread(expected, sizeof expected[0], PIPELINE_WORDS, g) != PIPELINE_WORDS) {
+            fprintf(stderr, "%s: truncated at case %u\n", golden_path, (unsigned)c);
+            bad++;
+            break;
+        }
+        frame.visible = visible;
+        frame.thermal = thermal;
+        s = tmf_pipeline_infer(p, state, &frame, &est);
+        if (s != TMF_OK) {
+            fprintf(stderr, "FAIL %s: tmf_pipeline_infer returned %s\n", name, status_name(s));
+            bad++;
+            continue;
+        }
+        pipeline_words(&est, got);
+        for (w = 0; w < PIPELINE_WORDS; w++) {
+            if (got[w] != expected[w] && first < 0) first = w;
+        }
+        if (first >= 0) {
+            fprintf(stderr, "FAIL %s: pipeline word %d is 0x%08lx, frozen 0x%08lx\n", name, first,
+                    (unsigned long)got[first], (unsigned long)expected[first]);
+            bad++;
+        } else {
+            printf("  ok %-24s crop (%ld, %ld) side %lu%s  t = (%+.4f, %+.4f, %+.4f) m\n", name, (long)est.crop_x0,
+                   (long)est.crop_y0, (unsigned long)est.crop_side, est.range_sized ? " (LRF)" : "",
+                   est.translation_m[0], est.translation_m[1], est.translation_m[2]);
+        }
+    }
+    printf("%s: %u/%u cases match the pipeline's tier 2 bit-for-bit\n", golden_path, (unsigned)(cases - bad),
+           (unsigned)cases);
+    passes += cases - bad;
+    failures += bad;
+    /* A failed load leaves the loaded pipeline usable. */
+    s = tmf_pipeline_load(p, loc.bytes, loc.len - 1, pose.bytes, pose.len, &detail);
+    check(s == TMF_ERR_BLOB_TRUNCATED && detail.blob == 1, "a truncated locator gives TMF_ERR_BLOB_TRUNCATED, blob 1");
+    check(tmf_pipeline_unload(p) == TMF_OK, "tmf_pipeline_unload");
+out:
+    if (g) fclose(g);
+    if (have_pose) free(pose.raw);
+    if (have_loc) free(loc.raw);
+    free(thermal);
+    free(visible);
+    free(state);
+    free(p);
+}
+
 int main(int argc, char **argv)
 {
     int i;
-    if (argc < 3 || argc % 2 == 0) {
-        fprintf(stderr, "usage: %s BLOB GOLDEN.bin [BLOB GOLDEN.bin ...]\n", argv[0]);
+    if (argc < 3) {
+        fprintf(stderr, "usage: %s [BLOB GOLDEN.bin | --pipeline LOCATOR POSE GOLDEN.bin] ...\n", argv[0]);
         return 2;
     }
     printf("libtmf_ffi %s, ABI %u\n", tmf_version(), (unsigned)tmf_abi_version());
@@ -244,8 +378,19 @@ int main(int argc, char **argv)
     check(tmf_status_name(TMF_ERR_BLOB_CHECKSUM) && strcmp(tmf_status_name(TMF_ERR_BLOB_CHECKSUM), "TMF_ERR_BLOB_CHECKSUM") == 0,
           "tmf_status_name");
     check(sizeof(tmf_run_state) == TMF_RUN_STATE_BYTES && sizeof(tmf_model) == TMF_MODEL_BYTES, "storage sizes");
-    for (i = 1; i + 1 < argc; i += 2) {
-        run_pair(argv[i], argv[i + 1]);
+    check(sizeof(tmf_pipeline_state) == TMF_PIPELINE_STATE_BYTES && sizeof(tmf_pipeline) == TMF_PIPELINE_BYTES,
+          "pipeline storage sizes");
+    for (i = 1; i < argc;) {
+        if (strcmp(argv[i], "--pipeline") == 0 && i + 3 < argc) {
+            run_pipeline(argv[i + 1], argv[i + 2], argv[i + 3]);
+            i += 4;
+        } else if (strcmp(argv[i], "--pipeline") != 0 && i + 1 < argc) {
+            run_pair(argv[i], argv[i + 1]);
+            i += 2;
+        } else {
+            fprintf(stderr, "usage: %s [BLOB GOLDEN.bin | --pipeline LOCATOR POSE GOLDEN.bin] ...\n", argv[0]);
+            return 2;
+        }
     }
     printf("%u passed, %u failed\n", passes, failures);
     return failures == 0 ? 0 : 1;

@@ -4,7 +4,8 @@
 //!
 //! ```sh
 //! cargo run -p tmf-ffi --example export_golden -- OUT_DIR
-//! # writes OUT_DIR/golden-{fusion,visual}.bin (f32, tier 2) and golden-{fusion,visual}.int8.bin (int8, tier 3)
+//! # writes OUT_DIR/golden-{fusion,visual}.bin (f32, tier 2), golden-{fusion,visual}.int8.bin (int8, tier 3)
+//! # and golden-pipeline-fusion.bin (the pipeline's tier 2 on 512×512 sensor frames)
 //! ```
 //!
 //! f32 (`golden-SET.bin`): inputs come from `fixtures/tier1/SET.safetensors` (a case's range is
@@ -33,6 +34,13 @@
 //! | range_m | `f32` (raw bits, NaN/inf preserved) |
 //! | range_present | `u32`, 0 or 1 |
 //! | expected | `u32[W]` |
+//!
+//! Pipeline (`golden-pipeline-fusion.bin`, magic `"TMFPIPE\0"`, the same layout with `P` = 262144
+//! and `W` = 73): the sensor frames are the fusion tier-1 inputs upsampled 4× (each pixel a 4×4
+//! block), as `tests/pipeline.rs` makes them; the expected words are the frozen bits of
+//! `fixtures/tier2/pipeline-fusion.json` without the two crop CRCs (words 3 and 4), which the C ABI
+//! does not expose: crop x0, y0, side, crop distance, LRF sizing, the locator's 24 words, the pose's
+//! 46 (`tmf_pipeline_estimate`'s first 46 words).
 
 use anyhow::{bail, ensure, Context};
 use std::path::{Path, PathBuf};
@@ -46,8 +54,12 @@ const INT8_WORDS: usize = 11;
 const NAME_BYTES: usize = 32;
 
 fn header(bytes: &mut Vec<u8>, cases: usize, words: usize) -> anyhow::Result<()> {
-    bytes.extend_from_slice(MAGIC);
-    for word in [FORMAT, u32::try_from(cases)?, u32::try_from(words)?, tmf_nostd::PIXELS as u32] {
+    header_of(bytes, MAGIC, cases, words, tmf_nostd::PIXELS)
+}
+
+fn header_of(bytes: &mut Vec<u8>, magic: &[u8; 8], cases: usize, words: usize, pixels: usize) -> anyhow::Result<()> {
+    bytes.extend_from_slice(magic);
+    for word in [FORMAT, u32::try_from(cases)?, u32::try_from(words)?, u32::try_from(pixels)?] {
         bytes.extend_from_slice(&word.to_le_bytes());
     }
     Ok(())
@@ -129,6 +141,33 @@ fn export(root: &Path, set: &str, out: &Path) -> anyhow::Result<usize> {
     Ok(tier1.cases.len())
 }
 
+/// `golden-pipeline-fusion.bin` from the fusion tier-1 inputs and `fixtures/tier2/pipeline-fusion.json`.
+fn export_pipeline(root: &Path, out: &Path) -> anyhow::Result<usize> {
+    const PIPELINE_WORDS: usize = 75;
+    let tier1 = Tier1::read(&root.join("fixtures/tier1/fusion.safetensors"))?;
+    let tier2: Tier2 = serde_json::from_str(&std::fs::read_to_string(root.join("fixtures/tier2/pipeline-fusion.json"))?)?;
+    ensure!(tier1.cases.len() == tier2.cases.len(), "pipeline: tier 1 and tier 2 disagree on the case count");
+    let (side, sensor) = (tmf_nostd::crop::SENSOR, tmf_nostd::crop::SENSOR_PIXELS);
+    let up = |i: usize| (i / side / 4) * tmf_nostd::IMAGE + (i % side) / 4;
+    let mut bytes = Vec::new();
+    header_of(&mut bytes, b"TMFPIPE\0", tier1.cases.len(), PIPELINE_WORDS - 2, sensor)?;
+    for (case, frozen) in tier1.cases.iter().zip(&tier2.cases) {
+        ensure!(case.name == frozen.name && frozen.bits.len() == PIPELINE_WORDS, "pipeline/{}: frozen case", case.name);
+        bytes.extend_from_slice(&name_field(&case.name)?);
+        bytes.extend((0..sensor).map(|i| case.visible[up(i)]));
+        bytes.extend((0..sensor).flat_map(|i| case.thermal[up(i)].to_le_bytes()));
+        bytes.extend_from_slice(&case.range_m.unwrap_or(0.0).to_le_bytes());
+        bytes.extend_from_slice(&u32::from(case.range_m.is_some()).to_le_bytes());
+        for (k, word) in frozen.bits.iter().enumerate().filter(|(k, _)| *k != 3 && *k != 4) {
+            let w = u32::from_str_radix(word.trim_start_matches("0x"), 16).with_context(|| format!("pipeline/{}: word {k}", case.name))?;
+            bytes.extend_from_slice(&w.to_le_bytes());
+        }
+    }
+    let path = out.join("golden-pipeline-fusion.bin");
+    std::fs::write(&path, &bytes).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(tier1.cases.len())
+}
+
 fn main() -> anyhow::Result<()> {
     let out = PathBuf::from(std::env::args().nth(1).context("usage: export_golden OUT_DIR")?);
     std::fs::create_dir_all(&out)?;
@@ -139,5 +178,7 @@ fn main() -> anyhow::Result<()> {
         let n = export_int8(&root, set, &out)?;
         println!("wrote {}/golden-{set}.int8.bin ({n} cases)", out.display());
     }
+    let n = export_pipeline(&root, &out)?;
+    println!("wrote {}/golden-pipeline-fusion.bin ({n} cases)", out.display());
     Ok(())
 }

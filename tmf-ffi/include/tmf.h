@@ -9,6 +9,8 @@
  * f32 or int8), initialise a run state once (tmf_run_state_init; one size serves both
  * precisions), then call tmf_infer per frame and check the returned status and
  * estimate.flags. No allocation, no global state; all memory is the caller's.
+ * The two-stage pipeline on 512x512 sensor frames: tmf_pipeline_load (a locator blob and a crop
+ * pose network blob), tmf_pipeline_state_init, then tmf_pipeline_infer per frame.
  */
 
 #ifndef TMF_H

@@ -51,6 +51,13 @@
 //!
 //! Functions are `extern "C"`, so a panic could not unwind into C: it would abort.
 //!
+//! ## The pipeline
+//!
+//! [`tmf_pipeline_load`] binds a locator blob (a full-frame network) and a crop pose network blob
+//! into a [`tmf_pipeline`]; [`tmf_pipeline_infer`] runs locate → crop → estimate on 512×512 sensor
+//! frames ([`tmf_sensor_frame`]) with a [`tmf_pipeline_state`] ([`TMF_PIPELINE_STATE_BYTES`]) into a
+//! [`tmf_pipeline_estimate`]. f32 only (the int8 crop pose network is not built yet).
+//!
 //! ## Unsafe
 //!
 //! `unsafe` is confined to this crate (`tmf-nostd` denies `unsafe_code` everywhere but the
