@@ -281,16 +281,21 @@ def main():
     ap.add_argument("--device", default="cpu", help="cpu or cuda; on cuda the budget is wall time")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (smoke tests)")
+    ap.add_argument("--init", help="a new run starts from this checkpoint's weights and input normalisation "
+                                   "(fresh optimiser, schedule and log): fine-tuning on other data or hardware")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     os.makedirs(a.out, exist_ok=True)
     tr, va = load(a.train), load(a.val)
     ck_path, log_path = os.path.join(a.out, "checkpoint.pt"), os.path.join(a.out, "log.csv")
     ck = torch.load(ck_path, weights_only=False) if os.path.exists(ck_path) else None
+    init = torch.load(a.init, weights_only=False) if a.init and ck is None else None
+    if init is not None and init.get("variant", a.variant) != a.variant:
+        raise SystemExit(f"--init {a.init}: a {init['variant']} checkpoint, not {a.variant}")
     # The input normalisation is the first run's (kept in the checkpoint): a run resumed on other
     # shards goes on with the statistics it was trained with. Checkpoints from before it was kept
     # take it from the shards given.
-    norm = ck.get("norm") if ck else None
+    norm = (ck or init or {}).get("norm")
     if norm is None:
         v = tr["visible"][:4096].float() / 255
         norm = [float(v.mean()), float(v.std())]
@@ -317,6 +322,9 @@ def main():
             print(f"exported {a.out} (step {step}) -> {a.export}")
             return
     else:
+        if init is not None:
+            net.load_state_dict(init["model"])
+            print(f"initialised from {a.init} (its step {init['step']}, {init['elapsed'] / 60:.1f} min)")
         with open(log_path, "w") as f:
             csv.writer(f).writerow(FIELDS)
         json.dump(vars(a), open(os.path.join(a.out, "args.json"), "w"), indent=1)
