@@ -1,5 +1,7 @@
 //! Criterion benches of the full forward pass, single-threaded: fusion and visual baseline,
 //! f32 and int8 (when its fixture blobs exist). Inputs: golden case 11 (an ordinary frame with a range).
+//! And the f32 pipeline on a 512×512 sensor frame (a simulator frame with its LRF reading, the
+//! shipped locator and pose networks), beside the crop pose network alone on its crop.
 //! Where the time goes inside the pass: benches/stages.rs. Against other engines:
 //! benches/compare_peers.sh.
 
@@ -40,5 +42,25 @@ fn forward(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, forward);
+fn pipeline(c: &mut Criterion) {
+    use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let read = |p: &str| AlignedBytes::read(&root.join(p)).unwrap_or_else(|e| panic!("{e:#}"));
+    let (locator, pose) = (read("weights/tmf-net-s.f32.postcard"), read("weights/tmf-net-s-crop.f32.postcard"));
+    let p = Pipeline::new_checked(locator.as_bytes(), pose.as_bytes()).unwrap_or_else(|e| panic!("pipeline: {e}"));
+    let f = tmf_sim::Simulator::new(tmf_sim::Config::new(tmf_sim::CaseSel::A)).sensor_frame(20_261_212, 3);
+    let (visible, thermal) = (f.visible.as_slice().try_into().unwrap_or_else(|_| panic!("size")), f.thermal.as_slice().try_into().unwrap_or_else(|_| panic!("size")));
+    let frame = SensorFrame { visible, thermal, range_m: f.labels.range_valid.then_some(f.labels.range_m) };
+    let mut state = Box::new(PipelineState::new());
+    c.bench_function("pipeline_f32_fusion", |b| b.iter(|| p.infer(&mut state, std::hint::black_box(&frame))));
+    // The crop pose network alone, on the crop the pipeline read.
+    let e = p.infer(&mut state, &frame);
+    let (cv, ct) = (Box::new(*state.crops().0), Box::new(*state.crops().1));
+    let net = tmf_nostd::CropModel::new_checked(pose.as_bytes()).unwrap_or_else(|e| panic!("pose: {e}"));
+    let mut crs = Box::new(tmf_nostd::CropRunState::new());
+    let crop = Frame { visible: &cv, thermal: &ct, range_m: frame.range_m };
+    c.bench_function("crop_pose_f32_fusion", |b| b.iter(|| net.infer(&mut crs, std::hint::black_box(&crop), &e.window)));
+}
+
+criterion_group!(benches, forward, pipeline);
 criterion_main!(benches);
