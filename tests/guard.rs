@@ -77,7 +77,7 @@ fn guard_is_a_plain_pass_without_a_usable_range_or_without_fusion() {
 #[test]
 fn guard_tolerances_are_checked() {
     for (a, b) in [(f32::NAN, 0.1), (1.0, f32::INFINITY), (-0.1, 0.1), (1.0, -0.01)] {
-        assert_eq!(RangeGuard::new_checked(a, b), Err(Error::BadGuard), "{a} {b}");
+        assert_eq!(RangeGuard::new_checked(a, b), Err(Error::GuardToleranceOutOfRange), "{a} {b}");
     }
     let g = RangeGuard::new_checked(0.5, 0.1).unwrap();
     assert!(g.admits(10.0, 8.5) && !g.admits(10.0, 8.49));

@@ -67,7 +67,7 @@ pub enum Error {
     /// The blob's input normalisation is not finite and positive where it must be.
     BadNormalisation,
     /// A contention-guard tolerance is negative or not finite.
-    BadGuard,
+    GuardToleranceOutOfRange,
     /// A tensor the model needs is absent.
     MissingTensor {
         /// The tensor's name.
@@ -129,7 +129,7 @@ impl core::fmt::Display for Error {
                 f.write_str("blob model configuration differs from the compiled one")
             }
             Error::BadNormalisation => f.write_str("blob input normalisation is invalid"),
-            Error::BadGuard => f.write_str("contention-guard tolerance is negative or not finite"),
+            Error::GuardToleranceOutOfRange => f.write_str("contention-guard tolerance is negative or not finite"),
             Error::MissingTensor { name } => write!(f, "tensor `{name}` is missing"),
             Error::ShapeMismatch { name } => write!(f, "tensor `{name}` has the wrong shape"),
             Error::UnexpectedTensor { index } => write!(f, "tensor #{index} is unexpected"),

@@ -44,13 +44,13 @@ impl RangeGuard {
     pub const DEFAULT: RangeGuard = RangeGuard { tolerance_m: 0.0, tolerance_frac: 0.6 };
 
     /// A guard admitting `r ≥ ρ − (tolerance_m + tolerance_frac · ρ)`. Both tolerances must be
-    /// finite and non-negative ([`Error::BadGuard`] otherwise).
+    /// finite and non-negative ([`Error::GuardToleranceOutOfRange`] otherwise).
     pub fn new_checked(tolerance_m: f32, tolerance_frac: f32) -> Result<Self, Error> {
         let ok = |v: f32| v.is_finite() && v >= 0.0;
         if ok(tolerance_m) && ok(tolerance_frac) {
             Ok(RangeGuard { tolerance_m, tolerance_frac })
         } else {
-            Err(Error::BadGuard)
+            Err(Error::GuardToleranceOutOfRange)
         }
     }
 
