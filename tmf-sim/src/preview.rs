@@ -1,10 +1,14 @@
-//! PNG contact sheets: one row per frame with visible | TIR | label overlay (keypoints, centroid, LRF).
+//! PNG contact sheets: one row per frame with visible | TIR | label overlay (keypoints, centroid, the
+//! pipeline's crop window for the true centroid, LRF).
 
 use crate::camera::IMG;
 use crate::frame::{Frame, Simulator};
 use image::{Rgb, RgbImage};
 use nalgebra::Vector3;
 use std::path::Path;
+
+/// Object-space side of the pipeline's crop window (m), drawn in the overlay.
+const CROP_EXTENT_M: f64 = 1.8;
 
 /// Display scale of each panel.
 const SCALE: u32 = 2;
@@ -144,6 +148,13 @@ pub fn contact_sheet(sim: &Simulator, frames: &[Frame], path: &Path) -> anyhow::
         let c: Vector3<f64> = q * sim.tango.centroid_body() + t;
         if let Some(p) = sim.camera.project(&c) {
             let p = (p.x, p.y);
+            // The pipeline's crop window for the true centroid and distance (`CROP_EXTENT_M` of
+            // object space across), in this panel's 128×128 pixels.
+            let h = 0.5 * sim.camera.f * CROP_EXTENT_M / c.norm();
+            let corners = [(p.0 - h, p.1 - h), (p.0 + h, p.1 - h), (p.0 + h, p.1 + h), (p.0 - h, p.1 + h)];
+            for k in 0..4 {
+                line(&mut img, corners[k], corners[(k + 1) % 4], Rgb([235, 235, 235]), x0, y0);
+            }
             line(
                 &mut img,
                 (p.0 - 4.0, p.1),
