@@ -21,11 +21,14 @@ enum Command {
     Convert(ConvertArgs),
     /// Estimate the pose from one visible PNG, one thermal PNG and an LRF range.
     Infer(InferArgs),
-    /// Describe a blob: modalities, parameters, MACs, run-state bytes.
+    /// Describe a blob: modalities, parameters, MACs, run-state bytes; with `--pose`, a pipeline.
     Info {
-        /// The blob.
+        /// The blob (with `--pose`: the pipeline's locator).
         #[arg(long)]
         weights: PathBuf,
+        /// A crop pose network blob: describe the pipeline of the two (both stages and the totals).
+        #[arg(long)]
+        pose: Option<PathBuf>,
     },
     /// Check the crate against tier-1 (PyTorch) and tier-2 (frozen bits) golden vectors.
     Golden(GoldenArgs),
@@ -324,7 +327,35 @@ fn int8_eval(a: &Int8EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn info(weights: &Path) -> anyhow::Result<()> {
+fn info(weights: &Path, pose: Option<&Path>) -> anyhow::Result<()> {
+    let locator = describe(weights)?;
+    let Some(pose) = pose else {
+        println!("{}", serde_json::to_string_pretty(&locator)?);
+        return Ok(());
+    };
+    let crop = describe(pose)?;
+    let (lb, pb) = (AlignedBytes::read(weights)?, AlignedBytes::read(pose)?);
+    tmf_nostd::pipeline::Pipeline::new_checked(lb.as_bytes(), pb.as_bytes())
+        .map_err(|e| anyhow!("locator {}, pose network {}: {e}", weights.display(), pose.display()))?;
+    let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or(0);
+    // With an admitted range the guarded locator runs twice (image only, then with the range).
+    let fused = locator["modalities"] == "fusion";
+    let out = serde_json::json!({
+        "locator": locator,
+        "pose": crop,
+        "pipeline": {
+            "run_state_bytes": tmf_nostd::pipeline::PipelineState::BYTES,
+            "blob_bytes": n(&locator, "blob_bytes") + n(&crop, "blob_bytes"),
+            "macs_per_frame": n(&locator, "macs") * if fused { 2 } else { 1 } + n(&crop, "macs"),
+            "macs_per_frame_without_range": n(&locator, "macs") + n(&crop, "macs"),
+        },
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
+
+/// `tmf info`'s description of one blob.
+fn describe(weights: &Path) -> anyhow::Result<serde_json::Value> {
     use tmf_nostd::blob::{Blob, Precision};
     use tmf_nostd::config::Stage;
     let raw = AlignedBytes::read(weights)?;
@@ -362,8 +393,7 @@ fn info(weights: &Path) -> anyhow::Result<()> {
     if let Some(n) = norm {
         out["normalisation"] = n.into();
     }
-    println!("{}", serde_json::to_string_pretty(&out)?);
-    Ok(())
+    Ok(out)
 }
 
 fn golden(a: &GoldenArgs) -> anyhow::Result<()> {
@@ -563,7 +593,7 @@ fn main() {
     let result = match &cli.command {
         Command::Convert(a) => convert(a),
         Command::Infer(a) => infer(a),
-        Command::Info { weights } => info(weights),
+        Command::Info { weights, pose } => info(weights, pose.as_deref()),
         Command::Golden(a) => golden(a),
         Command::Int8Eval(a) => int8_eval(a),
         Command::Eval(a) => eval(a),

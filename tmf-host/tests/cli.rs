@@ -194,3 +194,18 @@ fn infer_runs_the_pipeline_on_sensor_frames() {
     let visual = root().join("weights/visual-baseline.f32.postcard").display().to_string();
     fails_with(&["infer", "--weights", &visual, "--pose", &pose, "--visible", &v, "--thermal", &t, "--no-range"], "different modality sets");
 }
+
+#[test]
+fn info_describes_a_pipeline_pair() {
+    let locator = root().join("weights/tmf-net-s.f32.postcard").display().to_string();
+    let pose = root().join("fixtures/blobs/crop-fusion-random.f32.postcard").display().to_string();
+    let j = json(&tmf(&["info", "--weights", &locator, "--pose", &pose]));
+    assert_eq!((j["locator"]["stage"].as_str(), j["pose"]["stage"].as_str()), (Some("full-frame"), Some("crop")));
+    let (l, p) = (j["locator"]["macs"].as_u64().unwrap(), j["pose"]["macs"].as_u64().unwrap());
+    // A fusion locator runs twice when the guard admits a range.
+    assert_eq!(j["pipeline"]["macs_per_frame"].as_u64(), Some(2 * l + p));
+    assert_eq!(j["pipeline"]["macs_per_frame_without_range"].as_u64(), Some(l + p));
+    assert_eq!(j["pipeline"]["run_state_bytes"].as_u64(), Some(tmf_nostd::pipeline::PipelineState::BYTES as u64));
+    let visual = root().join("weights/visual-baseline.f32.postcard").display().to_string();
+    fails_with(&["info", "--weights", &visual, "--pose", &pose], "different modality sets");
+}
