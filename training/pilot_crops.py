@@ -293,8 +293,8 @@ def main():
     if init is not None and init.get("variant", a.variant) != a.variant:
         raise SystemExit(f"--init {a.init}: a {init['variant']} checkpoint, not {a.variant}")
     # The input normalisation is the first run's (kept in the checkpoint): a run resumed on other
-    # shards goes on with the statistics it was trained with. Checkpoints from before it was kept
-    # take it from the shards given.
+    # shards goes on with the statistics it was trained with. A checkpoint without one takes it
+    # from the shards given.
     norm = (ck or init or {}).get("norm")
     if norm is None:
         v = tr["visible"][:4096].float() / 255

@@ -12,6 +12,9 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+
+#[path = "aligned.rs"]
+mod aligned;
 use tmf_nostd::crop::CropWindow;
 use tmf_nostd::{blob::Blob, scrub::Scrubber, CropModel, CropRunState, Frame, Int8Model, Int8RunState, Model, RunState, PIXELS};
 
@@ -20,9 +23,8 @@ fuzz_target!(|data: &[u8]| {
     let Some((&mode, body)) = data.split_first() else { return };
     // The loader needs 16-byte alignment for in-place views: copy into u128 storage, as a
     // flight image would place the blob in flash.
-    let mut store = vec![0u128; body.len().div_ceil(16)];
-    let bytes: &mut [u8] = &mut bytemuck::cast_slice_mut::<u128, u8>(&mut store)[..body.len()];
-    bytes.copy_from_slice(body);
+    let mut copy = aligned::Aligned::new(body);
+    let bytes = copy.bytes_mut();
     if mode & 1 == 1 && bytes.len() >= 4 {
         let n = bytes.len() - 4;
         let crc = tmf_nostd::blob::CRC32.checksum(&bytes[..n]);

@@ -21,21 +21,13 @@ const BLOBS: [&[u8]; 4] = [
     include_bytes!("../../fixtures/blobs/visual-random.int8.postcard"),
 ];
 
-/// The fixture blobs copied once into 16-byte-aligned storage.
-fn aligned() -> &'static [Vec<u128>; 4] {
-    static A: OnceLock<[Vec<u128>; 4]> = OnceLock::new();
-    A.get_or_init(|| {
-        BLOBS.map(|b| {
-            let mut v = vec![0u128; b.len().div_ceil(16)];
-            bytemuck::cast_slice_mut::<u128, u8>(&mut v)[..b.len()].copy_from_slice(b);
-            v
-        })
-    })
-}
+#[path = "aligned.rs"]
+mod aligned;
 
+/// The blobs copied once into aligned storage.
 fn blob(i: usize) -> &'static [u8] {
-    let v = &aligned()[i];
-    &bytemuck::cast_slice::<u128, u8>(v)[..BLOBS[i].len()]
+    static A: OnceLock<[aligned::Aligned; 4]> = OnceLock::new();
+    A.get_or_init(|| BLOBS.map(aligned::Aligned::new))[i].bytes()
 }
 
 

@@ -28,20 +28,13 @@ const BLOBS: [&[u8]; 4] = [
     include_bytes!("../../weights/visual-baseline-crop.f32.postcard"),
 ];
 
-/// The blobs copied once into 16-byte-aligned storage, as flash would hold them.
-fn aligned() -> &'static [Vec<u128>; 4] {
-    static A: OnceLock<[Vec<u128>; 4]> = OnceLock::new();
-    A.get_or_init(|| {
-        BLOBS.map(|b| {
-            let mut v = vec![0u128; b.len().div_ceil(16)];
-            bytemuck::cast_slice_mut::<u128, u8>(&mut v)[..b.len()].copy_from_slice(b);
-            v
-        })
-    })
-}
+#[path = "aligned.rs"]
+mod aligned;
 
+/// The blobs copied once into aligned storage.
 fn blob(i: usize) -> &'static [u8] {
-    &bytemuck::cast_slice::<u128, u8>(&aligned()[i])[..BLOBS[i].len()]
+    static A: OnceLock<[aligned::Aligned; 4]> = OnceLock::new();
+    A.get_or_init(|| BLOBS.map(aligned::Aligned::new))[i].bytes()
 }
 
 /// Run one frame twice through `p`, checking the output contract.
@@ -60,10 +53,8 @@ fn check(p: &Pipeline<'_>, frame: &SensorFrame<'_>) {
 fuzz_target!(|data: &[u8]| {
     let Some((&mode, body)) = data.split_first() else { return };
     if mode & 2 == 2 {
-        let mut store = vec![0u128; body.len().div_ceil(16)];
-        let bytes = &mut bytemuck::cast_slice_mut::<u128, u8>(&mut store)[..body.len()];
-        bytes.copy_from_slice(body);
-        let bytes: &[u8] = bytes;
+        let copy = aligned::Aligned::new(body);
+        let bytes = copy.bytes();
         let visible = vec![0x60u8; SENSOR_PIXELS];
         let thermal = vec![6000u16; SENSOR_PIXELS];
         let frame = SensorFrame {

@@ -490,8 +490,15 @@ fn aliased(writes: [(usize, usize); 2], reads: &[(usize, usize)]) -> bool {
     overlaps(a, a_len, b, b_len) || reads.iter().any(|&(r, r_len)| overlaps(a, a_len, r, r_len) || overlaps(b, b_len, r, r_len))
 }
 
-/// The LRF reading of a frame: `range_present` 0 is a null return, 1 a range, anything else refused.
-fn range_of(range_present: u32, range_m: f32) -> Result<Option<f32>, tmf_status> {
+/// The checks every frame type shares: both image pointers non-null, the thermal one aligned, and
+/// the LRF reading (`range_present` 0 a null return, 1 a range, anything else refused).
+fn frame_range(visible: *const u8, thermal: *const u16, range_present: u32, range_m: f32) -> Result<Option<f32>, tmf_status> {
+    if visible.is_null() || thermal.is_null() {
+        return Err(tmf_status::TMF_ERR_NULL_POINTER);
+    }
+    if !thermal.is_aligned() {
+        return Err(tmf_status::TMF_ERR_MISALIGNED);
+    }
     match range_present {
         0 => Ok(None),
         1 => Ok(Some(range_m)),
@@ -749,13 +756,7 @@ pub unsafe extern "C" fn tmf_infer(
     // SAFETY: `frame` is non-null, aligned (checked) and readable (precondition); every bit
     // pattern is a valid `tmf_frame` (two raw pointers, an f32, a u32), so a copy is sound.
     let f = unsafe { frame.read() };
-    if f.visible.is_null() || f.thermal.is_null() {
-        return TMF_ERR_NULL_POINTER;
-    }
-    if !f.thermal.is_aligned() {
-        return TMF_ERR_MISALIGNED;
-    }
-    let range_m = match range_of(f.range_present, f.range_m) {
+    let range_m = match frame_range(f.visible, f.thermal, f.range_present, f.range_m) {
         Ok(r) => r,
         Err(s) => return s,
     };
@@ -1054,13 +1055,7 @@ pub unsafe extern "C" fn tmf_pipeline_infer(
     // SAFETY: `frame` is non-null, aligned (checked) and readable (precondition); every bit
     // pattern is a valid `tmf_sensor_frame` (two raw pointers, an f32, a u32).
     let f = unsafe { frame.read() };
-    if f.visible.is_null() || f.thermal.is_null() {
-        return TMF_ERR_NULL_POINTER;
-    }
-    if !f.thermal.is_aligned() {
-        return TMF_ERR_MISALIGNED;
-    }
-    let range_m = match range_of(f.range_present, f.range_m) {
+    let range_m = match frame_range(f.visible, f.thermal, f.range_present, f.range_m) {
         Ok(r) => r,
         Err(s) => return s,
     };

@@ -5,7 +5,7 @@
 //! and the translation error.
 
 use crate::aligned::AlignedBytes;
-use crate::eval::rotation_error_modulo_symmetry;
+use crate::eval::{median, rotation_error_modulo_symmetry};
 use crate::quantise::read_frames_file;
 use anyhow::{anyhow, bail, Context};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -59,11 +59,6 @@ pub fn window_camera(u: f32, v: f32, side: f32) -> PinholeCamera {
     let w = tmf_sim::CropWindow { u: f64::from(u), v: f64::from(v), side: f64::from(side) };
     let c = w.camera(&tmf_sim::Camera::default());
     PinholeCamera { focal_px: c.f as f32, cx_px: c.cx as f32, cy_px: c.cy as f32 }
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 /// Score `blob` on the crop shards in `dir` (at most `limit` frames; 0: all).
@@ -139,16 +134,16 @@ pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Resul
         frames: n,
         phi_mean_deg: mean(&phi),
         phi_lt10: share(&phi),
-        phi_median_deg: median(&mut phi),
+        phi_median_deg: median(std::mem::take(&mut phi)),
         sym_mean_deg: mean(&phi_sym),
         sym_lt10: share(&phi_sym),
-        sym_median_deg: median(&mut phi_sym),
+        sym_median_deg: median(std::mem::take(&mut phi_sym)),
         tie_break_accuracy: tie_ok as f64 / nf,
         t_err_mean_m: mean(&t_err),
-        t_err_median_m: median(&mut t_err),
+        t_err_median_m: median(std::mem::take(&mut t_err)),
         range_used: t_err_range.len() as f64 / nf,
-        t_err_median_range_m: median(&mut t_err_range),
-        t_err_median_null_m: median(&mut t_err_null),
+        t_err_median_range_m: median(std::mem::take(&mut t_err_range)),
+        t_err_median_null_m: median(std::mem::take(&mut t_err_null)),
         valid: valid as f64 / nf,
     })
 }
