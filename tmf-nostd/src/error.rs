@@ -3,7 +3,8 @@
 /// A tensor name as it appears in the blob's tensor table (at most 32 bytes).
 pub type TensorName = heapless::String<32>;
 
-/// Everything that can go wrong when loading a blob or building a crop window. Inference itself cannot fail.
+/// Everything that can go wrong when loading a blob, building a crop window or configuring and stepping the
+/// tracking filter. Inference itself cannot fail.
 ///
 /// Errors are listed in the order the loader checks them (see `docs/blob-format.md`),
 /// so a given corruption always yields the same variant.
@@ -100,6 +101,10 @@ pub enum Error {
     /// The blob holds another network of the pipeline than the model type binding it (a crop pose
     /// network given to [`crate::Model`], say).
     WrongStage,
+    /// A tracking-filter constant is not finite and positive ([`crate::track::TrackConfig::check`]).
+    TrackConfigOutOfRange,
+    /// A tracking step's timestamp is not after the previous step's.
+    TimeNotIncreasing,
 }
 
 impl core::fmt::Display for Error {
@@ -138,6 +143,8 @@ impl core::fmt::Display for Error {
             Error::BadCropWindow => f.write_str("crop window side out of range or window outside the sensor frame"),
             Error::PipelineMismatch => f.write_str("the locator and the pose network consume different modality sets"),
             Error::WrongStage => f.write_str("blob holds another network (full-frame / crop) than the model type"),
+            Error::TrackConfigOutOfRange => f.write_str("a tracking-filter constant is not finite and positive"),
+            Error::TimeNotIncreasing => f.write_str("the tracking step's timestamp is not after the previous one"),
         }
     }
 }

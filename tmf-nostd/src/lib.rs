@@ -12,6 +12,8 @@
 //! - [`pipeline`]: locate → crop → estimate on 512×512 sensor frames (f32): the locator, the crop, the
 //!   crop pose network ([`CropModel`]) and the pose solve, in one [`pipeline::PipelineState`];
 //! - [`pnp`]: the camera-frame pose from Tango's 11 keypoints in an image (fixed-cost, total);
+//! - [`track`]: the relative-navigation filter over the pipeline's per-frame estimates and the LRF
+//!   range (a multiplicative EKF, fixed size);
 //! - [`blob`]: the weight-blob wire format (structure, alignment, checksums) and its [`blob::Precision`];
 //! - `bind`: what binding a blob shares across precisions (configuration, normalisation, tensor lookup);
 //! - [`weights`]: typed fixed-size views of every tensor, bound to the compiled configuration;
@@ -53,6 +55,7 @@ pub mod pipeline_geometry;
 pub mod pnp;
 pub mod scrub;
 mod state;
+pub mod track;
 mod walk;
 pub mod weights;
 
