@@ -2,7 +2,8 @@
 
 use crate::frame::{CaseSel, Config, Simulator};
 use crate::preview::contact_sheet;
-use crate::shard::{write_job, ImageKind, Plan};
+use crate::sequence::SequenceConfig;
+use crate::shard::{write_job, ImageKind, Plan, Source};
 use anyhow::{bail, Context};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -41,9 +42,17 @@ pub struct SimulateArgs {
     /// Output directory (created if missing).
     #[arg(long)]
     pub out: PathBuf,
-    /// Frames in the whole dataset.
+    /// Frames in the whole dataset; with `--sequence`, frames per sequence.
     #[arg(long)]
     pub frames: u64,
+    /// Make this many time-ordered sequences of `--frames` frames each (one shard file per
+    /// sequence, `--shard` splits by sequence): consistent tumble, lighting and temperatures, a
+    /// V-bar hold or approach under Clohessy–Wiltshire drift, eclipse crossings.
+    #[arg(long, value_name = "SEQUENCES")]
+    pub sequence: Option<u64>,
+    /// Frame rate of the sequences (Hz).
+    #[arg(long, default_value_t = 1.0, requires = "sequence")]
+    pub rate_hz: f64,
     /// Dataset seed.
     #[arg(long)]
     pub seed: u64,
@@ -86,12 +95,19 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         None => std::thread::available_parallelism().map_or(1, |n| n.get()),
     };
     let spec = args.shard.unwrap_or(ShardSpec { index: 0, count: 1 });
-    let plan = Plan {
-        frames: args.frames,
-        per_file: args.frames_per_shard,
-        job: spec.index,
-        jobs: spec.count,
+    let seq_config = match args.sequence {
+        None => None,
+        Some(0) => bail!("--sequence must be at least 1"),
+        Some(_) if !(args.rate_hz.is_finite() && args.rate_hz > 0.0) => bail!("--rate-hz must be positive"),
+        Some(_) if args.preview > 0 => bail!("--preview draws independent frames; it does not apply to --sequence"),
+        Some(_) if args.image == ImageKind::Render => bail!("sequences are rendered at the sensor's resolution: --image sensor or binned"),
+        Some(_) => Some(SequenceConfig { frames: args.frames, rate_hz: args.rate_hz, ..SequenceConfig::default() }),
     };
+    let plan = match (&seq_config, args.sequence) {
+        (Some(sc), Some(n)) => Plan { frames: n * sc.frames, per_file: sc.frames, job: spec.index, jobs: spec.count },
+        _ => Plan { frames: args.frames, per_file: args.frames_per_shard, job: spec.index, jobs: spec.count },
+    };
+    let source = seq_config.as_ref().map_or(Source::Frames, Source::Sequences);
     if plan.job_files().is_empty() {
         bail!(
             "--shard {}/{}: the dataset has only {} shard file(s), so this job would be empty",
@@ -117,7 +133,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         .context("progress template")?,
     );
     let t1 = Instant::now();
-    let manifest = pool.install(|| write_job(&sim, args.seed, &plan, args.image, &args.out, &|| pb.inc(1)))?;
+    let manifest = pool.install(|| write_job(&sim, args.seed, &plan, args.image, source, &args.out, &|| pb.inc(1)))?;
     pb.finish_and_clear();
     let secs = t1.elapsed().as_secs_f64();
     if args.preview > 0 {

@@ -242,36 +242,38 @@ impl CropWindow {
     }
 }
 
-/// One frame's drawn scenario: everything the renderer, the LRF and the labels need.
-struct Scenario {
-    case: Case,
+/// One frame's drawn scenario: everything the renderer, the LRF and the labels need (a single
+/// frame's draw, or one instant of a sequence: `crate::sequence`).
+pub(crate) struct Scenario {
+    pub(crate) case: Case,
     /// Tumble history index.
-    hist: usize,
+    pub(crate) hist: usize,
     /// Orbit angle from the sub-solar point (rad).
-    u: f64,
+    pub(crate) u: f64,
     /// Time into the orbit (s).
-    tau: f64,
+    pub(crate) tau: f64,
     /// Centroid in the camera frame (m).
-    c_c: Vector3<f64>,
-    q: UnitQuaternion<f64>,
-    t: Vector3<f64>,
+    pub(crate) c_c: Vector3<f64>,
+    pub(crate) q: UnitQuaternion<f64>,
+    pub(crate) t: Vector3<f64>,
     /// Inertial → body rotation of the tumble at `tau`.
-    r_ib: UnitQuaternion<f64>,
-    sun_b: Vector3<f64>,
-    nadir_b: Vector3<f64>,
-    env: Environment,
+    pub(crate) r_ib: UnitQuaternion<f64>,
+    pub(crate) sun_b: Vector3<f64>,
+    pub(crate) nadir_b: Vector3<f64>,
+    pub(crate) env: Environment,
 }
 
 /// One LRF measurement.
-struct Lrf {
-    /// Jittered beam direction (camera frame, unit).
-    beam: Vector3<f64>,
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lrf {
+    /// Beam direction (camera frame, unit).
+    pub beam: Vector3<f64>,
     /// True distance along the beam, `None` on a miss.
-    r_true: Option<f64>,
+    pub r_true: Option<f64>,
     /// Measured range (NaN on a miss).
-    range_m: f32,
+    pub range_m: f32,
     /// The return is an injected short outlier.
-    outlier: bool,
+    pub outlier: bool,
 }
 
 /// The generator: configuration plus everything precomputed once (geometry, thermal histories, tables).
@@ -298,7 +300,7 @@ pub fn frame_rng(seed: u64, index: u64) -> ChaCha8Rng {
 
 /// ChaCha8 keyed by SHA-256(domain ‖ seed ‖ index): one independent stream per purpose, so adding a
 /// draw for one purpose (the crop window) leaves every other stream, and so every frame byte, unchanged.
-fn domain_rng(domain: &[u8], seed: u64, index: u64) -> ChaCha8Rng {
+pub(crate) fn domain_rng(domain: &[u8], seed: u64, index: u64) -> ChaCha8Rng {
     let mut h = Sha256::new();
     h.update(domain);
     h.update(seed.to_le_bytes());
@@ -591,7 +593,7 @@ impl Simulator {
 
     /// Render the scene through `cam`, expose, apply both sensor models, fill what lies outside
     /// the sensor frame (crop windows only).
-    fn images(
+    pub(crate) fn images(
         &self,
         sc: &Scenario,
         cam: &Camera,
@@ -636,9 +638,15 @@ impl Simulator {
 
     /// The LRF: a boresight beam with Gaussian pointing jitter, range noise, short outliers.
     fn lrf(&self, pose: &(UnitQuaternion<f64>, Vector3<f64>), rng: &mut ChaCha8Rng) -> Lrf {
-        let cfg = &self.config;
-        let j = cfg.lrf_jitter_deg.to_radians();
+        let j = self.config.lrf_jitter_deg.to_radians();
         let beam = Vector3::new(j * normal(rng), j * normal(rng), 1.0).normalize();
+        self.lrf_along(&beam, pose, rng)
+    }
+
+    /// The LRF along `beam` (camera frame, unit): the first surface hit, range noise, short outliers.
+    pub(crate) fn lrf_along(&self, beam: &Vector3<f64>, pose: &(UnitQuaternion<f64>, Vector3<f64>), rng: &mut ChaCha8Rng) -> Lrf {
+        let cfg = &self.config;
+        let beam = *beam;
         let r_true = self.tango.ray_hit(&Vector3::zeros(), &beam, pose);
         let noise = normal(rng);
         let out_draw: f64 = rng.random();
@@ -660,7 +668,7 @@ impl Simulator {
     }
 
     /// The frame's labels.
-    fn labels(
+    pub(crate) fn labels(
         &self,
         index: u64,
         sc: &Scenario,

@@ -2,7 +2,8 @@
 //!
 //! The physics and the dataset format are described in the crate's `README.md`. The entry points are
 //! [`Simulator`] (precompute once, then [`Simulator::frame`] makes any frame from `(seed, index)` in memory),
-//! [`Tango`] (geometry and ray casting for evaluation), [`shard`] (safetensors shards and manifest) and
+//! [`Tango`] (geometry and ray casting for evaluation), [`sequence`] (time-ordered frames with consistent
+//! motion, and the steered LRF), [`shard`] (safetensors shards and manifest) and
 //! [`cli`] (the `tmf simulate` front-end).
 //!
 //! ```
@@ -24,13 +25,15 @@ pub mod frame;
 pub mod geometry;
 pub mod preview;
 pub mod render;
+pub mod sequence;
 pub mod shard;
 pub mod thermal;
 
 pub use camera::Camera;
 pub use frame::{
-    generate_frame, Case, CaseSel, Config, CropJitter, CropWindow, Frame, Labels, Simulator,
+    generate_frame, Case, CaseSel, Config, CropJitter, CropWindow, Frame, Labels, Lrf, Simulator,
 };
+pub use sequence::{Sequence, SequenceConfig, SequenceFrame, TimeLabels};
 pub use geometry::{Pose, Tango};
 
 /// Generator version recorded in every manifest (bump on any change that alters output bytes).

@@ -6,6 +6,7 @@
 //! of the unsharded run, byte for byte (each frame depends only on `(seed, global index)`).
 
 use crate::frame::{Config, Frame, Simulator};
+use crate::sequence::{SequenceConfig, TimeLabels};
 use crate::GENERATOR_VERSION;
 use anyhow::Context;
 use rayon::prelude::*;
@@ -44,6 +45,43 @@ impl ImageKind {
             ImageKind::Render => sim.frame(seed, index),
             ImageKind::Sensor => sim.sensor_frame(seed, index),
             ImageKind::Binned => bin(sim.sensor_frame(seed, index)),
+        }
+    }
+}
+
+/// The time-domain tensors of a sequence dataset, after [`TENSORS`]: time since the sequence's
+/// start, sequence index and step, the true angular rate (target relative to the camera, camera
+/// frame) and the centroid's velocity in the camera frame.
+pub const SEQUENCE_TENSORS: [(&str, &str, &[usize]); 5] = [
+    ("time_s", "F32", &[]),
+    ("sequence", "I64", &[]),
+    ("step", "I64", &[]),
+    ("omega_c", "F32", &[3]),
+    ("velocity_c", "F32", &[3]),
+];
+
+/// What a dataset is made of: independent frames, or sequences of consecutive frames (one shard
+/// file per sequence).
+#[derive(Clone, Copy, Debug)]
+pub enum Source<'a> {
+    /// Frame `i` is `(seed, i)`.
+    Frames,
+    /// Frame `i` is step `i mod F` of sequence `i div F` (`F` the config's frames per sequence);
+    /// sensor or binned images only.
+    Sequences(&'a SequenceConfig),
+}
+
+impl Source<'_> {
+    /// Frame `index` of dataset `seed`, and its time-domain labels for a sequence.
+    fn make(self, sim: &Simulator, image: ImageKind, seed: u64, index: u64) -> (Frame, Option<TimeLabels>) {
+        match self {
+            Source::Frames => (image.frame(sim, seed, index), None),
+            Source::Sequences(sc) => {
+                let seq = sim.sequence(sc, seed, index / sc.frames);
+                let f = sim.sequence_frame(sc, seed, &seq, index % sc.frames);
+                let frame = if image == ImageKind::Binned { bin(f.frame) } else { f.frame };
+                (frame, Some(f.time))
+            }
         }
     }
 }
@@ -168,6 +206,9 @@ pub struct Manifest {
     pub config: Config,
     /// What the images are (sensor, binned or rendered at 128×128).
     pub image: ImageKind,
+    /// The sequence parameters of a sequence dataset (absent for independent frames).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sequence: Option<SequenceConfig>,
     /// Tensor table: name, dtype, per-frame shape (the leading dimension is N).
     pub tensors: Vec<(String, String, Vec<usize>)>,
     /// The files this job wrote.
@@ -188,6 +229,18 @@ pub fn tensor_shapes(side: usize) -> Vec<(String, String, Vec<usize>)> {
 
 /// Encode frames (consecutive global indices, square images of one side) as one safetensors buffer.
 pub fn encode_shard(frames: &[Frame]) -> anyhow::Result<Vec<u8>> {
+    encode_with(frames, None)
+}
+
+/// [`encode_shard`] of sequence frames, with the [`SEQUENCE_TENSORS`] (`times` in frame order).
+pub fn encode_sequence_shard(frames: &[Frame], times: &[TimeLabels]) -> anyhow::Result<Vec<u8>> {
+    if frames.len() != times.len() {
+        anyhow::bail!("one time label per frame");
+    }
+    encode_with(frames, Some(times))
+}
+
+fn encode_with(frames: &[Frame], times: Option<&[TimeLabels]>) -> anyhow::Result<Vec<u8>> {
     let n = frames.len();
     let side = frames.first().map_or(0, |f| (f.visible.len() as f64).sqrt() as usize);
     if frames.iter().any(|f| f.visible.len() != side * side || f.thermal.len() != side * side) {
@@ -295,6 +348,15 @@ pub fn encode_shard(frames: &[Frame]) -> anyhow::Result<Vec<u8>> {
                 .collect(),
         ),
     ];
+    let mut data = data;
+    if let Some(ts) = times {
+        let v3 = |v: &nalgebra::Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        data.push(("time_s", Dtype::F32, vec![n], f32_bytes(ts.iter().map(|t| t.time_s as f32))));
+        data.push(("sequence", Dtype::I64, vec![n], ts.iter().flat_map(|t| (t.sequence as i64).to_le_bytes()).collect()));
+        data.push(("step", Dtype::I64, vec![n], ts.iter().flat_map(|t| (t.step as i64).to_le_bytes()).collect()));
+        data.push(("omega_c", Dtype::F32, vec![n, 3], f32_bytes(ts.iter().flat_map(|t| v3(&t.omega_c)))));
+        data.push(("velocity_c", Dtype::F32, vec![n, 3], f32_bytes(ts.iter().flat_map(|t| v3(&t.velocity_c)))));
+    }
     let views: Vec<(&str, TensorView)> = data
         .iter()
         .map(|(name, dt, shape, bytes)| Ok((*name, TensorView::new(*dt, shape.clone(), bytes)?)))
@@ -322,24 +384,35 @@ pub fn write_job(
     seed: u64,
     plan: &Plan,
     image: ImageKind,
+    source: Source<'_>,
     out: &Path,
     on_frame: &(dyn Fn() + Sync),
 ) -> anyhow::Result<Manifest> {
+    if let Source::Sequences(sc) = source {
+        if image == ImageKind::Render {
+            anyhow::bail!("sequences are rendered at the sensor's resolution: --image sensor or binned");
+        }
+        if plan.per_file != sc.frames {
+            anyhow::bail!("a sequence dataset holds one sequence per shard file");
+        }
+    }
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let mut shards = Vec::new();
     for k in plan.job_files() {
         let range = plan.file_frames(k);
-        let frames: Vec<Frame> = range
+        let made: Vec<(Frame, Option<TimeLabels>)> = range
             .clone()
             .into_par_iter()
             .map(|i| {
-                let f = image.frame(sim, seed, i);
+                let f = source.make(sim, image, seed, i);
                 on_frame();
                 f
             })
             .collect();
-        let bytes = encode_shard(&frames)?;
+        let (frames, times): (Vec<Frame>, Vec<Option<TimeLabels>>) = made.into_iter().unzip();
+        let times: Option<Vec<TimeLabels>> = times.into_iter().collect();
+        let bytes = encode_with(&frames, times.as_deref())?;
         let name = format!("shard-{k:05}.safetensors");
         let path = out.join(&name);
         std::fs::write(&path, &bytes)
@@ -360,7 +433,17 @@ pub fn write_job(
         job: [plan.job, plan.jobs],
         config: sim.config.clone(),
         image,
-        tensors: tensor_shapes(image.side()),
+        sequence: match source {
+            Source::Frames => None,
+            Source::Sequences(sc) => Some(sc.clone()),
+        },
+        tensors: {
+            let mut t = tensor_shapes(image.side());
+            if let Source::Sequences(_) = source {
+                t.extend(SEQUENCE_TENSORS.iter().map(|(n, d, s)| (n.to_string(), d.to_string(), s.to_vec())));
+            }
+            t
+        },
         shards,
     };
     let path = out.join(plan.manifest_name());

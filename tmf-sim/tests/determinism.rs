@@ -246,3 +246,42 @@ fn the_default_dataset_is_sensor_frames() {
     let _ = std::fs::remove_dir_all(out);
     let _ = std::fs::remove_dir_all(binned);
 }
+
+#[test]
+fn sequences_are_byte_identical_across_threads_and_shards_and_carry_their_time_labels() {
+    let (d1, d2, s1) = (tmp("q1"), tmp("q2"), tmp("qs1"));
+    let with = |out: &Path, extra: &[&str]| {
+        let mut v: Vec<&str> = vec!["--out", out.to_str().unwrap(), "--sequence", "3", "--frames", "4", "--seed", "17", "--image", "binned"];
+        v.extend(extra);
+        run(&args(&v)).unwrap();
+    };
+    with(&d1, &["--threads", "1"]);
+    with(&d2, &["--threads", "2"]);
+    with(&s1, &["--threads", "2", "--shard", "1/3"]);
+    let (f1, f2, fs) = (files(&d1), files(&d2), files(&s1));
+    assert_eq!(f1.len(), 3 + 1, "one shard per sequence + manifest");
+    assert_eq!(f1, f2, "1 vs 2 threads differ");
+    assert_eq!(fs["shard-00001.safetensors"], f1["shard-00001.safetensors"], "job 1/3 is sequence 1");
+    let bytes = &f1["shard-00002.safetensors"];
+    let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let f32s = |n: &str| -> Vec<f32> { st.tensor(n).unwrap().data().chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect() };
+    let i64s = |n: &str| -> Vec<i64> { st.tensor(n).unwrap().data().chunks(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect() };
+    assert_eq!(f32s("time_s"), vec![0.0, 1.0, 2.0, 3.0]);
+    assert_eq!((i64s("sequence"), i64s("step")), (vec![2; 4], vec![0, 1, 2, 3]));
+    // The centroid moves by its labelled velocity from one second to the next.
+    let (c, v) = (f32s("centroid_c"), f32s("velocity_c"));
+    for k in 0..3 {
+        for a in 0..3 {
+            let moved = c[3 * (k + 1) + a] - c[3 * k + a];
+            assert!((moved - v[3 * k + a]).abs() < 1e-3, "step {k} axis {a}: {moved} vs {}", v[3 * k + a]);
+        }
+    }
+    assert_eq!(st.tensor("visible").unwrap().shape(), &[4, 128, 128]);
+    let m: serde_json::Value = serde_json::from_slice(&f1["manifest.json"]).unwrap();
+    assert_eq!(m["sequence"]["frames"], 4);
+    assert!(m["tensors"].as_array().unwrap().iter().any(|t| t[0] == "omega_c"));
+    // Independent frames keep their manifest without a sequence key.
+    for d in [d1, d2, s1] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
