@@ -20,6 +20,8 @@ fn read_back(image: ImageKind) {
         let args = SimulateArgs {
             out: out.clone(),
             frames: 40,
+            sequence: None,
+            rate_hz: 1.0,
             seed: 8,
             case: CaseSel::Mixed,
             image,
