@@ -15,6 +15,18 @@ use tmf_nostd::Error;
 
 const DT_US: u64 = 1_000_000;
 
+/// The synthetic world's filter constants: white measurement noise (no frame-to-frame correlation,
+/// unlike the pipeline's), a slow tumble's angular-acceleration density, the single-frame σ.
+const SYNTHETIC: TrackConfig = TrackConfig {
+    angular_accel_psd: 1e-8,
+    attitude_sigma_rad: 0.25,
+    lateral_sigma_per_m: 0.01,
+    depth_sigma_ranged_m: 0.15,
+    depth_sigma_null_per_m: 0.10,
+    correlation_frames: 1.0,
+    ..TrackConfig::DEFAULT
+};
+
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
     StandardNormal.sample(rng)
 }
@@ -119,7 +131,7 @@ fn nees_and_nis_lie_inside_their_chi_square_bounds() {
     // symmetric variants (90° apart) never compete, so the errors stay Gaussian. The shipped σ
     // (14.3°) makes a wrong snap possible in the first frames, where the state is as uncertain as
     // one measurement: `a_poor_first_estimate_converges` and the symmetry test cover that regime.
-    let cfg = TrackConfig { attitude_sigma_rad: 0.1, ..TrackConfig::DEFAULT };
+    let cfg = TrackConfig { attitude_sigma_rad: 0.1, ..SYNTHETIC };
     let (runs, steps, burn) = (40usize, 300usize, 30usize);
     let mut nees_sum = vec![0.0f64; steps];
     let mut nis_pose = vec![0.0f64; steps];
@@ -176,7 +188,7 @@ fn nees_and_nis_lie_inside_their_chi_square_bounds() {
 
 #[test]
 fn a_poor_first_estimate_converges() {
-    let cfg = TrackConfig::DEFAULT;
+    let cfg = SYNTHETIC;
     let mut worst: (f64, f64) = (0.0, 0.0);
     for run in 0..20u64 {
         let mut rng = ChaCha8Rng::seed_from_u64(2000 + run);
@@ -212,7 +224,7 @@ fn a_poor_first_estimate_converges() {
 
 #[test]
 fn outliers_are_gated_and_good_frames_kept() {
-    let cfg = TrackConfig::DEFAULT;
+    let cfg = SYNTHETIC;
     let (mut short, mut short_gated, mut wrong, mut wrong_gated, mut good, mut good_gated) = (0, 0, 0, 0, 0, 0);
     for run in 0..20u64 {
         let mut rng = ChaCha8Rng::seed_from_u64(3000 + run);
@@ -272,7 +284,7 @@ fn outliers_are_gated_and_good_frames_kept() {
 
 #[test]
 fn wrong_symmetry_labels_are_outvoted() {
-    let cfg = TrackConfig::DEFAULT;
+    let cfg = SYNTHETIC;
     let mut right = 0;
     let runs = 30;
     for run in 0..runs {
@@ -307,7 +319,7 @@ fn wrong_symmetry_labels_are_outvoted() {
 
 #[test]
 fn coasting_error_grows_as_the_covariance_says() {
-    let cfg = TrackConfig::DEFAULT;
+    let cfg = SYNTHETIC;
     let (runs, coast) = (60usize, 60u64);
     let mut nees_pos = 0.0;
     let mut grew = 0;
@@ -346,7 +358,7 @@ fn coasting_error_grows_as_the_covariance_says() {
 
 #[test]
 fn bad_input_changes_nothing_and_loss_restarts() {
-    let cfg = TrackConfig::DEFAULT;
+    let cfg = SYNTHETIC;
     let mut rng = ChaCha8Rng::seed_from_u64(6000);
     let truth = Truth::new(&mut rng);
     let mut tr = Tracker::new(cfg).unwrap();
@@ -383,6 +395,60 @@ fn bad_input_changes_nothing_and_loss_restarts() {
     let e = tr.step(&TrackInput { timestamp_us: 230 * DT_US, pose: Some(measure(&mut rng, &cfg, &moved, true)), range_m: None }).unwrap();
     assert_eq!(e.pose, Verdict::Initialised);
     assert!((e.translation_m.cast::<f64>() - moved.t).norm() < 1.0);
+}
+
+/// Errors that persist from frame to frame (the same view gives the same error): a first-order
+/// autoregressive bias with a 15-frame time constant, whose long-run average is ~2τ = 30 times
+/// less informative than white noise of the same spread. Weighting each frame as white (1 frame)
+/// makes the filter overconfident; `correlation_frames = 30` keeps its NEES near its dimension.
+#[test]
+fn correlated_errors_need_correlation_frames() {
+    let tau = 15.0f64;
+    let a = (-1.0 / tau).exp();
+    let k = (1.0 - a * a).sqrt();
+    let mean_nees = |cfg: TrackConfig| {
+        let (mut sum, mut count) = (0.0, 0.0);
+        for run in 0..30u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(7000 + run);
+            let mut truth = Truth::new(&mut rng);
+            let mut tr = Tracker::new(cfg).unwrap();
+            let (mut b_att, mut b_pos, mut b_rng) = (nvec(&mut rng), nvec(&mut rng), normal(&mut rng));
+            for step in 0..400u64 {
+                if step > 0 {
+                    truth.step(&mut rng, &cfg, 1.0);
+                }
+                b_att = b_att * a + nvec(&mut rng) * k;
+                b_pos = b_pos * a + nvec(&mut rng) * k;
+                b_rng = b_rng * a + normal(&mut rng) * k;
+                let d = truth.t.norm();
+                let u = truth.t / d;
+                let (lat, dep) = (cfg.lateral_sigma_per_m as f64 * d, cfg.depth_sigma_ranged_m as f64);
+                let n = b_pos * lat;
+                let n = n - u * u.dot(&n) + u * (b_pos.dot(&u) * dep);
+                let q = UnitQuaternion::from_scaled_axis(b_att * cfg.attitude_sigma_rad as f64) * truth.q;
+                let pose = PoseMeasurement::untied(q.cast::<f32>(), (truth.t + n).cast::<f32>(), true);
+                let range = (truth.centroid().norm() - LRF_CENTROID_OFFSET_M as f64 + b_rng * cfg.range_sigma_m as f64) as f32;
+                let e = tr.step(&TrackInput { timestamp_us: step * DT_US, pose: Some(pose), range_m: Some(range) }).unwrap();
+                if step >= 100 && matches!(e.health, Health::Tracking) {
+                    sum += nees::<12>(&tr, &truth.error(&e), 0);
+                    count += 1.0;
+                }
+            }
+        }
+        sum / count
+    };
+    // As in the NEES test, an attitude σ at which the symmetric variants never compete.
+    let base = TrackConfig { attitude_sigma_rad: 0.1, ..SYNTHETIC };
+    let (white, weighted) = (mean_nees(base), mean_nees(TrackConfig { correlation_frames: 30.0, ..base }));
+    eprintln!("correlated errors: NEES {white:.1} weighting frames as white, {weighted:.1} with correlation_frames = 30 (dof 12)");
+    assert!(white > 36.0, "white weighting should be overconfident: {white:.1}");
+    assert!((6.0..24.0).contains(&weighted), "{weighted:.1}");
+}
+
+#[test]
+fn the_shipped_constants_are_valid() {
+    assert_eq!(TrackConfig::DEFAULT.check(), Ok(()));
+    assert_eq!(Tracker::new(TrackConfig::default()).map(|t| *t.config()), Ok(TrackConfig::DEFAULT));
 }
 
 #[test]

@@ -140,6 +140,11 @@ impl PipelineEngine {
         })
     }
 
+    /// Which sensors the pipeline consumes (the visual baseline ignores the range).
+    pub fn modalities(&self) -> ModalitySet {
+        self.pipeline.modalities()
+    }
+
     /// Run one sensor frame (a fresh state per call keeps engines shareable across threads).
     pub fn estimate(&self, frame: &SensorFrame<'_>) -> PipelineEstimate {
         self.pipeline.infer(&mut Box::new(PipelineState::new()), frame)

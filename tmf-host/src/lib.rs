@@ -10,6 +10,8 @@
 //! - [`report`]: the JSON form of an estimate;
 //! - [`engines`], [`eval`], [`plot`]: `tmf eval` (Table I, Fig. 3) on simulator scenarios;
 //! - [`pipeline_eval`]: locate → crop → estimate on simulator sensor frames (`tmf pipeline-eval`);
+//! - [`track_eval`]: the pipelines frame by frame and through the tracking filter on simulated
+//!   sequences, with the rangefinder pointed in closed loop (`tmf track-eval`);
 //! - [`faults`]: the single-bit-flip campaign against the SEU scrubber (`tmf faults`);
 //! - [`saliency`]: attention rollout and the Fig. 2 panels (`tmf saliency`).
 
@@ -28,3 +30,4 @@ pub mod plot;
 pub mod quantise;
 pub mod report;
 pub mod saliency;
+pub mod track_eval;

@@ -50,6 +50,34 @@ enum Command {
     CropEval(CropEvalArgs),
     /// Run locate → crop → estimate on 512×512 simulator sensor frames of each case and score it.
     PipelineEval(PipelineEvalArgs),
+    /// Fly simulated sequences with the pipelines, frame by frame and through the tracking
+    /// filter, the rangefinder pointed in closed loop; write track.json and track.png.
+    TrackEval(TrackEvalArgs),
+}
+
+#[derive(Args)]
+struct TrackEvalArgs {
+    /// Sequences.
+    #[arg(long, default_value_t = 10)]
+    sequences: u64,
+    /// Frames per sequence.
+    #[arg(long, default_value_t = 600)]
+    frames: u64,
+    /// Frame rate (Hz).
+    #[arg(long, default_value_t = 1.0)]
+    rate_hz: f64,
+    /// Sequence seed.
+    #[arg(long, default_value_t = 20261218)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long, default_value = "out/track")]
+    out: PathBuf,
+    /// Directory of the shipped blobs.
+    #[arg(long, default_value = "weights")]
+    weights_dir: PathBuf,
+    /// Override a filter constant, `NAME=VALUE` (a `TrackConfig` field; repeatable).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    set: Vec<String>,
 }
 
 #[derive(Args)]
@@ -476,6 +504,33 @@ fn eval(a: &EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn track_eval(a: &TrackEvalArgs) -> anyhow::Result<()> {
+    use tmf_host::track_eval;
+    if a.sequences == 0 || a.frames == 0 {
+        bail!("--sequences and --frames must be at least 1");
+    }
+    if !(a.rate_hz.is_finite() && a.rate_hz > 0.0) {
+        bail!("--rate-hz must be positive");
+    }
+    let pipelines = tmf_host::engines::discover_pipelines(&a.weights_dir)?;
+    let mut config = tmf_nostd::track::TrackConfig::DEFAULT;
+    track_eval::override_config(&mut config, &a.set)?;
+    let opt = track_eval::TrackOptions {
+        seed: a.seed,
+        sequences: a.sequences,
+        sequence: tmf_sim::SequenceConfig { frames: a.frames, rate_hz: a.rate_hz, ..tmf_sim::SequenceConfig::default() },
+        config,
+    };
+    let t0 = std::time::Instant::now();
+    let (results, views) = track_eval::evaluate(&pipelines, &opt)?;
+    track_eval::write(&results, &views, a.rate_hz, &a.out)?;
+    let table = track_eval::table(&results);
+    std::fs::write(a.out.join("track.md"), &table).context("cannot write track.md")?;
+    println!("{table}");
+    println!("wrote {0}/track.json, {0}/track.md, {0}/track.png in {1:.1} s", a.out.display(), t0.elapsed().as_secs_f64());
+    Ok(())
+}
+
 fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
     let blob = std::fs::read(&a.weights).with_context(|| format!("cannot read {}", a.weights.display()))?;
     let c = tmf_host::faults::campaign(&blob, a.flips, a.seed).with_context(|| format!("weights {}", a.weights.display()))?;
@@ -603,6 +658,7 @@ fn main() {
         Command::Simulate(a) => tmf_sim::cli::run(a),
         Command::CropEval(a) => crop_eval(a),
         Command::PipelineEval(a) => pipeline_eval(a),
+        Command::TrackEval(a) => track_eval(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -93,3 +93,36 @@ pub fn bars_log(path: &Path, title: &str, ylabel: &str, categories: &[String], s
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
+
+/// A stack of panels sharing a time axis: named `(t, y)` lines per panel, over shaded spans
+/// (`shading`: per frame a flag and its colour; frame `k` spans `[k, k+1) / rate_hz`).
+pub fn timeline(path: &Path, title: &str, panels: &[(&str, Vec<(String, Vec<(f64, f64)>)>)], shading: &[(Vec<bool>, RGBColor)], rate_hz: f64) -> anyhow::Result<()> {
+    register_font();
+    let err = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
+    let root = BitMapBackend::new(path, (1200, 380 * panels.len().max(1) as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root.titled(title, ("sans-serif", 20)).map_err(|e| err(&e))?;
+    let areas = root.split_evenly((panels.len().max(1), 1));
+    let frames = shading.iter().map(|(f, _)| f.len()).max().unwrap_or(0);
+    let x1 = (frames as f64 / rate_hz).max(1.0);
+    for (area, (ylabel, series)) in areas.iter().zip(panels) {
+        // The top of the axis: the 99th percentile, so that one wild frame does not flatten the rest.
+        let mut ys: Vec<f64> = series.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)).filter(|y| y.is_finite()).collect();
+        ys.sort_by(f64::total_cmp);
+        let y1 = ys.get(ys.len().saturating_sub(1).min(ys.len() * 99 / 100)).copied().unwrap_or(1.0).max(1e-6) * 1.2;
+        let mut chart = ChartBuilder::on(area).margin(10).x_label_area_size(36).y_label_area_size(60).build_cartesian_2d(0.0..x1, 0.0..y1).map_err(|e| err(&e))?;
+        chart.configure_mesh().x_desc("time (s)").y_desc(*ylabel).draw().map_err(|e| err(&e))?;
+        for (flags, colour) in shading {
+            let spans = flags.iter().enumerate().filter(|(_, &f)| f).map(|(k, _)| Rectangle::new([(k as f64 / rate_hz, 0.0), ((k + 1) as f64 / rate_hz, y1)], colour.mix(0.6).filled()));
+            chart.draw_series(spans).map_err(|e| err(&e))?;
+        }
+        for (i, (name, pts)) in series.iter().enumerate() {
+            let c = COLOURS[i % COLOURS.len()];
+            let clipped: Vec<(f64, f64)> = pts.iter().map(|&(x, y)| (x, y.min(y1))).collect();
+            chart.draw_series(LineSeries::new(clipped, c.stroke_width(2))).map_err(|e| err(&e))?.label(name.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).position(SeriesLabelPosition::UpperRight).draw().map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}

@@ -62,7 +62,7 @@ const SYMMETRIES: usize = 4;
 ///
 /// [`TrackConfig::DEFAULT`] holds values calibrated on the shipped fusion pipeline (see
 /// `docs/tracking.md` for the command that measures them).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct TrackConfig {
     /// Spectral density of the white angular acceleration, rad²/s³.
@@ -79,6 +79,11 @@ pub struct TrackConfig {
     pub depth_sigma_null_per_m: f32,
     /// LRF range σ (m): the spread of the first surface hit about `|c| − offset`, and the noise.
     pub range_sigma_m: f32,
+    /// The pipeline's errors stay correlated over about this many frames (the same view gives the
+    /// same error): each pose and range updates the state as `1/N` of an independent measurement
+    /// (its covariance times `N`), so that the filter's covariance stays honest (`N ≥ 1`). The
+    /// gates test a single frame's spread (covariance times 1).
+    pub correlation_frames: f32,
     /// Gate on a pose measurement's normalised innovation (chi-square, 6 degrees of freedom).
     pub pose_gate: f32,
     /// Gate on a range's normalised innovation (chi-square, 1 degree of freedom).
@@ -105,13 +110,14 @@ pub struct TrackConfig {
 impl TrackConfig {
     /// Calibrated defaults (`docs/tracking.md`).
     pub const DEFAULT: TrackConfig = TrackConfig {
-        angular_accel_psd: 1e-8,
+        angular_accel_psd: 1e-5,
         accel_psd: 1e-6,
-        attitude_sigma_rad: 0.25,
-        lateral_sigma_per_m: 0.01,
-        depth_sigma_ranged_m: 0.15,
-        depth_sigma_null_per_m: 0.10,
+        attitude_sigma_rad: 0.27,
+        lateral_sigma_per_m: 0.006,
+        depth_sigma_ranged_m: 0.19,
+        depth_sigma_null_per_m: 0.30,
         range_sigma_m: 0.16,
+        correlation_frames: 30.0,
         pose_gate: 22.46,
         range_gate: 10.83,
         tie_break_weight: 1.0,
@@ -135,6 +141,7 @@ impl TrackConfig {
             self.depth_sigma_ranged_m,
             self.depth_sigma_null_per_m,
             self.range_sigma_m,
+            self.correlation_frames,
             self.pose_gate,
             self.range_gate,
             self.symmetry_switch_nats,
@@ -148,6 +155,7 @@ impl TrackConfig {
             && self.tie_break_weight.is_finite()
             && self.tie_break_weight >= 0.0
             && self.symmetry_forget <= 1.0
+            && self.correlation_frames >= 1.0
             && self.max_rejections > 0;
         if ok {
             Ok(())
@@ -534,16 +542,18 @@ impl Tracker {
         self.update(&h, &r, &y, self.config.range_gate)
     }
 
-    /// The EKF update (Joseph form) of innovation `y` with Jacobian `h` and noise `r`, unless its
-    /// normalised innovation squared exceeds `gate`.
+    /// The EKF update (Joseph form) of innovation `y` with Jacobian `h` and one frame's noise `r`,
+    /// unless its normalised innovation squared exceeds `gate`; the update weighs the frame as
+    /// `1 / correlation_frames` of an independent one.
     fn update<const M: usize>(&mut self, h: &SMatrix<f32, M, STATE_DIM>, r: &SMatrix<f32, M, M>, y: &SVector<f32, M>, gate: f32) -> Verdict {
         let pht = self.p * h.transpose();
-        let innov = symmetric(&(h * pht + r));
-        let Some(chol) = Cholesky::new(innov) else { return Verdict::Gated(f32::INFINITY) };
-        let nis = y.dot(&chol.solve(y));
+        let Some(single) = Cholesky::new(symmetric(&(h * pht + r))) else { return Verdict::Gated(f32::INFINITY) };
+        let nis = y.dot(&single.solve(y));
         if nis.is_nan() || nis > gate {
             return Verdict::Gated(nis);
         }
+        let r = r * self.config.correlation_frames;
+        let Some(chol) = Cholesky::new(symmetric(&(h * pht + r))) else { return Verdict::Gated(f32::INFINITY) };
         // K = P Hᵀ S⁻¹ = (S⁻¹ H P)ᵀ.
         let k = chol.solve(&pht.transpose()).transpose();
         let dx: SVector<f32, STATE_DIM> = k * y;

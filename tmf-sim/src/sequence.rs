@@ -8,13 +8,16 @@
 //! - **Chaser**: the camera is fixed in the chaser's LVLH frame (x radial, y along-track, z orbit
 //!   normal), looking along ±V-bar at the target with a small pointing offset. The target centroid
 //!   in LVLH follows Clohessy–Wiltshire free drift from a small velocity error, on top of either a
-//!   V-bar hold at a fixed distance or a straight forced approach along V-bar (e.g. 20 → 3 m).
+//!   V-bar hold at a fixed distance or a straight forced approach along V-bar (e.g. 20 → 3 m),
+//!   whose guidance shrinks the drift in proportion to the distance.
 //! - **Lighting case**: A while the sun is up (`sun_frac ≥ ½`), B in the umbra. The V-bar side and
 //!   the start angle are drawn so that the sun lies behind the camera while it is up (ahead of
 //!   the target for u₀ ∈ 30°–120°, behind it for 200°–290°).
 //! - **LRF**: the shard's range is the open-loop one (the boresight beam with its jitter, as in
 //!   single frames); [`Simulator::sequence_lrf`] casts a beam steered by the caller (closed-loop
-//!   pointing) with an actuator jitter, from its own RNG stream.
+//!   pointing) with an actuator jitter, from its own RNG stream. Besides beams that miss, the
+//!   rangefinder has outages ([`SequenceConfig::dropout_fraction`]) during which it returns
+//!   nothing although its beam is on the target.
 //!
 //! Each frame's bytes depend only on `(config, sequence config, seed, sequence, step)`: a
 //! sequence can be made alone, and `--shard i/n` splits a job by sequence.
@@ -43,10 +46,17 @@ pub struct SequenceConfig {
     pub approach_m: (f64, f64),
     /// Velocity error driving the free drift, per LVLH axis (m/s, 1σ).
     pub drift_sigma_m_s: f64,
-    /// Camera pointing offset from the target at the start (deg), uniform.
-    pub boresight_offset_deg: (f64, f64),
+    /// Camera pointing offset from the target at the start, as a multiple of the target's apparent
+    /// radius `atan(r_app / d)` (the single frames' `offset_mult`), uniform: the full-frame
+    /// locator is trained inside that envelope and does not locate far outside it.
+    pub boresight_offset_app: (f64, f64),
     /// Steered-beam actuator jitter per axis (deg, 1σ).
     pub steer_jitter_deg: f64,
+    /// Share of the time the rangefinder returns nothing although its beam is on the target
+    /// (specular foil turning the return away, detector recovery): outages of exponential length.
+    pub dropout_fraction: f64,
+    /// Mean outage length (s).
+    pub dropout_mean_s: f64,
 }
 
 impl Default for SequenceConfig {
@@ -57,9 +67,11 @@ impl Default for SequenceConfig {
             approach_prob: 0.5,
             hold_range_m: (5.0, 16.0),
             approach_m: (20.0, 3.0),
-            drift_sigma_m_s: 0.001,
-            boresight_offset_deg: (0.0, 1.5),
+            drift_sigma_m_s: 0.0003,
+            boresight_offset_app: (0.0, 0.8),
             steer_jitter_deg: 0.05,
+            dropout_fraction: 0.15,
+            dropout_mean_s: 8.0,
         }
     }
 }
@@ -81,6 +93,25 @@ pub struct Sequence {
     pub drift: Vector3<f64>,
     /// LVLH → camera rotation (constant: the camera is fixed in LVLH).
     pub r_cl: UnitQuaternion<f64>,
+    /// Rangefinder outages `[start, end)` (s), in time order.
+    pub dropouts: Vec<(f64, f64)>,
+}
+
+impl Sequence {
+    /// Whether the rangefinder is out at `time_s`.
+    pub fn dropout_at(&self, time_s: f64) -> bool {
+        self.dropouts.iter().any(|&(a, b)| (a..b).contains(&time_s))
+    }
+
+    /// `lrf` as the rangefinder reports it at `time_s`: no range during an outage (the beam, and
+    /// whether it lies on the target, `r_true`, are kept: pointing and ranging fail apart).
+    fn outage(&self, time_s: f64, lrf: Lrf) -> Lrf {
+        if self.dropout_at(time_s) {
+            Lrf { range_m: f32::NAN, outlier: false, ..lrf }
+        } else {
+            lrf
+        }
+    }
 }
 
 /// A sequence frame and its time-domain labels.
@@ -150,7 +181,8 @@ impl Simulator {
         let drift = Vector3::new(normal(&mut rng), normal(&mut rng), normal(&mut rng)) * sc.drift_sigma_m_s;
         // Boresight: the LOS to the target turned by a small offset; a random roll about it.
         let los = Vector3::y() * side;
-        let off = uniform(&mut rng, sc.boresight_offset_deg.0, sc.boresight_offset_deg.1).to_radians();
+        let app = (self.config.r_app_m / range_m.0).atan();
+        let off = uniform(&mut rng, sc.boresight_offset_app.0, sc.boresight_offset_app.1) * app;
         let tilt_axis = Unit::new_normalize(UnitQuaternion::from_axis_angle(&Unit::new_normalize(los), uniform(&mut rng, 0.0, TAU)) * Vector3::x());
         let z_c = UnitQuaternion::from_axis_angle(&tilt_axis, off) * los;
         let roll = uniform(&mut rng, 0.0, TAU);
@@ -159,7 +191,19 @@ impl Simulator {
         let y_c = z_c.cross(&x_c);
         let m = Matrix3::from_rows(&[x_c.transpose(), y_c.transpose(), z_c.transpose()]);
         let r_cl = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
-        Sequence { index, u0, side, hist, range_m, drift, r_cl }
+        // Outages: alternating exponential up and down times with the stated share and mean.
+        let mut dropouts = Vec::new();
+        let span = sc.frames as f64 / sc.rate_hz;
+        if sc.dropout_fraction > 0.0 && sc.dropout_mean_s > 0.0 {
+            let up_mean = sc.dropout_mean_s * (1.0 - sc.dropout_fraction) / sc.dropout_fraction;
+            let mut t = -up_mean * (1.0 - rng.random::<f64>()).ln();
+            while t < span {
+                let len = -sc.dropout_mean_s * (1.0 - rng.random::<f64>()).ln();
+                dropouts.push((t, t + len));
+                t += len - up_mean * (1.0 - rng.random::<f64>()).ln();
+            }
+        }
+        Sequence { index, u0, side, hist, range_m, drift, r_cl, dropouts }
     }
 
     /// The scenario of `seq` at `time_s` (pose, lighting, temperatures' orbit time).
@@ -173,7 +217,9 @@ impl Simulator {
         // Linear in time, also just outside the span (the rates' central difference at the ends).
         let frac = if span > 0.0 { time_s / span } else { 0.0 };
         let d = seq.range_m.0 + (seq.range_m.1 - seq.range_m.0) * frac;
-        let p_l = Vector3::y() * (seq.side * d) + cw_drift(&seq.drift, n, time_s);
+        // An approach's guidance shrinks the drift with the distance (the line-of-sight error
+        // stays bounded as it closes); a hold drifts freely.
+        let p_l = Vector3::y() * (seq.side * d) + cw_drift(&seq.drift, n, time_s) * (d / seq.range_m.0);
         let r_ci = seq.r_cl * lvlh_from_inertial(u);
         let r_ib = self.thermal.attitude(seq.hist, tau);
         let q = r_ci * r_ib;
@@ -205,8 +251,10 @@ impl Simulator {
         let (rad, exposure, visible, thermal) = self.images(&s, &cam, SENSOR_PX as usize, None, &mut rng);
         let j = self.config.lrf_jitter_deg.to_radians();
         let beam = Vector3::new(j * normal(&mut rng), j * normal(&mut rng), 1.0).normalize();
-        let lrf = self.lrf_along(&beam, &(s.q, s.t), &mut rng);
-        let labels = self.labels((seq.index << 32) | step, &s, &lrf, &rad.mask, &visible);
+        let lrf = seq.outage(time_s, self.lrf_along(&beam, &(s.q, s.t), &mut rng));
+        let mut labels = self.labels((seq.index << 32) | step, &s, &lrf, &rad.mask, &visible);
+        // An outage returns nothing although the beam is on the target.
+        labels.range_valid &= lrf.range_m.is_finite();
         // Rates by a central difference of the scenario itself (the definition the filter uses).
         let h = 0.01;
         let (a, b) = (self.sequence_scenario(sc, seq, time_s - h), self.sequence_scenario(sc, seq, time_s + h));
@@ -235,7 +283,7 @@ impl Simulator {
         let dir = command.try_normalize(1e-12).unwrap_or_else(Vector3::z);
         let jitter = UnitQuaternion::from_scaled_axis(Vector3::new(j * normal(&mut rng), j * normal(&mut rng), 0.0));
         let beam = UnitQuaternion::rotation_between(&Vector3::z(), &dir).unwrap_or_else(UnitQuaternion::identity) * (jitter * Vector3::z());
-        self.lrf_along(&beam, &(s.q, s.t), &mut rng)
+        seq.outage(step as f64 / sc.rate_hz, self.lrf_along(&beam, &(s.q, s.t), &mut rng))
     }
 }
 
@@ -291,5 +339,27 @@ mod tests {
         let away = sim.sequence_lrf(&sc, 5, &seq, 4, &(s.c_c + Vector3::new(3.0, 0.0, 0.0)));
         assert_eq!(away.r_true, None);
         assert!(away.range_m.is_nan());
+    }
+
+    #[test]
+    fn outages_take_their_share_of_the_time_and_return_nothing() {
+        let sim = Simulator::new(Config::new(CaseSel::A));
+        let sc = SequenceConfig::default();
+        let (mut out, mut total) = (0.0, 0.0);
+        for i in 0..40 {
+            let seq = sim.sequence(&sc, 9, i);
+            out += seq.dropouts.iter().map(|(a, b)| b.min(600.0) - a).sum::<f64>();
+            total += 600.0;
+        }
+        let share = out / total;
+        assert!((0.10..0.20).contains(&share), "outage share {share:.3} vs {}", sc.dropout_fraction);
+        // A frame inside an outage, the beam steered onto the centroid: on target, no return.
+        let (seq, t) = (0..40)
+            .map(|i| sim.sequence(&sc, 9, i))
+            .find_map(|s| s.dropouts.iter().map(|d| d.0.ceil()).find(|&t| s.dropout_at(t) && t < 600.0).map(|t| (s, t)))
+            .unwrap();
+        let s = sim.sequence_scenario(&sc, &seq, t);
+        let l = sim.sequence_lrf(&sc, 9, &seq, t as u64, &s.c_c);
+        assert!(l.r_true.is_some() && l.range_m.is_nan(), "on target, no return");
     }
 }
