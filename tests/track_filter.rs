@@ -21,6 +21,7 @@ const SYNTHETIC: TrackConfig = TrackConfig {
     angular_accel_psd: 1e-8,
     attitude_sigma_rad: 0.25,
     lateral_sigma_per_m: 0.01,
+    lateral_sigma_floor_m: 1e-6,
     depth_sigma_ranged_m: 0.15,
     depth_sigma_null_per_m: 0.10,
     correlation_frames: 1.0,
@@ -114,7 +115,7 @@ fn measure(rng: &mut ChaCha8Rng, cfg: &TrackConfig, truth: &Truth, ranged: bool)
     let q = UnitQuaternion::from_scaled_axis(nvec(rng) * cfg.attitude_sigma_rad as f64) * truth.q;
     let d = truth.t.norm();
     let u = truth.t / d;
-    let lat = cfg.lateral_sigma_per_m as f64 * d;
+    let lat = (cfg.lateral_sigma_per_m as f64 * d).hypot(cfg.lateral_sigma_floor_m as f64);
     let dep = if ranged { cfg.depth_sigma_ranged_m as f64 } else { cfg.depth_sigma_null_per_m as f64 * d };
     let n = nvec(rng) * lat;
     let n = n - u * u.dot(&n) + u * (normal(rng) * dep);
@@ -422,7 +423,7 @@ fn correlated_errors_need_correlation_frames() {
                 b_rng = b_rng * a + normal(&mut rng) * k;
                 let d = truth.t.norm();
                 let u = truth.t / d;
-                let (lat, dep) = (cfg.lateral_sigma_per_m as f64 * d, cfg.depth_sigma_ranged_m as f64);
+                let (lat, dep) = ((cfg.lateral_sigma_per_m as f64 * d).hypot(cfg.lateral_sigma_floor_m as f64), cfg.depth_sigma_ranged_m as f64);
                 let n = b_pos * lat;
                 let n = n - u * u.dot(&n) + u * (b_pos.dot(&u) * dep);
                 let q = UnitQuaternion::from_scaled_axis(b_att * cfg.attitude_sigma_rad as f64) * truth.q;

@@ -17,8 +17,11 @@ fn register_font() {
 
 const COLOURS: [RGBColor; 6] = [RGBColor(31, 119, 180), RGBColor(255, 127, 14), RGBColor(44, 160, 44), RGBColor(214, 39, 40), RGBColor(148, 103, 189), RGBColor(140, 86, 75)];
 
+/// A named line: its `(x, y)` points.
+pub type Series = (String, Vec<(f64, f64)>);
+
 /// Draw named `(x, y)` series as lines with markers.
-pub fn lines(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[(String, Vec<(f64, f64)>)]) -> anyhow::Result<()> {
+pub fn lines(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Series]) -> anyhow::Result<()> {
     register_font();
     let err = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
     let xs = series.iter().flat_map(|(_, p)| p.iter().map(|q| q.0));
@@ -96,7 +99,7 @@ pub fn bars_log(path: &Path, title: &str, ylabel: &str, categories: &[String], s
 
 /// A stack of panels sharing a time axis: named `(t, y)` lines per panel, over shaded spans
 /// (`shading`: per frame a flag and its colour; frame `k` spans `[k, k+1) / rate_hz`).
-pub fn timeline(path: &Path, title: &str, panels: &[(&str, Vec<(String, Vec<(f64, f64)>)>)], shading: &[(Vec<bool>, RGBColor)], rate_hz: f64) -> anyhow::Result<()> {
+pub fn timeline(path: &Path, title: &str, panels: &[(&str, Vec<Series>)], shading: &[(Vec<bool>, RGBColor)], rate_hz: f64) -> anyhow::Result<()> {
     register_font();
     let err = |e: &dyn std::fmt::Display| anyhow!("plot {}: {e}", path.display());
     let root = BitMapBackend::new(path, (1200, 380 * panels.len().max(1) as u32)).into_drawing_area();

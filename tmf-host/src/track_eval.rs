@@ -259,6 +259,7 @@ pub fn override_config(config: &mut TrackConfig, sets: &[String]) -> anyhow::Res
             "accel_psd" => &mut config.accel_psd,
             "attitude_sigma_rad" => &mut config.attitude_sigma_rad,
             "lateral_sigma_per_m" => &mut config.lateral_sigma_per_m,
+            "lateral_sigma_floor_m" => &mut config.lateral_sigma_floor_m,
             "depth_sigma_ranged_m" => &mut config.depth_sigma_ranged_m,
             "depth_sigma_null_per_m" => &mut config.depth_sigma_null_per_m,
             "range_sigma_m" => &mut config.range_sigma_m,
@@ -457,7 +458,8 @@ pub fn evaluate(pipelines: &[PipelineEngine], opt: &TrackOptions) -> anyhow::Res
                 .iter()
                 .zip(pipelines)
                 .map(|(f, p)| {
-                    (p.model.to_string(), f.frame_by_frame.iter().map(|s| (s.t_err, s.rot_sym, s.range)).collect(), f.tracked.iter().map(|s| (s.t_err, s.rot_sym, s.range)).collect())
+                    let trace = |v: &[FrameScore]| v.iter().map(|s| TracePoint { t_err: s.t_err, rot_sym: s.rot_sym, range: s.range }).collect();
+                    PipelineTrace { model: p.model.to_string(), frame_by_frame: trace(&f.frame_by_frame), tracked: trace(&f.tracked) }
                 })
                 .collect(),
         })
@@ -465,14 +467,35 @@ pub fn evaluate(pipelines: &[PipelineEngine], opt: &TrackOptions) -> anyhow::Res
     Ok((results, views))
 }
 
-/// What the timeline plot needs of one sequence: eclipse frames, and per pipeline the frame-by-frame
-/// and tracked `(t_err, φ mod sym, range returned)` per frame.
+/// What the timeline plot needs of one sequence: eclipse frames, and per pipeline its traces.
 #[derive(Clone, Debug)]
 pub struct SequenceRunView {
     /// Frames in eclipse.
     pub eclipse: Vec<bool>,
-    /// Per pipeline: its model, frame-by-frame and tracked series.
-    pub series: Vec<(String, Vec<(f64, f64, bool)>, Vec<(f64, f64, bool)>)>,
+    /// One per pipeline.
+    pub series: Vec<PipelineTrace>,
+}
+
+/// One pipeline's errors per frame in one sequence.
+#[derive(Clone, Debug)]
+pub struct PipelineTrace {
+    /// `fusion` or `baseline`.
+    pub model: String,
+    /// Frame by frame.
+    pub frame_by_frame: Vec<TracePoint>,
+    /// Tracked.
+    pub tracked: Vec<TracePoint>,
+}
+
+/// One frame's errors.
+#[derive(Clone, Copy, Debug)]
+pub struct TracePoint {
+    /// Translation error (m).
+    pub t_err: f64,
+    /// Rotation error modulo the symmetry (deg).
+    pub rot_sym: f64,
+    /// The rangefinder returned a range.
+    pub range: bool,
 }
 
 /// Write `track.json` and `track.png` (errors against time of the first sequence that crosses
@@ -482,10 +505,10 @@ pub fn write(results: &TrackResults, views: &[SequenceRunView], rate_hz: f64, ou
     std::fs::write(out.join("track.json"), serde_json::to_string_pretty(results)? + "\n").context("cannot write track.json")?;
     let pick = views.iter().position(|v| v.eclipse.iter().any(|&e| e) && v.eclipse.iter().any(|&e| !e)).unwrap_or(0);
     if let Some(v) = views.get(pick) {
-        let fusion = v.series.iter().find(|s| s.0 == "fusion").or(v.series.first());
-        if let Some((model, ff, tr)) = fusion {
-            let t = |s: &[(f64, f64, bool)], i: usize| s.iter().enumerate().map(|(k, x)| (k as f64 / rate_hz, if i == 0 { x.0 } else { x.1 })).collect::<Vec<_>>();
-            let dropouts: Vec<bool> = ff.iter().map(|x| !x.2).collect();
+        let fusion = v.series.iter().find(|s| s.model == "fusion").or(v.series.first());
+        if let Some(PipelineTrace { model, frame_by_frame: ff, tracked: tr }) = fusion {
+            let t = |s: &[TracePoint], i: usize| s.iter().enumerate().map(|(k, x)| (k as f64 / rate_hz, if i == 0 { x.t_err } else { x.rot_sym })).collect::<Vec<_>>();
+            let dropouts: Vec<bool> = ff.iter().map(|x| !x.range).collect();
             crate::plot::timeline(
                 &out.join("track.png"),
                 &format!("Sequence {pick}: {model} pipeline, frame by frame and tracked (grey: eclipse, red: no LRF return frame by frame)"),

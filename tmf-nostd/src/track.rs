@@ -73,6 +73,9 @@ pub struct TrackConfig {
     pub attitude_sigma_rad: f32,
     /// Lateral position σ of a pose measurement, per metre of distance.
     pub lateral_sigma_per_m: f32,
+    /// Lateral position σ that no distance goes below (m): close in, the pipeline's lateral error
+    /// stops shrinking with the distance.
+    pub lateral_sigma_floor_m: f32,
     /// Depth σ of a pose measurement whose crop the LRF range sized (m).
     pub depth_sigma_ranged_m: f32,
     /// Depth σ of a pose measurement without a range, per metre of distance.
@@ -114,6 +117,7 @@ impl TrackConfig {
         accel_psd: 1e-6,
         attitude_sigma_rad: 0.27,
         lateral_sigma_per_m: 0.006,
+        lateral_sigma_floor_m: 0.1,
         depth_sigma_ranged_m: 0.19,
         depth_sigma_null_per_m: 0.30,
         range_sigma_m: 0.16,
@@ -138,6 +142,7 @@ impl TrackConfig {
             self.accel_psd,
             self.attitude_sigma_rad,
             self.lateral_sigma_per_m,
+            self.lateral_sigma_floor_m,
             self.depth_sigma_ranged_m,
             self.depth_sigma_null_per_m,
             self.range_sigma_m,
@@ -481,7 +486,7 @@ impl Tracker {
         let c = &self.config;
         let d = m.translation_m.norm();
         let u = m.translation_m / d;
-        let lat = c.lateral_sigma_per_m * d;
+        let lat = libm::hypotf(c.lateral_sigma_per_m * d, c.lateral_sigma_floor_m);
         let dep = if m.range_sized { c.depth_sigma_ranged_m } else { c.depth_sigma_null_per_m * d };
         let rt = Matrix3::identity() * (lat * lat) + u * u.transpose() * (dep * dep - lat * lat);
         let mut r = SMatrix::<f32, 6, 6>::zeros();
