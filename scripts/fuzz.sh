@@ -2,7 +2,7 @@
 # Fuzz the flight crate with cargo-fuzz (libFuzzer, nightly) for a given time.
 #
 #   scripts/fuzz.sh TARGET SECONDS [extra libFuzzer flags]
-#   TARGET: blob_loader | inference | pipeline
+#   TARGET: blob_loader | inference | pipeline | track
 #
 # The committed corpus is fuzz/corpus/TARGET; new interesting inputs are added to it (commit
 # the minimised corpus: `cargo +nightly fuzz cmin TARGET`). For blob_loader the shipped and
@@ -42,6 +42,20 @@ elif [ "$target" = pipeline ]; then
     done
     seeds=("$scratch")
     set -- -max_len=1300000 "$@"
+elif [ "$target" = track ]; then
+    # Input layout (fuzz_targets/track.rs): 41-byte step records. Seeds: a steady hold at 9 m
+    # with ranges, and the same with a dropout and a repeated timestamp.
+    python3 - "$scratch" <<'PY'
+import struct, sys
+def rec(dt, flags, q, t, r, logit):
+    return struct.pack("<IB4f3ff", dt, flags, *q, *t, r) + struct.pack("<f", logit)
+steady = b"".join(rec(1_000_000, 3, (1, 0, 0, 0), (0.1, -0.05, 9.0 - 0.01 * k), 8.8 - 0.01 * k, 1.0) for k in range(40))
+gaps = b"".join(rec(0 if k == 5 else 1_000_000, 0 if 10 <= k < 20 else 3, (0.9, 0.1, 0.3, 0.2), (0.0, 0.2, 12.0), 11.7, -2.0) for k in range(30))
+open(f"{sys.argv[1]}/steady", "wb").write(steady)
+open(f"{sys.argv[1]}/gaps", "wb").write(gaps)
+PY
+    seeds=("$scratch")
+    set -- -max_len=10496 "$@"
 fi
 cd fuzz
 cargo +nightly fuzz run -O "$target" "corpus/$target" "${seeds[@]}" -- \

@@ -375,6 +375,25 @@ fn bad_input_changes_nothing_and_loss_restarts() {
     nan.translation_m.x = f32::NAN;
     let e = tr.step(&TrackInput { timestamp_us: 20, pose: Some(nan), range_m: Some(f32::INFINITY) }).unwrap();
     assert_eq!((e.health, e.pose, e.range), (Health::Coasting, Verdict::Invalid, Verdict::Invalid));
+    // So are a non-unit attitude built unchecked (found by the fuzzer), a body origin behind the
+    // camera, and anything beyond MAX_DISTANCE_M.
+    let good = measure(&mut rng, &cfg, &truth, true);
+    let huge = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(2.4e30f32, 2.4e30, 2.4e30, 2.4e30));
+    let behind = Vector3::new(0.2f32, 0.0, -5.0);
+    for (k, (pose, range)) in [
+        (PoseMeasurement { rotation: huge, ..good }, 9.0),
+        (PoseMeasurement { translation_m: behind, ..good }, 9.0),
+        (PoseMeasurement { translation_m: Vector3::new(0.0, 0.0, 2e3), ..good }, 2e3),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let before = tr.clone();
+        let e = tr.step(&TrackInput { timestamp_us: 21 + k as u64, pose: Some(pose), range_m: Some(range) }).unwrap();
+        assert_eq!(e.pose, Verdict::Invalid, "case {k}");
+        assert_eq!(e.range == Verdict::Invalid, k == 2, "case {k}: only the far range is set aside");
+        assert_ne!(tr.covariance(), before.covariance(), "time moved on: the state was predicted");
+    }
     // A long gap loses the state; the next pose starts it again.
     let e = tr.step(&TrackInput { timestamp_us: 20 + 200 * DT_US, pose: None, range_m: None }).unwrap();
     assert_eq!(e.health, Health::Lost);

@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
-for t in blob_loader inference pipeline; do
+for t in blob_loader inference pipeline track; do
     if ! bash scripts/fuzz.sh "$t" 60 > "$log" 2>&1; then
         tail -n 60 "$log"
         echo "fuzz: $t failed (a crash input, if any, is in fuzz/artifacts/$t)"

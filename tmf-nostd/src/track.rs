@@ -58,6 +58,10 @@ const POS: usize = 6;
 const VEL: usize = 9;
 const SYMMETRIES: usize = 4;
 
+/// Poses and ranges farther than this (m) are not measurements of the target (the envelope is
+/// 3–20 m); they are set aside, which also keeps every covariance term finite in f32.
+pub const MAX_DISTANCE_M: f32 = 1000.0;
+
 /// The filter's constants: motion model, measurement noise, gates, health limits.
 ///
 /// [`TrackConfig::DEFAULT`] holds values calibrated on the shipped fusion pipeline (see
@@ -210,9 +214,12 @@ impl PoseMeasurement {
         })
     }
 
-    fn finite(&self) -> bool {
-        self.rotation.coords.iter().chain(self.translation_m.iter()).chain(self.tie_break.iter()).all(|v| v.is_finite())
-            && self.translation_m.norm() > 0.0
+    /// Finite, a unit attitude (a caller may build one unchecked), and a body origin in front of
+    /// the camera within [`MAX_DISTANCE_M`].
+    fn usable(&self) -> bool {
+        let finite = self.rotation.coords.iter().chain(self.translation_m.iter()).chain(self.tie_break.iter()).all(|v| v.is_finite());
+        let d = self.translation_m.norm();
+        finite && libm::fabsf(self.rotation.coords.norm() - 1.0) < 1e-3 && self.translation_m.z > 0.0 && d <= MAX_DISTANCE_M
     }
 }
 
@@ -233,7 +240,8 @@ pub struct TrackInput {
 pub enum Verdict {
     /// None was given.
     Absent,
-    /// It was not finite (or a range not positive) and was set aside.
+    /// It was not usable and was set aside: not finite, a non-unit attitude, a body origin behind
+    /// the camera, a range not positive, or farther than [`MAX_DISTANCE_M`].
     Invalid,
     /// It started the state.
     Initialised,
@@ -370,7 +378,7 @@ impl Tracker {
         let mut switched = false;
         let pose = match input.pose {
             None => Verdict::Absent,
-            Some(m) if !m.finite() => Verdict::Invalid,
+            Some(m) if !m.usable() => Verdict::Invalid,
             Some(m) => match self.state {
                 None => {
                     self.initialise(&m);
@@ -385,7 +393,7 @@ impl Tracker {
         };
         let range = match input.range_m {
             None => Verdict::Absent,
-            Some(r) if !(r.is_finite() && r > 0.0) => Verdict::Invalid,
+            Some(r) if !(r.is_finite() && r > 0.0 && r <= MAX_DISTANCE_M) => Verdict::Invalid,
             Some(r) => match self.state {
                 None => Verdict::Unused,
                 Some(_) => self.update_range(r),
