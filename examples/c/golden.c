@@ -366,6 +366,45 @@ out:
     free(p);
 }
 
+/* The tracking filter from C: a steady hold at 9 m, one frame in five without a range, then the
+ * errors a flight caller can make. */
+static void run_tracker(void)
+{
+    static tmf_tracker tracker; /* zero-initialised: recognised as not initialised */
+    tmf_track_config config;
+    tmf_track_input in;
+    tmf_track_estimate out;
+    uint64_t k;
+    int all_tracking = 1;
+    memset(&in, 0, sizeof in);
+    check(tmf_tracker_step(&tracker, &in, &out) == TMF_ERR_NOT_LOADED, "a zeroed tracker is not initialised");
+    check(tmf_track_config_default(&config) == TMF_OK && config.correlation_frames >= 1.0f, "tmf_track_config_default");
+    check(tmf_tracker_init(&tracker, &config) == TMF_OK, "tmf_tracker_init");
+    for (k = 0; k < 30; k++) {
+        in.timestamp_us = k * 1000000u;
+        in.pose_present = 1;
+        in.rotation[0] = 1.0f;
+        in.translation_m[0] = 0.1f;
+        in.translation_m[2] = 9.0f;
+        in.range_sized = 1;
+        in.range_present = (k % 5) != 4;
+        in.range_m = 8.97f;
+        all_tracking &= tmf_tracker_step(&tracker, &in, &out) == TMF_OK && out.health == TMF_TRACK_TRACKING;
+    }
+    check(all_tracking, "30 steps track");
+    printf("tracker after 30 s: z %.3f m, position sigma %.3f m\n", out.translation_m[2], out.position_sigma_m);
+    /* Consistent poses and ranges (|c| - 0.20 m = 8.97 m): the state sits on them; its sigma stays
+     * above one frame's because 30 frames weigh as about one (correlation_frames = 30). */
+    check(out.position_sigma_m > 0.0f && out.position_sigma_m < 0.5f && out.translation_m[2] > 8.95f && out.translation_m[2] < 9.05f,
+          "the tracked position settles on 9 m");
+    check(tmf_tracker_step(&tracker, &in, &out) == TMF_ERR_TIME_NOT_INCREASING, "a repeated timestamp is refused");
+    in.timestamp_us += 1000000u;
+    in.range_present = 2;
+    check(tmf_tracker_step(&tracker, &in, &out) == TMF_ERR_BAD_RANGE_FLAG, "a range flag of 2 is refused");
+    config.correlation_frames = 0.0f;
+    check(tmf_tracker_init(&tracker, &config) == TMF_ERR_TRACK_CONFIG, "a bad constant is TMF_ERR_TRACK_CONFIG");
+}
+
 int main(int argc, char **argv)
 {
     int i;
@@ -380,6 +419,8 @@ int main(int argc, char **argv)
     check(sizeof(tmf_run_state) == TMF_RUN_STATE_BYTES && sizeof(tmf_model) == TMF_MODEL_BYTES, "storage sizes");
     check(sizeof(tmf_pipeline_state) == TMF_PIPELINE_STATE_BYTES && sizeof(tmf_pipeline) == TMF_PIPELINE_BYTES,
           "pipeline storage sizes");
+    check(sizeof(tmf_tracker) == TMF_TRACKER_BYTES, "tracker storage size");
+    run_tracker();
     for (i = 1; i < argc;) {
         if (strcmp(argv[i], "--pipeline") == 0 && i + 3 < argc) {
             run_pipeline(argv[i + 1], argv[i + 2], argv[i + 3]);

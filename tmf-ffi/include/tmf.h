@@ -30,9 +30,10 @@
  * History: 1 — f32 only; 2 — `tmf_model_load` also accepts int8 blobs (`TMF_PRECISION_INT8`,
  * status codes 200–201); 3 — status code 202 (`TMF_ERR_BLOB_WRONG_STAGE`: a crop pose network
  * blob, blob format version 2); 4 — the locate → crop → estimate pipeline (`tmf_pipeline_*`,
- * `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203). The layouts of 1–3 are unchanged.
+ * `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203); 5 — the tracking filter
+ * (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204). The layouts of 1–4 are unchanged.
  */
-#define TMF_ABI_VERSION 4
+#define TMF_ABI_VERSION 5
 
 /**
  * Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
@@ -144,6 +145,66 @@
 #define TMF_FLAGS_VALID 28
 
 /**
+ * Bytes of a [`tmf_tracker`].
+ */
+#define TMF_TRACKER_BYTES 1024
+
+/**
+ * Alignment of a [`tmf_tracker`].
+ */
+#define TMF_TRACKER_ALIGN 8
+
+/**
+ * `tmf_track_estimate.health`: no state yet (no pose since the start or the last loss).
+ */
+#define TMF_TRACK_EMPTY 0
+
+/**
+ * `tmf_track_estimate.health`: a measurement was applied this step.
+ */
+#define TMF_TRACK_TRACKING 1
+
+/**
+ * `tmf_track_estimate.health`: no measurement applied; predicted only.
+ */
+#define TMF_TRACK_COASTING 2
+
+/**
+ * `tmf_track_estimate.health`: the state was discarded this step (gap, divergence, rejections).
+ */
+#define TMF_TRACK_LOST 3
+
+/**
+ * `tmf_track_estimate.pose_verdict` / `range_verdict`: none given.
+ */
+#define TMF_VERDICT_ABSENT 0
+
+/**
+ * Not usable (not finite, non-unit attitude, behind the camera, beyond 1 km), set aside.
+ */
+#define TMF_VERDICT_INVALID 1
+
+/**
+ * It started the state.
+ */
+#define TMF_VERDICT_INITIALISED 2
+
+/**
+ * Applied (its NIS in `*_nis`).
+ */
+#define TMF_VERDICT_ACCEPTED 3
+
+/**
+ * Gated as an outlier (its NIS in `*_nis`).
+ */
+#define TMF_VERDICT_GATED 4
+
+/**
+ * No state to compare it with (a range before the first pose).
+ */
+#define TMF_VERDICT_UNUSED 5
+
+/**
  * Result of every fallible call. `TMF_OK` is 0; errors are positive and grouped by range:
  * 1–99 caller errors, 100–199 blob rejected at load (in the order the loader checks, so one
  * corruption always gives the same code), 200–299 model-type errors (an int8 blob's
@@ -184,6 +245,14 @@ enum tmf_status
    * `blob_len` exceeds `PTRDIFF_MAX`: no object can be that large.
    */
   TMF_ERR_BLOB_TOO_LARGE = 6,
+  /**
+   * A tracker step's timestamp is not after the previous step's.
+   */
+  TMF_ERR_TIME_NOT_INCREASING = 7,
+  /**
+   * The tracker has no state to predict from (no pose since its start or its last loss).
+   */
+  TMF_ERR_NO_TRACK = 8,
   /**
    * The blob buffer is not `TMF_BLOB_ALIGN`-aligned, so tensors cannot be viewed in place.
    */
@@ -276,6 +345,11 @@ enum tmf_status
    * with a fusion pose network, or the reverse).
    */
   TMF_ERR_PIPELINE_MISMATCH = 203,
+  /**
+   * A `tmf_track_config` constant is not finite and positive (or the forgetting factor above
+   * 1, or `correlation_frames` below 1).
+   */
+  TMF_ERR_TRACK_CONFIG = 204,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L
@@ -618,6 +692,206 @@ typedef struct tmf_pipeline_estimate {
   struct tmf_estimate locator;
 } tmf_pipeline_estimate;
 
+/**
+ * The filter's constants (`docs/tracking.md`): motion model, one frame's measurement noise,
+ * gates, health limits. [`tmf_track_config_default`] fills the calibrated defaults.
+ */
+typedef struct tmf_track_config {
+  /**
+   * White angular acceleration spectral density, rad²/s³.
+   */
+  float angular_accel_psd;
+  /**
+   * White linear acceleration spectral density, m²/s³.
+   */
+  float accel_psd;
+  /**
+   * Attitude σ of one pose, per axis, rad (modulo the symmetry).
+   */
+  float attitude_sigma_rad;
+  /**
+   * Lateral position σ of one pose per metre of distance.
+   */
+  float lateral_sigma_per_m;
+  /**
+   * Lateral σ floor, m.
+   */
+  float lateral_sigma_floor_m;
+  /**
+   * Depth σ of a range-sized pose, m.
+   */
+  float depth_sigma_ranged_m;
+  /**
+   * Depth σ of a pose without a range, per metre of distance.
+   */
+  float depth_sigma_null_per_m;
+  /**
+   * Range σ, m.
+   */
+  float range_sigma_m;
+  /**
+   * Frames over which the pipeline's errors stay correlated (≥ 1).
+   */
+  float correlation_frames;
+  /**
+   * Pose gate (chi-square, 6 dof).
+   */
+  float pose_gate;
+  /**
+   * Range gate (chi-square, 1 dof).
+   */
+  float range_gate;
+  /**
+   * Weight of the tie-break log-probabilities.
+   */
+  float tie_break_weight;
+  /**
+   * Evidence lead (nats) that turns the state to another symmetry.
+   */
+  float symmetry_switch_nats;
+  /**
+   * Per-frame forgetting of the symmetry evidence (0 < f ≤ 1).
+   */
+  float symmetry_forget;
+  /**
+   * Angular-rate σ at initialisation, rad/s.
+   */
+  float init_rate_sigma_rad_s;
+  /**
+   * Velocity σ at initialisation, m/s.
+   */
+  float init_velocity_sigma_m_s;
+  /**
+   * A longer gap (s) discards the state.
+   */
+  float max_gap_s;
+  /**
+   * A larger position σ (m) discards the state.
+   */
+  float max_position_sigma_m;
+  /**
+   * This many poses gated in a row discard the state.
+   */
+  uint32_t max_rejections;
+} tmf_track_config;
+
+/**
+ * Storage for one tracking filter (`tmf_nostd::track::Tracker`: its constants, its state and its
+ * 12×12 covariance). Opaque; written by [`tmf_tracker_init`], [`tmf_tracker_step`] and
+ * [`tmf_tracker_reset`]. Zero-initialise it so that an uninitialised tracker is recognised.
+ */
+typedef struct tmf_tracker {
+  /**
+   * Opaque.
+   */
+  uint64_t _opaque[128];
+} tmf_tracker;
+
+/**
+ * One filter step's input. Quaternions are `w, x, y, z`.
+ */
+typedef struct tmf_track_input {
+  /**
+   * Time of the frame, µs, strictly increasing from step to step.
+   */
+  uint64_t timestamp_us;
+  /**
+   * 1: the pose fields hold this frame's estimate; 0: none. Any other value is rejected.
+   */
+  uint32_t pose_present;
+  /**
+   * Target attitude (unit).
+   */
+  float rotation[4];
+  /**
+   * Body origin in the camera frame, m.
+   */
+  float translation_m[3];
+  /**
+   * Tie-break logits over the four body z-symmetries (all equal: no information).
+   */
+  float tie_break[4];
+  /**
+   * The symmetry the attitude has already undone (0–3).
+   */
+  uint32_t symmetry;
+  /**
+   * 1: the crop was sized by the LRF range; 0: by the locator.
+   */
+  uint32_t range_sized;
+  /**
+   * 1: `range_m` is this frame's LRF range; 0: a null return. Any other value is rejected.
+   */
+  uint32_t range_present;
+  /**
+   * LRF range, m.
+   */
+  float range_m;
+} tmf_track_input;
+
+/**
+ * The tracked estimate after one step. Unless `health` is `TMF_TRACK_TRACKING` or
+ * `TMF_TRACK_COASTING`, the pose is the identity at the origin and the sigmas infinite.
+ */
+typedef struct tmf_track_estimate {
+  /**
+   * `TMF_TRACK_*`.
+   */
+  uint32_t health;
+  /**
+   * Target attitude (`w ≥ 0`).
+   */
+  float rotation[4];
+  /**
+   * Body origin, camera frame, m.
+   */
+  float translation_m[3];
+  /**
+   * Centroid, camera frame, m.
+   */
+  float centroid_m[3];
+  /**
+   * Angular rate of the target relative to the camera, camera frame, rad/s.
+   */
+  float angular_rate_rad_s[3];
+  /**
+   * Velocity of the body origin, camera frame, m/s.
+   */
+  float velocity_m_s[3];
+  /**
+   * Pointing correction Δq onto the centroid.
+   */
+  float pointing[4];
+  /**
+   * Attitude σ, rad (root mean of the three variances).
+   */
+  float attitude_sigma_rad;
+  /**
+   * Position σ, m (root of the trace).
+   */
+  float position_sigma_m;
+  /**
+   * `TMF_VERDICT_*` of the pose.
+   */
+  uint32_t pose_verdict;
+  /**
+   * The pose's normalised innovation squared (0 unless accepted or gated).
+   */
+  float pose_nis;
+  /**
+   * `TMF_VERDICT_*` of the range.
+   */
+  uint32_t range_verdict;
+  /**
+   * The range's normalised innovation squared (0 unless accepted or gated).
+   */
+  float range_nis;
+  /**
+   * 1: the state turned to another symmetry hypothesis this step.
+   */
+  uint32_t symmetry_switched;
+} tmf_track_estimate;
+
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus
@@ -802,6 +1076,66 @@ uint32_t tmf_abi_version(void);
  * to pass.
  */
 const char *tmf_status_name(int32_t code);
+
+/**
+ * Write the calibrated default constants into `*out`.
+ *
+ * # Safety
+ * `out` is NULL or points to a writable `tmf_track_config`.
+ */
+tmf_status tmf_track_config_default(struct tmf_track_config *out);
+
+/**
+ * Start an empty tracking filter in `*tracker` with the constants `*config` (NULL: the
+ * calibrated defaults). Returns `TMF_OK`, or — leaving `*tracker` unchanged —
+ * `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED` or `TMF_ERR_TRACK_CONFIG`.
+ *
+ * # Safety
+ * `tracker` is NULL or points to a writable `tmf_tracker`; `config` is NULL or points to a
+ * readable `tmf_track_config`.
+ */
+tmf_status tmf_tracker_init(struct tmf_tracker *tracker, const struct tmf_track_config *config);
+
+/**
+ * One filter step: predict to `input->timestamp_us`, apply the pose and the range (each gated),
+ * check the filter's health, and write the tracked estimate to `*out`. Bounded time, no
+ * allocation.
+ *
+ * Returns `TMF_OK`, or — leaving `*tracker` and `*out` unchanged — `TMF_ERR_NULL_POINTER`,
+ * `TMF_ERR_MISALIGNED`, `TMF_ERR_NOT_LOADED` (never initialised), `TMF_ERR_BAD_RANGE_FLAG`
+ * (`pose_present` or `range_present` neither 0 nor 1), `TMF_ERR_ALIASING` or
+ * `TMF_ERR_TIME_NOT_INCREASING`. A pose or range that is not usable is set aside and reported
+ * (`TMF_VERDICT_INVALID`), not an error.
+ *
+ * # Safety
+ * `tracker` is NULL or points to a `tmf_tracker` zero-initialised or written by this library,
+ * used by no other call meanwhile; `input` is NULL or readable; `out` is NULL or writable.
+ */
+tmf_status tmf_tracker_step(struct tmf_tracker *tracker,
+                            const struct tmf_track_input *input,
+                            struct tmf_track_estimate *out);
+
+/**
+ * Discard the tracker's state (its clock is kept: time must still move forward).
+ * Returns `TMF_OK`, `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED` or `TMF_ERR_NOT_LOADED`.
+ *
+ * # Safety
+ * As [`tmf_tracker_step`]'s `tracker`.
+ */
+tmf_status tmf_tracker_reset(struct tmf_tracker *tracker);
+
+/**
+ * The centroid (camera frame, m) the tracker predicts at `timestamp_us`, for steering the beam
+ * of the next frame, into `out[0..3]`; the state is not changed. Returns `TMF_OK`,
+ * `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED`, `TMF_ERR_NOT_LOADED` or `TMF_ERR_NO_TRACK` (no
+ * state, or a time before the last step).
+ *
+ * # Safety
+ * `tracker` as [`tmf_tracker_step`]'s (only read); `out` is NULL or points to 3 writable floats.
+ */
+tmf_status tmf_tracker_predicted_centroid(const struct tmf_tracker *tracker,
+                                          uint64_t timestamp_us,
+                                          float *out);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -83,6 +83,7 @@ use core::mem::{align_of, size_of};
 use tmf_nostd::blob::Precision;
 use tmf_nostd::crop::SENSOR_PIXELS;
 use tmf_nostd::pipeline::{Pipeline, PipelineEstimate, PipelineState, SensorFrame};
+use tmf_nostd::track::{Health, PoseMeasurement, TrackConfig, TrackInput, Tracker, Verdict};
 use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState, PIXELS};
 
 /// Version of this C ABI: bumped whenever a struct layout, a function signature or the
@@ -92,8 +93,9 @@ use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, Ru
 /// History: 1 — f32 only; 2 — `tmf_model_load` also accepts int8 blobs (`TMF_PRECISION_INT8`,
 /// status codes 200–201); 3 — status code 202 (`TMF_ERR_BLOB_WRONG_STAGE`: a crop pose network
 /// blob, blob format version 2); 4 — the locate → crop → estimate pipeline (`tmf_pipeline_*`,
-/// `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203). The layouts of 1–3 are unchanged.
-pub const TMF_ABI_VERSION: u32 = 4;
+/// `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203); 5 — the tracking filter
+/// (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204). The layouts of 1–4 are unchanged.
+pub const TMF_ABI_VERSION: u32 = 5;
 
 /// Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
 pub const TMF_IMAGE_SIDE: usize = 128;
@@ -210,6 +212,10 @@ pub enum tmf_status {
     TMF_ERR_ALIASING = 5,
     /// `blob_len` exceeds `PTRDIFF_MAX`: no object can be that large.
     TMF_ERR_BLOB_TOO_LARGE = 6,
+    /// A tracker step's timestamp is not after the previous step's.
+    TMF_ERR_TIME_NOT_INCREASING = 7,
+    /// The tracker has no state to predict from (no pose since its start or its last loss).
+    TMF_ERR_NO_TRACK = 8,
     /// The blob buffer is not `TMF_BLOB_ALIGN`-aligned, so tensors cannot be viewed in place.
     TMF_ERR_BLOB_UNALIGNED = 100,
     /// The blob ends before a length it declares.
@@ -260,6 +266,9 @@ pub enum tmf_status {
     /// The two blobs of `tmf_pipeline_load` consume different modality sets (a visual locator
     /// with a fusion pose network, or the reverse).
     TMF_ERR_PIPELINE_MISMATCH = 203,
+    /// A `tmf_track_config` constant is not finite and positive (or the forgetting factor above
+    /// 1, or `correlation_frames` below 1).
+    TMF_ERR_TRACK_CONFIG = 204,
 }
 
 /// Which sensors a loaded model consumes ([`tmf_model_get_info`]).
@@ -1139,7 +1148,7 @@ pub extern "C" fn tmf_status_name(code: i32) -> *const c_char {
 }
 
 /// Every code with its NUL-terminated name; also the tests' list of all codes.
-const NAMES: [(tmf_status, &str); 28] = {
+const NAMES: [(tmf_status, &str); 31] = {
     use tmf_status::*;
     [
         (TMF_OK, "TMF_OK\0"),
@@ -1149,6 +1158,8 @@ const NAMES: [(tmf_status, &str); 28] = {
         (TMF_ERR_BAD_RANGE_FLAG, "TMF_ERR_BAD_RANGE_FLAG\0"),
         (TMF_ERR_ALIASING, "TMF_ERR_ALIASING\0"),
         (TMF_ERR_BLOB_TOO_LARGE, "TMF_ERR_BLOB_TOO_LARGE\0"),
+        (TMF_ERR_TIME_NOT_INCREASING, "TMF_ERR_TIME_NOT_INCREASING\0"),
+        (TMF_ERR_NO_TRACK, "TMF_ERR_NO_TRACK\0"),
         (TMF_ERR_BLOB_UNALIGNED, "TMF_ERR_BLOB_UNALIGNED\0"),
         (TMF_ERR_BLOB_TRUNCATED, "TMF_ERR_BLOB_TRUNCATED\0"),
         (TMF_ERR_BLOB_BAD_MAGIC, "TMF_ERR_BLOB_BAD_MAGIC\0"),
@@ -1170,6 +1181,7 @@ const NAMES: [(tmf_status, &str); 28] = {
         (TMF_ERR_BLOB_WRONG_PRECISION, "TMF_ERR_BLOB_WRONG_PRECISION\0"),
         (TMF_ERR_BLOB_WRONG_STAGE, "TMF_ERR_BLOB_WRONG_STAGE\0"),
         (TMF_ERR_PIPELINE_MISMATCH, "TMF_ERR_PIPELINE_MISMATCH\0"),
+        (TMF_ERR_TRACK_CONFIG, "TMF_ERR_TRACK_CONFIG\0"),
     ]
 };
 
@@ -1181,6 +1193,422 @@ fn status_name(code: i32) -> Option<&'static str> {
 #[doc(hidden)]
 pub fn all_statuses() -> impl Iterator<Item = tmf_status> {
     NAMES.iter().map(|&(s, _)| s)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The tracking filter.
+
+/// Bytes of a [`tmf_tracker`].
+pub const TMF_TRACKER_BYTES: usize = 1024;
+/// Alignment of a [`tmf_tracker`].
+pub const TMF_TRACKER_ALIGN: usize = 8;
+
+const _: () = assert!(size_of::<tmf_tracker>() == TMF_TRACKER_BYTES && align_of::<tmf_tracker>() == TMF_TRACKER_ALIGN);
+const _: () = assert!(size_of::<LoadedTracker>() <= size_of::<tmf_tracker>() && align_of::<LoadedTracker>() <= align_of::<tmf_tracker>());
+
+/// Storage for one tracking filter (`tmf_nostd::track::Tracker`: its constants, its state and its
+/// 12×12 covariance). Opaque; written by [`tmf_tracker_init`], [`tmf_tracker_step`] and
+/// [`tmf_tracker_reset`]. Zero-initialise it so that an uninitialised tracker is recognised.
+#[repr(C)]
+pub struct tmf_tracker {
+    /// Opaque.
+    pub _opaque: [u64; 128],
+}
+
+/// What `tmf_tracker` holds once initialised; valid only when `magic` is [`TRACKER_READY`].
+#[repr(C)]
+struct LoadedTracker {
+    magic: u64,
+    tracker: Tracker,
+}
+
+/// "TMF_TRAK" in ASCII.
+const TRACKER_READY: u64 = u64::from_le_bytes(*b"TMF_TRAK");
+
+/// The filter's constants (`docs/tracking.md`): motion model, one frame's measurement noise,
+/// gates, health limits. [`tmf_track_config_default`] fills the calibrated defaults.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct tmf_track_config {
+    /// White angular acceleration spectral density, rad²/s³.
+    pub angular_accel_psd: f32,
+    /// White linear acceleration spectral density, m²/s³.
+    pub accel_psd: f32,
+    /// Attitude σ of one pose, per axis, rad (modulo the symmetry).
+    pub attitude_sigma_rad: f32,
+    /// Lateral position σ of one pose per metre of distance.
+    pub lateral_sigma_per_m: f32,
+    /// Lateral σ floor, m.
+    pub lateral_sigma_floor_m: f32,
+    /// Depth σ of a range-sized pose, m.
+    pub depth_sigma_ranged_m: f32,
+    /// Depth σ of a pose without a range, per metre of distance.
+    pub depth_sigma_null_per_m: f32,
+    /// Range σ, m.
+    pub range_sigma_m: f32,
+    /// Frames over which the pipeline's errors stay correlated (≥ 1).
+    pub correlation_frames: f32,
+    /// Pose gate (chi-square, 6 dof).
+    pub pose_gate: f32,
+    /// Range gate (chi-square, 1 dof).
+    pub range_gate: f32,
+    /// Weight of the tie-break log-probabilities.
+    pub tie_break_weight: f32,
+    /// Evidence lead (nats) that turns the state to another symmetry.
+    pub symmetry_switch_nats: f32,
+    /// Per-frame forgetting of the symmetry evidence (0 < f ≤ 1).
+    pub symmetry_forget: f32,
+    /// Angular-rate σ at initialisation, rad/s.
+    pub init_rate_sigma_rad_s: f32,
+    /// Velocity σ at initialisation, m/s.
+    pub init_velocity_sigma_m_s: f32,
+    /// A longer gap (s) discards the state.
+    pub max_gap_s: f32,
+    /// A larger position σ (m) discards the state.
+    pub max_position_sigma_m: f32,
+    /// This many poses gated in a row discard the state.
+    pub max_rejections: u32,
+}
+
+impl From<&TrackConfig> for tmf_track_config {
+    fn from(c: &TrackConfig) -> Self {
+        tmf_track_config {
+            angular_accel_psd: c.angular_accel_psd,
+            accel_psd: c.accel_psd,
+            attitude_sigma_rad: c.attitude_sigma_rad,
+            lateral_sigma_per_m: c.lateral_sigma_per_m,
+            lateral_sigma_floor_m: c.lateral_sigma_floor_m,
+            depth_sigma_ranged_m: c.depth_sigma_ranged_m,
+            depth_sigma_null_per_m: c.depth_sigma_null_per_m,
+            range_sigma_m: c.range_sigma_m,
+            correlation_frames: c.correlation_frames,
+            pose_gate: c.pose_gate,
+            range_gate: c.range_gate,
+            tie_break_weight: c.tie_break_weight,
+            symmetry_switch_nats: c.symmetry_switch_nats,
+            symmetry_forget: c.symmetry_forget,
+            init_rate_sigma_rad_s: c.init_rate_sigma_rad_s,
+            init_velocity_sigma_m_s: c.init_velocity_sigma_m_s,
+            max_gap_s: c.max_gap_s,
+            max_position_sigma_m: c.max_position_sigma_m,
+            max_rejections: u32::from(c.max_rejections),
+        }
+    }
+}
+
+impl tmf_track_config {
+    /// The core's configuration, `None` when `max_rejections` does not fit its `u16`.
+    fn core(&self) -> Option<TrackConfig> {
+        Some(TrackConfig {
+            angular_accel_psd: self.angular_accel_psd,
+            accel_psd: self.accel_psd,
+            attitude_sigma_rad: self.attitude_sigma_rad,
+            lateral_sigma_per_m: self.lateral_sigma_per_m,
+            lateral_sigma_floor_m: self.lateral_sigma_floor_m,
+            depth_sigma_ranged_m: self.depth_sigma_ranged_m,
+            depth_sigma_null_per_m: self.depth_sigma_null_per_m,
+            range_sigma_m: self.range_sigma_m,
+            correlation_frames: self.correlation_frames,
+            pose_gate: self.pose_gate,
+            range_gate: self.range_gate,
+            tie_break_weight: self.tie_break_weight,
+            symmetry_switch_nats: self.symmetry_switch_nats,
+            symmetry_forget: self.symmetry_forget,
+            init_rate_sigma_rad_s: self.init_rate_sigma_rad_s,
+            init_velocity_sigma_m_s: self.init_velocity_sigma_m_s,
+            max_gap_s: self.max_gap_s,
+            max_position_sigma_m: self.max_position_sigma_m,
+            max_rejections: u16::try_from(self.max_rejections).ok()?,
+        })
+    }
+}
+
+/// One filter step's input. Quaternions are `w, x, y, z`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct tmf_track_input {
+    /// Time of the frame, µs, strictly increasing from step to step.
+    pub timestamp_us: u64,
+    /// 1: the pose fields hold this frame's estimate; 0: none. Any other value is rejected.
+    pub pose_present: u32,
+    /// Target attitude (unit).
+    pub rotation: [f32; 4],
+    /// Body origin in the camera frame, m.
+    pub translation_m: [f32; 3],
+    /// Tie-break logits over the four body z-symmetries (all equal: no information).
+    pub tie_break: [f32; 4],
+    /// The symmetry the attitude has already undone (0–3).
+    pub symmetry: u32,
+    /// 1: the crop was sized by the LRF range; 0: by the locator.
+    pub range_sized: u32,
+    /// 1: `range_m` is this frame's LRF range; 0: a null return. Any other value is rejected.
+    pub range_present: u32,
+    /// LRF range, m.
+    pub range_m: f32,
+}
+
+/// `tmf_track_estimate.health`: no state yet (no pose since the start or the last loss).
+pub const TMF_TRACK_EMPTY: u32 = 0;
+/// `tmf_track_estimate.health`: a measurement was applied this step.
+pub const TMF_TRACK_TRACKING: u32 = 1;
+/// `tmf_track_estimate.health`: no measurement applied; predicted only.
+pub const TMF_TRACK_COASTING: u32 = 2;
+/// `tmf_track_estimate.health`: the state was discarded this step (gap, divergence, rejections).
+pub const TMF_TRACK_LOST: u32 = 3;
+
+/// `tmf_track_estimate.pose_verdict` / `range_verdict`: none given.
+pub const TMF_VERDICT_ABSENT: u32 = 0;
+/// Not usable (not finite, non-unit attitude, behind the camera, beyond 1 km), set aside.
+pub const TMF_VERDICT_INVALID: u32 = 1;
+/// It started the state.
+pub const TMF_VERDICT_INITIALISED: u32 = 2;
+/// Applied (its NIS in `*_nis`).
+pub const TMF_VERDICT_ACCEPTED: u32 = 3;
+/// Gated as an outlier (its NIS in `*_nis`).
+pub const TMF_VERDICT_GATED: u32 = 4;
+/// No state to compare it with (a range before the first pose).
+pub const TMF_VERDICT_UNUSED: u32 = 5;
+
+/// The tracked estimate after one step. Unless `health` is `TMF_TRACK_TRACKING` or
+/// `TMF_TRACK_COASTING`, the pose is the identity at the origin and the sigmas infinite.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct tmf_track_estimate {
+    /// `TMF_TRACK_*`.
+    pub health: u32,
+    /// Target attitude (`w ≥ 0`).
+    pub rotation: [f32; 4],
+    /// Body origin, camera frame, m.
+    pub translation_m: [f32; 3],
+    /// Centroid, camera frame, m.
+    pub centroid_m: [f32; 3],
+    /// Angular rate of the target relative to the camera, camera frame, rad/s.
+    pub angular_rate_rad_s: [f32; 3],
+    /// Velocity of the body origin, camera frame, m/s.
+    pub velocity_m_s: [f32; 3],
+    /// Pointing correction Δq onto the centroid.
+    pub pointing: [f32; 4],
+    /// Attitude σ, rad (root mean of the three variances).
+    pub attitude_sigma_rad: f32,
+    /// Position σ, m (root of the trace).
+    pub position_sigma_m: f32,
+    /// `TMF_VERDICT_*` of the pose.
+    pub pose_verdict: u32,
+    /// The pose's normalised innovation squared (0 unless accepted or gated).
+    pub pose_nis: f32,
+    /// `TMF_VERDICT_*` of the range.
+    pub range_verdict: u32,
+    /// The range's normalised innovation squared (0 unless accepted or gated).
+    pub range_nis: f32,
+    /// 1: the state turned to another symmetry hypothesis this step.
+    pub symmetry_switched: u32,
+}
+
+fn verdict(v: Verdict) -> (u32, f32) {
+    match v {
+        Verdict::Absent => (TMF_VERDICT_ABSENT, 0.0),
+        Verdict::Invalid => (TMF_VERDICT_INVALID, 0.0),
+        Verdict::Initialised => (TMF_VERDICT_INITIALISED, 0.0),
+        Verdict::Accepted(n) => (TMF_VERDICT_ACCEPTED, n),
+        Verdict::Gated(n) => (TMF_VERDICT_GATED, n),
+        Verdict::Unused => (TMF_VERDICT_UNUSED, 0.0),
+    }
+}
+
+fn quat_c(q: &nalgebra::UnitQuaternion<f32>) -> [f32; 4] {
+    [q.w, q.i, q.j, q.k]
+}
+
+fn vec_c(v: &nalgebra::Vector3<f32>) -> [f32; 3] {
+    [v.x, v.y, v.z]
+}
+
+/// Write the calibrated default constants into `*out`.
+///
+/// # Safety
+/// `out` is NULL or points to a writable `tmf_track_config`.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_track_config_default(out: *mut tmf_track_config) -> tmf_status {
+    if out.is_null() {
+        return tmf_status::TMF_ERR_NULL_POINTER;
+    }
+    if !out.is_aligned() {
+        return tmf_status::TMF_ERR_MISALIGNED;
+    }
+    // SAFETY: non-null, aligned (checked), writable for its size (the caller's promise).
+    unsafe { out.write((&TrackConfig::DEFAULT).into()) };
+    tmf_status::TMF_OK
+}
+
+/// Start an empty tracking filter in `*tracker` with the constants `*config` (NULL: the
+/// calibrated defaults). Returns `TMF_OK`, or — leaving `*tracker` unchanged —
+/// `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED` or `TMF_ERR_TRACK_CONFIG`.
+///
+/// # Safety
+/// `tracker` is NULL or points to a writable `tmf_tracker`; `config` is NULL or points to a
+/// readable `tmf_track_config`.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_tracker_init(tracker: *mut tmf_tracker, config: *const tmf_track_config) -> tmf_status {
+    if tracker.is_null() {
+        return tmf_status::TMF_ERR_NULL_POINTER;
+    }
+    if !tracker.is_aligned() || !config.is_aligned() {
+        return tmf_status::TMF_ERR_MISALIGNED;
+    }
+    let core = if config.is_null() {
+        Some(TrackConfig::DEFAULT)
+    } else {
+        // SAFETY: non-null, aligned (checked), readable (the caller's promise); plain data.
+        unsafe { config.read() }.core()
+    };
+    let Some(Ok(t)) = core.map(Tracker::new) else { return tmf_status::TMF_ERR_TRACK_CONFIG };
+    // SAFETY: non-null, aligned for `LoadedTracker` (the storage's alignment is at least its, const
+    // assert) and writable for its size (at most the storage's, const assert).
+    unsafe { tracker.cast::<LoadedTracker>().write(LoadedTracker { magic: TRACKER_READY, tracker: t }) };
+    tmf_status::TMF_OK
+}
+
+/// The initialised tracker in `tracker`, or the status saying why not.
+///
+/// # Safety
+/// `tracker` is NULL or points to a `tmf_tracker` that is zero-initialised or was written by
+/// this library.
+unsafe fn ready<'t>(tracker: *const tmf_tracker) -> Result<&'t LoadedTracker, tmf_status> {
+    if tracker.is_null() {
+        return Err(tmf_status::TMF_ERR_NULL_POINTER);
+    }
+    if !tracker.is_aligned() {
+        return Err(tmf_status::TMF_ERR_MISALIGNED);
+    }
+    // SAFETY: non-null and aligned (checked); the magic word is the first field, readable in
+    // any storage the caller zero-initialised or this library wrote.
+    let magic = unsafe { tracker.cast::<u64>().read() };
+    if magic != TRACKER_READY {
+        return Err(tmf_status::TMF_ERR_NOT_LOADED);
+    }
+    // SAFETY: the magic is only written together with a valid `LoadedTracker` (tmf_tracker_init).
+    Ok(unsafe { &*tracker.cast::<LoadedTracker>() })
+}
+
+/// One filter step: predict to `input->timestamp_us`, apply the pose and the range (each gated),
+/// check the filter's health, and write the tracked estimate to `*out`. Bounded time, no
+/// allocation.
+///
+/// Returns `TMF_OK`, or — leaving `*tracker` and `*out` unchanged — `TMF_ERR_NULL_POINTER`,
+/// `TMF_ERR_MISALIGNED`, `TMF_ERR_NOT_LOADED` (never initialised), `TMF_ERR_BAD_RANGE_FLAG`
+/// (`pose_present` or `range_present` neither 0 nor 1), `TMF_ERR_ALIASING` or
+/// `TMF_ERR_TIME_NOT_INCREASING`. A pose or range that is not usable is set aside and reported
+/// (`TMF_VERDICT_INVALID`), not an error.
+///
+/// # Safety
+/// `tracker` is NULL or points to a `tmf_tracker` zero-initialised or written by this library,
+/// used by no other call meanwhile; `input` is NULL or readable; `out` is NULL or writable.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_tracker_step(tracker: *mut tmf_tracker, input: *const tmf_track_input, out: *mut tmf_track_estimate) -> tmf_status {
+    if input.is_null() || out.is_null() {
+        return tmf_status::TMF_ERR_NULL_POINTER;
+    }
+    if !input.is_aligned() || !out.is_aligned() {
+        return tmf_status::TMF_ERR_MISALIGNED;
+    }
+    // SAFETY: see `ready`'s contract, the caller's promise.
+    if let Err(e) = unsafe { ready(tracker) } {
+        return e;
+    }
+    let (t, i, o) = (tracker as usize, input as usize, out as usize);
+    if aliased([(t, size_of::<tmf_tracker>()), (o, size_of::<tmf_track_estimate>())], &[(i, size_of::<tmf_track_input>())]) {
+        return tmf_status::TMF_ERR_ALIASING;
+    }
+    // SAFETY: non-null, aligned (checked), readable (the caller's promise); plain data.
+    let inp = unsafe { input.read() };
+    if inp.pose_present > 1 || inp.range_present > 1 || inp.range_sized > 1 {
+        return tmf_status::TMF_ERR_BAD_RANGE_FLAG;
+    }
+    let [w, x, y, z] = inp.rotation;
+    let pose = (inp.pose_present == 1).then(|| PoseMeasurement {
+        // Unchecked: the filter sets a non-unit attitude aside (Verdict::Invalid).
+        rotation: nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(w, x, y, z)),
+        translation_m: nalgebra::Vector3::from(inp.translation_m),
+        tie_break: inp.tie_break,
+        symmetry: (inp.symmetry % 4) as u8,
+        range_sized: inp.range_sized == 1,
+    });
+    let step = TrackInput { timestamp_us: inp.timestamp_us, pose, range_m: (inp.range_present == 1).then_some(inp.range_m) };
+    // SAFETY: initialised (checked by `ready`), aligned, exclusively the caller's for the call,
+    // not overlapping `input` or `out` (checked).
+    let loaded = unsafe { &mut *tracker.cast::<LoadedTracker>() };
+    let e = match loaded.tracker.step(&step) {
+        Ok(e) => e,
+        Err(_) => return tmf_status::TMF_ERR_TIME_NOT_INCREASING,
+    };
+    let ((pv, pn), (rv, rn)) = (verdict(e.pose), verdict(e.range));
+    let health = match e.health {
+        Health::Empty => TMF_TRACK_EMPTY,
+        Health::Tracking => TMF_TRACK_TRACKING,
+        Health::Coasting => TMF_TRACK_COASTING,
+        Health::Lost => TMF_TRACK_LOST,
+    };
+    let est = tmf_track_estimate {
+        health,
+        rotation: quat_c(&e.rotation),
+        translation_m: vec_c(&e.translation_m),
+        centroid_m: vec_c(&e.centroid_m),
+        angular_rate_rad_s: vec_c(&e.angular_rate_rad_s),
+        velocity_m_s: vec_c(&e.velocity_m_s),
+        pointing: quat_c(&e.pointing),
+        attitude_sigma_rad: e.attitude_sigma_rad,
+        position_sigma_m: e.position_sigma_m,
+        pose_verdict: pv,
+        pose_nis: pn,
+        range_verdict: rv,
+        range_nis: rn,
+        symmetry_switched: u32::from(e.symmetry_switched),
+    };
+    // SAFETY: non-null, aligned (checked), writable (the caller's promise), not overlapping.
+    unsafe { out.write(est) };
+    tmf_status::TMF_OK
+}
+
+/// Discard the tracker's state (its clock is kept: time must still move forward).
+/// Returns `TMF_OK`, `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED` or `TMF_ERR_NOT_LOADED`.
+///
+/// # Safety
+/// As [`tmf_tracker_step`]'s `tracker`.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_tracker_reset(tracker: *mut tmf_tracker) -> tmf_status {
+    // SAFETY: see `ready`'s contract, the caller's promise.
+    if let Err(e) = unsafe { ready(tracker) } {
+        return e;
+    }
+    // SAFETY: initialised (checked), aligned, exclusively the caller's for the call.
+    unsafe { &mut *tracker.cast::<LoadedTracker>() }.tracker.reset();
+    tmf_status::TMF_OK
+}
+
+/// The centroid (camera frame, m) the tracker predicts at `timestamp_us`, for steering the beam
+/// of the next frame, into `out[0..3]`; the state is not changed. Returns `TMF_OK`,
+/// `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED`, `TMF_ERR_NOT_LOADED` or `TMF_ERR_NO_TRACK` (no
+/// state, or a time before the last step).
+///
+/// # Safety
+/// `tracker` as [`tmf_tracker_step`]'s (only read); `out` is NULL or points to 3 writable floats.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_tracker_predicted_centroid(tracker: *const tmf_tracker, timestamp_us: u64, out: *mut f32) -> tmf_status {
+    if out.is_null() {
+        return tmf_status::TMF_ERR_NULL_POINTER;
+    }
+    if !out.is_aligned() {
+        return tmf_status::TMF_ERR_MISALIGNED;
+    }
+    // SAFETY: see `ready`'s contract, the caller's promise.
+    let loaded = match unsafe { ready(tracker) } {
+        Ok(l) => l,
+        Err(e) => return e,
+    };
+    let Some(c) = loaded.tracker.predicted_centroid(timestamp_us) else { return tmf_status::TMF_ERR_NO_TRACK };
+    // SAFETY: non-null, aligned (checked), 3 writable floats (the caller's promise).
+    unsafe { out.cast::<[f32; 3]>().write(vec_c(&c)) };
+    tmf_status::TMF_OK
 }
 
 /// Bare metal only (see the crate docs, "Panics"): unreachable by the core's contract; if it

@@ -347,8 +347,8 @@ fn versions_and_status_names() {
         assert!(!names.contains(&name));
         names.push(name);
     }
-    assert_eq!(names.len(), 28);
-    for code in [-1, 7, 99, 116, 204, 299, 300, i32::MAX, i32::MIN] {
+    assert_eq!(names.len(), 31);
+    for code in [-1, 9, 99, 116, 205, 299, 300, i32::MAX, i32::MIN] {
         assert!(tmf_status_name(code).is_null(), "{code}");
     }
 }
