@@ -71,7 +71,7 @@ def main():
               "entries": []}
     for variant, parts in images:
         model, precision = variant.rsplit("-", 1)
-        cases, peak, peak_inf, mem, slices, calibrated = {}, 0, 0, None, [], True
+        cases, peak, peak_inf, mem, slices, calibrated, tracks = {}, 0, 0, None, [], True, []
         for k in range(1, int(parts) + 1):
             tag = f"{variant}-{k}-of-{parts}"
             elf = out / "images" / f"{tag}.elf"
@@ -94,6 +94,11 @@ def main():
                         ok = False
                     cases[i] = {"name": f["name"], "bit_exact": f["bit_exact"] == "true",
                                 "instructions": int(f["instructions"]), "image": tag}
+                elif body.startswith("track"):
+                    tracks.append({key: int(f[key]) for key in ("steps", "bit_exact", "instructions_min", "instructions_max", "instructions_mean")})
+                    if tracks[-1]["bit_exact"] != tracks[-1]["steps"]:
+                        print(f"report.py: {tag}: tracking filter {tracks[-1]['bit_exact']} of {tracks[-1]['steps']} steps bit-exact", file=sys.stderr)
+                        ok = False
                 elif body.startswith("summary"):
                     summary = f
             if summary is None:
@@ -113,6 +118,9 @@ def main():
             ok = False
         total = len(cases)
         exact = sum(c["bit_exact"] for c in cases.values())
+        if not tracks:
+            print(f"report.py: {variant}: no tracking-filter line", file=sys.stderr)
+            ok = False
         if total != fixture_cases or exact != total:
             print(f"report.py: {variant}: {exact} of {total} cases bit-exact, fixture has {fixture_cases}",
                   file=sys.stderr)
@@ -134,6 +142,10 @@ def main():
             "instructions_spread_pct": round(spread, 4),
             "fixtures_total": total,
             "fixtures_bit_exact": exact,
+            "track_steps": sum(t["steps"] for t in tracks),
+            "track_steps_bit_exact": sum(t["bit_exact"] for t in tracks),
+            "track_step_instructions_max": max((t["instructions_max"] for t in tracks), default=0),
+            "track_step_instructions_mean": round(sum(t["instructions_mean"] for t in tracks) / max(len(tracks), 1)),
             "images": slices,
             "cases": [dict(index=i, **cases[i]) for i in sorted(cases)],
         }
@@ -205,6 +217,10 @@ def markdown(report):
         sp = e["instructions_spread_pct"]
         items.append(f"spread {sp:.3f} %: {verdict(sp, SPREAD_MUST_PCT, aim)} (≤ {SPREAD_MUST_PCT} / {aim} %)")
         lines.append(f"- {e['model']}-{p}: " + "; ".join(items))
+    lines += ["", "Tracking filter (`tmf_nostd::track`, the 120-step stream of `fixtures/track`, every image):", ""]
+    for e in report["entries"]:
+        lines.append(f"- {e['model']}-{e['precision']} images: {e['track_steps_bit_exact']}/{e['track_steps']} steps bit-exact, "
+                     f"{e['track_step_instructions_mean']:,} instructions per step (mean; max {e['track_step_instructions_max']:,})")
     lines += ["", "Per case (instructions under `-icount shift=0`):", ""]
     for e in report["entries"]:
         lines.append(f"- {e['model']}-{e['precision']}: " + ", ".join(

@@ -1,6 +1,7 @@
 //! TMF-Net on a Cortex-M7: runs every golden case compiled into this image through
-//! the flight crate, compares the output bits with the frozen ones, reports instruction counts
-//! and peak stack over defmt, and exits qemu with success only if every case is bit-exact.
+//! the flight crate, and the tracking filter's frozen stream, compares the output bits with the
+//! frozen ones, reports instruction counts and peak stack over defmt, and exits qemu with success
+//! only if every case and every filter step is bit-exact.
 //!
 //! Lines that `report.sh` parses (after defmt decoding) start with `tmf-fw:`; their fields are
 //! `key=value` separated by spaces.
@@ -11,6 +12,7 @@ mod counter;
 mod fixtures;
 mod logger;
 mod stack;
+mod track;
 
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
@@ -215,7 +217,23 @@ fn run(state: &mut State) -> bool {
         panic!("panic-probe");
     }
 
-    let all = exact == CASES.len();
+    // The tracking filter: the frozen stream, bit for bit, and the instructions of one step.
+    let filter_ok = match track::run() {
+        Some(t) => {
+            defmt::info!(
+                "tmf-fw: track steps={=usize} bit_exact={=usize} instructions_min={=u64} instructions_max={=u64} instructions_mean={=u64}",
+                t.steps,
+                t.bit_exact,
+                t.min,
+                t.max,
+                t.mean
+            );
+            t.steps > 0 && t.bit_exact == t.steps
+        }
+        None => false,
+    };
+
+    let all = exact == CASES.len() && filter_ok;
     defmt::info!(
         "tmf-fw: summary variant={=str} part={=usize}/{=usize} cases={=usize} bit_exact={=usize} peak_stack_bytes={=usize} peak_stack_inference_bytes={=usize} stack_reserved_bytes={=usize} pass={=bool}",
         fixtures::VARIANT,
