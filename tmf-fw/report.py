@@ -95,7 +95,7 @@ def main():
                     cases[i] = {"name": f["name"], "bit_exact": f["bit_exact"] == "true",
                                 "instructions": int(f["instructions"]), "image": tag}
                 elif body.startswith("track"):
-                    tracks.append({key: int(f[key]) for key in ("steps", "bit_exact", "instructions_min", "instructions_max", "instructions_mean")})
+                    tracks.append({key: int(f[key]) for key in ("steps", "bit_exact", "instructions_min", "instructions_max", "instructions_mean", "peak_stack_bytes")})
                     if tracks[-1]["bit_exact"] != tracks[-1]["steps"]:
                         print(f"report.py: {tag}: tracking filter {tracks[-1]['bit_exact']} of {tracks[-1]['steps']} steps bit-exact", file=sys.stderr)
                         ok = False
@@ -118,7 +118,7 @@ def main():
             ok = False
         total = len(cases)
         exact = sum(c["bit_exact"] for c in cases.values())
-        if not tracks:
+        if precision == "f32" and not tracks:
             print(f"report.py: {variant}: no tracking-filter line", file=sys.stderr)
             ok = False
         if total != fixture_cases or exact != total:
@@ -146,6 +146,7 @@ def main():
             "track_steps_bit_exact": sum(t["bit_exact"] for t in tracks),
             "track_step_instructions_max": max((t["instructions_max"] for t in tracks), default=0),
             "track_step_instructions_mean": round(sum(t["instructions_mean"] for t in tracks) / max(len(tracks), 1)),
+            "track_peak_stack_bytes": max((t["peak_stack_bytes"] for t in tracks), default=0),
             "images": slices,
             "cases": [dict(index=i, **cases[i]) for i in sorted(cases)],
         }
@@ -217,10 +218,11 @@ def markdown(report):
         sp = e["instructions_spread_pct"]
         items.append(f"spread {sp:.3f} %: {verdict(sp, SPREAD_MUST_PCT, aim)} (≤ {SPREAD_MUST_PCT} / {aim} %)")
         lines.append(f"- {e['model']}-{p}: " + "; ".join(items))
-    lines += ["", "Tracking filter (`tmf_nostd::track`, the 120-step stream of `fixtures/track`, every image):", ""]
-    for e in report["entries"]:
+    lines += ["", "Tracking filter (`tmf_nostd::track`, the 120-step stream of `fixtures/track`, in the f32 images):", ""]
+    for e in (e for e in report["entries"] if e["track_steps"]):
         lines.append(f"- {e['model']}-{e['precision']} images: {e['track_steps_bit_exact']}/{e['track_steps']} steps bit-exact, "
-                     f"{e['track_step_instructions_mean']:,} instructions per step (mean; max {e['track_step_instructions_max']:,})")
+                     f"{e['track_step_instructions_mean']:,} instructions per step (mean; max {e['track_step_instructions_max']:,}), "
+                     f"peak stack {e['track_peak_stack_bytes']} B")
     lines += ["", "Per case (instructions under `-icount shift=0`):", ""]
     for e in report["entries"]:
         lines.append(f"- {e['model']}-{e['precision']}: " + ", ".join(

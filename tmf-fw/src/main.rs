@@ -12,6 +12,7 @@ mod counter;
 mod fixtures;
 mod logger;
 mod stack;
+#[cfg(tmf_precision = "f32")]
 mod track;
 
 use cortex_m_rt::{entry, exception, ExceptionFrame};
@@ -217,21 +218,32 @@ fn run(state: &mut State) -> bool {
         panic!("panic-probe");
     }
 
-    // The tracking filter: the frozen stream, bit for bit, and the instructions of one step.
-    let filter_ok = match track::run() {
-        Some(t) => {
-            defmt::info!(
-                "tmf-fw: track steps={=usize} bit_exact={=usize} instructions_min={=u64} instructions_max={=u64} instructions_mean={=u64}",
-                t.steps,
-                t.bit_exact,
-                t.min,
-                t.max,
-                t.mean
-            );
-            t.steps > 0 && t.bit_exact == t.steps
+    // The tracking filter (f32 images: the int8 images keep the int8 network's own figures): the
+    // frozen stream, bit for bit, the instructions of one step, and its own peak stack.
+    let inference_stack = stack::peak();
+    #[cfg(tmf_precision = "f32")]
+    let (filter_ok, filter_stack) = {
+        stack::repaint();
+        let outcome = track::run();
+        let filter_stack = stack::peak();
+        match outcome {
+            Some(t) => {
+                defmt::info!(
+                    "tmf-fw: track steps={=usize} bit_exact={=usize} instructions_min={=u64} instructions_max={=u64} instructions_mean={=u64} peak_stack_bytes={=usize}",
+                    t.steps,
+                    t.bit_exact,
+                    t.min,
+                    t.max,
+                    t.mean,
+                    filter_stack
+                );
+                (t.steps > 0 && t.bit_exact == t.steps, filter_stack)
+            }
+            None => (false, filter_stack),
         }
-        None => false,
     };
+    #[cfg(not(tmf_precision = "f32"))]
+    let (filter_ok, filter_stack) = (true, 0usize);
 
     let all = exact == CASES.len() && filter_ok;
     defmt::info!(
@@ -241,8 +253,8 @@ fn run(state: &mut State) -> bool {
         fixtures::PARTS,
         CASES.len(),
         exact,
-        boot_stack.max(stack::peak()),
-        stack::peak(),
+        boot_stack.max(inference_stack).max(filter_stack),
+        inference_stack,
         stack::reserved(),
         all
     );

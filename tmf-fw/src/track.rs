@@ -72,6 +72,9 @@ fn words(e: &TrackEstimate) -> [u32; WORDS] {
 }
 
 /// Run the stream; `None` if the filter's constants are refused (they never are: the defaults).
+// Not inlined: its 12×12 temporaries stay out of `run`'s frame, so the inference stack figure is the
+// network's own.
+#[inline(never)]
 pub fn run() -> Option<Outcome> {
     let mut tracker = Tracker::new(TrackConfig::DEFAULT).ok()?;
     let mut o = Outcome { steps: 0, bit_exact: 0, min: u64::MAX, max: 0, mean: 0 };
