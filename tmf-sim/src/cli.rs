@@ -73,7 +73,7 @@ pub struct SimulateArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Frames per shard file.
+    /// Frames per shard file (with `--sequence`, one sequence per file instead).
     #[arg(long, default_value_t = 1000)]
     pub frames_per_shard: u64,
 }
