@@ -41,6 +41,7 @@ fn stream() -> Vec<TrackInput> {
                 tie_break: [0.8, 0.1 * wobble, -0.3, 0.0],
                 symmetry,
                 range_sized: k % 3 != 0,
+                rms_px: 0.0,
             });
             let range = if (20..30).contains(&k) { None } else if k == 55 { Some(5.0) } else { Some(8.98 - 0.004 * t + 0.02 * wobble) };
             TrackInput { timestamp_us: 1_000 + k * 1_000_000, pose, range_m: range }
@@ -77,6 +78,7 @@ fn decode(bytes: &[u8]) -> Vec<TrackInput> {
                 tie_break: [f(7), f(8), f(9), f(10)],
                 symmetry: u32_at(12) as u8,
                 range_sized: flags & 4 != 0,
+                rms_px: 0.0,
             });
             TrackInput { timestamp_us: u64::from_le_bytes(r[0..8].try_into().unwrap()), pose, range_m: (flags & 2 != 0).then(|| f(11)) }
         })

@@ -35,6 +35,7 @@ fuzz_target!(|data: &[u8]| {
             tie_break: [logit, 0.0, 0.0, 0.0],
             symmetry: rec[37] & 3,
             range_sized: rec[37] & 4 != 0,
+            rms_px: f32::from(rec[38]) * 0.1,
         });
         let range_m = (rec[4] & 2 != 0).then(|| f32_at(rec, 33));
         let before = tracker.clone();

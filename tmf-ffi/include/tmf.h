@@ -734,6 +734,10 @@ typedef struct tmf_track_config {
    */
   float correlation_frames;
   /**
+   * Reprojection RMS (crop pixels) above which a pose's noise widens in proportion.
+   */
+  float rms_reference_px;
+  /**
    * Pose gate (chi-square, 6 dof).
    */
   float pose_gate;
@@ -827,6 +831,11 @@ typedef struct tmf_track_input {
    * LRF range, m.
    */
   float range_m;
+  /**
+   * The pose solve's RMS reprojection error, crop pixels (`tmf_pipeline_estimate.rms_px`; 0:
+   * unknown).
+   */
+  float rms_px;
 } tmf_track_input;
 
 /**

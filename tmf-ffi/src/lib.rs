@@ -1248,6 +1248,8 @@ pub struct tmf_track_config {
     pub range_sigma_m: f32,
     /// Frames over which the pipeline's errors stay correlated (≥ 1).
     pub correlation_frames: f32,
+    /// Reprojection RMS (crop pixels) above which a pose's noise widens in proportion.
+    pub rms_reference_px: f32,
     /// Pose gate (chi-square, 6 dof).
     pub pose_gate: f32,
     /// Range gate (chi-square, 1 dof).
@@ -1282,6 +1284,7 @@ impl From<&TrackConfig> for tmf_track_config {
             depth_sigma_null_per_m: c.depth_sigma_null_per_m,
             range_sigma_m: c.range_sigma_m,
             correlation_frames: c.correlation_frames,
+            rms_reference_px: c.rms_reference_px,
             pose_gate: c.pose_gate,
             range_gate: c.range_gate,
             tie_break_weight: c.tie_break_weight,
@@ -1309,6 +1312,7 @@ impl tmf_track_config {
             depth_sigma_null_per_m: self.depth_sigma_null_per_m,
             range_sigma_m: self.range_sigma_m,
             correlation_frames: self.correlation_frames,
+            rms_reference_px: self.rms_reference_px,
             pose_gate: self.pose_gate,
             range_gate: self.range_gate,
             tie_break_weight: self.tie_break_weight,
@@ -1345,6 +1349,9 @@ pub struct tmf_track_input {
     pub range_present: u32,
     /// LRF range, m.
     pub range_m: f32,
+    /// The pose solve's RMS reprojection error, crop pixels (`tmf_pipeline_estimate.rms_px`; 0:
+    /// unknown).
+    pub rms_px: f32,
 }
 
 /// `tmf_track_estimate.health`: no state yet (no pose since the start or the last loss).
@@ -1532,6 +1539,7 @@ pub unsafe extern "C" fn tmf_tracker_step(tracker: *mut tmf_tracker, input: *con
         tie_break: inp.tie_break,
         symmetry: (inp.symmetry % 4) as u8,
         range_sized: inp.range_sized == 1,
+        rms_px: inp.rms_px,
     });
     let step = TrackInput { timestamp_us: inp.timestamp_us, pose, range_m: (inp.range_present == 1).then_some(inp.range_m) };
     // SAFETY: initialised (checked by `ready`), aligned, exclusively the caller's for the call,

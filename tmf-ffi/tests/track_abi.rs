@@ -20,6 +20,7 @@ fn input(k: u64) -> tmf_track_input {
         range_sized: 1,
         range_present: u32::from(k % 7 != 3),
         range_m: 8.95 - 0.01 * k as f32,
+        rms_px: if k % 5 == 2 { 6.0 } else { 1.0 },
     }
 }
 
@@ -47,6 +48,7 @@ fn steps_match_the_rust_filter_bit_for_bit() {
                     tie_break: i.tie_break,
                     symmetry: 0,
                     range_sized: true,
+                    rms_px: i.rms_px,
                 }),
                 range_m: (i.range_present == 1).then_some(i.range_m),
             })

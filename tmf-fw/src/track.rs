@@ -40,6 +40,7 @@ fn input(r: &[u8]) -> TrackInput {
         tie_break: [f(7), f(8), f(9), f(10)],
         symmetry: (u32_at(r, 12) & 3) as u8,
         range_sized: flags & 4 != 0,
+        rms_px: 0.0,
     });
     let timestamp_us = u64::from(u32_at(r, 0)) | u64::from(u32_at(r, 4)) << 32;
     TrackInput { timestamp_us, pose, range_m: (flags & 2 != 0).then(|| f(11)) }

@@ -264,6 +264,7 @@ pub fn override_config(config: &mut TrackConfig, sets: &[String]) -> anyhow::Res
             "depth_sigma_null_per_m" => &mut config.depth_sigma_null_per_m,
             "range_sigma_m" => &mut config.range_sigma_m,
             "correlation_frames" => &mut config.correlation_frames,
+            "rms_reference_px" => &mut config.rms_reference_px,
             "pose_gate" => &mut config.pose_gate,
             "range_gate" => &mut config.range_gate,
             "tie_break_weight" => &mut config.tie_break_weight,

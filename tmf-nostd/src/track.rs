@@ -91,6 +91,9 @@ pub struct TrackConfig {
     /// (its covariance times `N`), so that the filter's covariance stays honest (`N ≥ 1`). The
     /// gates test a single frame's spread (covariance times 1).
     pub correlation_frames: f32,
+    /// A pose whose reprojection RMS exceeds this (crop pixels) has its attitude σ scaled by
+    /// `rms / rms_reference_px` (measured: the attitude error grows with the RMS).
+    pub rms_reference_px: f32,
     /// Gate on a pose measurement's normalised innovation (chi-square, 6 degrees of freedom).
     pub pose_gate: f32,
     /// Gate on a range's normalised innovation (chi-square, 1 degree of freedom).
@@ -126,6 +129,7 @@ impl TrackConfig {
         depth_sigma_null_per_m: 0.30,
         range_sigma_m: 0.16,
         correlation_frames: 30.0,
+        rms_reference_px: 2.5,
         pose_gate: 22.46,
         range_gate: 10.83,
         tie_break_weight: 1.0,
@@ -151,6 +155,7 @@ impl TrackConfig {
             self.depth_sigma_null_per_m,
             self.range_sigma_m,
             self.correlation_frames,
+            self.rms_reference_px,
             self.pose_gate,
             self.range_gate,
             self.symmetry_switch_nats,
@@ -194,12 +199,16 @@ pub struct PoseMeasurement {
     pub symmetry: u8,
     /// The crop was sized by an LRF range (the depth is then the range's, not the locator's).
     pub range_sized: bool,
+    /// The pose solve's RMS reprojection error (crop pixels): the frame's own measure of how well
+    /// its keypoints agree. Above [`TrackConfig::rms_reference_px`] it widens the frame's attitude
+    /// σ in proportion; 0 (or not finite) means unknown and leaves it as calibrated.
+    pub rms_px: f32,
 }
 
 impl PoseMeasurement {
     /// A measurement without tie-break information.
     pub fn untied(rotation: UnitQuaternion<f32>, translation_m: Vector3<f32>, range_sized: bool) -> Self {
-        PoseMeasurement { rotation, translation_m, tie_break: [0.0; SYMMETRIES], symmetry: 0, range_sized }
+        PoseMeasurement { rotation, translation_m, tie_break: [0.0; SYMMETRIES], symmetry: 0, range_sized, rms_px: 0.0 }
     }
 
     /// The pipeline's pose, or `None` when its pose solve failed (the flags say so).
@@ -211,6 +220,7 @@ impl PoseMeasurement {
             tie_break: p.raw.tie_break,
             symmetry: p.symmetry,
             range_sized: est.range_sized,
+            rms_px: p.rms_px,
         })
     }
 
@@ -497,8 +507,12 @@ impl Tracker {
         let lat = libm::hypotf(c.lateral_sigma_per_m * d, c.lateral_sigma_floor_m);
         let dep = if m.range_sized { c.depth_sigma_ranged_m } else { c.depth_sigma_null_per_m * d };
         let rt = Matrix3::identity() * (lat * lat) + u * u.transpose() * (dep * dep - lat * lat);
+        // The keypoints' disagreement widens the attitude's σ (the position is anchored by the
+        // range and the crop; widening it too cost more than it gained, docs/tracking.md).
+        let scale = if m.rms_px.is_finite() { (m.rms_px / c.rms_reference_px).max(1.0) } else { 1.0 };
+        let sigma_att = c.attitude_sigma_rad * scale;
         let mut r = SMatrix::<f32, 6, 6>::zeros();
-        r.fixed_view_mut::<3, 3>(0, 0).copy_from(&(Matrix3::identity() * (c.attitude_sigma_rad * c.attitude_sigma_rad)));
+        r.fixed_view_mut::<3, 3>(0, 0).copy_from(&(Matrix3::identity() * (sigma_att * sigma_att)));
         r.fixed_view_mut::<3, 3>(3, 3).copy_from(&rt);
         r
     }
