@@ -34,7 +34,7 @@ fi
 pids=()
 for pair in fusion:fusion kpconv:visual; do
   variant=${pair%%:*}; name=${pair#*:}
-  init=training/pilot/$name/checkpoint.pt
+  init=training/pilot/$name-ab/checkpoint.pt  # the latest checkpoints (training/README.md, "Fine-tuning on twice the crops")
   python3 training/pilot_crops.py --variant "$variant" --train "$data/train" --val "$data/val" \
     --out "$out/pilot-$name" --minutes "$minutes" --init "$init" "${gpu[@]}" > "$out/pilot-$name.log" 2>&1 &
   pids+=($!)
