@@ -15,7 +15,7 @@ const STEPS: usize = 120;
 /// symmetry u32, rotation 4 × f32, translation 3 × f32, tie-break 4 × f32, range f32.
 const RECORD: usize = 64;
 /// Words per step's output (`words`).
-const WORDS: usize = 28;
+const WORDS: usize = tmf_nostd::track::ESTIMATE_WORDS;
 
 /// A hold at ~9 m turning at 0.3°/s, with a range dropout, frames without a pose, one short
 /// return, one wrong-symmetry pose and one gross pose outlier; deterministic, no RNG.
@@ -85,47 +85,13 @@ fn decode(bytes: &[u8]) -> Vec<TrackInput> {
         .collect()
 }
 
-/// The output words of one step: health, the two verdicts (code, NIS bits), the switch flag, then
-/// rotation, translation, centroid, rate, velocity, pointing, and the two sigmas (f32 bits).
-fn words(e: &TrackEstimate) -> [u32; WORDS] {
-    let verdict = |v: Verdict| match v {
-        Verdict::Absent => (0, 0),
-        Verdict::Invalid => (1, 0),
-        Verdict::Initialised => (2, 0),
-        Verdict::Accepted(n) => (3, n.to_bits()),
-        Verdict::Gated(n) => (4, n.to_bits()),
-        Verdict::Unused => (5, 0),
-    };
-    let health = match e.health {
-        Health::Empty => 0,
-        Health::Tracking => 1,
-        Health::Coasting => 2,
-        Health::Lost => 3,
-    };
-    let ((pv, pn), (rv, rn)) = (verdict(e.pose), verdict(e.range));
-    let mut w = vec![health, pv, pn, rv, rn, u32::from(e.symmetry_switched)];
-    let q = |q: &UnitQuaternion<f32>| [q.w, q.i, q.j, q.k];
-    for v in q(&e.rotation)
-        .into_iter()
-        .chain(e.translation_m.iter().copied())
-        .chain(e.centroid_m.iter().copied())
-        .chain(e.angular_rate_rad_s.iter().copied())
-        .chain(e.velocity_m_s.iter().copied())
-        .chain(q(&e.pointing))
-        .chain([e.attitude_sigma_rad, e.position_sigma_m])
-    {
-        w.push(v.to_bits());
-    }
-    w.try_into().unwrap()
-}
-
 #[test]
 fn the_filter_reproduces_its_frozen_bits() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/track");
     let inputs = stream();
     let run = |inputs: &[TrackInput]| -> Vec<u8> {
         let mut tr = Tracker::new(TrackConfig::DEFAULT).unwrap();
-        inputs.iter().flat_map(|i| words(&tr.step(i).unwrap())).flat_map(u32::to_le_bytes).collect()
+        inputs.iter().flat_map(|i| tr.step(i).unwrap().words()).flat_map(u32::to_le_bytes).collect()
     };
     if std::env::var_os("TMF_BLESS_TRACK").is_some() {
         std::fs::create_dir_all(&dir).unwrap();

@@ -1,14 +1,14 @@
 //! The tracking filter on the target: the frozen 120-step stream of `fixtures/track` through
 //! `tmf_nostd::track::Tracker`, each step's output words against the host's, and the instructions
 //! of one step. The record layout and the word order are those of `tests/track_conformance.rs`
-//! (`fixtures/track/README.md`).
+//! (`fixtures/track/README.md`); the words are `TrackEstimate::words`.
 
 use crate::counter;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-use tmf_nostd::track::{Health, PoseMeasurement, TrackConfig, TrackEstimate, TrackInput, Tracker, Verdict};
+use tmf_nostd::track::{PoseMeasurement, TrackConfig, TrackInput, Tracker};
 
 const RECORD: usize = 64;
-const WORDS: usize = 28;
+const WORDS: usize = tmf_nostd::track::ESTIMATE_WORDS;
 
 #[link_section = ".tmf_fixtures"]
 static STREAM: [u8; 7680] = *include_bytes!("../../fixtures/track/stream.bin");
@@ -46,32 +46,6 @@ fn input(r: &[u8]) -> TrackInput {
     TrackInput { timestamp_us, pose, range_m: (flags & 2 != 0).then(|| f(11)) }
 }
 
-fn words(e: &TrackEstimate) -> [u32; WORDS] {
-    let verdict = |v: Verdict| match v {
-        Verdict::Absent => (0, 0),
-        Verdict::Invalid => (1, 0),
-        Verdict::Initialised => (2, 0),
-        Verdict::Accepted(n) => (3, n.to_bits()),
-        Verdict::Gated(n) => (4, n.to_bits()),
-        Verdict::Unused => (5, 0),
-    };
-    let health = match e.health {
-        Health::Empty => 0,
-        Health::Tracking => 1,
-        Health::Coasting => 2,
-        Health::Lost => 3,
-    };
-    let ((pv, pn), (rv, rn)) = (verdict(e.pose), verdict(e.range));
-    let (q, p, t, c, w, v) = (&e.rotation, &e.pointing, &e.translation_m, &e.centroid_m, &e.angular_rate_rad_s, &e.velocity_m_s);
-    let f = [q.w, q.i, q.j, q.k, t.x, t.y, t.z, c.x, c.y, c.z, w.x, w.y, w.z, v.x, v.y, v.z, p.w, p.i, p.j, p.k, e.attitude_sigma_rad, e.position_sigma_m];
-    let mut out = [0u32; WORDS];
-    let head = [health, pv, pn, rv, rn, u32::from(e.symmetry_switched)];
-    for (o, x) in out.iter_mut().zip(head.into_iter().chain(f.iter().map(|x| x.to_bits()))) {
-        *o = x;
-    }
-    out
-}
-
 /// Run the stream; `None` if the filter's constants are refused (they never are: the defaults).
 // Not inlined: its 12×12 temporaries stay out of `run`'s frame, so the inference stack figure is the
 // network's own.
@@ -86,7 +60,7 @@ pub fn run() -> Option<Outcome> {
         let e = tracker.step(&i);
         let t1 = counter::ticks();
         let n = counter::instructions(t0, t1);
-        let ok = e.ok().is_some_and(|e| words(&e).iter().enumerate().all(|(k, w)| *w == u32_at(want, 4 * k)));
+        let ok = e.ok().is_some_and(|e| e.words().iter().enumerate().all(|(k, w)| *w == u32_at(want, 4 * k)));
         o.steps += 1;
         o.bit_exact += usize::from(ok);
         (o.min, o.max) = (o.min.min(n), o.max.max(n));

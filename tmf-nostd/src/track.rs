@@ -308,6 +308,43 @@ pub struct TrackEstimate {
     pub symmetry_switched: bool,
 }
 
+/// Words of [`TrackEstimate::words`].
+pub const ESTIMATE_WORDS: usize = 28;
+
+impl TrackEstimate {
+    /// The estimate as the frozen-bits fixture stores it (`fixtures/track`): health, the pose
+    /// verdict and its NIS bits, the range verdict and its NIS bits, the symmetry switch, then the
+    /// f32 bits of rotation `w,x,y,z`, translation, centroid, rate, velocity, pointing, and the two
+    /// sigmas. Verdict codes: 0 absent, 1 invalid, 2 initialised, 3 accepted, 4 gated, 5 unused;
+    /// health: 0 empty, 1 tracking, 2 coasting, 3 lost. One definition for the host tests and the
+    /// firmware.
+    pub fn words(&self) -> [u32; ESTIMATE_WORDS] {
+        let verdict = |v: Verdict| match v {
+            Verdict::Absent => (0, 0),
+            Verdict::Invalid => (1, 0),
+            Verdict::Initialised => (2, 0),
+            Verdict::Accepted(n) => (3, n.to_bits()),
+            Verdict::Gated(n) => (4, n.to_bits()),
+            Verdict::Unused => (5, 0),
+        };
+        let health = match self.health {
+            Health::Empty => 0,
+            Health::Tracking => 1,
+            Health::Coasting => 2,
+            Health::Lost => 3,
+        };
+        let ((pv, pn), (rv, rn)) = (verdict(self.pose), verdict(self.range));
+        let (q, p, t, c, w, v) = (&self.rotation, &self.pointing, &self.translation_m, &self.centroid_m, &self.angular_rate_rad_s, &self.velocity_m_s);
+        let f = [q.w, q.i, q.j, q.k, t.x, t.y, t.z, c.x, c.y, c.z, w.x, w.y, w.z, v.x, v.y, v.z, p.w, p.i, p.j, p.k, self.attitude_sigma_rad, self.position_sigma_m];
+        let head = [health, pv, pn, rv, rn, u32::from(self.symmetry_switched)];
+        let mut out = [0u32; ESTIMATE_WORDS];
+        for (o, x) in out.iter_mut().zip(head.into_iter().chain(f.iter().map(|x| x.to_bits()))) {
+            *o = x;
+        }
+        out
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Nominal {
     q: UnitQuaternion<f32>,
@@ -715,9 +752,10 @@ mod tests {
     }
 
     #[test]
-    fn a_range_before_any_pose_is_unused() {
-        let mut t = Tracker::new(TrackConfig::DEFAULT).unwrap();
-        let e = t.step(&TrackInput { timestamp_us: 5, pose: None, range_m: Some(7.0) }).unwrap();
+    fn a_range_before_any_pose_is_unused() -> Result<(), Error> {
+        let mut t = Tracker::new(TrackConfig::DEFAULT)?;
+        let e = t.step(&TrackInput { timestamp_us: 5, pose: None, range_m: Some(7.0) })?;
         assert_eq!((e.health, e.range), (Health::Empty, Verdict::Unused));
+        Ok(())
     }
 }
