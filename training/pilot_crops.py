@@ -110,6 +110,39 @@ def keypoints_px(r_cam: torch.Tensor, t: torch.Tensor, crop: torch.Tensor) -> to
     return torch.stack([f[:, None] * uv[:, 0] + cx[:, None], f[:, None] * uv[:, 1] + cy[:, None]], -1)
 
 
+def quarter_turn_images(img: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """[B,H,W] images, [B] quarter turns (0..3) → each image turned by `torch.rot90(·, k, (-2, -1))`."""
+    out = img.clone()
+    for q in range(1, 4):
+        m = k == q
+        if m.any():
+            out[m] = torch.rot90(img[m], q, (-2, -1))
+    return out
+
+
+def quarter_turn_px(kp: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """[B,N,2] crop-pixel points (x, y; pixel i spans [i, i+1)), [B] quarter turns → the same points in
+    the crop turned by `quarter_turn_images`: one turn maps (x, y) to (y, 128 − x)."""
+    x, y = kp[..., 0], kp[..., 1]
+    turns = torch.stack([torch.stack([x, y], -1), torch.stack([y, CROP - x], -1),
+                         torch.stack([CROP - x, CROP - y], -1), torch.stack([CROP - y, x], -1)])  # [4,B,N,2]
+    return turns[k, torch.arange(len(k))]
+
+
+def check_quarter_turn() -> None:
+    """The label turn matches the image turn: a marked pixel lands where the turned point says."""
+    g = torch.Generator().manual_seed(0)
+    pts = torch.rand(64, 1, 2, generator=g) * CROP
+    img = torch.zeros(64, CROP, CROP)
+    ij = pts.floor().long()
+    img[torch.arange(64), ij[:, 0, 1], ij[:, 0, 0]] = 1.0
+    k = torch.arange(64) % 4
+    turned, moved = quarter_turn_images(img, k), quarter_turn_px(pts, k).floor().long()
+    hit = turned[torch.arange(64), moved[:, 0, 1].clamp(0, CROP - 1), moved[:, 0, 0].clamp(0, CROP - 1)]
+    if not bool((hit == 1.0).all()):
+        raise SystemExit("quarter_turn_px does not match quarter_turn_images")
+
+
 def gram_schmidt(x: torch.Tensor) -> torch.Tensor:
     """[N,6] → [N,3,3] rotation with the first two columns from the two 3-vectors."""
     a, b = x[:, :3], x[:, 3:]
@@ -169,8 +202,11 @@ def loss_fn(variant: str, out, tie, b):
     sym = SYM_R.to(r_gt.device)
     if variant in KEYPOINT_HEAD:
         kp = out.float().view(-1, 11, 2)
-        per = torch.stack([F.smooth_l1_loss(kp, (keypoints_px(b["r_cam"] @ sym[k], b["t"], b["crop"]) - 64) / 64,
-                                            beta=0.02, reduction="none").mean((1, 2)) for k in range(4)], 1)
+        def target(k):
+            px = keypoints_px(b["r_cam"] @ sym[k], b["t"], b["crop"])
+            return quarter_turn_px(px, b["quarter"]) if "quarter" in b else px
+        per = torch.stack([F.smooth_l1_loss(kp, (target(k) - 64) / 64, beta=0.02, reduction="none").mean((1, 2))
+                           for k in range(4)], 1)
     else:
         r = gram_schmidt(out.float())
         per = torch.stack([((r - r_gt @ sym[k]) ** 2).sum((1, 2)) for k in range(4)], 1)  # chordal²
@@ -281,14 +317,28 @@ def main():
     ap.add_argument("--device", default="cpu", help="cpu or cuda; on cuda the budget is wall time")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (smoke tests)")
+    ap.add_argument("--rot90", action="store_true",
+                    help="keypoint variants: turn each training crop (both images) by a random multiple of 90° in its "
+                         "plane, the keypoint labels turned with it")
     ap.add_argument("--init", help="a new run starts from this checkpoint's weights and input normalisation "
                                    "(fresh optimiser, schedule and log): fine-tuning on other data or hardware")
     a = ap.parse_args()
+    if a.rot90:
+        if a.variant not in KEYPOINT_HEAD:
+            raise SystemExit("--rot90 needs a keypoint variant (its labels are turned with the image)")
+        check_quarter_turn()
     torch.set_num_threads(a.threads)
     os.makedirs(a.out, exist_ok=True)
-    tr, va = load(a.train), load(a.val)
     ck_path, log_path = os.path.join(a.out, "checkpoint.pt"), os.path.join(a.out, "log.csv")
     ck = torch.load(ck_path, weights_only=False) if os.path.exists(ck_path) else None
+    if a.export and ck is not None and ck.get("norm") is not None:
+        # The checkpoint carries its input normalisation: exporting reads no shards.
+        net = FusionNet(*ck["norm"]) if a.variant == "fusion" else PilotNet(a.variant, *ck["norm"])
+        net.load_state_dict(ck["model"])
+        export_crop_net(net, a.export)
+        print(f"exported {a.out} (step {ck['step']}) -> {a.export}")
+        return
+    tr, va = load(a.train), load(a.val)
     init = torch.load(a.init, weights_only=False) if a.init and ck is None else None
     if init is not None and init.get("variant", a.variant) != a.variant:
         raise SystemExit(f"--init {a.init}: a {init['variant']} checkpoint, not {a.variant}")
@@ -345,6 +395,9 @@ def main():
         if a.variant == "fusion":
             keep = torch.rand(a.batch, generator=g) >= RANGE_DROPOUT
             b["range_valid"] = b["range_valid"] & keep.to(dev)
+        if a.rot90:
+            b["quarter"] = torch.randint(4, (a.batch,), generator=g).to(dev)
+            b["visible"], b["thermal"] = quarter_turn_images(b["visible"], b["quarter"]), quarter_turn_images(b["thermal"], b["quarter"])
         lr = a.lr * (step + 1) / warm if step < warm else 2e-5 + 0.5 * (a.lr - 2e-5) * (1 + math.cos(math.pi * min(1, p)))
         for pg in opt.param_groups:
             pg["lr"] = lr

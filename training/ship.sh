@@ -6,8 +6,8 @@
 #   RUNS/fusion/model.safetensors  -> weights/tmf-net-s.{safetensors,onnx,f32.postcard}
 #   RUNS/visual/model.safetensors  -> weights/visual-baseline.{safetensors,onnx,f32.postcard}
 #
-# Crop pose networks, from pilot_crops.py runs (their checkpoint.pt; the run's training shards,
-# named in its args.json, must be present: they give the input normalisation):
+# Crop pose networks, from pilot_crops.py runs (their checkpoint.pt, which carries the input
+# normalisation; the fusion run's validation shards, named in its args.json, give the golden crops):
 #   training/ship.sh --crop FUSION_RUN VISUAL_RUN [PYTHON]
 #   FUSION_RUN (variant fusion)  -> weights/tmf-net-s-crop.{safetensors,onnx,f32.postcard}
 #   VISUAL_RUN (variant kpconv)  -> weights/visual-baseline-crop.{safetensors,onnx,f32.postcard}
