@@ -3,6 +3,7 @@
 # golden vectors from the numpy reference. docs/int8-spec.md §9-10.
 #
 #   scripts/make-int8.sh                    fixtures/models/M-random.safetensors → fixtures/blobs/M-random.int8.postcard
+#                                           (M = fusion, visual, crop-fusion, crop-visual)
 #                                           (calibrated on fixtures/calib), fixtures/tier3/M.safetensors
 #   scripts/make-int8.sh weights SHARD_DIR  weights/tmf-net-s.safetensors → weights/tmf-net-s.int8.postcard,
 #                                           weights/visual-baseline.safetensors → weights/visual-baseline.int8.postcard,
@@ -16,7 +17,8 @@ tmf=target/release/tmf
 py=${PYTHON:-python3}
 case "${1:-fixtures}" in
   fixtures)
-    for m in fusion visual; do
+    # The full-frame networks and the crop pose networks (M = fusion, visual, crop-fusion, crop-visual).
+    for m in fusion visual crop-fusion crop-visual; do
       $tmf convert --safetensors fixtures/models/$m-random.safetensors --int8 --calib fixtures/calib \
         --out fixtures/blobs/$m-random.int8.postcard --report fixtures/blobs/$m-random.int8.calib.json
       $py training/int8_ref.py --blob fixtures/blobs/$m-random.int8.postcard \

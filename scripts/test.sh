@@ -22,11 +22,11 @@ step "cargo test --workspace (debug)"
 cargo test --workspace --locked
 
 step "golden tiers, release"
-cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test crop_conformance --test pnp_reference --test crop_model_conformance --test pipeline --test pipeline_reference --test track_conformance
+cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test int8_crop_conformance --test crop_conformance --test pnp_reference --test crop_model_conformance --test pipeline --test pipeline_reference --test track_conformance
 
 step "golden tiers and kernel unit tests, release + target-cpu=native (expf = libm with the wider vectors; the AVX-512 int8 kernels where the CPU has them)"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
-  cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test crop_conformance --test pnp_reference --test crop_model_conformance --test pipeline --test pipeline_reference --test track_conformance --test expf
+  cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test int8_crop_conformance --test crop_conformance --test pnp_reference --test crop_model_conformance --test pipeline --test pipeline_reference --test track_conformance --test expf
 # On a CPU with AVX-512 VNNI the native build must compile the int8::avx512 kernels (and with
 # VBMI too, their GELU); a unit test checks the cfgs against TMF_EXPECT_AVX512, so they are
 # tested here. On a VBMI machine the VNNI-only combination (Cascade Lake: portable GELU beside

@@ -46,7 +46,7 @@ fn tier3_int8_bit_exact_against_numpy() {
         let mut bad = Vec::new();
         for c in &cases {
             let est = model.infer(&mut state, &frame(c));
-            if state.head_q16() != c.q16 || raw_bits(&est) != c.raw_bits || est.flags.range_used != c.range_used {
+            if state.head_q16().as_slice() != c.q16.as_slice() || raw_bits(&est) != c.raw_bits || est.flags.range_used != c.range_used {
                 bad.push(c.name.clone());
             }
         }
@@ -62,9 +62,9 @@ fn tier3_covers_the_edge_cases() {
         assert!(names.contains(&needed), "missing case {needed}");
     }
     // The cases are not degenerate: outputs differ between cases, and range matters.
-    let distinct: std::collections::BTreeSet<[i32; 11]> = cases.iter().map(|c| c.q16).collect();
+    let distinct: std::collections::BTreeSet<&[i32]> = cases.iter().map(|c| c.q16.as_slice()).collect();
     assert!(distinct.len() >= cases.len() - 6, "only {} distinct outputs", distinct.len());
-    let q = |n: &str| cases.iter().find(|c| c.name == n).unwrap().q16;
+    let q = |n: &str| cases.iter().find(|c| c.name == n).unwrap().q16.clone();
     assert_ne!(q("min-range-3m"), q("max-range-20m"));
     assert_eq!(q("lrf-null"), q("range-nan"), "a NaN range acts as a null return");
 }
@@ -77,9 +77,9 @@ fn tier3_detects_a_one_lsb_change() {
     let mut state = Box::new(Int8RunState::new());
     let c = &cases[3];
     model.infer(&mut state, &frame(c));
-    let mut expected = c.q16;
+    let mut expected = c.q16.clone();
     expected[0] ^= 1;
-    assert_ne!(state.head_q16(), expected);
+    assert_ne!(state.head_q16().as_slice(), expected.as_slice());
 }
 
 #[test]

@@ -54,7 +54,7 @@ class Reader:
 
 
 def read_blob(path: str):
-    """(modalities, norm dict, {name: ndarray}) of a blob; checks magic, version and CRCs."""
+    """(modalities, norm dict, {name: ndarray}, stage) of a blob; checks magic, version and CRCs."""
     b = open(path, "rb").read()
     assert b[:8] == b"TMFBLOB\0", "bad magic"
     version, hlen = struct.unpack_from("<II", b, 8)
@@ -65,7 +65,6 @@ def read_blob(path: str):
     assert config == [128, 16, 64, 4, 4, 256, 16, 64, 64], config
     modalities = ["fusion", "visual"][r.varint()]
     stage = ["full-frame", "crop"][r.varint()]
-    assert stage == "full-frame", f"the int8 reference runs the full-frame network, not a {stage} blob"
     keys = ["visible_mean", "visible_std", "thermal_full_scale", "thermal_mean", "thermal_std",
             "range_scale_m", "layernorm_eps"]
     norm = {k: r.f32() for k in keys}
@@ -80,7 +79,7 @@ def read_blob(path: str):
         assert zlib.crc32(raw) == crc, f"tensor {name} CRC"
         tensors[name] = np.frombuffer(raw, dtype=dtype).reshape(shape)
     assert r.i == hlen and data_offset + data_len + 4 == len(b)
-    return modalities, norm, tensors
+    return modalities, norm, tensors, stage
 
 
 # --- arithmetic (docs/int8-spec.md §2) -------------------------------------------------------------
@@ -158,15 +157,44 @@ def range_fixed(r: float) -> int:
     return int(min(math.floor(v), 2**32 - 1)) if math.isfinite(v) else 2**32 - 1
 
 
+def conv_taps(x, pad):
+    """[H, W, C] codes -> [(H/2)·(W/2), 9·C]: each output pixel's 3×3 stride-2 taps in (ky, kx, c)
+    order, row-major over the output; taps outside the input read `pad` (spec §11)."""
+    h, w, c = x.shape
+    p = np.full((h + 2, w + 2, c), pad, np.int64)
+    p[1:-1, 1:-1] = x
+    cols = [p[ky:ky + h:2, kx:kx + w:2] for ky in range(3) for kx in range(3)]
+    return np.concatenate(cols, axis=-1).reshape(-1, 9 * c)
+
+
+def stem(t, visible):
+    """The crop pose network's visible stem (spec §11): [128,128] pixels -> [64, 64] residual values
+    (before embeddings)."""
+    x = (np.asarray(visible, np.int64) - 128)[:, :, None]
+    pad = int(t["visible.stem.0.pad"][0])
+    for l in range(3):
+        a = gelu(t, f"visible.stem.{l}.gelu", linear8(t, f"visible.stem.{l}", conv_taps(x, pad)))
+        side = x.shape[0] // 2
+        x = a.reshape(side, side, -1)
+        pad = int(t[f"visible.stem.{l}.gelu"][128])  # the code of GELU(0) = 0
+    return to_resid(t, "visible.stem.3", conv_taps(x, pad))
+
+
+HEADS_OF = {"full-frame": ("translation", "rotation", "pointing"), "crop": ("keypoints", "tie_break")}
+
+
 def forward(model, visible, thermal, range_m):
-    """One frame. Returns (q16 head outputs [11] int64, range_used)."""
-    modalities, norm, t = model
+    """One frame. Returns (q16 head outputs [11] or [26] int64, range_used)."""
+    modalities, norm, t, stage = model
     fused = modalities == "fusion"
     tokens = 130 if fused else 65
     emb = t["embed"].astype(np.int64)
     rows = [sat(t["cls"].astype(np.int64) + emb[0], -32768, 32767)[None, :]]
-    xv = patches(np.asarray(visible, np.int64)) - 128
-    rows.append(sat(to_resid(t, "visible.proj", xv) + emb[1:1 + PATCHES], -32768, 32767))
+    if stage == "crop":
+        vis_tok = stem(t, visible)
+    else:
+        vis_tok = to_resid(t, "visible.proj", patches(np.asarray(visible, np.int64)) - 128)
+    rows.append(sat(vis_tok + emb[1:1 + PATCHES], -32768, 32767))
     used = False
     if fused:
         xt = patches(np.minimum(np.asarray(thermal, np.int64), 16383)) - 8192
@@ -206,7 +234,7 @@ def forward(model, visible, thermal, range_m):
         x[:nq] = sat(xq + to_resid(t, p + "mlp.fc2", a), -32768, 32767)
     c = layer_norm(t, "norm", x[:1])
     out = []
-    for head in ("translation", "rotation", "pointing"):
+    for head in HEADS_OF[stage]:
         a = gelu(t, f"head.{head}.gelu", linear8(t, f"head.{head}.fc1", c))
         acc, m, s = accumulate(t, f"head.{head}.fc2", a)
         out.append(sat(requant(acc, m, s), -2**31, 2**31 - 1)[0])
@@ -261,10 +289,10 @@ def write_tier3(blob, tier1, out):
     present = np.concatenate([present, np.ones(len(extra), present.dtype)])
     q16, used = run_cases(model, vis, tir, rng, present)
     tensors = {"visible": vis, "thermal": tir, "range_m": rng, "range_present": present.astype(np.uint8),
-               "expected.q16": q16, "expected.raw": dequantise(q16).reshape(len(names), 11),
+               "expected.q16": q16, "expected.raw": dequantise(q16).reshape(q16.shape),
                "expected.range_used": used}
     save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, out, metadata={
-        "cases": json.dumps(names), "modalities": model[0], "blob": blob,
+        "cases": json.dumps(names), "modalities": model[0], "stage": model[3], "blob": blob,
         "blob_sha256": hashlib.sha256(open(blob, "rb").read()).hexdigest(),
         "reference": "training/int8_ref.py (numpy integer reference of docs/int8-spec.md)",
         "inputs": tier1})
@@ -292,7 +320,7 @@ def check(tier3_dir):
         bad = [n for n, a, b in zip(json.loads(meta["cases"]), q16, d["expected.q16"]) if not np.array_equal(a, b)]
         assert not bad, f"{f}: q16 differs on {bad}"
         assert np.array_equal(used, d["expected.range_used"]), f"{f}: range_used differs"
-        raw = dequantise(q16).reshape(-1, 11)
+        raw = dequantise(q16).reshape(q16.shape)
         assert np.array_equal(raw.view(np.uint32), d["expected.raw"].view(np.uint32)), f"{f}: raw differs"
         print(f"{f}: {len(q16)} cases bit-exact")
 

@@ -438,10 +438,11 @@ pub struct Tier3Case {
     pub thermal: Box<ThermalImage>,
     /// Range input as the crate receives it.
     pub range_m: Option<f32>,
-    /// Q16 head outputs (raw translation 3, rotation 4, pointing 4).
-    pub q16: [i32; 11],
+    /// Q16 head outputs: full-frame network raw translation 3, rotation 4, pointing 4; crop pose
+    /// network keypoints 22, tie-break 4.
+    pub q16: Vec<i32>,
     /// Bits of the same outputs as f32 (`q16 × 2^-16`).
-    pub raw_bits: [u32; 11],
+    pub raw_bits: Vec<u32>,
     /// Whether the range token came from the measured range.
     pub range_used: bool,
 }
@@ -468,8 +469,10 @@ impl Tier3 {
         let (vis, tir, rng, present) = (t("visible")?, t("thermal")?, t("range_m")?, t("range_present")?);
         let (q16, raw, used) = (t("expected.q16")?, t("expected.raw")?, t("expected.range_used")?);
         let n = names.len();
-        if vis.len() != n * PIXELS || tir.len() != 2 * n * PIXELS || q16.len() != 44 * n || raw.len() != 44 * n {
-            bail!("tier-3 fixture tensors do not match {n} cases");
+        // 11 outputs per case for the full-frame network, 26 for the crop pose network.
+        let width = q16.len() / (4 * n.max(1));
+        if vis.len() != n * PIXELS || tir.len() != 2 * n * PIXELS || ![11, 26].contains(&width) || q16.len() != 4 * width * n || raw.len() != q16.len() {
+            bail!("tier-3 fixture tensors do not match {n} cases of 11 or 26 outputs");
         }
         let word = |b: &[u8], i: usize| u32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
         let mut cases = Vec::with_capacity(n);
@@ -480,8 +483,8 @@ impl Tier3 {
                 visible: vis[i * PIXELS..(i + 1) * PIXELS].to_vec().into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?,
                 thermal: thermal.into_boxed_slice().try_into().map_err(|_| anyhow!("size"))?,
                 range_m: (present[i] != 0).then(|| f32::from_bits(word(&rng, i))),
-                q16: core::array::from_fn(|k| word(&q16, 11 * i + k) as i32),
-                raw_bits: core::array::from_fn(|k| word(&raw, 11 * i + k)),
+                q16: (0..width).map(|k| word(&q16, width * i + k) as i32).collect(),
+                raw_bits: (0..width).map(|k| word(&raw, width * i + k)).collect(),
                 range_used: used[i] != 0,
             });
         }

@@ -20,7 +20,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use tmf_nostd::config::*;
 use tmf_nostd::int8::{THERMAL_ZERO, VISIBLE_ZERO};
-use tmf_nostd::{Frame, Int8Model, Int8RunState, Model, RunState, ThermalImage, VisibleImage};
+use tmf_nostd::int8::crop::{Int8CropModel, Int8CropRunState};
+use tmf_nostd::{CropModel, CropRunState, Frame, Int8Model, Int8RunState, Model, RunState, ThermalImage, VisibleImage};
 
 /// One calibration or evaluation frame.
 #[derive(Clone)]
@@ -193,9 +194,15 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
         let (gy, gx) = (p / GRID, p % GRID);
         (0..PATCH_DIM).map(|k| img((gy * PATCH + k / PATCH) * IMAGE + gx * PATCH + k % PATCH)).collect()
     };
-    for p in 0..PATCHES {
-        let v = patch(&|i| (f.visible[i] as f32 / 255.0 - n.visible_mean) / n.visible_std, p);
-        let mut x = rec.lin(w, "visible.proj", &v)?;
+    let crop = meta.stage == Stage::Crop;
+    let visible: Vec<Vec<f32>> = if crop {
+        stem_tokens(w, n, f, rec)?
+    } else {
+        (0..PATCHES)
+            .map(|p| rec.lin(w, "visible.proj", &patch(&|i| (f.visible[i] as f32 / 255.0 - n.visible_mean) / n.visible_std, p)))
+            .collect::<Result<_, _>>()?
+    };
+    for (p, mut x) in visible.into_iter().enumerate() {
         add_embed(&mut x, 1 + p, 1);
         xs.push(x);
     }
@@ -279,13 +286,62 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
     }
     let c = ln(w, "norm", eps, &xs[0])?;
     rec.add("norm", &c);
-    for head in ["translation", "rotation", "pointing"] {
+    for head in head_names(meta.stage) {
         let mut a = rec.lin(w, &format!("head.{head}.fc1"), &c)?;
         rec.add(&format!("head.{head}.fc1"), &a);
         gelu(&mut a);
         rec.lin(w, &format!("head.{head}.fc2"), &a)?;
     }
     Ok(())
+}
+
+/// The heads of a network of `stage`, in blob order.
+fn head_names(stage: Stage) -> &'static [&'static str] {
+    match stage {
+        Stage::Crop => &["keypoints", "tie_break"],
+        _ => &["translation", "rotation", "pointing"],
+    }
+}
+
+/// The crop pose network's visible stem in f32 (four 3×3 stride-2 convolutions, zero padding,
+/// GELU after the first three), each output pixel a linear layer over its gathered `[ky, kx, in]`
+/// taps (the `visible.stem.{l}.w` tensors are viewed as `[9·in, out]`), recording the first three
+/// layers' outputs; returns the visible tokens (before embeddings).
+fn stem_tokens(w: &Tensors, n: &tmf_nostd::Normalisation, f: &InputFrame, rec: &mut Recorder) -> anyhow::Result<Vec<Vec<f32>>> {
+    let mut side = IMAGE;
+    let mut channels = 1;
+    let mut map: Vec<f32> = f.visible.iter().map(|&p| (p as f32 / 255.0 - n.visible_mean) / n.visible_std).collect();
+    for l in 0..4 {
+        let base = format!("visible.stem.{l}");
+        let half = side / 2;
+        let mut out = Vec::new();
+        for y in 0..half {
+            for x in 0..half {
+                let mut taps = Vec::with_capacity(9 * channels);
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        let (iy, ix) = ((2 * y + ky) as isize - 1, (2 * x + kx) as isize - 1);
+                        if (0..side as isize).contains(&iy) && (0..side as isize).contains(&ix) {
+                            let at = (iy as usize * side + ix as usize) * channels;
+                            taps.extend_from_slice(&map[at..at + channels]);
+                        } else {
+                            taps.extend(std::iter::repeat_n(0.0, channels));
+                        }
+                    }
+                }
+                let mut o = rec.lin(w, &base, &taps)?;
+                if l < 3 {
+                    rec.add(&base, &o);
+                    gelu(&mut o);
+                }
+                out.extend(o);
+            }
+        }
+        channels = out.len() / (half * half);
+        map = out;
+        side = half;
+    }
+    Ok(map.chunks_exact(DIM).map(<[f32]>::to_vec).collect())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -489,7 +545,22 @@ fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales, means: Option<&BTreeMap<S
     // Visible: x_norm = (p − 128)/(255σ) + (128/255 − μ)/σ.
     let vs = 1.0 / (255.0 * n.visible_std as f64);
     let vc = (VISIBLE_ZERO as f64 / 255.0 - n.visible_mean as f64) / n.visible_std as f64;
-    b.linear("visible.proj", vs, 0, vc, sx)?;
+    if meta.stage == Stage::Crop {
+        // The first layer reads `pixel − 128`; a padding tap reads the code of the normalised 0.
+        let pad = (255.0 * n.visible_mean as f64 - VISIBLE_ZERO as f64).round().clamp(-128.0, 127.0) as i8;
+        let s0 = site("visible.stem.0")?;
+        b.linear("visible.stem.0", vs, 0, vc, s0)?;
+        b.push("visible.stem.0.pad", &[1], TensorData::I8(vec![pad]));
+        let (mut sg, mut zg) = b.gelu("visible.stem.0.gelu", s0);
+        for l in 1..3 {
+            let sl = site(&format!("visible.stem.{l}"))?;
+            b.linear(&format!("visible.stem.{l}"), sg, zg, 0.0, sl)?;
+            (sg, zg) = b.gelu(&format!("visible.stem.{l}.gelu"), sl);
+        }
+        b.linear("visible.stem.3", sg, zg, 0.0, sx)?;
+    } else {
+        b.linear("visible.proj", vs, 0, vc, sx)?;
+    }
     let fused = meta.modalities.fused();
     if fused {
         let fs = n.thermal_full_scale as f64;
@@ -548,7 +619,7 @@ fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales, means: Option<&BTreeMap<S
     }
     let s_norm = site("norm")?;
     b.norm("norm", eps, sx, s_norm)?;
-    for head in ["translation", "rotation", "pointing"] {
+    for head in head_names(meta.stage) {
         let sa = site(&format!("head.{head}.fc1"))?;
         b.linear(&format!("head.{head}.fc1"), s_norm, 0, 0.0, sa)?;
         let (sg, zg) = b.gelu(&format!("head.{head}.gelu"), sa);
@@ -567,7 +638,7 @@ fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales, means: Option<&BTreeMap<S
 pub struct Deltas {
     /// Frames compared.
     pub frames: usize,
-    /// Mean over frames of max |Δ| over the 11 raw head outputs.
+    /// Mean over frames of max |Δ| over the raw head outputs (11 full-frame, 26 crop).
     pub raw_mean_max_abs: f64,
     /// Largest |Δ| of any raw head output.
     pub raw_max_abs: f64,
@@ -591,7 +662,7 @@ pub struct Deltas {
 /// int8 vs f32 on one frame.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct FrameDelta {
-    /// Largest |Δ| over the 11 raw head outputs.
+    /// Largest |Δ| over the raw head outputs.
     pub raw_max_abs: f64,
     /// |t_int8 − t_f32|, metres.
     pub translation_m: f64,
@@ -599,8 +670,9 @@ pub struct FrameDelta {
     pub rotation_deg: f64,
     /// Angle between the Δq, degrees.
     pub pointing_deg: f64,
-    /// Norm of the f32 raw rotation output (a small norm makes the direction sensitive).
-    pub f32_rotation_norm: f64,
+    /// Norm of the f32 raw rotation output (a small norm makes the direction sensitive);
+    /// absent for the crop pose network (its rotation is solved from keypoints).
+    pub f32_rotation_norm: Option<f64>,
 }
 
 fn angle_deg(a: &nalgebra::UnitQuaternion<f32>, b: &nalgebra::UnitQuaternion<f32>) -> f64 {
@@ -608,21 +680,62 @@ fn angle_deg(a: &nalgebra::UnitQuaternion<f32>, b: &nalgebra::UnitQuaternion<f32
     2.0 * d.acos().to_degrees()
 }
 
-fn raw(e: &tmf_nostd::Estimate) -> Vec<f32> {
-    e.raw.translation.iter().chain(&e.raw.rotation).chain(&e.raw.pointing).copied().collect()
+/// What [`compare`] needs of one model's answer on one frame.
+struct Answer {
+    /// Every raw head output.
+    raw: Vec<f32>,
+    translation_m: nalgebra::Vector3<f32>,
+    rotation: nalgebra::UnitQuaternion<f32>,
+    pointing: nalgebra::UnitQuaternion<f32>,
+    /// Norm of the raw rotation output (full-frame network; `None` for the crop pose network,
+    /// whose rotation is solved from keypoints).
+    rotation_norm: Option<f64>,
+}
+
+fn full_frame_answer(e: &tmf_nostd::Estimate) -> Answer {
+    Answer {
+        raw: e.raw.translation.iter().chain(&e.raw.rotation).chain(&e.raw.pointing).copied().collect(),
+        translation_m: e.translation_m,
+        rotation: e.rotation,
+        pointing: e.pointing,
+        rotation_norm: Some(e.raw.rotation.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt()),
+    }
+}
+
+fn crop_answer(e: &tmf_nostd::CropEstimate) -> Answer {
+    Answer {
+        raw: e.raw.keypoints.iter().chain(&e.raw.tie_break).copied().collect(),
+        translation_m: e.translation_m,
+        rotation: e.rotation,
+        pointing: e.pointing,
+        rotation_norm: None,
+    }
 }
 
 /// Compare an int8 model with the f32 model on `frames`.
 pub fn deltas(f32m: &Model<'_>, i8m: &Int8Model<'_>, frames: &[InputFrame]) -> Deltas {
     let mut s32 = Box::new(RunState::new());
     let mut s8 = Box::new(Int8RunState::new());
+    compare(frames, |f| full_frame_answer(&f32m.infer(&mut s32, f)), |f| full_frame_answer(&i8m.infer(&mut s8, f)))
+}
+
+/// Compare an int8 crop pose network with the f32 one on `frames` (crops). Both solve their
+/// keypoints on the camera of one window for every frame (the golden cases' centred window,
+/// [`crate::fixtures::crop_golden_window`]), so the deltas measure the networks, not the window.
+pub fn crop_deltas(f32m: &CropModel<'_>, i8m: &Int8CropModel<'_>, frames: &[InputFrame]) -> Deltas {
+    let window = crate::fixtures::crop_golden_window();
+    let mut s32 = Box::new(CropRunState::new());
+    let mut s8 = Box::new(Int8CropRunState::new());
+    compare(frames, |f| crop_answer(&f32m.infer(&mut s32, f, &window)), |f| crop_answer(&i8m.infer(&mut s8, f, &window)))
+}
+
+fn compare(frames: &[InputFrame], mut f32m: impl FnMut(&Frame<'_>) -> Answer, mut i8m: impl FnMut(&Frame<'_>) -> Answer) -> Deltas {
     let mut d = Deltas { frames: frames.len(), ..Deltas::default() };
     let mut all = Vec::new();
     for f in frames {
-        let a = f32m.infer(&mut s32, &f.frame());
-        let b = i8m.infer(&mut s8, &f.frame());
-        let (ra, rb) = (raw(&a), raw(&b));
-        let m = ra.iter().zip(&rb).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max);
+        let a = f32m(&f.frame());
+        let b = i8m(&f.frame());
+        let m = a.raw.iter().zip(&b.raw).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max);
         d.raw_mean_max_abs += m;
         d.raw_max_abs = d.raw_max_abs.max(m);
         let dt = (a.translation_m - b.translation_m).norm() as f64;
@@ -633,9 +746,8 @@ pub fn deltas(f32m: &Model<'_>, i8m: &Int8Model<'_>, frames: &[InputFrame]) -> D
         d.rotation_max_deg = d.rotation_max_deg.max(dr);
         let dp = angle_deg(&a.pointing, &b.pointing);
         d.pointing_mean_deg += dp;
-        let f32_rotation_norm = a.raw.rotation.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
-        d.per_frame.push(FrameDelta { raw_max_abs: m, translation_m: dt, rotation_deg: dr, pointing_deg: dp, f32_rotation_norm });
-        all.push(ra);
+        d.per_frame.push(FrameDelta { raw_max_abs: m, translation_m: dt, rotation_deg: dr, pointing_deg: dp, f32_rotation_norm: a.rotation_norm });
+        all.push(a.raw);
     }
     let n = frames.len().max(1) as f64;
     d.raw_mean_max_abs /= n;
@@ -689,13 +801,19 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
     if frames.len() < 4 {
         bail!("need at least 4 calibration frames, got {}", frames.len());
     }
-    if crate::convert::read_stage(st_bytes)? == tmf_nostd::config::Stage::Crop {
-        bail!("int8 quantisation of the crop pose network is not implemented yet (convert it as f32)");
-    }
     let meta = crate::convert::read_meta(st_bytes)?;
-    let tensors: Tensors = crate::convert::read_tensors(st_bytes)?.into_iter().map(|t| (t.name.clone(), t)).collect();
+    let crop = meta.stage == Stage::Crop;
+    let tensors: Tensors = crate::convert::read_tensors(st_bytes)?
+        .into_iter()
+        .map(|mut t| {
+            // A stem convolution `[3, 3, in, out]` is a linear layer over its `[9·in, out]` taps.
+            if crop && t.name.starts_with("visible.stem.") && t.shape.len() == 4 {
+                t.shape = vec![t.shape[0] * t.shape[1] * t.shape[2], t.shape[3]];
+            }
+            (t.name.clone(), t)
+        })
+        .collect();
     let f32_blob = AlignedBytes::from_bytes(&crate::convert::safetensors_to_blob(st_bytes)?);
-    let f32m = Model::new_checked(f32_blob.as_bytes()).map_err(|e| anyhow!("{e}"))?;
     let (calib, held): (Vec<_>, Vec<_>) = frames.iter().enumerate().partition(|(i, _)| i % 4 != 3);
     let calib: Vec<InputFrame> = calib.into_iter().map(|(_, f)| f.clone()).collect();
     let held: Vec<InputFrame> = held.into_iter().map(|(_, f)| f.clone()).collect();
@@ -709,8 +827,14 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
     let means = rec.means();
     let evaluate = |blob: &[u8]| -> anyhow::Result<Deltas> {
         let aligned = AlignedBytes::from_bytes(blob);
-        let i8m = Int8Model::new_checked(aligned.as_bytes()).map_err(|e| anyhow!("the int8 blob does not load: {e}"))?;
-        Ok(deltas(&f32m, &i8m, &held))
+        let unloadable = |e: tmf_nostd::Error| anyhow!("the int8 blob does not load: {e}");
+        if crop {
+            let f32m = CropModel::new_checked(f32_blob.as_bytes()).map_err(|e| anyhow!("{e}"))?;
+            Ok(crop_deltas(&f32m, &Int8CropModel::new_checked(aligned.as_bytes()).map_err(unloadable)?, &held))
+        } else {
+            let f32m = Model::new_checked(f32_blob.as_bytes()).map_err(|e| anyhow!("{e}"))?;
+            Ok(deltas(&f32m, &Int8Model::new_checked(aligned.as_bytes()).map_err(unloadable)?, &held))
+        }
     };
     let resid_max = rec.sites.get("resid").and_then(|v| v.last()).copied().unwrap_or(1.0) as f64;
     let mut results = Vec::new();
@@ -739,7 +863,7 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
         chosen,
         without_bias_correction,
         scales,
-        int8_run_state_bytes: Int8RunState::BYTES,
+        int8_run_state_bytes: if crop { Int8CropRunState::BYTES } else { Int8RunState::BYTES },
         blob_bytes: blob.len(),
     };
     Ok((blob, report))

@@ -334,11 +334,13 @@ impl<'a> Blob<'a> {
         Ok(Blob { data, info: header, table, count, header_len })
     }
 
-    /// Which precision the blob holds, so a caller picks the model type after one parse.
+    /// Which precision the blob holds, so a caller picks the model type after one parse: int8 when
+    /// the first visible layer (`visible.proj.wt`, the first layout's `visible.proj.w`, or the crop pose
+    /// network's `visible.stem.0.wt`) is `I8`.
     pub fn precision(&self) -> Precision {
         let int8 = self
             .entries()
-            .any(|t| (t.name == "visible.proj.wt" || t.name == "visible.proj.w") && t.dtype == DType::I8);
+            .any(|t| matches!(t.name.as_str(), "visible.proj.wt" | "visible.proj.w" | "visible.stem.0.wt") && t.dtype == DType::I8);
         if int8 {
             Precision::Int8
         } else {

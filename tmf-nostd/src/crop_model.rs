@@ -16,6 +16,7 @@ use crate::output::{CropEstimate, Flags, KeypointHeads};
 use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, LRF_CENTROID_OFFSET_M};
 use crate::pnp::{solve, PinholeCamera};
 use crate::state::{CropRunState, RunState, StemState};
+use crate::stem::{stream, taps, StemRows, S0, S1, S2, S3, S4};
 use crate::walk::{encode, AttentionObserver, Frame, VisibleImage, Walk};
 use crate::weights::{Conv3x3, ConvStem, CropWeights};
 use nalgebra::Vector3;
@@ -106,7 +107,7 @@ impl Walk for CropModel<'_> {
         embed_cls(e.cls, e.pos, e.modality, &mut s.enc);
         let visible = |p: u8| (p as f32 / 255.0 - n.visible_mean) / n.visible_std;
         if let Some(Ok(tokens)) = s.enc.x.get_mut(1..1 + PATCHES).map(<&mut [[f32; DIM]; PATCHES]>::try_from) {
-            visible_stem(&w.stem, frame.visible, visible, &mut s.stem, tokens);
+            stream(&mut F32Stem { stem: &w.stem, image: frame.visible, pixel: visible, st: &mut s.stem, tokens });
             let pos = e.pos.get(1..1 + PATCHES).unwrap_or(&[]);
             for (t, p) in tokens.iter_mut().zip(pos) {
                 add_assign(t, p);
@@ -139,7 +140,7 @@ impl Walk for CropModel<'_> {
 /// used, the centroid's depth is the range plus [`LRF_CENTROID_OFFSET_M`] (kept on the PnP's ray):
 /// the depth is the direction a PnP on noisy keypoints constrains worst, and the rangefinder
 /// measures it.
-fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera, range_m: Option<f32>) -> CropEstimate {
+pub(crate) fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera, range_m: Option<f32>) -> CropEstimate {
     let half = (IMAGE / 2) as f32;
     let mut keypoints_px = [[0.0f32; 2]; KEYPOINT_COUNT];
     for (p, uv) in keypoints_px.iter_mut().zip(raw.keypoints.chunks_exact(2)) {
@@ -181,80 +182,38 @@ fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera, range_m:
     }
 }
 
-/// Sides of the stem's input and of its four layers' outputs.
-const S0: usize = IMAGE;
-const S1: usize = STEM_SIDES[0];
-const S2: usize = STEM_SIDES[1];
-const S3: usize = STEM_SIDES[2];
-const S4: usize = STEM_SIDES[3];
-
-/// How many rows of each stem layer's output exist so far.
-#[derive(Default)]
-struct Made {
-    input: usize,
-    l1: usize,
-    l2: usize,
-    l3: usize,
+/// The f32 stem's rows for the shared schedule ([`crate::stem`]): the normalised image, three
+/// hidden layers with GELU, and the `GRID × GRID` visible tokens (without embeddings).
+struct F32Stem<'s, 'w, P> {
+    stem: &'s ConvStem<'w>,
+    image: &'s VisibleImage,
+    pixel: P,
+    st: &'s mut StemState,
+    tokens: &'s mut [[f32; DIM]; PATCHES],
 }
 
-/// The three input rows a stride-2 output row `r` reads (`2r − 1 ..= 2r + 1`), from a ring holding
-/// row `i` at `i % 3`; rows outside `0..height` are padding.
-fn taps<T>(ring: &[T; 3], r: usize, height: usize) -> [Option<&T>; 3] {
-    [(2 * r).checked_sub(1), Some(2 * r), Some(2 * r + 1)].map(|i| i.filter(|&i| i < height).and_then(|i| ring.get(i % 3)))
-}
-
-/// The visible stem, streamed: each output row of a layer is computed as soon as the three input
-/// rows it reads exist, and a row is overwritten only once no later row needs it. Writes the
-/// `GRID × GRID` visible tokens (without embeddings).
-fn visible_stem(stem: &ConvStem<'_>, image: &VisibleImage, pixel: impl Fn(u8) -> f32, st: &mut StemState, tokens: &mut [[f32; DIM]; PATCHES]) {
-    let mut made = Made::default();
-    for (r, row) in tokens.chunks_exact_mut(S4).enumerate() {
-        ensure_l3(stem, image, &pixel, st, &mut made, (2 * r + 2).min(S3));
-        if let Ok(out) = <&mut [[f32; DIM]; S4]>::try_from(row) {
-            conv3x3_s2_row(&stem.c4, taps(&st.l3, r, S3), out);
-        }
-    }
-}
-
-fn ensure_input(image: &VisibleImage, pixel: &impl Fn(u8) -> f32, st: &mut StemState, made: &mut Made, rows: usize) {
-    while made.input < rows {
-        let r = made.input;
-        if let (Some(dst), Some(src)) = (st.input.get_mut(r % 3), image.chunks_exact(S0).nth(r)) {
+impl<P: Fn(u8) -> f32> StemRows for F32Stem<'_, '_, P> {
+    fn input(&mut self, r: usize) {
+        if let (Some(dst), Some(src)) = (self.st.input.get_mut(r % 3), self.image.chunks_exact(S0).nth(r)) {
             for (d, &p) in dst.iter_mut().zip(src) {
-                *d = [pixel(p)];
+                *d = [(self.pixel)(p)];
             }
         }
-        made.input += 1;
     }
-}
 
-fn ensure_l1(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f32, st: &mut StemState, made: &mut Made, rows: usize) {
-    while made.l1 < rows {
-        let r = made.l1;
-        ensure_input(image, pixel, st, made, (2 * r + 2).min(S0));
-        let StemState { input, l1, .. } = st;
-        gelu_row(&stem.c1, input, l1, r, S0);
-        made.l1 += 1;
+    fn hidden(&mut self, layer: usize, r: usize) {
+        let StemState { input, l1, l2, l3 } = &mut *self.st;
+        match layer {
+            0 => gelu_row(&self.stem.c1, input, l1, r, S0),
+            1 => gelu_row(&self.stem.c2, l1, l2, r, S1),
+            _ => gelu_row(&self.stem.c3, l2, l3, r, S2),
+        }
     }
-}
 
-fn ensure_l2(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f32, st: &mut StemState, made: &mut Made, rows: usize) {
-    while made.l2 < rows {
-        let r = made.l2;
-        ensure_l1(stem, image, pixel, st, made, (2 * r + 2).min(S1));
-        let StemState { l1, l2, .. } = st;
-        gelu_row(&stem.c2, l1, l2, r, S1);
-        made.l2 += 1;
-    }
-}
-
-fn ensure_l3(stem: &ConvStem<'_>, image: &VisibleImage, pixel: &impl Fn(u8) -> f32, st: &mut StemState, made: &mut Made, rows: usize) {
-    while made.l3 < rows {
-        let r = made.l3;
-        ensure_l2(stem, image, pixel, st, made, (2 * r + 2).min(S2));
-        let StemState { l2, l3, .. } = st;
-        gelu_row(&stem.c3, l2, l3, r, S2);
-        made.l3 += 1;
+    fn output(&mut self, r: usize) {
+        if let Some(Ok(out)) = self.tokens.chunks_exact_mut(S4).nth(r).map(<&mut [[f32; DIM]; S4]>::try_from) {
+            conv3x3_s2_row(&self.stem.c4, taps(&self.st.l3, r, S3), out);
+        }
     }
 }
 

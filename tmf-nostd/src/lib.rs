@@ -55,6 +55,7 @@ pub mod pipeline_geometry;
 pub mod pnp;
 pub mod scrub;
 mod state;
+mod stem;
 pub mod track;
 mod walk;
 pub mod weights;

@@ -9,6 +9,7 @@
 //! ([`Int8RunState::BYTES`]), not the f32 one.
 
 mod arith;
+pub mod crop;
 #[cfg(tmf_avx512)]
 mod avx512;
 pub mod kernels;
@@ -136,7 +137,7 @@ impl Walk for Run<'_, '_> {
 
     fn embed(&self, s: &mut Int8RunState, frame: &Frame<'_>, range: Option<f32>) {
         let w = &self.m.weights;
-        let Int8RunState { x, patch, acc, gamma, small, .. } = s;
+        let Int8RunState { x, patch, acc, .. } = s;
         let mut slots = x.iter_mut().zip(w.embed.iter());
         if let Some((x0, e)) = slots.next() {
             for ((xo, c), a) in x0.iter_mut().zip(w.cls.iter()).zip(e.iter()) {
@@ -148,22 +149,8 @@ impl Walk for Run<'_, '_> {
             gather_patch(patch, frame.visible, p, |v| v as i16 - VISIBLE_ZERO);
             linear_embed(&visible, patch, acc, e, xt);
         }
-        let Some(fusion) = &w.fusion else { return };
-        let thermal = Embedding::new(&fusion.thermal);
-        for (p, (xt, e)) in (0..PATCHES).zip(slots.by_ref()) {
-            gather_patch(patch, frame.thermal, p, |c| c.min(THERMAL_MAX) as i16 - THERMAL_ZERO);
-            linear_embed(&thermal, patch, acc, e, xt);
-        }
-        if let Some((xt, e)) = slots.next() {
-            let enc = &fusion.range;
-            // The range MLP also runs for a null return (on r = 0, then replaced by the null
-            // token), so a frame costs the same instructions with or without a range.
-            range_encoding(enc, range.map_or(0, range_fixed), gamma, small, acc, e, xt);
-            // A mask, not a branch, for the same reason.
-            let measured = 0i16.wrapping_sub(i16::from(range.is_some()));
-            for ((xo, nl), a) in xt.iter_mut().zip(enc.null.iter()).zip(e.iter()) {
-                *xo = (*xo & measured) | (nl.saturating_add(*a) & !measured);
-            }
+        if let Some(fusion) = &w.fusion {
+            embed_fusion(fusion, s, w.embed, frame, range);
         }
     }
 
@@ -186,6 +173,28 @@ impl Walk for Run<'_, '_> {
         let r = head(&w.rotation, h, small, acc, r);
         let p = head(&w.pointing, h, small, acc, p);
         HeadOutputs { translation: t, rotation: r, pointing: p }
+    }
+}
+
+/// The thermal tokens and the range token (slots `1 + PATCHES ..`), the same in both networks.
+fn embed_fusion(fusion: &weights::QFusion<'_>, s: &mut Int8RunState, embed: &[[i16; DIM]], frame: &Frame<'_>, range: Option<f32>) {
+    let Int8RunState { x, patch, acc, gamma, small, .. } = s;
+    let mut slots = x.iter_mut().zip(embed.iter()).skip(1 + PATCHES);
+    let thermal = Embedding::new(&fusion.thermal);
+    for (p, (xt, e)) in (0..PATCHES).zip(slots.by_ref()) {
+        gather_patch(patch, frame.thermal, p, |c| c.min(THERMAL_MAX) as i16 - THERMAL_ZERO);
+        linear_embed(&thermal, patch, acc, e, xt);
+    }
+    if let Some((xt, e)) = slots.next() {
+        let enc = &fusion.range;
+        // The range MLP also runs for a null return (on r = 0, then replaced by the null
+        // token), so a frame costs the same instructions with or without a range.
+        range_encoding(enc, range.map_or(0, range_fixed), gamma, small, acc, e, xt);
+        // A mask, not a branch, for the same reason.
+        let measured = 0i16.wrapping_sub(i16::from(range.is_some()));
+        for ((xo, nl), a) in xt.iter_mut().zip(enc.null.iter()).zip(e.iter()) {
+            *xo = (*xo & measured) | (nl.saturating_add(*a) & !measured);
+        }
     }
 }
 

@@ -126,6 +126,59 @@ pub struct Int8Weights<'a> {
     pub exp2: &'a [i32; EXP2_TABLE],
 }
 
+/// Inputs per output of each stem convolution: the `3 × 3 × in` taps, gathered `[ky, kx, in]`.
+pub const STEM_TAPS: [usize; 4] = [9, 9 * STEM_C1, 9 * STEM_C2, 9 * STEM_C3];
+
+/// An int8 3×3 stride-2 convolution as a linear layer over its gathered taps
+/// (`docs/int8-spec.md` §11): `w` is `[O, 9·I]`, one output's taps contiguous in `[ky, kx, in]`
+/// order. A tap outside the input reads `pad`, the input code of the real value 0.
+#[derive(Clone, Copy, Debug)]
+pub struct QConv<'a, const K: usize, const O: usize> {
+    /// The weights and requantisation over the `K = 9·I` gathered taps.
+    pub lin: QLinear<'a, K, O>,
+    /// The code a padding tap reads.
+    pub pad: i8,
+}
+
+/// The int8 visible stem of the crop pose network: the first three convolutions output int8
+/// through a GELU table each; the fourth joins the residual stream (the visible tokens).
+#[derive(Clone, Copy, Debug)]
+pub struct QStem<'a> {
+    /// `1 → STEM_C1`, input `pixel − 128`; `pad` is the code of the normalised 0.
+    pub c1: QConv<'a, { STEM_TAPS[0] }, STEM_C1>,
+    /// `STEM_C1 → STEM_C2`; `pad` = `gelu[0][128]` (GELU(0) = 0).
+    pub c2: QConv<'a, { STEM_TAPS[1] }, STEM_C2>,
+    /// `STEM_C2 → STEM_C3`.
+    pub c3: QConv<'a, { STEM_TAPS[2] }, STEM_C3>,
+    /// `STEM_C3 → DIM`, requantised into the residual stream.
+    pub c4: QConv<'a, { STEM_TAPS[3] }, DIM>,
+    /// The GELU tables after `c1`, `c2`, `c3`.
+    pub gelu: [&'a [i8; GELU_TABLE]; 3],
+}
+
+/// Every weight and quantisation parameter of an int8 crop pose network, borrowed from the blob.
+#[derive(Clone, Copy, Debug)]
+pub struct Int8CropWeights<'a> {
+    /// The visible convolutional stem.
+    pub stem: QStem<'a>,
+    /// Present exactly for [`ModalitySet::Fusion`].
+    pub fusion: Option<QFusion<'a>>,
+    /// `[DIM]` the CLS token in residual units.
+    pub cls: &'a [i16; DIM],
+    /// `[tokens, DIM]` positional plus modality embedding of every slot, residual units.
+    pub embed: &'a [[i16; DIM]],
+    /// The encoder.
+    pub layers: [QLayer<'a>; LAYERS],
+    /// Final norm of the CLS state.
+    pub norm: QNorm<'a>,
+    /// Keypoint head.
+    pub keypoints: QHead<'a, KEYPOINT_OUT>,
+    /// Tie-break head.
+    pub tie_break: QHead<'a, TIE_BREAK_OUT>,
+    /// `[EXP2_TABLE]` `round(2^15 · 2^(-f/64))`, each in `[1, 2^15]`.
+    pub exp2: &'a [i32; EXP2_TABLE],
+}
+
 fn bad(name: TensorName) -> Error {
     Error::BadQuantisation { name }
 }
@@ -210,9 +263,62 @@ impl<'a> Picker<'_, 'a> {
     }
 }
 
-/// Whether a structurally valid blob holds an int8 model (its visible projection is `I8`).
-/// The `[in, out]` `.w` name of the first int8 layout counts too, so that such a blob is
-/// refused by `Int8Model` as missing `visible.proj.wt`, not as an f32 blob.
+impl<'a> Picker<'_, 'a> {
+    fn q_fusion(&mut self, modalities: ModalitySet) -> Result<Option<QFusion<'a>>, Error> {
+        if !modalities.fused() {
+            return Ok(None);
+        }
+        Ok(Some(QFusion {
+            thermal: self.q_linear(name("thermal.proj", None, ""))?,
+            range: QRange {
+                phase: self.q_array(name("fourier.phase", None, ""), DType::I32)?,
+                sin: self.q_array(name("fourier.sin", None, ""), DType::I8)?,
+                fc1: self.q_linear(name("range.fc1", None, ""))?,
+                gelu: self.q_gelu(name("range.gelu", None, ""))?,
+                fc2: self.q_linear(name("range.fc2", None, ""))?,
+                null: self.q_array(name("range.null", None, ""), DType::I16)?,
+            },
+        }))
+    }
+
+    /// `cls`, `embed`, the layers and the final norm.
+    #[allow(clippy::type_complexity)]
+    fn q_encoder(&mut self, modalities: ModalitySet) -> Result<(&'a [i16; DIM], &'a [[i16; DIM]], [QLayer<'a>; LAYERS], QNorm<'a>), Error> {
+        let cls = self.q_array(name("cls", None, ""), DType::I16)?;
+        let embed_name = name("embed", None, "");
+        let embed = self.typed::<i16>(embed_name.clone(), &[modalities.tokens(), DIM], DType::I16)?;
+        let embed: &[[i16; DIM]] = bytemuck::try_cast_slice(embed).map_err(|_| Error::ShapeMismatch { name: embed_name })?;
+        let mut layers = heapless::Vec::<QLayer<'a>, LAYERS>::new();
+        for l in 0..LAYERS {
+            layers.push(self.q_layer(l)?).map_err(|_| Error::ConfigMismatch)?;
+        }
+        let layers = layers.into_array().map_err(|_| Error::ConfigMismatch)?;
+        Ok((cls, embed, layers, self.q_norm(name("norm", None, ""))?))
+    }
+
+    fn q_exp2(&mut self) -> Result<&'a [i32; EXP2_TABLE], Error> {
+        let exp2_name = name("softmax.exp2", None, "");
+        let exp2: &[i32; EXP2_TABLE] = self.q_array(exp2_name.clone(), DType::I32)?;
+        if !exp2.iter().all(|v| (1..=1 << 15).contains(v)) {
+            return Err(bad(exp2_name));
+        }
+        Ok(exp2)
+    }
+
+    fn q_conv<const K: usize, const O: usize>(&mut self, i: usize, pad: Option<i8>) -> Result<QConv<'a, K, O>, Error> {
+        let layer = ["0", "1", "2", "3"].get(i).copied().unwrap_or("");
+        let lin = self.q_linear(name("visible.stem", None, layer))?;
+        let pad = match pad {
+            Some(p) => p,
+            None => {
+                let [p]: [i8; 1] = *self.q_array(name("visible.stem", Some(i), "pad"), DType::I8)?;
+                p
+            }
+        };
+        Ok(QConv { lin, pad })
+    }
+}
+
 impl<'a> Int8Weights<'a> {
     /// Bind every tensor of a structurally valid int8 blob to the compiled configuration
     /// and check every quantisation parameter's range.
@@ -220,40 +326,39 @@ impl<'a> Int8Weights<'a> {
         let mut p = Picker::new(blob, Precision::Int8, Stage::FullFrame)?;
         let modalities = blob.info().modalities;
         let visible = p.q_linear(name("visible.proj", None, ""))?;
-        let fusion = if modalities.fused() {
-            Some(QFusion {
-                thermal: p.q_linear(name("thermal.proj", None, ""))?,
-                range: QRange {
-                    phase: p.q_array(name("fourier.phase", None, ""), DType::I32)?,
-                    sin: p.q_array(name("fourier.sin", None, ""), DType::I8)?,
-                    fc1: p.q_linear(name("range.fc1", None, ""))?,
-                    gelu: p.q_gelu(name("range.gelu", None, ""))?,
-                    fc2: p.q_linear(name("range.fc2", None, ""))?,
-                    null: p.q_array(name("range.null", None, ""), DType::I16)?,
-                },
-            })
-        } else {
-            None
-        };
-        let cls = p.q_array(name("cls", None, ""), DType::I16)?;
-        let embed_name = name("embed", None, "");
-        let embed = p.typed::<i16>(embed_name.clone(), &[modalities.tokens(), DIM], DType::I16)?;
-        let embed: &[[i16; DIM]] = bytemuck::try_cast_slice(embed).map_err(|_| Error::ShapeMismatch { name: embed_name })?;
-        let mut layers = heapless::Vec::<QLayer<'a>, LAYERS>::new();
-        for l in 0..LAYERS {
-            layers.push(p.q_layer(l)?).map_err(|_| Error::ConfigMismatch)?;
-        }
-        let layers = layers.into_array().map_err(|_| Error::ConfigMismatch)?;
-        let norm = p.q_norm(name("norm", None, ""))?;
+        let fusion = p.q_fusion(modalities)?;
+        let (cls, embed, layers, norm) = p.q_encoder(modalities)?;
         let translation = p.q_head("translation")?;
         let rotation = p.q_head("rotation")?;
         let pointing = p.q_head("pointing")?;
-        let exp2_name = name("softmax.exp2", None, "");
-        let exp2: &[i32; EXP2_TABLE] = p.q_array(exp2_name.clone(), DType::I32)?;
-        if !exp2.iter().all(|v| (1..=1 << 15).contains(v)) {
-            return Err(bad(exp2_name));
-        }
+        let exp2 = p.q_exp2()?;
         p.finish()?;
         Ok(Int8Weights { visible, fusion, cls, embed, layers, norm, translation, rotation, pointing, exp2 })
+    }
+}
+
+impl<'a> Int8CropWeights<'a> {
+    /// Bind every tensor of a structurally valid int8 crop pose network blob to the compiled
+    /// configuration and check every quantisation parameter's range.
+    pub fn bind(blob: &Blob<'a>) -> Result<Self, Error> {
+        let mut p = Picker::new(blob, Precision::Int8, Stage::Crop)?;
+        let modalities = blob.info().modalities;
+        let c1 = p.q_conv(0, None)?;
+        let g1 = p.q_gelu(name("visible.stem", Some(0), "gelu"))?;
+        // A hidden layer's padding is the code its GELU table gives the input 0: GELU(0) = 0.
+        let zero = |g: &[i8; GELU_TABLE]| g.get(GELU_TABLE / 2).copied().unwrap_or(0);
+        let c2 = p.q_conv(1, Some(zero(g1)))?;
+        let g2 = p.q_gelu(name("visible.stem", Some(1), "gelu"))?;
+        let c3 = p.q_conv(2, Some(zero(g2)))?;
+        let g3 = p.q_gelu(name("visible.stem", Some(2), "gelu"))?;
+        let c4 = p.q_conv(3, Some(zero(g3)))?;
+        let stem = QStem { c1, c2, c3, c4, gelu: [g1, g2, g3] };
+        let fusion = p.q_fusion(modalities)?;
+        let (cls, embed, layers, norm) = p.q_encoder(modalities)?;
+        let keypoints = p.q_head("keypoints")?;
+        let tie_break = p.q_head("tie_break")?;
+        let exp2 = p.q_exp2()?;
+        p.finish()?;
+        Ok(Int8CropWeights { stem, fusion, cls, embed, layers, norm, keypoints, tie_break, exp2 })
     }
 }
