@@ -9,6 +9,11 @@
 #                                           weights/visual-baseline.safetensors → weights/visual-baseline.int8.postcard,
 #                                           calibrated on the simulator shards in SHARD_DIR
 #                                           (128×128: `tmf simulate --image render`)
+#   scripts/make-int8.sh weights SHARD_DIR CROP_SHARD
+#                                           also weights/{tmf-net-s,visual-baseline}-crop.safetensors →
+#                                           weights/*-crop.int8.postcard, calibrated on the crops of
+#                                           CROP_SHARD (tmf-sim's crop_pilot example, e.g. 256 crops:
+#                                           --frames 256 --seed 3003 --case mixed --centre-jitter 0.2 --scale-jitter 0.2)
 # Each conversion writes its calibration report (all range methods, the one kept) beside the blob.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,11 +31,18 @@ case "${1:-fixtures}" in
     done
     ;;
   weights)
-    dir=${2:?usage: scripts/make-int8.sh weights SHARD_DIR}
+    dir=${2:?usage: scripts/make-int8.sh weights SHARD_DIR [CROP_SHARD]}
     for m in tmf-net-s visual-baseline; do
       $tmf convert --safetensors weights/$m.safetensors --int8 --calib "$dir" \
         --out weights/$m.int8.postcard --report weights/$m.int8.calib.json
     done
+    # The crop pose networks, calibrated on crops (one crop_pilot shard).
+    if [ -n "${3:-}" ]; then
+      for m in tmf-net-s-crop visual-baseline-crop; do
+        $tmf convert --safetensors weights/$m.safetensors --int8 --calib "$3" \
+          --out weights/$m.int8.postcard --report weights/$m.int8.calib.json
+      done
+    fi
     ;;
-  *) echo "usage: scripts/make-int8.sh [fixtures | weights SHARD_DIR]" >&2; exit 2 ;;
+  *) echo "usage: scripts/make-int8.sh [fixtures | weights SHARD_DIR [CROP_SHARD]]" >&2; exit 2 ;;
 esac

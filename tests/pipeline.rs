@@ -8,11 +8,12 @@
 
 use std::path::PathBuf;
 use tmf_host::aligned::AlignedBytes;
-use tmf_nostd::crop::{crop, SENSOR, SENSOR_PIXELS};
+use tmf_nostd::crop::{crop, CropWindow, SENSOR, SENSOR_PIXELS};
 use tmf_nostd::guard::RangeGuard;
-use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
+use tmf_nostd::int8::crop::{Int8CropModel, Int8CropRunState};
+use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineEstimate, PipelineState, SensorFrame};
 use tmf_nostd::pipeline_geometry::crop_for;
-use tmf_nostd::{CropModel, CropRunState, Error, Frame, Model, RunState, IMAGE, PIXELS};
+use tmf_nostd::{CropEstimate, CropModel, CropRunState, Error, Estimate, Frame, Int8Model, Int8RunState, Model, RunState, IMAGE, PIXELS};
 use tmf_sim::{CaseSel, Config, Simulator};
 
 fn blob(path: &str) -> AlignedBytes {
@@ -53,22 +54,21 @@ impl Sensor {
     }
 }
 
-#[test]
-fn each_stage_is_what_its_parts_compute() {
-    let (loc, pose) = (blob("weights/tmf-net-s.f32.postcard"), blob("fixtures/blobs/crop-fusion-random.f32.postcard"));
-    let pipeline = Pipeline::new_checked(loc.as_bytes(), pose.as_bytes()).unwrap();
-    let locator = Model::new_checked(loc.as_bytes()).unwrap();
-    let pose_net = CropModel::new_checked(pose.as_bytes()).unwrap();
-    let mut state = Box::new(PipelineState::new());
-    let (mut rs, mut crs) = (Box::new(RunState::new()), Box::new(CropRunState::new()));
+/// Run `infer` (a pipeline, returning its estimate and the crops it read) on simulator frames with
+/// and without their range, and check each stage against `locate` and `pose` run on their own.
+fn check_stages(
+    mut infer: impl FnMut(&SensorFrame<'_>) -> (PipelineEstimate, Box<[u8; PIXELS]>, Box<[u16; PIXELS]>),
+    mut locate: impl FnMut(&Frame<'_>) -> Estimate,
+    mut pose: impl FnMut(&Frame<'_>, &CropWindow) -> CropEstimate,
+) {
     let mut sized_by_range = 0;
     for index in 0..6 {
         let s = sensor(index);
         for range in [s.range, None] {
-            let est = pipeline.infer(&mut state, &s.frame(range));
+            let (est, crop_v, crop_t) = infer(&s.frame(range));
             // Stage 1: the guarded locator on the binned frame.
             let binned = Frame { visible: &s.binned.0, thermal: &s.binned.1, range_m: range };
-            let want = locator.infer_guarded(&mut rs, &binned, &RangeGuard::DEFAULT);
+            let want = locate(&binned);
             assert_eq!(est.locator, want, "frame {index}");
             // The window: the admitted range, else the locator's distance.
             let admitted = want.flags.range_used.then_some(range).flatten();
@@ -81,12 +81,53 @@ fn each_stage_is_what_its_parts_compute() {
             let (mut cv, mut ct) = (Box::new([0u8; PIXELS]), Box::new([0u16; PIXELS]));
             crop(s.visible.as_slice().try_into().unwrap(), &est.window, &mut cv);
             crop(s.thermal.as_slice().try_into().unwrap(), &est.window, &mut ct);
-            assert!(state.crops().0 == &*cv && state.crops().1 == &*ct, "frame {index}: crop bytes");
-            let p = pose_net.infer(&mut crs, &Frame { visible: &cv, thermal: &ct, range_m: admitted }, &est.window);
+            assert!(crop_v == cv && crop_t == ct, "frame {index}: crop bytes");
+            let p = pose(&Frame { visible: &cv, thermal: &ct, range_m: admitted }, &est.window);
             assert_eq!(est.pose, p, "frame {index}");
         }
     }
     assert!(sized_by_range >= 3, "the range sized only {sized_by_range} crops");
+}
+
+#[test]
+fn each_stage_is_what_its_parts_compute() {
+    let (loc, pose) = (blob("weights/tmf-net-s.f32.postcard"), blob("fixtures/blobs/crop-fusion-random.f32.postcard"));
+    let pipeline = Pipeline::new_checked(loc.as_bytes(), pose.as_bytes()).unwrap();
+    let locator = Model::new_checked(loc.as_bytes()).unwrap();
+    let pose_net = CropModel::new_checked(pose.as_bytes()).unwrap();
+    let mut state = Box::new(PipelineState::new());
+    let (mut rs, mut crs) = (Box::new(RunState::new()), Box::new(CropRunState::new()));
+    check_stages(
+        |f| {
+            let e = pipeline.infer(&mut state, f);
+            (e, Box::new(*state.crops().0), Box::new(*state.crops().1))
+        },
+        |f| locator.infer_guarded(&mut rs, f, &RangeGuard::DEFAULT),
+        |f, w| pose_net.infer(&mut crs, f, w),
+    );
+}
+
+#[test]
+fn the_int8_pipeline_runs_the_same_stages() {
+    let (loc, pose) = (blob("weights/tmf-net-s.int8.postcard"), blob("fixtures/blobs/crop-fusion-random.int8.postcard"));
+    let pipeline = Int8Pipeline::new_checked(loc.as_bytes(), pose.as_bytes()).unwrap();
+    let locator = Int8Model::new_checked(loc.as_bytes()).unwrap();
+    let pose_net = Int8CropModel::new_checked(pose.as_bytes()).unwrap();
+    let mut state = Box::new(Int8PipelineState::new());
+    let (mut rs, mut crs) = (Box::new(Int8RunState::new()), Box::new(Int8CropRunState::new()));
+    check_stages(
+        |f| {
+            let e = pipeline.infer(&mut state, f);
+            (e, Box::new(*state.crops().0), Box::new(*state.crops().1))
+        },
+        |f| locator.infer_guarded(&mut rs, f, &RangeGuard::DEFAULT),
+        |f, w| pose_net.infer(&mut crs, f, w),
+    );
+    // A pair of mixed precisions or modality sets is a typed error.
+    let f32_pose = blob("fixtures/blobs/crop-fusion-random.f32.postcard");
+    assert_eq!(Int8Pipeline::new_checked(loc.as_bytes(), f32_pose.as_bytes()).err(), Some(Error::WrongPrecision));
+    let visual_pose = blob("fixtures/blobs/crop-visual-random.int8.postcard");
+    assert_eq!(Int8Pipeline::new_checked(loc.as_bytes(), visual_pose.as_bytes()).err(), Some(Error::PipelineMismatch));
 }
 
 #[test]

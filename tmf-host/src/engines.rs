@@ -7,7 +7,7 @@ use crate::fixtures::sha256_hex;
 use anyhow::{anyhow, bail};
 use std::path::{Path, PathBuf};
 use tmf_nostd::guard::RangeGuard;
-use tmf_nostd::pipeline::{Pipeline, PipelineEstimate, PipelineState, SensorFrame};
+use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineEstimate, PipelineState, SensorFrame};
 use tmf_nostd::{AttentionObserver, Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState};
 
 /// The two shipped models: (report name, file stem).
@@ -113,7 +113,7 @@ pub fn discover(dir: &Path) -> anyhow::Result<Vec<Engine>> {
 pub struct PipelineEngine {
     /// `fusion` or `baseline`.
     pub model: &'static str,
-    /// `f32` (the int8 crop pose network is not built yet).
+    /// `f32` or `int8` (both networks in that precision).
     pub precision: &'static str,
     /// The locator blob.
     pub locator_path: PathBuf,
@@ -121,18 +121,28 @@ pub struct PipelineEngine {
     pub pose_path: PathBuf,
     /// SHA-256 of the crop pose network blob (the locator's is its [`Engine`]'s).
     pub pose_sha256: String,
-    pipeline: Pipeline<'static>,
+    pipeline: Pipelines,
+}
+
+/// The flight crate's pipeline of either precision.
+enum Pipelines {
+    F32(Pipeline<'static>),
+    Int8(Int8Pipeline<'static>),
 }
 
 impl PipelineEngine {
-    /// Load and bind a locator blob and a crop pose network blob (f32).
-    pub fn load(model: &'static str, locator: &Path, pose: &Path) -> anyhow::Result<Self> {
+    /// Load and bind a locator blob and a crop pose network blob, both of `precision`.
+    pub fn load(model: &'static str, precision: &'static str, locator: &Path, pose: &Path) -> anyhow::Result<Self> {
         let (locator_bytes, pose_bytes) = (leak(locator)?, leak(pose)?);
-        let pipeline = Pipeline::new_checked(locator_bytes, pose_bytes)
-            .map_err(|e| anyhow!("pipeline of locator {} and pose network {}: {e}", locator.display(), pose.display()))?;
+        let context = |e: tmf_nostd::Error| anyhow!("pipeline of locator {} and pose network {}: {e}", locator.display(), pose.display());
+        let pipeline = match precision {
+            "f32" => Pipelines::F32(Pipeline::new_checked(locator_bytes, pose_bytes).map_err(context)?),
+            "int8" => Pipelines::Int8(Int8Pipeline::new_checked(locator_bytes, pose_bytes).map_err(context)?),
+            other => bail!("pose network {}: no {other} pipeline in this build", pose.display()),
+        };
         Ok(PipelineEngine {
             model,
-            precision: "f32",
+            precision,
             locator_path: locator.to_path_buf(),
             pose_path: pose.to_path_buf(),
             pose_sha256: sha256_hex(pose_bytes),
@@ -142,30 +152,38 @@ impl PipelineEngine {
 
     /// Which sensors the pipeline consumes (the visual baseline ignores the range).
     pub fn modalities(&self) -> ModalitySet {
-        self.pipeline.modalities()
+        match &self.pipeline {
+            Pipelines::F32(p) => p.modalities(),
+            Pipelines::Int8(p) => p.modalities(),
+        }
     }
 
     /// Run one sensor frame (a fresh state per call keeps engines shareable across threads).
     pub fn estimate(&self, frame: &SensorFrame<'_>) -> PipelineEstimate {
-        self.pipeline.infer(&mut Box::new(PipelineState::new()), frame)
+        match &self.pipeline {
+            Pipelines::F32(p) => p.infer(&mut Box::new(PipelineState::new()), frame),
+            Pipelines::Int8(p) => p.infer(&mut Box::new(Int8PipelineState::new()), frame),
+        }
     }
 }
 
-/// The pipelines of `dir`: none when it holds no crop pose network; otherwise both models', each
-/// locator the model's full-frame f32 blob.
+/// The pipelines of `dir`: per precision, none when it holds no crop pose network of that
+/// precision; otherwise both models', each locator the model's full-frame blob of the same
+/// precision (f32 first, as [`PRECISIONS`]).
 pub fn discover_pipelines(dir: &Path) -> anyhow::Result<Vec<PipelineEngine>> {
-    let pose = |stem: &str| dir.join(format!("{stem}{CROP_SUFFIX}.f32.postcard"));
-    if MODELS.iter().all(|(_, stem)| !pose(stem).exists()) {
-        return Ok(Vec::new());
-    }
-    MODELS
-        .iter()
-        .map(|(m, stem)| {
+    let mut out = Vec::new();
+    for precision in PRECISIONS {
+        let pose = |stem: &str| dir.join(format!("{stem}{CROP_SUFFIX}.{precision}.postcard"));
+        if MODELS.iter().all(|(_, stem)| !pose(stem).exists()) {
+            continue;
+        }
+        for (m, stem) in MODELS {
             let p = pose(stem);
             if !p.exists() {
-                bail!("weights {}: missing (needed beside the other crop pose network)", p.display());
+                bail!("weights {}: missing (needed beside the other {precision} crop pose network)", p.display());
             }
-            PipelineEngine::load(m, &dir.join(format!("{stem}.f32.postcard")), &p)
-        })
-        .collect()
+            out.push(PipelineEngine::load(m, precision, &dir.join(format!("{stem}.{precision}.postcard")), &p)?);
+        }
+    }
+    Ok(out)
 }

@@ -71,6 +71,11 @@ impl Int8CropRunState {
         }
     }
 
+    /// The integer encoder's memory (the int8 pipeline's locator runs in it).
+    pub(crate) fn encoder(&mut self) -> &mut Int8RunState {
+        &mut self.enc
+    }
+
     /// The integer (Q16) head outputs of the last pass: the 22 keypoint coordinates, then the 4
     /// tie-break logits. What tier 3 compares bit for bit.
     pub fn head_q16(&self) -> [i32; CROP_HEAD_OUTPUTS] {
