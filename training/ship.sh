@@ -35,6 +35,14 @@ if [ "${1:-}" = --crop ]; then
     (cd training && "$py" pilot_crops.py --variant "$variant" --train "$train" --val "$val" --out "$run" --export "../weights/$stem.safetensors")
     finish "$stem" "$py"
   done
+  # Their int8 blobs, when a crop calibration shard is named (CROP_CALIB=data/calib-crops/shard-00000.safetensors;
+  # scripts/make-int8.sh says how it is made).
+  if [ -n "${CROP_CALIB:-}" ]; then
+    for stem in tmf-net-s-crop visual-baseline-crop; do
+      ./target/release/tmf convert --safetensors "weights/$stem.safetensors" --int8 --calib "$CROP_CALIB" \
+        --out "weights/$stem.int8.postcard" --report "weights/$stem.int8.calib.json"
+    done
+  fi
   # The shipped networks' golden tiers: PyTorch (tier 1, on the synthetic cases plus real crops of
   # the fusion run's validation shard) and the crate's frozen bits (tier 2).
   val=$("$py" -c 'import json, sys; print(json.load(open(sys.argv[1]))["val"])' "$fusion/args.json")

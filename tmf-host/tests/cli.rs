@@ -193,6 +193,17 @@ fn infer_runs_the_pipeline_on_sensor_frames() {
     fails_with(&["infer", "--weights", &locator, "--pose", &pose, "--visible", &im.visible, "--thermal", &im.thermal, "--no-range"], "expected 512x512 pixels, got 128x128");
     let visual = root().join("weights/visual-baseline.f32.postcard").display().to_string();
     fails_with(&["infer", "--weights", &visual, "--pose", &pose, "--visible", &v, "--thermal", &t, "--no-range"], "different modality sets");
+    // An int8 locator runs the int8 pipeline, with the same bits as the library; an f32 pose
+    // network beside it is refused.
+    use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState};
+    let locator8 = root().join("weights/tmf-net-s.int8.postcard").display().to_string();
+    let pose8 = root().join("fixtures/blobs/crop-fusion-random.int8.postcard").display().to_string();
+    let j = json(&tmf(&["infer", "--weights", &locator8, "--pose", &pose8, "--visible", &v, "--thermal", &t, "--range", "9.25"]));
+    let (lb, pb) = (tmf_host::aligned::AlignedBytes::read(Path::new(&locator8)).unwrap(), tmf_host::aligned::AlignedBytes::read(Path::new(&pose8)).unwrap());
+    let e = Int8Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap().infer(&mut Box::new(Int8PipelineState::new()), &frame);
+    let t_m: Vec<f32> = j["t_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+    assert_eq!(t_m, [e.pose.translation_m.x, e.pose.translation_m.y, e.pose.translation_m.z]);
+    fails_with(&["infer", "--weights", &locator8, "--pose", &pose, "--visible", &v, "--thermal", &t, "--no-range"], "precision");
 }
 
 #[test]
