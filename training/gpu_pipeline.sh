@@ -9,7 +9,7 @@
 #   There:  (device tool, carry target/release/examples/crop_pilot)
 #           OUT=$OUT bash training/gpu_pipeline.sh MINUTES [TRAIN_FRAMES]
 #   Back:   copy $OUT/pilot-{fusion,visual} to runs/, then training/ship.sh --crop runs/pilot-fusion runs/pilot-visual
-#           (the shards named in args.json are the GPU's; make them here with the same commands to export)
+#           (export reads no shards: the checkpoints carry their normalisation)
 #
 # DEVICE=cpu runs the same on this CPU (a smoke test: `DEVICE=cpu OUT=/tmp/g bash training/gpu_pipeline.sh 0.2 400`).
 # Nothing depends on it: pilot_crops.py trains the same networks on this CPU (training/README.md).
@@ -21,6 +21,7 @@ device=${DEVICE:-cuda}
 sim=target/release/examples/crop_pilot
 [ -x "$sim" ] || { echo "gpu_pipeline.sh: $sim missing (build it here and carry it)" >&2; exit 1; }
 out=${OUT:?set OUT}
+mkdir -p "$out"
 data=${DATA:-$(mktemp -d)}
 jitter=(--case mixed --centre-jitter 0.2 --scale-jitter 0.2)
 # Seeds as on the CPU: train 1101, validation 2102 (the evaluation seeds are never used).
@@ -32,11 +33,12 @@ else
   gpu=(--threads 1)
 fi
 pids=()
-for pair in fusion:fusion kpconv:visual; do
-  variant=${pair%%:*}; name=${pair#*:}
-  init=training/pilot/$name-ab/checkpoint.pt  # the latest checkpoints (training/README.md, "Fine-tuning on twice the crops")
+# The latest checkpoint of each line (training/README.md): fusion with the quarter-turn
+# augmentation it was measured to gain from, visual the 128 000-crop fine-tune.
+for run in fusion:fusion:fusion-rot90:--rot90 kpconv:visual:visual-ab:; do
+  IFS=: read -r variant name ckpt extra <<< "$run"
   python3 training/pilot_crops.py --variant "$variant" --train "$data/train" --val "$data/val" \
-    --out "$out/pilot-$name" --minutes "$minutes" --init "$init" "${gpu[@]}" > "$out/pilot-$name.log" 2>&1 &
+    --out "$out/pilot-$name" --minutes "$minutes" --init "training/pilot/$ckpt/checkpoint.pt" $extra "${gpu[@]}" > "$out/pilot-$name.log" 2>&1 &
   pids+=($!)
 done
 status=0

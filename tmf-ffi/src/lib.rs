@@ -56,7 +56,8 @@
 //! [`tmf_pipeline_load`] binds a locator blob (a full-frame network) and a crop pose network blob
 //! into a [`tmf_pipeline`]; [`tmf_pipeline_infer`] runs locate → crop → estimate on 512×512 sensor
 //! frames ([`tmf_sensor_frame`]) with a [`tmf_pipeline_state`] ([`TMF_PIPELINE_STATE_BYTES`]) into a
-//! [`tmf_pipeline_estimate`]. f32 only (the int8 crop pose network is not built yet).
+//! [`tmf_pipeline_estimate`]. f32 only (the crate's int8 pipeline, `tmf_nostd::pipeline::Int8Pipeline`,
+//! is not bound here yet).
 //!
 //! ## Unsafe
 //!
