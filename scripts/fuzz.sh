@@ -32,13 +32,16 @@ if [ "$target" = blob_loader ]; then
     set -- -max_len=1300000 "$@"
 elif [ "$target" = pipeline ]; then
     # Input layout (fuzz_targets/pipeline.rs): mode byte; inference: range bits, presence, pixels;
-    # loader (mode 2): a blob.
-    for mode in 0 1; do
+    # loader (mode 2, int8 6): a blob. Modes 4 and 5 run the int8 pipelines.
+    for mode in 0 1 4 5; do
         printf "\\x0$mode\\x00\\x00\\x10\\x41\\x01\\x80\\x40\\x20\\x10" > "$scratch/frame-$mode"
         printf "\\x0$mode\\x00\\x00\\xc0\\x7f\\x01\\xff\\x00" > "$scratch/nan-$mode"
     done
     for b in fixtures/blobs/crop-*.f32.postcard weights/*-crop.f32.postcard; do
         { printf "\\x02"; cat "$b"; } > "$scratch/loader-$(basename "$b")"
+    done
+    for b in fixtures/blobs/crop-*.int8.postcard weights/*-crop.int8.postcard; do
+        { printf "\\x06"; cat "$b"; } > "$scratch/loader-$(basename "$b")"
     done
     seeds=("$scratch")
     set -- -max_len=1300000 "$@"
