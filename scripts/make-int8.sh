@@ -29,6 +29,15 @@ case "${1:-fixtures}" in
       $py training/int8_ref.py --blob fixtures/blobs/$m-random.int8.postcard \
         --tier1 fixtures/tier1/$m.safetensors --write fixtures/tier3/$m.safetensors
     done
+    # The int8 pipelines' tier 3 (the shipped int8 locators with the fixture crop pose networks) on
+    # six simulator sensor frames.
+    frames=$(mktemp -d)
+    $tmf simulate --out "$frames" --frames 6 --seed 31 --case mixed
+    for m in fusion visual; do
+      PYTHONPATH=training $py training/pipeline_ref.py --frames "$frames/shard-00000.safetensors" --int8 \
+        --out fixtures/tier3/pipeline-$m.safetensors --modalities $m
+    done
+    rm -rf "$frames"
     ;;
   weights)
     dir=${2:?usage: scripts/make-int8.sh weights SHARD_DIR [CROP_SHARD]}

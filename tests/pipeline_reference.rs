@@ -10,12 +10,16 @@
 //! decision and the window exactly, except where the reference lies within `MARGIN` of a rounding
 //! boundary (its f64 locator output and the crate's f32 one differ by ~1e-6); the crop bytes through
 //! their SHA-256. Regenerate: the commands in `training/pipeline_ref.py`.
+//!
+//! The int8 pipeline has the same fixture in tier 3 (`fixtures/tier3/pipeline-*.safetensors`,
+//! `pipeline_ref.py --int8`: both stages by the numpy integer reference `int8_ref.py`): there the
+//! head outputs must match bit for bit.
 
 use std::path::PathBuf;
 use tmf_host::aligned::AlignedBytes;
 use tmf_host::fixtures::{sha256_hex, TIER1_TOLERANCE};
 use tmf_nostd::crop::{SENSOR, SENSOR_PIXELS};
-use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
+use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineEstimate, PipelineState, SensorFrame};
 use tmf_sim::{CaseSel, Config, Simulator};
 
 /// Rounding margin (px, m) under which the window or the guard decision may legitimately differ.
@@ -44,8 +48,19 @@ fn max_err(a: &[f32], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(&x, &y)| (f64::from(x) - y).abs()).fold(0.0, f64::max)
 }
 
-fn check(modalities: &str, locator: &str, pose: &str) {
-    let bytes = std::fs::read(root().join(format!("fixtures/tier1/pipeline-{modalities}.safetensors"))).unwrap();
+/// Which pipeline a fixture is for: f32 (tier 1, within [`TIER1_TOLERANCE`]) or int8 (tier 3, exact).
+#[derive(Clone, Copy, PartialEq)]
+enum Precision {
+    F32,
+    Int8,
+}
+
+fn check(modalities: &str, locator: &str, pose: &str, precision: Precision) {
+    let (tier, tolerance) = match precision {
+        Precision::F32 => ("tier1", TIER1_TOLERANCE),
+        Precision::Int8 => ("tier3", 0.0),
+    };
+    let bytes = std::fs::read(root().join(format!("fixtures/{tier}/pipeline-{modalities}.safetensors"))).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let meta = meta.metadata().clone().unwrap();
@@ -58,9 +73,30 @@ fn check(modalities: &str, locator: &str, pose: &str) {
     let used = st.tensor("range_used").unwrap().data().to_vec();
     let windows: Vec<i32> = st.tensor("window").unwrap().data().chunks_exact(4).map(|b| i32::from_le_bytes(b.try_into().unwrap())).collect();
     let (lb, pb) = (AlignedBytes::read(&root().join(locator)).unwrap(), AlignedBytes::read(&root().join(pose)).unwrap());
-    let pipeline = Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap();
+    if precision == Precision::Int8 {
+        assert_eq!(meta["locator_sha256"], sha256_hex(lb.as_bytes()), "tier 3 was made for another locator blob");
+        assert_eq!(meta["pose_sha256"], sha256_hex(pb.as_bytes()), "tier 3 was made for another pose blob");
+    }
+    // One pass and the crops it read.
+    let mut run: Box<dyn FnMut(&SensorFrame<'_>) -> (PipelineEstimate, Vec<u8>)> = match precision {
+        Precision::F32 => {
+            let p = Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap();
+            let mut state = Box::new(PipelineState::new());
+            Box::new(move |f| {
+                let e = p.infer(&mut state, f);
+                (e, crop_bytes(state.crops()))
+            })
+        }
+        Precision::Int8 => {
+            let p = Int8Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap();
+            let mut state = Box::new(Int8PipelineState::new());
+            Box::new(move |f| {
+                let e = p.infer(&mut state, f);
+                (e, crop_bytes(state.crops()))
+            })
+        }
+    };
     let sim = Simulator::new(Config::new(CaseSel::Mixed));
-    let mut state = Box::new(PipelineState::new());
     let (mut worst_loc, mut worst_pose, mut compared) = (0.0f64, 0.0f64, 0);
     for (i, c) in cases.iter().enumerate() {
         let name = c["name"].as_str().unwrap();
@@ -76,7 +112,7 @@ fn check(modalities: &str, locator: &str, pose: &str) {
             thermal: <&[u16; SENSOR_PIXELS]>::try_from(tir.as_slice()).unwrap(),
             range_m,
         };
-        let e = pipeline.infer(&mut state, &frame);
+        let (e, crops) = run(&frame);
         // Stage 1: the guarded locator.
         if gm[i] > MARGIN {
             assert_eq!(e.locator.flags.range_used, used[i] != 0, "{name}: range decision");
@@ -98,21 +134,31 @@ fn check(modalities: &str, locator: &str, pose: &str) {
         if got != want {
             continue;
         }
-        let (cv, ct) = state.crops();
-        let mut crop_bytes = cv.to_vec();
-        crop_bytes.extend(ct.iter().flat_map(|v| v.to_le_bytes()));
-        assert_eq!(sha256_hex(&crop_bytes), c["crop_sha256"].as_str().unwrap(), "{name}: crop bytes");
+        assert_eq!(sha256_hex(&crops), c["crop_sha256"].as_str().unwrap(), "{name}: crop bytes");
         worst_pose = worst_pose.max(max_err(&e.pose.raw.keypoints, &kp[22 * i..22 * i + 22])).max(max_err(&e.pose.raw.tie_break, &tie[4 * i..4 * i + 4]));
         compared += 1;
     }
-    eprintln!("pipeline-{modalities}: {compared}/{} cases compared end to end; max |crate − reference| locator {worst_loc:.2e}, pose {worst_pose:.2e}", cases.len());
-    assert!(worst_loc <= TIER1_TOLERANCE && worst_pose <= TIER1_TOLERANCE, "{modalities}: {worst_loc} / {worst_pose}");
+    eprintln!("{tier} pipeline-{modalities}: {compared}/{} cases compared end to end; max |crate − reference| locator {worst_loc:.2e}, pose {worst_pose:.2e}", cases.len());
+    assert!(worst_loc <= tolerance && worst_pose <= tolerance, "{tier} {modalities}: {worst_loc} / {worst_pose}");
     assert!(compared + 1 >= cases.len(), "{modalities}: only {compared} of {} cases compared", cases.len());
+}
+
+/// The crop the pose network read, visible then thermal (little-endian), as the fixture hashes it.
+fn crop_bytes((cv, ct): (&[u8; tmf_nostd::PIXELS], &[u16; tmf_nostd::PIXELS])) -> Vec<u8> {
+    let mut b = cv.to_vec();
+    b.extend(ct.iter().flat_map(|v| v.to_le_bytes()));
+    b
 }
 
 #[test]
 fn the_fusion_pipeline_matches_its_reference() {
-    check("fusion", "weights/tmf-net-s.f32.postcard", "fixtures/blobs/crop-fusion-random.f32.postcard");
+    check("fusion", "weights/tmf-net-s.f32.postcard", "fixtures/blobs/crop-fusion-random.f32.postcard", Precision::F32);
+}
+
+#[test]
+fn the_int8_pipelines_match_their_reference_bit_for_bit() {
+    check("fusion", "weights/tmf-net-s.int8.postcard", "fixtures/blobs/crop-fusion-random.int8.postcard", Precision::Int8);
+    check("visual", "weights/visual-baseline.int8.postcard", "fixtures/blobs/crop-visual-random.int8.postcard", Precision::Int8);
 }
 
 #[test]
@@ -122,7 +168,7 @@ fn the_visual_pipeline_matches_its_reference() {
     let st = std::fs::read(root().join("fixtures/models/crop-visual-random.safetensors")).unwrap();
     let blob = dir.join("crop-visual-random.f32.postcard");
     std::fs::write(&blob, tmf_host::convert::safetensors_to_blob(&st).unwrap()).unwrap();
-    check("visual", "weights/visual-baseline.f32.postcard", blob.to_str().unwrap());
+    check("visual", "weights/visual-baseline.f32.postcard", blob.to_str().unwrap(), Precision::F32);
     let _ = std::fs::remove_dir_all(dir);
 }
 

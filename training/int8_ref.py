@@ -312,6 +312,8 @@ def check(tier3_dir):
 
         with safe_open(f, framework="np") as h:
             meta = h.metadata()
+        if meta.get("stage") == "pipeline":
+            continue  # the int8 pipeline's tier 3: re-checked by `pipeline_ref.py --int8 --check`
         blob = meta["blob"]
         assert hashlib.sha256(open(blob, "rb").read()).hexdigest() == meta["blob_sha256"], f"{f}: blob changed"
         d = load_file(f)
