@@ -133,6 +133,28 @@ fn eval_runs_the_pipelines_beside_the_networks() {
 }
 
 #[test]
+fn int8_pipelines_run_when_their_blobs_are_present() {
+    let dir = pipeline_weights();
+    for (src, dst) in [("fusion-random", "tmf-net-s"), ("visual-random", "visual-baseline")] {
+        std::fs::copy(root().join(format!("fixtures/blobs/{src}.int8.postcard")), dir.path().join(format!("{dst}.int8.postcard"))).unwrap();
+        std::fs::copy(root().join(format!("fixtures/blobs/crop-{src}.int8.postcard")), dir.path().join(format!("{dst}-crop.int8.postcard"))).unwrap();
+    }
+    let pipelines = discover_pipelines(dir.path()).unwrap();
+    let kinds: Vec<_> = pipelines.iter().map(|p| (p.model, p.precision)).collect();
+    assert_eq!(kinds, [("fusion", "f32"), ("baseline", "f32"), ("fusion", "int8"), ("baseline", "int8")]);
+    let opt = Options { seed: 3, frames: 1, cycle_frames: 1 };
+    let r = evaluate(&discover(dir.path()).unwrap(), &pipelines, &opt).unwrap();
+    let j = json(&r, &opt);
+    for model in ["fusion", "baseline"] {
+        assert!(j["pipeline"]["cases"]["A"][model]["int8"]["t_err_m"].is_number(), "pipeline.A.{model}.int8");
+    }
+    // An int8 crop pose network without its int8 locator is named.
+    std::fs::remove_file(dir.path().join("tmf-net-s.int8.postcard")).unwrap();
+    let err = discover_pipelines(dir.path()).err().unwrap().to_string();
+    assert!(err.contains("tmf-net-s.int8.postcard"), "{err}");
+}
+
+#[test]
 fn a_lone_crop_pose_network_is_named() {
     let dir = pipeline_weights();
     std::fs::remove_file(dir.path().join("visual-baseline-crop.f32.postcard")).unwrap();

@@ -14,13 +14,13 @@ fn root() -> PathBuf {
 #[test]
 fn a_short_sequence_is_flown_both_ways_and_reported() {
     let pipelines = discover_pipelines(&root().join("weights")).unwrap();
-    assert_eq!(pipelines.len(), 2, "the shipped weights hold both crop pose networks");
+    assert_eq!(pipelines.len(), 4, "the shipped weights hold both crop pose networks in f32 and int8");
     let opt = TrackOptions { seed: 3, sequences: 1, sequence: SequenceConfig { frames: 40, ..SequenceConfig::default() }, config: TrackConfig::DEFAULT };
     let (results, views) = evaluate(&pipelines, &opt).unwrap();
     let out = std::env::temp_dir().join(format!("tmf-track-eval-{}", std::process::id()));
     write(&results, &views, 1.0, &out).unwrap();
     let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("track.json")).unwrap()).unwrap();
-    for name in ["fusion_pipeline_f32", "baseline_pipeline_f32"] {
+    for name in ["fusion_pipeline_f32", "baseline_pipeline_f32", "fusion_pipeline_int8", "baseline_pipeline_int8"] {
         let p = &json["pipelines"][name];
         for key in ["t_err_m", "rot_err_deg", "t_err_null_m", "lock_rate"] {
             assert!(p["frame_by_frame"].get(key).is_some() && p["tracked"].get(key).is_some(), "{name}.{key}");
