@@ -31,9 +31,11 @@
  * status codes 200–201); 3 — status code 202 (`TMF_ERR_BLOB_WRONG_STAGE`: a crop pose network
  * blob, blob format version 2); 4 — the locate → crop → estimate pipeline (`tmf_pipeline_*`,
  * `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203); 5 — the tracking filter
- * (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204). The layouts of 1–4 are unchanged.
+ * (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204); 6 — `tmf_pipeline_load` also
+ * binds a pair of int8 blobs (the int8 pipeline; `tmf_pipeline_state` serves both). The layouts of
+ * 1–5 are unchanged.
  */
-#define TMF_ABI_VERSION 5
+#define TMF_ABI_VERSION 6
 
 /**
  * Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
@@ -101,7 +103,8 @@
 
 /**
  * Size in bytes of [`tmf_pipeline_state`]: all working memory of one pipeline pass (the binned
- * frames, then the crops, and both networks' activations).
+ * frames, then the crops, and both networks' activations), of either precision (the larger: the
+ * f32 one; an int8 pass uses its first 96 980 B).
  */
 #define TMF_PIPELINE_STATE_BYTES 202144
 
@@ -1000,14 +1003,17 @@ tmf_status tmf_infer(const struct tmf_model *model,
                      struct tmf_estimate *out);
 
 /**
- * Validate a locator blob (a full-frame network, f32) and a crop pose network blob (f32) of the
- * same modality set, and bind `pipeline` to them, with the shipped contention guard. Each blob is
- * checked as [`tmf_model_load`] checks one (layout, shapes, every CRC); do it once at start-up.
+ * Validate a locator blob (a full-frame network) and a crop pose network blob of the same
+ * modality set and precision, and bind `pipeline` to them, with the shipped contention guard. The
+ * locator's precision (f32 or int8) picks the pipeline. Each blob is checked as [`tmf_model_load`]
+ * checks one (layout, shapes, every CRC, an int8 blob's quantisation parameters); do it once at
+ * start-up.
  *
  * On success `*pipeline` is loaded; on failure it is left as it was and the code says why:
  * `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED` (`pipeline`), `TMF_ERR_BLOB_TOO_LARGE`, a
- * `TMF_ERR_BLOB_*` code for the blob `detail->blob` names (`TMF_ERR_BLOB_WRONG_PRECISION` for an
- * int8 blob, `TMF_ERR_BLOB_WRONG_STAGE` for a blob of the other network), or
+ * `TMF_ERR_BLOB_*` code for the blob `detail->blob` names (`TMF_ERR_BLOB_WRONG_PRECISION` for a
+ * pose network of the other precision than the locator, `TMF_ERR_BLOB_WRONG_STAGE` for a blob of
+ * the other network), or
  * `TMF_ERR_PIPELINE_MISMATCH`. `detail` may be NULL; otherwise it is always written.
  *
  * # Safety

@@ -56,8 +56,8 @@
 //! [`tmf_pipeline_load`] binds a locator blob (a full-frame network) and a crop pose network blob
 //! into a [`tmf_pipeline`]; [`tmf_pipeline_infer`] runs locate → crop → estimate on 512×512 sensor
 //! frames ([`tmf_sensor_frame`]) with a [`tmf_pipeline_state`] ([`TMF_PIPELINE_STATE_BYTES`]) into a
-//! [`tmf_pipeline_estimate`]. f32 only (the crate's int8 pipeline, `tmf_nostd::pipeline::Int8Pipeline`,
-//! is not bound here yet).
+//! [`tmf_pipeline_estimate`], in either precision: the locator blob's precision picks the pipeline
+//! (`tmf_nostd::pipeline::Pipeline` or `Int8Pipeline`), and the pose network must be of the same.
 //!
 //! ## Unsafe
 //!
@@ -83,7 +83,8 @@ use core::ffi::c_char;
 use core::mem::{align_of, size_of};
 use tmf_nostd::blob::Precision;
 use tmf_nostd::crop::SENSOR_PIXELS;
-use tmf_nostd::pipeline::{Pipeline, PipelineEstimate, PipelineState, SensorFrame};
+use tmf_nostd::int8::crop::Int8CropModel;
+use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineEstimate, PipelineState, SensorFrame};
 use tmf_nostd::track::{Health, PoseMeasurement, TrackConfig, TrackInput, Tracker, Verdict};
 use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState, PIXELS};
 
@@ -95,8 +96,10 @@ use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, Ru
 /// status codes 200–201); 3 — status code 202 (`TMF_ERR_BLOB_WRONG_STAGE`: a crop pose network
 /// blob, blob format version 2); 4 — the locate → crop → estimate pipeline (`tmf_pipeline_*`,
 /// `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203); 5 — the tracking filter
-/// (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204). The layouts of 1–4 are unchanged.
-pub const TMF_ABI_VERSION: u32 = 5;
+/// (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204); 6 — `tmf_pipeline_load` also
+/// binds a pair of int8 blobs (the int8 pipeline; `tmf_pipeline_state` serves both). The layouts of
+/// 1–5 are unchanged.
+pub const TMF_ABI_VERSION: u32 = 6;
 
 /// Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
 pub const TMF_IMAGE_SIDE: usize = 128;
@@ -139,7 +142,8 @@ pub const TMF_PIPELINE_BYTES: usize = 4096;
 pub const TMF_PIPELINE_ALIGN: usize = 8;
 
 /// Size in bytes of [`tmf_pipeline_state`]: all working memory of one pipeline pass (the binned
-/// frames, then the crops, and both networks' activations).
+/// frames, then the crops, and both networks' activations), of either precision (the larger: the
+/// f32 one; an int8 pass uses its first 96 980 B).
 pub const TMF_PIPELINE_STATE_BYTES: usize = 202144;
 
 /// Alignment in bytes of [`tmf_pipeline_state`].
@@ -178,8 +182,10 @@ const _: () = assert!(size_of::<Loaded>() <= size_of::<tmf_model>());
 const _: () = assert!(align_of::<Loaded>() <= align_of::<tmf_model>());
 const _: () = assert!(TMF_TENSOR_NAME_BYTES == 32 + 1);
 const _: () = assert!(TMF_SENSOR_SIDE == tmf_nostd::crop::SENSOR && TMF_SENSOR_PIXELS == SENSOR_PIXELS);
-const _: () = assert!(TMF_PIPELINE_STATE_BYTES == PipelineState::BYTES);
+const _: () = assert!(TMF_PIPELINE_STATE_BYTES == max(PipelineState::BYTES, Int8PipelineState::BYTES));
 const _: () = assert!(size_of::<tmf_pipeline_state>() == size_of::<PipelineState>());
+const _: () = assert!(size_of::<tmf_pipeline_state>() >= size_of::<Int8PipelineState>());
+const _: () = assert!(align_of::<tmf_pipeline_state>() >= align_of::<Int8PipelineState>());
 const _: () = assert!(align_of::<tmf_pipeline_state>() == TMF_PIPELINE_STATE_ALIGN);
 const _: () = assert!(align_of::<tmf_pipeline_state>() >= align_of::<PipelineState>());
 const _: () = assert!(size_of::<tmf_pipeline>() == TMF_PIPELINE_BYTES);
@@ -903,20 +909,29 @@ pub struct tmf_pipeline_load_detail {
 struct LoadedPipeline {
     magic: u64,
     // 'static is the caller's promise in `tmf_pipeline_load` (both blobs outlive every use).
-    pipeline: Pipeline<'static>,
+    pipeline: AnyPipeline,
+}
+
+/// A bound pipeline of either precision.
+enum AnyPipeline {
+    F32(Pipeline<'static>),
+    Int8(Int8Pipeline<'static>),
 }
 
 /// "TMF_PIPE" in ASCII.
 const PIPELINE_LOADED: u64 = u64::from_le_bytes(*b"TMF_PIPE");
 
-/// Validate a locator blob (a full-frame network, f32) and a crop pose network blob (f32) of the
-/// same modality set, and bind `pipeline` to them, with the shipped contention guard. Each blob is
-/// checked as [`tmf_model_load`] checks one (layout, shapes, every CRC); do it once at start-up.
+/// Validate a locator blob (a full-frame network) and a crop pose network blob of the same
+/// modality set and precision, and bind `pipeline` to them, with the shipped contention guard. The
+/// locator's precision (f32 or int8) picks the pipeline. Each blob is checked as [`tmf_model_load`]
+/// checks one (layout, shapes, every CRC, an int8 blob's quantisation parameters); do it once at
+/// start-up.
 ///
 /// On success `*pipeline` is loaded; on failure it is left as it was and the code says why:
 /// `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED` (`pipeline`), `TMF_ERR_BLOB_TOO_LARGE`, a
-/// `TMF_ERR_BLOB_*` code for the blob `detail->blob` names (`TMF_ERR_BLOB_WRONG_PRECISION` for an
-/// int8 blob, `TMF_ERR_BLOB_WRONG_STAGE` for a blob of the other network), or
+/// `TMF_ERR_BLOB_*` code for the blob `detail->blob` names (`TMF_ERR_BLOB_WRONG_PRECISION` for a
+/// pose network of the other precision than the locator, `TMF_ERR_BLOB_WRONG_STAGE` for a blob of
+/// the other network), or
 /// `TMF_ERR_PIPELINE_MISMATCH`. `detail` may be NULL; otherwise it is always written.
 ///
 /// # Safety
@@ -962,15 +977,33 @@ fn load_pipeline(pipeline: *mut tmf_pipeline, locator: *const u8, locator_len: u
         let (status, detail) = blob_status(&e);
         (status, tmf_pipeline_load_detail { blob, detail })
     };
-    let locator = match Model::new_checked(locator) {
-        Ok(m) => m,
+    let guard = tmf_nostd::guard::RangeGuard::DEFAULT;
+    let int8 = match tmf_nostd::blob::Blob::parse(locator) {
+        Ok(b) => b.precision() == Precision::Int8,
         Err(e) => return failed(1, e),
     };
-    let pose = match tmf_nostd::CropModel::new_checked(pose) {
-        Ok(m) => m,
-        Err(e) => return failed(2, e),
+    let bound = if int8 {
+        let locator = match Int8Model::new_checked(locator) {
+            Ok(m) => m,
+            Err(e) => return failed(1, e),
+        };
+        let pose = match Int8CropModel::new_checked(pose) {
+            Ok(m) => m,
+            Err(e) => return failed(2, e),
+        };
+        Int8Pipeline::new(locator, pose, guard).map(AnyPipeline::Int8)
+    } else {
+        let locator = match Model::new_checked(locator) {
+            Ok(m) => m,
+            Err(e) => return failed(1, e),
+        };
+        let pose = match tmf_nostd::CropModel::new_checked(pose) {
+            Ok(m) => m,
+            Err(e) => return failed(2, e),
+        };
+        Pipeline::new(locator, pose, guard).map(AnyPipeline::F32)
     };
-    match Pipeline::new(locator, pose, tmf_nostd::guard::RangeGuard::DEFAULT) {
+    match bound {
         Ok(p) => {
             // SAFETY: `pipeline` is non-null, aligned (checked) and writable (precondition);
             // `LoadedPipeline` fits the storage's size and alignment (const asserts).
@@ -1084,12 +1117,23 @@ pub unsafe extern "C" fn tmf_pipeline_infer(
     // SAFETY: non-null and 2-byte aligned (checked), `SENSOR_PIXELS` readable `u16`s not written
     // during the call (precondition); every bit pattern is a valid `u16`.
     let thermal = unsafe { &*f.thermal.cast::<[u16; SENSOR_PIXELS]>() };
-    // SAFETY: non-null and aligned (checked); the storage has `PipelineState`'s size and at least
-    // its alignment (const asserts); initialised or zeroed (precondition), and `PipelineState` is
-    // only integer and f32 arrays, for which any initialised bytes are valid. Exclusive: no other
-    // call uses it (precondition) and it overlaps nothing else this call touches (checked).
-    let run = unsafe { &mut *state.cast::<PipelineState>() };
-    let e = p.infer(run, &SensorFrame { visible, thermal, range_m });
+    let sensor = SensorFrame { visible, thermal, range_m };
+    let e = match p {
+        AnyPipeline::F32(p) => {
+            // SAFETY: non-null and aligned (checked); the storage has `PipelineState`'s size and at
+            // least its alignment (const asserts); initialised or zeroed (precondition), and
+            // `PipelineState` is only integer and f32 arrays, for which any initialised bytes are
+            // valid. Exclusive: no other call uses it (precondition) and it overlaps nothing else
+            // this call touches (checked).
+            p.infer(unsafe { &mut *state.cast::<PipelineState>() }, &sensor)
+        }
+        AnyPipeline::Int8(p) => {
+            // SAFETY: as for f32: the storage is at least `Int8PipelineState`'s size and alignment
+            // (const asserts), which is only integer arrays (any initialised bytes are valid), and
+            // exclusive.
+            p.infer(unsafe { &mut *state.cast::<Int8PipelineState>() }, &sensor)
+        }
+    };
     // SAFETY: `out` is non-null, aligned (checked) and writable (precondition), overlapping no
     // live reference (checked).
     unsafe { out.write(pipeline_estimate(&e)) };

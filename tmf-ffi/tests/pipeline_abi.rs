@@ -1,6 +1,7 @@
 //! The pipeline's C ABI (`tmf_pipeline_*`) exercised from Rust through the exported functions, as
 //! C calls them: the pipeline's golden tier 2 bit for bit (the 20 fusion tier-1 inputs upsampled
-//! 4× to sensor frames, `fixtures/tier2/pipeline-fusion.json`), the typed errors of a bad pair
+//! 4× to sensor frames, `fixtures/tier2/pipeline-fusion.json`), the int8 pipeline bit for bit
+//! against the crate's, the typed errors of a bad pair
 //! (which blob, and why), and every caller error, with nothing written on failure.
 
 use std::path::PathBuf;
@@ -80,6 +81,41 @@ fn pipeline_tier2_bit_for_bit_through_the_c_abi() {
         sized += out.range_sized;
     }
     assert!(sized > 0, "no case's crop was sized by the range");
+}
+
+#[test]
+fn the_int8_pipeline_through_the_c_abi_is_the_crates() {
+    use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, SensorFrame};
+    let (locator, pose) = (read("weights/tmf-net-s.int8.postcard"), read("fixtures/blobs/crop-fusion-random.int8.postcard"));
+    let (mut p, mut state) = zeroed();
+    assert_eq!(load(&mut p, locator.as_bytes(), pose.as_bytes()).0, TMF_OK);
+    let crate_pipeline = Int8Pipeline::new_checked(locator.as_bytes(), pose.as_bytes()).unwrap();
+    let mut crate_state = Box::new(Int8PipelineState::new());
+    let tier1 = Tier1::read(&root().join("fixtures/tier1/fusion.safetensors")).unwrap();
+    let mut sized = 0;
+    for case in &tier1.cases {
+        let (v, t) = (upsample(&case.visible[..]), upsample(&case.thermal[..]));
+        let f = tmf_sensor_frame { visible: v.as_ptr(), thermal: t.as_ptr(), range_m: case.range_m.unwrap_or(0.0), range_present: u32::from(case.range_m.is_some()) };
+        let mut out = tmf_pipeline_estimate::default();
+        // SAFETY: live references; the frames outlive the call.
+        assert_eq!(unsafe { tmf_pipeline_infer(&*p, &mut *state, &f, &mut out) }, TMF_OK);
+        // The same bits as the crate's int8 pipeline (itself bit-exact against the numpy reference,
+        // tests/pipeline_reference.rs), which the f32 pipeline does not give.
+        let frame = SensorFrame { visible: v.as_slice().try_into().unwrap(), thermal: t.as_slice().try_into().unwrap(), range_m: case.range_m };
+        let e = crate_pipeline.infer(&mut crate_state, &frame);
+        assert_eq!(out.raw_keypoints.map(f32::to_bits), e.pose.raw.keypoints.map(f32::to_bits), "{}", case.name);
+        assert_eq!(out.raw_tie_break.map(f32::to_bits), e.pose.raw.tie_break.map(f32::to_bits), "{}", case.name);
+        assert_eq!((out.crop_x0, out.crop_y0, out.crop_side), (e.window.x0(), e.window.y0(), e.window.side()), "{}", case.name);
+        assert_eq!(out.locator.raw_translation.map(f32::to_bits), e.locator.raw.translation.map(f32::to_bits), "{}", case.name);
+        // Int8 raw outputs are Q16 values: exact multiples of 2^-16.
+        assert!(out.raw_keypoints.iter().all(|v| (v * 65536.0).fract() == 0.0), "{}", case.name);
+        sized += out.range_sized;
+    }
+    assert!(sized > 0, "some crops are sized by the range");
+    // An f32 pose network beside an int8 locator is the pose blob's precision error.
+    let f32_pose = read("fixtures/blobs/crop-fusion-random.f32.postcard");
+    let (s, d) = load(&mut p, locator.as_bytes(), f32_pose.as_bytes());
+    assert_eq!((s, d.blob), (TMF_ERR_BLOB_WRONG_PRECISION, 2));
 }
 
 #[test]
