@@ -48,6 +48,9 @@ fn max_err(a: &[f32], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(&x, &y)| (f64::from(x) - y).abs()).fold(0.0, f64::max)
 }
 
+/// One pipeline pass on a sensor frame: the estimate and the crop bytes it read.
+type Pass<'b> = Box<dyn FnMut(&SensorFrame<'_>) -> (PipelineEstimate, Vec<u8>) + 'b>;
+
 /// Which pipeline a fixture is for: f32 (tier 1, within [`TIER1_TOLERANCE`]) or int8 (tier 3, exact).
 #[derive(Clone, Copy, PartialEq)]
 enum Precision {
@@ -78,7 +81,7 @@ fn check(modalities: &str, locator: &str, pose: &str, precision: Precision) {
         assert_eq!(meta["pose_sha256"], sha256_hex(pb.as_bytes()), "tier 3 was made for another pose blob");
     }
     // One pass and the crops it read.
-    let mut run: Box<dyn FnMut(&SensorFrame<'_>) -> (PipelineEstimate, Vec<u8>)> = match precision {
+    let mut run: Pass<'_> = match precision {
         Precision::F32 => {
             let p = Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap();
             let mut state = Box::new(PipelineState::new());
