@@ -8,7 +8,7 @@
 #
 # Crop pose networks, from pilot_crops.py runs (their checkpoint.pt, which carries the input
 # normalisation; the fusion run's validation shards, named in its args.json, give the golden crops):
-#   training/ship.sh --crop FUSION_RUN VISUAL_RUN [PYTHON]
+#   training/ship.sh --crop FUSION_RUN VISUAL_RUN|- [PYTHON]     (`-`: keep the shipped visual network)
 #   FUSION_RUN (variant fusion)  -> weights/tmf-net-s-crop.{safetensors,onnx,f32.postcard}
 #   VISUAL_RUN (variant kpconv)  -> weights/visual-baseline-crop.{safetensors,onnx,f32.postcard}
 #   and their golden tiers fixtures/tier1/trained-crop-{fusion,visual}.safetensors, fixtures/tier2/trained-crop-*.json
@@ -25,10 +25,16 @@ finish() {
 }
 
 if [ "${1:-}" = --crop ]; then
-  fusion=$(realpath "${2:?usage: training/ship.sh --crop FUSION_RUN VISUAL_RUN [PYTHON]}")
-  visual=$(realpath "${3:?usage: training/ship.sh --crop FUSION_RUN VISUAL_RUN [PYTHON]}")
+  fusion=$(realpath "${2:?usage: training/ship.sh --crop FUSION_RUN VISUAL_RUN|- [PYTHON]}")
   py=${4:-python3}
-  for pair in "$fusion:tmf-net-s-crop" "$visual:visual-baseline-crop"; do
+  # VISUAL_RUN `-` keeps the shipped visual crop pose network (and its golden tiers) as they are.
+  pairs=("$fusion:tmf-net-s-crop")
+  models=(fusion:tmf-net-s)
+  if [ "${3:?usage: training/ship.sh --crop FUSION_RUN VISUAL_RUN|- [PYTHON]}" != - ]; then
+    pairs+=("$(realpath "$3"):visual-baseline-crop")
+    models+=(visual:visual-baseline)
+  fi
+  for pair in "${pairs[@]}"; do
     run=${pair%%:*}; stem=${pair#*:}
     read -r variant train val < <("$py" -c 'import json, sys; a = json.load(open(sys.argv[1])); print(a["variant"], a["train"], a["val"])' "$run/args.json")
     # args.json names the shards relative to training/, where the run was started.
@@ -38,7 +44,8 @@ if [ "${1:-}" = --crop ]; then
   # Their int8 blobs, when a crop calibration shard is named (CROP_CALIB=data/calib-crops/shard-00000.safetensors;
   # scripts/make-int8.sh says how it is made).
   if [ -n "${CROP_CALIB:-}" ]; then
-    for stem in tmf-net-s-crop visual-baseline-crop; do
+    for pair in "${pairs[@]}"; do
+      stem=${pair#*:}
       ./target/release/tmf convert --safetensors "weights/$stem.safetensors" --int8 --calib "$CROP_CALIB" \
         --out "weights/$stem.int8.postcard" --report "weights/$stem.int8.calib.json"
     done
@@ -47,7 +54,7 @@ if [ "${1:-}" = --crop ]; then
   # the fusion run's validation shard) and the crate's frozen bits (tier 2).
   val=$("$py" -c 'import json, sys; print(json.load(open(sys.argv[1]))["val"])' "$fusion/args.json")
   (cd training && "$py" make_golden.py --trained ../weights --crop --frames "$val/shard-00000.safetensors" --out ../fixtures)
-  for pair in fusion:tmf-net-s visual:visual-baseline; do
+  for pair in "${models[@]}"; do
     m=${pair%%:*}; stem=${pair#*:}
     ./target/release/tmf golden --weights "weights/$stem-crop.f32.postcard" --tier1 "fixtures/tier1/trained-crop-$m.safetensors" \
       --freeze "fixtures/tier2/trained-crop-$m.json" --reason "shipped crop pose network ($stem-crop), frozen when it shipped (training/ship.sh --crop); tier 1 within its bounds"
