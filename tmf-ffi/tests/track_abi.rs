@@ -105,5 +105,5 @@ fn caller_errors_are_named_and_change_nothing() {
     let odd = tmf_track_input { rotation: [2.0, 2.0, 2.0, 2.0], ..input(1) };
     assert_eq!(unsafe { tmf_tracker_step(&mut *t, &odd, &mut out) }, TMF_OK);
     assert_eq!(out.pose_verdict, TMF_VERDICT_INVALID);
-    assert_eq!(tmf_abi_version(), 5);
+    assert!(tmf_abi_version() >= 5, "the tracker is part of ABI 5 and later");
 }
