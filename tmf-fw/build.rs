@@ -22,6 +22,8 @@ use std::path::{Path, PathBuf};
 struct Variant {
     name: &'static str,
     precision: &'static str,
+    /// `full-frame` or `crop` (the crop pose network; int8 only so far).
+    network: &'static str,
     blob: &'static str,
     inputs: &'static str,
     expected: &'static str,
@@ -29,22 +31,31 @@ struct Variant {
 
 /// Words per case in the expected bits. f32 (tier 2 JSON): 23 f32 outputs + the flags word
 /// (`tmf-host/src/fixtures.rs::bits`). int8 (tier 3 safetensors, what `tests/int8_conformance.rs`
-/// compares): the 11 Q16 head outputs, the 11 raw-head f32 bit patterns, the range_used word.
-fn words(precision: &str) -> usize {
-    if precision == "int8" {
-        INT8_WORDS
+/// and `tests/int8_crop_conformance.rs` compare): the Q16 head outputs, their raw f32 bit
+/// patterns, the range_used word.
+fn words(v: &Variant) -> usize {
+    if v.precision == "int8" {
+        2 * heads(v) + 1
     } else {
         WORDS
     }
 }
-const INT8_WORDS: usize = 2 * HEADS + 1;
-/// Head outputs: translation 3, rotation 4, pointing 4.
-const HEADS: usize = 11;
+
+/// Head outputs: translation 3, rotation 4, pointing 4; the crop pose network's keypoints 22 and
+/// tie-break 4.
+fn heads(v: &Variant) -> usize {
+    if v.network == "crop" {
+        26
+    } else {
+        11
+    }
+}
 
 const VARIANTS: &[Variant] = &[
     Variant {
         name: "fusion-f32",
         precision: "f32",
+        network: "full-frame",
         blob: "fixtures/blobs/fusion-random.f32.postcard",
         inputs: "fixtures/tier1/fusion.safetensors",
         expected: "fixtures/tier2/fusion.json",
@@ -52,6 +63,7 @@ const VARIANTS: &[Variant] = &[
     Variant {
         name: "visual-f32",
         precision: "f32",
+        network: "full-frame",
         blob: "fixtures/blobs/visual-random.f32.postcard",
         inputs: "fixtures/tier1/visual.safetensors",
         expected: "fixtures/tier2/visual.json",
@@ -60,6 +72,7 @@ const VARIANTS: &[Variant] = &[
     Variant {
         name: "fusion-int8",
         precision: "int8",
+        network: "full-frame",
         blob: "fixtures/blobs/fusion-random.int8.postcard",
         inputs: "fixtures/tier3/fusion.safetensors",
         expected: "fixtures/tier3/fusion.safetensors",
@@ -67,9 +80,27 @@ const VARIANTS: &[Variant] = &[
     Variant {
         name: "visual-int8",
         precision: "int8",
+        network: "full-frame",
         blob: "fixtures/blobs/visual-random.int8.postcard",
         inputs: "fixtures/tier3/visual.safetensors",
         expected: "fixtures/tier3/visual.safetensors",
+    },
+    // The int8 crop pose networks on their tier-3 crops (26 Q16 outputs per case).
+    Variant {
+        name: "crop-fusion-int8",
+        precision: "int8",
+        network: "crop",
+        blob: "fixtures/blobs/crop-fusion-random.int8.postcard",
+        inputs: "fixtures/tier3/crop-fusion.safetensors",
+        expected: "fixtures/tier3/crop-fusion.safetensors",
+    },
+    Variant {
+        name: "crop-visual-int8",
+        precision: "int8",
+        network: "crop",
+        blob: "fixtures/blobs/crop-visual-random.int8.postcard",
+        inputs: "fixtures/tier3/crop-visual.safetensors",
+        expected: "fixtures/tier3/crop-visual.safetensors",
     },
 ];
 
@@ -96,6 +127,7 @@ fn run() -> Result<()> {
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo::rustc-check-cfg=cfg(tmf_precision, values(\"f32\", \"int8\"))");
+    println!("cargo::rustc-check-cfg=cfg(tmf_network, values(\"full-frame\", \"crop\"))");
 
     // cortex-m-rt's link.x includes `memory.x` from the linker search path.
     std::fs::copy(manifest.join("memory.x"), out.join("memory.x")).map_err(|e| format!("copy memory.x: {e}"))?;
@@ -108,6 +140,7 @@ fn run() -> Result<()> {
     })?;
     let (part, parts) = parse_part(&std::env::var("TMF_FW_PART").unwrap_or_else(|_| "1/1".into()))?;
     println!("cargo:rustc-cfg=tmf_precision=\"{}\"", variant.precision);
+    println!("cargo:rustc-cfg=tmf_network=\"{}\"", variant.network);
 
     let blob = root.join(variant.blob);
     let inputs = root.join(variant.inputs);
@@ -118,7 +151,7 @@ fn run() -> Result<()> {
     let blob_len = std::fs::metadata(&blob).map_err(|e| format!("{}: {e}", blob.display()))?.len();
 
     let cases = read_inputs(&inputs)?;
-    let frozen = if variant.precision == "int8" { read_tier3(&expected)? } else { read_expected(&expected)? };
+    let frozen = if variant.precision == "int8" { read_tier3(&expected, heads(variant))? } else { read_expected(&expected)? };
     if frozen.len() != cases.len() {
         return Err(format!("{} has {} cases but {} has {}", expected.display(), frozen.len(), inputs.display(), cases.len()));
     }
@@ -139,7 +172,7 @@ fn run() -> Result<()> {
     writeln!(w, "pub const PART: usize = {part};\npub const PARTS: usize = {parts};").ok();
     writeln!(w, "pub const FIXTURE_CASES: usize = {total};").ok();
     writeln!(w, "/// Words per case compiled into this image (see build.rs `words`).").ok();
-    writeln!(w, "pub const WORDS: usize = {};", words(variant.precision)).ok();
+    writeln!(w, "pub const WORDS: usize = {};", words(variant)).ok();
     writeln!(w, "#[link_section = \".tmf_weights\"]").ok();
     writeln!(w, "pub static BLOB: Aligned16<[u8; {blob_len}]> = Aligned16(*include_bytes!({:?}));", path_str(&blob)?).ok();
     for (i, c) in cases.iter().enumerate().take(hi).skip(lo) {
@@ -247,9 +280,9 @@ fn read_inputs(path: &Path) -> Result<Vec<Inputs>> {
         .collect())
 }
 
-/// Tier-3 expectations: per case `expected.q16` (I32 [n,11]), `expected.raw` (F32 [n,11], bit
-/// patterns), `expected.range_used` (U8 [n]); case names from the `cases` metadata.
-fn read_tier3(path: &Path) -> Result<Vec<(String, Vec<u32>)>> {
+/// Tier-3 expectations: per case `expected.q16` (I32 [n, heads]), `expected.raw` (F32 [n, heads],
+/// bit patterns), `expected.range_used` (U8 [n]); case names from the `cases` metadata.
+fn read_tier3(path: &Path, heads: usize) -> Result<Vec<(String, Vec<u32>)>> {
     use safetensors::{Dtype, SafeTensors};
     let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| format!("{}: not safetensors: {e}", path.display()))?;
@@ -268,18 +301,17 @@ fn read_tier3(path: &Path) -> Result<Vec<(String, Vec<u32>)>> {
         }
         Ok(t.data().to_vec())
     };
-    let q16 = get("expected.q16", Dtype::I32, &[n, HEADS])?;
-    let raw = get("expected.raw", Dtype::F32, &[n, HEADS])?;
+    let q16 = get("expected.q16", Dtype::I32, &[n, heads])?;
+    let raw = get("expected.raw", Dtype::F32, &[n, heads])?;
     let used = get("expected.range_used", Dtype::U8, &[n])?;
     let word = |b: &[u8], i: usize| u32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
     Ok(names
         .into_iter()
         .enumerate()
         .map(|(i, name)| {
-            let mut bits: Vec<u32> = (0..HEADS).map(|k| word(&q16, HEADS * i + k)).collect();
-            bits.extend((0..HEADS).map(|k| word(&raw, HEADS * i + k)));
+            let mut bits: Vec<u32> = (0..heads).map(|k| word(&q16, heads * i + k)).collect();
+            bits.extend((0..heads).map(|k| word(&raw, heads * i + k)));
             bits.push(u32::from(used[i] != 0));
-            debug_assert_eq!(bits.len(), INT8_WORDS);
             (name, bits)
         })
         .collect())

@@ -14,7 +14,7 @@ OUT="$ROOT/out/firmware"
 # fusion image would leave under 7 KiB of the 2 MiB, so two slices keep headroom
 # (tmf-fw/README.md, "flash budget"). An int8 image (~0.3 MB blob + 23 tier-3 cases × 48 KiB)
 # fits in one slice.
-IMAGES=("fusion-f32 2" "visual-f32 2" "fusion-int8 1" "visual-int8 1")
+IMAGES=("fusion-f32 2" "visual-f32 2" "fusion-int8 1" "visual-int8 1" "crop-fusion-int8 1" "crop-visual-int8 1")
 # A slice runs ~10 inferences of ~1.5e8 instructions: seconds under qemu. The timeout only
 # catches a hung image (e.g. a fault loop).
 QEMU_TIMEOUT=${QEMU_TIMEOUT:-300}

@@ -101,7 +101,7 @@ mod engine {
 /// The integer-only int8 forward pass (docs/int8-spec.md). Its output words are what tier 3
 /// holds and `tests/int8_conformance.rs` compares: the 11 Q16 head outputs (from the run
 /// state), the 11 raw-head f32 bit patterns, and the range_used flag.
-#[cfg(tmf_precision = "int8")]
+#[cfg(all(tmf_precision = "int8", tmf_network = "full-frame"))]
 mod engine {
     use crate::fixtures::{BLOB, WORDS};
     use tmf_nostd::{Estimate, Frame, Int8Model};
@@ -136,6 +136,51 @@ mod engine {
 
     /// Log what the model produced, for a case whose bits differ.
     pub fn explain(e: &Estimate) {
+        defmt::error!("  raw heads {}, flags {}", e.raw, e.flags);
+    }
+}
+
+/// The int8 crop pose network (docs/int8-spec.md §11) on its tier-3 crops: the 26 Q16 head
+/// outputs (keypoints, tie-break), their raw f32 bit patterns, and the range_used flag, what
+/// `tests/int8_crop_conformance.rs` compares. The pose solve runs too (on the golden cases'
+/// window), so the instruction count is the whole network's, PnP included.
+#[cfg(all(tmf_precision = "int8", tmf_network = "crop"))]
+mod engine {
+    use crate::fixtures::{BLOB, WORDS};
+    use tmf_nostd::crop::CropWindow;
+    use tmf_nostd::int8::crop::{Int8CropModel, Int8CropRunState};
+    use tmf_nostd::{CropEstimate, Frame};
+
+    pub type State = Int8CropRunState;
+    pub type Engine = Int8CropModel<'static>;
+    pub type Error = tmf_nostd::Error;
+
+    /// Validate and bind the blob (out of line, as for the others).
+    #[inline(never)]
+    pub fn load() -> Result<Engine, Error> {
+        Int8CropModel::new_checked(&BLOB.0)
+    }
+
+    /// One forward pass and pose solve; the output words, and the estimate for a mismatch report.
+    pub fn infer(model: &Engine, state: &mut State, frame: &Frame<'_>) -> ([u32; WORDS], CropEstimate) {
+        // The window the golden crops are decoded on (`tmf_host::fixtures::crop_golden_window`);
+        // the head outputs do not depend on it.
+        let estimate = model.infer(state, frame, &CropWindow::from_centre(256.0, 256.0, 172.0));
+        let q16 = state.head_q16();
+        let r = &estimate.raw;
+        let mut out = [0u32; WORDS];
+        for (o, q) in out.iter_mut().zip(q16.iter()) {
+            *o = *q as u32;
+        }
+        for (o, v) in out[q16.len()..].iter_mut().zip(r.keypoints.iter().chain(r.tie_break.iter())) {
+            *o = v.to_bits();
+        }
+        out[WORDS - 1] = u32::from(estimate.flags.range_used);
+        (out, estimate)
+    }
+
+    /// Log what the model produced, for a case whose bits differ.
+    pub fn explain(e: &CropEstimate) {
         defmt::error!("  raw heads {}, flags {}", e.raw, e.flags);
     }
 }
