@@ -43,7 +43,7 @@ rm -f "$probe_log"
 echo "ok: panic-probe fails to link with panic-never's error"
 
 echo "-- clippy (firmware, both engines: the variant picks the cfg(tmf_precision) module)"
-for v in fusion-f32 fusion-int8; do
+for v in fusion-f32 fusion-int8 crop-fusion-int8; do
   (cd tmf-fw && TMF_FW_VARIANT=$v cargo clippy --locked --release --features panic-never -- -D warnings)
 done
 
