@@ -1,7 +1,8 @@
 # C golden test of the TMF C ABI (issue 10).
 #
 #   make -C examples/c run        build libtmf_ffi.a, export the golden data, run; exit 0 iff all match
-#                                 (f32 blobs vs tier 2, int8 blobs vs tier 3, the pipeline vs its tier 2)
+#                                 (f32 blobs vs tier 2, int8 blobs vs tier 3, the pipeline vs its tier 2,
+#                                 the int8 pipeline vs its tier 3)
 #   make -C examples/c valgrind   the same under valgrind memcheck (any error fails)
 #   make -C examples/c clean
 #
@@ -26,14 +27,17 @@ CPPFLAGS += -I$(ROOT)/tmf-ffi/include
 LDLIBS   += -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
 
 DATA := $(BUILD)/golden-fusion.bin $(BUILD)/golden-visual.bin \
-        $(BUILD)/golden-fusion.int8.bin $(BUILD)/golden-visual.int8.bin $(BUILD)/golden-pipeline-fusion.bin
+        $(BUILD)/golden-fusion.int8.bin $(BUILD)/golden-visual.int8.bin $(BUILD)/golden-pipeline-fusion.bin \
+        $(BUILD)/golden-pipeline-fusion.int8.bin
 # f32 blobs against tier 2 (24 words), int8 blobs against tier 3 (11 raw head words).
 PAIRS := $(ROOT)/fixtures/blobs/fusion-random.f32.postcard $(BUILD)/golden-fusion.bin \
          $(ROOT)/fixtures/blobs/visual-random.f32.postcard $(BUILD)/golden-visual.bin \
          $(ROOT)/fixtures/blobs/fusion-random.int8.postcard $(BUILD)/golden-fusion.int8.bin \
          $(ROOT)/fixtures/blobs/visual-random.int8.postcard $(BUILD)/golden-visual.int8.bin \
          --pipeline $(ROOT)/fixtures/blobs/fusion-random.f32.postcard $(ROOT)/fixtures/blobs/crop-fusion-random.f32.postcard \
-           $(BUILD)/golden-pipeline-fusion.bin
+           $(BUILD)/golden-pipeline-fusion.bin \
+         --pipeline $(ROOT)/weights/tmf-net-s.int8.postcard $(ROOT)/fixtures/blobs/crop-fusion-random.int8.postcard \
+           $(BUILD)/golden-pipeline-fusion.int8.bin
 
 .PHONY: all run valgrind clean FORCE
 

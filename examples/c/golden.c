@@ -9,7 +9,10 @@
  *
  *   - a pipeline (--pipeline LOCATOR POSE golden-pipeline-fusion.bin): the 512x512 sensor frames
  *     through tmf_pipeline_infer, 73 words per case against the pipeline's frozen tier 2 (the crop
- *     window, its distance and LRF sizing, the locator's 24 words, the pose network's 46).
+ *     window, its distance and LRF sizing, the locator's 24 words, the pose network's 46);
+ *     with an int8 pair and golden-pipeline-fusion.int8.bin (magic TMFPIP8), 41 words per case
+ *     against the int8 pipeline's tier 3 (the numpy reference): the window, whether the range
+ *     was used, both networks' raw head outputs.
  *
  * usage: golden [BLOB GOLDEN.bin | --pipeline LOCATOR POSE GOLDEN.bin] ...
  * Exits 0 only if every case of every pair matches bit-for-bit and the error checks pass.
@@ -28,6 +31,7 @@
 #define INT8_WORDS 11 /* tier 3: the raw heads, the first 11 words */
 #define NAME_BYTES 32
 #define PIPELINE_WORDS 73 /* window (3), distance, LRF sizing, locator (24), pose (46) */
+#define INT8_PIPELINE_WORDS 41 /* window (3), range used, locator raw heads (11), pose raw heads (26) */
 
 static unsigned failures;
 static unsigned passes;
@@ -133,6 +137,25 @@ static void pipeline_words(const tmf_pipeline_estimate *e, uint32_t out[PIPELINE
     memcpy(&out[5 + WORDS], pose, sizeof pose);
     out[PIPELINE_WORDS - 2] = e->symmetry;
     out[PIPELINE_WORDS - 1] = e->flags;
+}
+
+/* The int8 pipeline tier-3 word order (tmf-ffi/examples/export_golden.rs, golden-pipeline-fusion.int8.bin). */
+static void int8_pipeline_words(const tmf_pipeline_estimate *e, uint32_t out[INT8_PIPELINE_WORDS])
+{
+    float raw[37];
+    size_t n = 0, i;
+    int32_t corner[2];
+    corner[0] = e->crop_x0;
+    corner[1] = e->crop_y0;
+    memcpy(out, corner, sizeof corner);
+    out[2] = e->crop_side;
+    out[3] = (e->locator.flags & TMF_FLAG_RANGE_USED) ? 1u : 0u;
+    for (i = 0; i < 3; i++) raw[n++] = e->locator.raw_translation[i];
+    for (i = 0; i < 4; i++) raw[n++] = e->locator.raw_rotation[i];
+    for (i = 0; i < 4; i++) raw[n++] = e->locator.raw_pointing[i];
+    for (i = 0; i < 22; i++) raw[n++] = e->raw_keypoints[i];
+    for (i = 0; i < 4; i++) raw[n++] = e->raw_tie_break[i];
+    memcpy(&out[4], raw, sizeof raw);
 }
 
 /* The failure paths a flight integrator relies on, from C: a misaligned and a corrupted blob
@@ -273,10 +296,10 @@ static void run_pipeline(const char *locator_path, const char *pose_path, const 
     uint16_t *thermal = malloc(TMF_SENSOR_PIXELS * sizeof *thermal);
     tmf_pipeline_load_detail detail;
     char magic[8];
-    uint32_t format, cases, nwords, pixels, c, bad = 0;
+    uint32_t format, cases, nwords, pixels, c, bad = 0, want_words;
     FILE *g = NULL;
     tmf_status s;
-    int have_loc = 0, have_pose = 0;
+    int have_loc = 0, have_pose = 0, int8 = 0;
 
     if (!p || !state || !visible || !thermal) {
         fprintf(stderr, "out of memory\n");
@@ -305,9 +328,11 @@ static void run_pipeline(const char *locator_path, const char *pose_path, const 
         failures++;
         goto out;
     }
-    if (fread(magic, 1, sizeof magic, g) != sizeof magic || memcmp(magic, "TMFPIPE", 8) != 0 ||
+    if (fread(magic, 1, sizeof magic, g) == sizeof magic) int8 = memcmp(magic, "TMFPIP8", 8) == 0;
+    want_words = int8 ? INT8_PIPELINE_WORDS : PIPELINE_WORDS;
+    if ((!int8 && memcmp(magic, "TMFPIPE", 8) != 0) ||
         !read_u32(g, &format) || format != 1 || !read_u32(g, &cases) || !read_u32(g, &nwords) ||
-        nwords != PIPELINE_WORDS || !read_u32(g, &pixels) || pixels != TMF_SENSOR_PIXELS) {
+        nwords != want_words || !read_u32(g, &pixels) || pixels != TMF_SENSOR_PIXELS) {
         fprintf(stderr, "%s: not a version-1 pipeline golden file for this header\n", golden_path);
         failures++;
         goto out;
@@ -321,7 +346,7 @@ static void run_pipeline(const char *locator_path, const char *pose_path, const 
         if (fread(name, 1, NAME_BYTES, g) != NAME_BYTES || fread(visible, 1, TMF_SENSOR_PIXELS, g) != TMF_SENSOR_PIXELS ||
             fread(thermal, sizeof *thermal, TMF_SENSOR_PIXELS, g) != TMF_SENSOR_PIXELS ||
             fread(&frame.range_m, sizeof frame.range_m, 1, g) != 1 || !read_u32(g, &frame.range_present) ||
-            fread(expected, sizeof expected[0], PIPELINE_WORDS, g) != PIPELINE_WORDS) {
+            fread(expected, sizeof expected[0], want_words, g) != want_words) {
             fprintf(stderr, "%s: truncated at case %u\n", golden_path, (unsigned)c);
             bad++;
             break;
@@ -334,12 +359,15 @@ static void run_pipeline(const char *locator_path, const char *pose_path, const 
             bad++;
             continue;
         }
-        pipeline_words(&est, got);
-        for (w = 0; w < PIPELINE_WORDS; w++) {
+        if (int8)
+            int8_pipeline_words(&est, got);
+        else
+            pipeline_words(&est, got);
+        for (w = 0; w < (int)want_words; w++) {
             if (got[w] != expected[w] && first < 0) first = w;
         }
         if (first >= 0) {
-            fprintf(stderr, "FAIL %s: pipeline word %d is 0x%08lx, frozen 0x%08lx\n", name, first,
+            fprintf(stderr, "FAIL %s: pipeline word %d is 0x%08lx, expected 0x%08lx\n", name, first,
                     (unsigned long)got[first], (unsigned long)expected[first]);
             bad++;
         } else {
@@ -348,8 +376,8 @@ static void run_pipeline(const char *locator_path, const char *pose_path, const 
                    est.translation_m[0], est.translation_m[1], est.translation_m[2]);
         }
     }
-    printf("%s: %u/%u cases match the pipeline's tier 2 bit-for-bit\n", golden_path, (unsigned)(cases - bad),
-           (unsigned)cases);
+    printf("%s: %u/%u cases match the %s bit-for-bit\n", golden_path, (unsigned)(cases - bad),
+           (unsigned)cases, int8 ? "int8 pipeline's tier 3 (numpy)" : "pipeline's tier 2");
     passes += cases - bad;
     failures += bad;
     /* A failed load leaves the loaded pipeline usable. */

@@ -5,7 +5,8 @@
 //! ```sh
 //! cargo run -p tmf-ffi --example export_golden -- OUT_DIR
 //! # writes OUT_DIR/golden-{fusion,visual}.bin (f32, tier 2), golden-{fusion,visual}.int8.bin (int8, tier 3)
-//! # and golden-pipeline-fusion.bin (the pipeline's tier 2 on 512×512 sensor frames)
+//! # golden-pipeline-fusion.bin (the pipeline's tier 2 on 512×512 sensor frames) and
+//! # golden-pipeline-fusion.int8.bin (the int8 pipeline's tier 3)
 //! ```
 //!
 //! f32 (`golden-SET.bin`): inputs come from `fixtures/tier1/SET.safetensors` (a case's range is
@@ -41,6 +42,11 @@
 //! `fixtures/tier2/pipeline-fusion.json` without the two crop CRCs (words 3 and 4), which the C ABI
 //! does not expose: crop x0, y0, side, crop distance, LRF sizing, the locator's 24 words, the pose's
 //! 46 (`tmf_pipeline_estimate`'s first 46 words).
+//!
+//! Int8 pipeline (`golden-pipeline-fusion.int8.bin`, magic `"TMFPIP8\0"`, `P` = 262144, `W` = 41):
+//! the simulator sensor frames of the int8 pipeline's tier 3 (see `export_pipeline_int8`); the
+//! expected words are the numpy reference's: crop x0, y0, side, range used, the locator's 11 raw
+//! heads, the pose network's 26 raw heads.
 
 use anyhow::{bail, ensure, Context};
 use std::path::{Path, PathBuf};
@@ -168,6 +174,74 @@ fn export_pipeline(root: &Path, out: &Path) -> anyhow::Result<usize> {
     Ok(tier1.cases.len())
 }
 
+/// `golden-pipeline-fusion.int8.bin` from the int8 pipeline's tier 3 (`fixtures/tier3/pipeline-fusion.safetensors`,
+/// the numpy reference's outputs): the sensor frames rendered again from (seed, index) with the
+/// recorded shift and range, as `tests/pipeline_reference.rs` does, and per case the words
+/// x0, y0, side, range_used, the locator's 11 raw head outputs and the pose network's 26
+/// (exact Q16 values in f32, so every word is compared bit for bit).
+fn export_pipeline_int8(root: &Path, out: &Path) -> anyhow::Result<usize> {
+    const INT8_PIPELINE_WORDS: usize = 4 + 11 + 26;
+    let path = root.join("fixtures/tier3/pipeline-fusion.safetensors");
+    let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes)?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
+    let meta = meta.metadata().clone().context("tier-3 pipeline fixture without metadata")?;
+    let cases: Vec<serde_json::Value> = serde_json::from_str(meta.get("cases").context("no cases")?)?;
+    let seed: u64 = meta.get("seed").context("no seed")?.parse()?;
+    let f64s = |name: &str| -> anyhow::Result<Vec<f64>> {
+        Ok(st.tensor(name)?.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap_or([0; 8]))).collect())
+    };
+    let raws = [f64s("locator.raw.translation")?, f64s("locator.raw.rotation")?, f64s("locator.raw.pointing")?, f64s("pose.raw.keypoints")?, f64s("pose.raw.tie_break")?];
+    let widths = [3, 4, 4, 22, 4];
+    let windows: Vec<i32> = st.tensor("window")?.data().chunks_exact(4).map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let used = st.tensor("range_used")?.data().to_vec();
+    let sim = tmf_sim::Simulator::new(tmf_sim::Config::new(tmf_sim::CaseSel::Mixed));
+    let side = tmf_nostd::crop::SENSOR;
+    let shift = |img: &[u8], px: usize, d: usize| -> Vec<u8> {
+        // Move the content down and right by `d` pixels, zero fill (pipeline_ref.shift), on
+        // `px`-byte pixels.
+        let mut o = vec![0u8; img.len()];
+        for r in d..side {
+            let (dst, src) = ((r * side + d) * px, ((r - d) * side) * px);
+            o[dst..(r + 1) * side * px].copy_from_slice(&img[src..src + (side - d) * px]);
+        }
+        o
+    };
+    let mut out_bytes = Vec::new();
+    header_of(&mut out_bytes, b"TMFPIP8\0", cases.len(), INT8_PIPELINE_WORDS, tmf_nostd::crop::SENSOR_PIXELS)?;
+    for (i, c) in cases.iter().enumerate() {
+        let name = c["name"].as_str().context("case name")?;
+        let f = sim.sensor_frame(seed, c["frame_index"].as_u64().context("frame_index")?);
+        let mut both = f.visible.clone();
+        both.extend(f.thermal.iter().flat_map(|v| v.to_le_bytes()));
+        ensure!(tmf_host::fixtures::sha256_hex(&both) == c["frame_sha256"].as_str().unwrap_or(""), "{name}: the simulator renders another frame than the reference read");
+        let d = c["shift"].as_u64().context("shift")? as usize;
+        let thermal: Vec<u8> = f.thermal.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let (vis, tir) = if d > 0 { (shift(&f.visible, 1, d), shift(&thermal, 2, d)) } else { (f.visible.clone(), thermal) };
+        let present = c["range_present"].as_bool().context("range_present")?;
+        let range = if present { c["range_m"].as_f64().context("range_m")? as f32 } else { 0.0 };
+        out_bytes.extend_from_slice(&name_field(name)?);
+        out_bytes.extend_from_slice(&vis);
+        out_bytes.extend_from_slice(&tir);
+        out_bytes.extend_from_slice(&range.to_le_bytes());
+        out_bytes.extend_from_slice(&u32::from(present).to_le_bytes());
+        for w in &windows[3 * i..3 * i + 3] {
+            out_bytes.extend_from_slice(&w.to_le_bytes());
+        }
+        out_bytes.extend_from_slice(&u32::from(used[i]).to_le_bytes());
+        for (raw, w) in raws.iter().zip(widths) {
+            for v in &raw[w * i..w * (i + 1)] {
+                let x = *v as f32;
+                ensure!(f64::from(x) == *v && (x * 65536.0).fract() == 0.0, "{name}: {v} is not a Q16 value");
+                out_bytes.extend_from_slice(&x.to_bits().to_le_bytes());
+            }
+        }
+    }
+    let path = out.join("golden-pipeline-fusion.int8.bin");
+    std::fs::write(&path, &out_bytes).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(cases.len())
+}
+
 fn main() -> anyhow::Result<()> {
     let out = PathBuf::from(std::env::args().nth(1).context("usage: export_golden OUT_DIR")?);
     std::fs::create_dir_all(&out)?;
@@ -180,5 +254,7 @@ fn main() -> anyhow::Result<()> {
     }
     let n = export_pipeline(&root, &out)?;
     println!("wrote {}/golden-pipeline-fusion.bin ({n} cases)", out.display());
+    let n = export_pipeline_int8(&root, &out)?;
+    println!("wrote {}/golden-pipeline-fusion.int8.bin ({n} cases)", out.display());
     Ok(())
 }
