@@ -19,6 +19,7 @@ pub mod aligned;
 pub mod blob_writer;
 pub mod convert;
 pub mod crop_eval;
+pub mod crop_shards;
 pub mod engines;
 pub mod eval;
 pub mod faults;

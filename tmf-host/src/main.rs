@@ -50,6 +50,9 @@ enum Command {
     CropEval(CropEvalArgs),
     /// Run locate → crop → estimate on 512×512 simulator sensor frames of each case and score it.
     PipelineEval(PipelineEvalArgs),
+    /// Training crops for the crop pose networks cut by the flight crate's crop from simulator
+    /// sensor frames (`crop_pilot`'s layout and windows, the pipeline's bytes).
+    CropShards(CropShardsArgs),
     /// Fly simulated sequences with the pipelines, frame by frame and through the tracking
     /// filter, the rangefinder pointed in closed loop; write track.json and track.png.
     TrackEval(TrackEvalArgs),
@@ -97,6 +100,34 @@ struct PipelineEvalArgs {
     /// Write the scores as JSON here.
     #[arg(long)]
     out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct CropShardsArgs {
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Crops.
+    #[arg(long)]
+    frames: u64,
+    /// Dataset seed (the same seed and jitter give `crop_pilot`'s windows).
+    #[arg(long)]
+    seed: u64,
+    /// Lighting case(s).
+    #[arg(long, value_enum, default_value = "mixed")]
+    case: tmf_sim::CaseSel,
+    /// Object-space side of the window (m).
+    #[arg(long, default_value_t = 1.8)]
+    extent_m: f64,
+    /// Centre jitter per axis (fraction of the side).
+    #[arg(long, default_value_t = 0.10)]
+    centre_jitter: f64,
+    /// Side jitter (fraction).
+    #[arg(long, default_value_t = 0.15)]
+    scale_jitter: f64,
+    /// Crops per shard file.
+    #[arg(long, default_value_t = 2000)]
+    frames_per_shard: u64,
 }
 
 #[derive(Args)]
@@ -340,6 +371,16 @@ fn infer_pipeline(a: &InferArgs, pose: &Path) -> anyhow::Result<()> {
     };
     let json = tmf_host::report::PipelineJson::new(&e, modalities);
     println!("{}", serde_json::to_string_pretty(&json)?);
+    Ok(())
+}
+
+fn crop_shards(a: &CropShardsArgs) -> anyhow::Result<()> {
+    let sim = tmf_sim::Simulator::new(tmf_sim::Config::new(a.case));
+    let jitter = tmf_sim::CropJitter { extent_m: a.extent_m, centre_frac: a.centre_jitter, scale_frac: a.scale_jitter };
+    let bar = indicatif::ProgressBar::new(a.frames);
+    let n = tmf_host::crop_shards::write(&sim, a.seed, a.frames, a.frames_per_shard, &jitter, &a.out, &bar)?;
+    bar.finish_and_clear();
+    println!("tmf crop-shards: {n} crops cut by the flight crate's crop -> {}", a.out.display());
     Ok(())
 }
 
@@ -664,6 +705,7 @@ fn main() {
         Command::Faults(a) => faults(a),
         Command::GuardEval(a) => guard_eval(a),
         Command::Simulate(a) => tmf_sim::cli::run(a),
+        Command::CropShards(a) => crop_shards(a),
         Command::CropEval(a) => crop_eval(a),
         Command::PipelineEval(a) => pipeline_eval(a),
         Command::TrackEval(a) => track_eval(a),

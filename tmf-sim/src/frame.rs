@@ -575,6 +575,15 @@ impl Simulator {
     }
 
     /// The jittered crop window around the true centroid (its own RNG stream).
+    /// The jittered crop window [`Simulator::frame_in`] renders frame `index` of `seed` in (drawn
+    /// from its own stream, so it does not disturb the frame's), without rendering: what a crop of
+    /// the [`Simulator::sensor_frame`] of the same frame is cut at to make training crops with the
+    /// flight crate's crop.
+    pub fn jittered_window(&self, seed: u64, index: u64, j: &CropJitter) -> CropWindow {
+        let sc = self.scenario(&mut frame_rng(seed, index));
+        self.crop_window(j, &sc.c_c, seed, index)
+    }
+
     fn crop_window(&self, j: &CropJitter, c_c: &Vector3<f64>, seed: u64, index: u64) -> CropWindow {
         let mut r = domain_rng(b"tmf-sim/crop/v1", seed, index);
         let f = self.camera.f * SENSOR_PX / IMG as f64;
