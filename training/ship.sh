@@ -53,7 +53,12 @@ if [ "${1:-}" = --crop ]; then
   # The shipped networks' golden tiers: PyTorch (tier 1, on the synthetic cases plus real crops of
   # the fusion run's validation shard) and the crate's frozen bits (tier 2).
   val=$("$py" -c 'import json, sys; print(json.load(open(sys.argv[1]))["val"])' "$fusion/args.json")
+  keep=$(mktemp)
+  cp fixtures/tier1/trained-crop-visual.safetensors "$keep"
   (cd training && "$py" make_golden.py --trained ../weights --crop --frames "$val/shard-00000.safetensors" --out ../fixtures)
+  # make_golden writes both networks' tier 1; a kept visual network keeps its file byte for byte.
+  [ "${#models[@]}" -eq 2 ] || cp "$keep" fixtures/tier1/trained-crop-visual.safetensors
+  rm -f "$keep"
   for pair in "${models[@]}"; do
     m=${pair%%:*}; stem=${pair#*:}
     ./target/release/tmf golden --weights "weights/$stem-crop.f32.postcard" --tier1 "fixtures/tier1/trained-crop-$m.safetensors" \
