@@ -168,17 +168,7 @@ fn int8_run_state_fits_the_budget() {
 
 /// Rewrite one i32 of tensor `name` at element `at`, fixing both CRCs, and load the result.
 fn load_with_edit(name: &str, at: usize, value: i32) -> Result<(), Error> {
-    use tmf_host::blob_writer::{data_section, decode_header};
-    use tmf_nostd::blob::CRC32;
-    let b = blob("fusion");
-    let bytes = b.as_bytes();
-    let mut header = decode_header(bytes).unwrap();
-    let mut data = data_section(bytes, &header).unwrap().to_vec();
-    let e = header.tensors.iter_mut().find(|t| t.name == name).unwrap();
-    let pos = e.offset as usize + 4 * at;
-    data[pos..pos + 4].copy_from_slice(&value.to_le_bytes());
-    e.crc32 = CRC32.checksum(&data[e.offset as usize..(e.offset + e.len) as usize]);
-    let edited = tmf_host::blob_writer::assemble(header, &data).unwrap();
+    let edited = tmf_host::blob_writer::edit_i32(blob("fusion").as_bytes(), name, at, value).unwrap();
     Int8Model::new_checked(AlignedBytes::from_bytes(&edited).as_bytes()).map(|_| ())
 }
 

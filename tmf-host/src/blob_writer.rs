@@ -165,6 +165,19 @@ pub fn assemble(mut header: Header, data: &[u8]) -> anyhow::Result<Vec<u8>> {
     Ok(out)
 }
 
+/// `blob` with element `at` of the i32 tensor `name` set to `value`, both CRCs fixed: an edit the
+/// loader sees only through its range checks (tests of the int8 quantisation parameters).
+pub fn edit_i32(blob: &[u8], name: &str, at: usize, value: i32) -> anyhow::Result<Vec<u8>> {
+    let mut header = decode_header(blob)?;
+    let mut data = data_section(blob, &header)?.to_vec();
+    let e = header.tensors.iter_mut().find(|t| t.name == name).with_context(|| format!("no tensor `{name}`"))?;
+    let (start, end) = (e.offset as usize, (e.offset + e.len) as usize);
+    let pos = start + 4 * at;
+    data.get_mut(pos..pos + 4).filter(|_| pos + 4 <= end).with_context(|| format!("`{name}` has no element {at}"))?.copy_from_slice(&value.to_le_bytes());
+    e.crc32 = CRC32.checksum(&data[start..end]);
+    assemble(header, &data)
+}
+
 /// Rewrite the trailing whole-blob CRC after a deliberate edit (tests, fault injection).
 pub fn reseal(blob: &mut [u8]) {
     let body = blob.len().saturating_sub(4);
