@@ -116,15 +116,8 @@ struct CropShardsArgs {
     /// Lighting case(s).
     #[arg(long, value_enum, default_value = "mixed")]
     case: tmf_sim::CaseSel,
-    /// Object-space side of the window (m).
-    #[arg(long, default_value_t = 1.8)]
-    extent_m: f64,
-    /// Centre jitter per axis (fraction of the side).
-    #[arg(long, default_value_t = 0.10)]
-    centre_jitter: f64,
-    /// Side jitter (fraction).
-    #[arg(long, default_value_t = 0.15)]
-    scale_jitter: f64,
+    #[command(flatten)]
+    jitter: tmf_sim::cli::CropJitterArgs,
     /// Crops per shard file.
     #[arg(long, default_value_t = 2000)]
     frames_per_shard: u64,
@@ -376,7 +369,7 @@ fn infer_pipeline(a: &InferArgs, pose: &Path) -> anyhow::Result<()> {
 
 fn crop_shards(a: &CropShardsArgs) -> anyhow::Result<()> {
     let sim = tmf_sim::Simulator::new(tmf_sim::Config::new(a.case));
-    let jitter = tmf_sim::CropJitter { extent_m: a.extent_m, centre_frac: a.centre_jitter, scale_frac: a.scale_jitter };
+    let jitter = a.jitter.jitter();
     let bar = indicatif::ProgressBar::new(a.frames);
     let n = tmf_host::crop_shards::write(&sim, a.seed, a.frames, a.frames_per_shard, &jitter, &a.out, &bar)?;
     bar.finish_and_clear();

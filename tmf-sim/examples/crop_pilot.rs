@@ -13,7 +13,7 @@ use clap::Parser;
 use rayon::prelude::*;
 use safetensors::{tensor::TensorView, Dtype};
 use tmf_sim::shard::encode_shard;
-use tmf_sim::{CaseSel, Config, CropJitter, Simulator};
+use tmf_sim::{CaseSel, Config, Simulator};
 
 #[derive(Parser)]
 #[command(
@@ -33,15 +33,8 @@ struct Cli {
     /// Lighting case(s).
     #[arg(long, value_enum, default_value = "mixed")]
     case: CaseSel,
-    /// Object-space side of the window (m).
-    #[arg(long, default_value_t = 1.8)]
-    extent_m: f64,
-    /// Centre jitter per axis (fraction of the side).
-    #[arg(long, default_value_t = 0.10)]
-    centre_jitter: f64,
-    /// Side jitter (fraction).
-    #[arg(long, default_value_t = 0.15)]
-    scale_jitter: f64,
+    #[command(flatten)]
+    jitter: tmf_sim::cli::CropJitterArgs,
     /// Frames per shard file.
     #[arg(long, default_value_t = 2000)]
     frames_per_shard: u64,
@@ -60,11 +53,7 @@ fn main() -> anyhow::Result<()> {
     std::fs::create_dir_all(&cli.out)
         .with_context(|| format!("cannot create {}", cli.out.display()))?;
     let sim = Simulator::new(Config::new(cli.case));
-    let jitter = CropJitter {
-        extent_m: cli.extent_m,
-        centre_frac: cli.centre_jitter,
-        scale_frac: cli.scale_jitter,
-    };
+    let jitter = cli.jitter.jitter();
     let pb = indicatif::ProgressBar::new(cli.frames);
     let mut first = 0;
     while first < cli.frames {

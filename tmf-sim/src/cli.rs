@@ -36,6 +36,28 @@ pub fn parse_shard(s: &str) -> Result<ShardSpec, String> {
     Ok(ShardSpec { index, count })
 }
 
+/// The crop windows of training crops: `crop_pilot`'s and `tmf crop-shards`' arguments (the same
+/// seed and values give both the same windows).
+#[derive(clap::Args, Clone, Debug)]
+pub struct CropJitterArgs {
+    /// Object-space side of the window (m).
+    #[arg(long, default_value_t = 1.8)]
+    pub extent_m: f64,
+    /// Centre jitter per axis (fraction of the side).
+    #[arg(long, default_value_t = 0.10)]
+    pub centre_jitter: f64,
+    /// Side jitter (fraction).
+    #[arg(long, default_value_t = 0.15)]
+    pub scale_jitter: f64,
+}
+
+impl CropJitterArgs {
+    /// As the simulator's jitter.
+    pub fn jitter(&self) -> crate::frame::CropJitter {
+        crate::frame::CropJitter { extent_m: self.extent_m, centre_frac: self.centre_jitter, scale_frac: self.scale_jitter }
+    }
+}
+
 /// Arguments of `tmf simulate`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct SimulateArgs {
