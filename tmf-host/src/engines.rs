@@ -150,6 +150,16 @@ impl PipelineEngine {
         })
     }
 
+    /// Load a locator blob and a crop pose network blob in the locator's precision (a pose blob of
+    /// the other precision is the loader's `WrongPrecision`); the model is named by the modality set.
+    pub fn open(locator: &Path, pose: &Path) -> anyhow::Result<Self> {
+        let bytes = leak(locator)?;
+        let blob = tmf_nostd::blob::Blob::parse(bytes).map_err(|e| anyhow!("locator {}: {e}", locator.display()))?;
+        let precision = if blob.precision() == tmf_nostd::blob::Precision::Int8 { "int8" } else { "f32" };
+        let model = if blob.info().modalities.fused() { "fusion" } else { "baseline" };
+        Self::load(model, precision, locator, pose)
+    }
+
     /// Which sensors the pipeline consumes (the visual baseline ignores the range).
     pub fn modalities(&self) -> ModalitySet {
         match &self.pipeline {

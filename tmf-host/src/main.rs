@@ -346,23 +346,13 @@ fn infer(a: &InferArgs) -> anyhow::Result<()> {
 }
 
 fn infer_pipeline(a: &InferArgs, pose: &Path) -> anyhow::Result<()> {
-    use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineState, SensorFrame};
     let visible = tmf_host::images::read_sensor_visible(&a.visible)?;
     let thermal = tmf_host::images::read_sensor_thermal(&a.thermal)?;
     let range_m = if a.no_range { None } else { a.range };
-    let (locator, pose_blob) = (AlignedBytes::read(&a.weights)?, AlignedBytes::read(pose)?);
-    let context = |e: tmf_nostd::Error| anyhow!("locator {}, pose network {}: {e}", a.weights.display(), pose.display());
-    let frame = SensorFrame { visible: &visible, thermal: &thermal, range_m };
     // The locator's precision picks the pipeline; a pose network of the other precision is refused.
-    let int8 = tmf_nostd::blob::Blob::parse(locator.as_bytes()).map_err(context)?.precision() == tmf_nostd::blob::Precision::Int8;
-    let (e, modalities) = if int8 {
-        let p = Int8Pipeline::new_checked(locator.as_bytes(), pose_blob.as_bytes()).map_err(context)?;
-        (p.infer(&mut Box::new(Int8PipelineState::new()), &frame), p.modalities())
-    } else {
-        let p = Pipeline::new_checked(locator.as_bytes(), pose_blob.as_bytes()).map_err(context)?;
-        (p.infer(&mut Box::new(PipelineState::new()), &frame), p.modalities())
-    };
-    let json = tmf_host::report::PipelineJson::new(&e, modalities);
+    let pipeline = tmf_host::engines::PipelineEngine::open(&a.weights, pose)?;
+    let e = pipeline.estimate(&tmf_nostd::pipeline::SensorFrame { visible: &visible, thermal: &thermal, range_m });
+    let json = tmf_host::report::PipelineJson::new(&e, pipeline.modalities());
     println!("{}", serde_json::to_string_pretty(&json)?);
     Ok(())
 }
