@@ -113,16 +113,22 @@ static void words(const tmf_estimate *e, uint32_t out[WORDS])
     out[WORDS - 1] = e->flags;
 }
 
-/* The pipeline tier-2 word order (tests/pipeline.rs without the crop CRCs). */
-static void pipeline_words(const tmf_pipeline_estimate *e, uint32_t out[PIPELINE_WORDS])
+/* The crop window's three words, first in both pipeline word orders: x0, y0 (two's complement), side. */
+static void window_words(const tmf_pipeline_estimate *e, uint32_t out[3])
 {
-    float pose[44];
-    size_t n = 0, i;
     int32_t corner[2];
     corner[0] = e->crop_x0;
     corner[1] = e->crop_y0;
     memcpy(out, corner, sizeof corner);
     out[2] = e->crop_side;
+}
+
+/* The pipeline tier-2 word order (tests/pipeline.rs without the crop CRCs). */
+static void pipeline_words(const tmf_pipeline_estimate *e, uint32_t out[PIPELINE_WORDS])
+{
+    float pose[44];
+    size_t n = 0, i;
+    window_words(e, out);
     memcpy(&out[3], &e->crop_distance_m, sizeof(float));
     out[4] = e->range_sized;
     words(&e->locator, &out[5]);
@@ -144,11 +150,7 @@ static void int8_pipeline_words(const tmf_pipeline_estimate *e, uint32_t out[INT
 {
     float raw[37];
     size_t n = 0, i;
-    int32_t corner[2];
-    corner[0] = e->crop_x0;
-    corner[1] = e->crop_y0;
-    memcpy(out, corner, sizeof corner);
-    out[2] = e->crop_side;
+    window_words(e, out);
     out[3] = (e->locator.flags & TMF_FLAG_RANGE_USED) ? 1u : 0u;
     for (i = 0; i < 3; i++) raw[n++] = e->locator.raw_translation[i];
     for (i = 0; i < 4; i++) raw[n++] = e->locator.raw_rotation[i];
