@@ -62,13 +62,45 @@ fn tier1_matches_pytorch() {
         eprintln!("{set}: max |crate − PyTorch| {e:.2e}");
         let failures = fixtures::crop_tier1_failures(&model, &t1).unwrap();
         let bounds = t1.tier1_bounds();
-        eprintln!("{set}: bounds (keypoints, tie-break) {bounds:?}");
+        eprintln!("{set}: bounds (keypoints, tie-break, depth) {bounds:?}");
         assert!(failures.is_empty(), "{set}: (case, errors, bounds) {failures:?}");
         // Only the trained sets record PyTorch's own f32 error; the keypoints, the head the pose
         // comes from, are held to the tolerance in every set.
         assert!(set.starts_with("trained") || t1.f32_reference_err.is_none(), "{set}");
         assert_eq!(bounds[0], TIER1_TOLERANCE, "{set}: keypoint bound");
     }
+}
+
+/// The tie-break is held to its softmax probabilities and its choice: a constant added to all four
+/// reference logits changes nothing, the smallest one lowered by 1e-3 fails the bound, and swapped logits
+/// fail on the chosen symmetry.
+#[test]
+fn tier1_tie_break_is_compared_as_probabilities_and_choice() {
+    let blob = blob("fusion");
+    let model = CropModel::new_checked(blob.as_bytes()).unwrap();
+    let t1 = tier1("fusion");
+    let base = fixtures::crop_tier1_errors(&model, &t1).unwrap();
+    let mut shifted = t1.clone();
+    for c in &mut shifted.cases {
+        c.tie_break = c.tie_break.map(|v| v + 0.5);
+    }
+    let e = fixtures::crop_tier1_errors(&model, &shifted).unwrap();
+    for ((n, a), (_, b)) in base.iter().zip(&e) {
+        assert!((a[1] - b[1]).abs() < 1e-12 && a[0] == b[0], "{n}: {a:?} vs {b:?}");
+    }
+    let mut moved = t1.clone();
+    // The smallest logit, lowered: the choice stays, the probabilities move by ~p(1 − p)·1e-3.
+    let tb = &mut moved.cases[3].tie_break;
+    let low = (0..4).min_by(|&a, &b| tb[a].total_cmp(&tb[b])).unwrap();
+    tb[low] -= 1e-3;
+    let failures = fixtures::crop_tier1_failures(&model, &moved).unwrap();
+    assert_eq!(failures.iter().map(|f| f.0.as_str()).collect::<Vec<_>>(), [t1.cases[3].name.as_str()]);
+    let mut swapped = t1.clone();
+    let tb = &mut swapped.cases[5].tie_break;
+    let top = (0..4).max_by(|&a, &b| tb[a].total_cmp(&tb[b])).unwrap();
+    tb.swap(top, (top + 1) % 4);
+    let err = fixtures::crop_tier1_errors(&model, &swapped).unwrap_err().to_string();
+    assert!(err.contains("chose symmetry"), "{err}");
 }
 
 #[test]

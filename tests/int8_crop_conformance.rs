@@ -1,6 +1,7 @@
 //! Tier 3 of the golden vectors for the int8 crop pose network (`docs/int8-spec.md` §11): the
 //! crate's `Int8CropModel` reproduces, bit for bit, the 26 Q16 head outputs of the numpy
-//! reference (`training/int8_ref.py`) on every case of both modality sets; a blob's precision and
+//! reference (`training/int8_ref.py`) on every case of both modality sets, the fixture networks and
+//! the shipped ones (with the fusion network's depth head, 27 outputs); a blob's precision and
 //! stage are checked at load; out-of-range stem parameters are refused.
 
 use std::path::PathBuf;
@@ -58,6 +59,33 @@ fn tier3_int8_crop_bit_exact_against_numpy() {
     }
 }
 
+/// The shipped int8 crop pose networks (trained weights: activations of the trained ranges, and the
+/// fusion network's depth head) against the numpy reference on their tier-1 inputs
+/// (`fixtures/tier3/trained-crop-*.safetensors`, written by `training/ship.sh --crop`).
+#[test]
+fn tier3_shipped_int8_crop_networks_bit_exact_against_numpy() {
+    for (stem, set, depth_head) in [("tmf-net-s", "fusion", true), ("visual-baseline", "visual", false)] {
+        let b = AlignedBytes::read(&root().join(format!("weights/{stem}-crop.int8.postcard"))).unwrap();
+        let t = Tier3::read(&root().join(format!("fixtures/tier3/trained-crop-{set}.safetensors"))).unwrap();
+        assert_eq!(t.blob_sha256, sha256_hex(b.as_bytes()), "{set}: tier 3 was made for another blob");
+        assert!(t.cases.len() >= 24, "{set}: {} cases", t.cases.len());
+        let model = Int8CropModel::new_checked(b.as_bytes()).unwrap();
+        let mut state = Box::new(Int8CropRunState::new());
+        let mut bad = Vec::new();
+        for c in &t.cases {
+            let est = model.infer(&mut state, &frame(c), &crop_golden_window());
+            assert_eq!(est.raw.depth.is_some(), depth_head, "{set}: depth head");
+            let mut q16 = state.head_q16().to_vec();
+            q16.extend(est.raw.depth.map(|_| state.depth_q16()));
+            let raw: Vec<u32> = est.raw.keypoints.iter().chain(&est.raw.tie_break).chain(&est.raw.depth).map(|v| v.to_bits()).collect();
+            if q16 != c.q16 || raw != c.raw_bits || est.flags.range_used != c.range_used {
+                bad.push(c.name.clone());
+            }
+        }
+        assert!(bad.is_empty(), "{set}: int8 crop bits differ on {bad:?}");
+    }
+}
+
 #[test]
 fn precision_and_stage_are_checked_at_load() {
     let crop8 = blob("crop-fusion-random.int8.postcard");
@@ -73,10 +101,10 @@ fn precision_and_stage_are_checked_at_load() {
 #[test]
 fn the_int8_crop_state_is_small() {
     // The integer encoder's state plus the stem's rings (3 × (128 + 64·16 + 32·32 + 16·64) codes),
-    // one gathered tap vector (576) and the 26 Q16 outputs.
+    // one gathered tap vector (576) and the 27 Q16 outputs (26, and the optional depth head's).
     let stem = 3 * (128 + 64 * 16 + 32 * 32 + 16 * 64) + 576;
-    assert!(Int8CropRunState::BYTES >= tmf_nostd::Int8RunState::BYTES + stem + 26 * 4);
-    assert!(Int8CropRunState::BYTES <= tmf_nostd::Int8RunState::BYTES + stem + 26 * 4 + 16, "{}", Int8CropRunState::BYTES);
+    assert!(Int8CropRunState::BYTES >= tmf_nostd::Int8RunState::BYTES + stem + 27 * 4);
+    assert!(Int8CropRunState::BYTES <= tmf_nostd::Int8RunState::BYTES + stem + 27 * 4 + 16, "{}", Int8CropRunState::BYTES);
 }
 
 /// Rewrite one i32 of tensor `name` at element `at`, fixing both CRCs, and load the result.

@@ -21,7 +21,7 @@ net = FusionNet(*ck["norm"]); net.load_state_dict(ck["model"]); net.eval()
 va = load(sys.argv[2])
 n = int(sys.argv[3]) if len(sys.argv) > 3 else 600
 with torch.no_grad():
-    kp, tie = net(va["visible"][:n], va["thermal"][:n], va["range_m"][:n], va["range_valid"][:n])
+    kp, tie, *_ = net(va["visible"][:n], va["thermal"][:n], va["range_m"][:n], va["range_valid"][:n])
 pred = (kp.view(-1, 11, 2) * 64 + 64).numpy().astype(np.float64)
 f, cx, cy = (x.numpy().astype(np.float64) for x in crop_camera(va["crop"][:n]))
 obj = KEYPOINTS.double().numpy()

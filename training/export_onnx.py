@@ -6,7 +6,8 @@ Inputs: `visible` uint8 [B,128,128], `thermal` int32 [B,128,128] (counts), `rang
 [B], `range_present` bool [B] (the visual baseline's graph has only `visible`). Outputs of a
 full-frame network: `translation` [B,3] (t / range_scale), `rotation` [B,4], `pointing` [B,4] —
 the raw heads, as the flight crate's `HeadOutputs`; of a crop pose network (its inputs are the
-128×128 crops): `keypoints` [B,22] (normalised crop pixels) and `tie_break` [B,4] logits, as the
+128×128 crops): `keypoints` [B,22] (normalised crop pixels), `tie_break` [B,4] logits and, where the
+network has one, `depth` [B,1] (`ln(|c_C| / d_crop)`), as the
 crate's `KeypointHeads` (the PnP that turns them into a pose is the crate's, not the graph's).
 After export the script runs both PyTorch and ONNX Runtime on random inputs and fails if
 they differ by more than ONNX_TOLERANCE.
@@ -31,12 +32,16 @@ class Wrapped(torch.nn.Module):
         self.m = m
 
     def forward(self, visible, thermal, range_m, range_present):
-        out = self.m(visible, thermal, range_m, range_present)
-        return out[:2] if isinstance(self.m, CropPoseNet) else out[:3]
+        if isinstance(self.m, CropPoseNet):
+            kp, tie, depth, _ = self.m.forward_all(visible, thermal, range_m, range_present)
+            return (kp, tie) if depth is None else (kp, tie, depth)
+        return self.m(visible, thermal, range_m, range_present)[:3]
 
 
 def output_names(model) -> list[str]:
-    return ["keypoints", "tie_break"] if isinstance(model, CropPoseNet) else ["translation", "rotation", "pointing"]
+    if isinstance(model, CropPoseNet):
+        return ["keypoints", "tie_break"] + (["depth"] if model.depth is not None else [])
+    return ["translation", "rotation", "pointing"]
 
 
 def export(src: str, dst: str) -> float:

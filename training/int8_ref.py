@@ -181,10 +181,17 @@ def stem(t, visible):
 
 
 HEADS_OF = {"full-frame": ("translation", "rotation", "pointing"), "crop": ("keypoints", "tie_break")}
+DEPTH_HEAD = "depth"  # the crop pose network's optional third head: present when the blob has its tensors
+
+
+def heads_of(t, stage):
+    """The heads a network of `stage` with tensors `t` has, in blob order."""
+    optional = (DEPTH_HEAD,) if stage == "crop" and f"head.{DEPTH_HEAD}.fc1.wt" in t else ()
+    return HEADS_OF[stage] + optional
 
 
 def forward(model, visible, thermal, range_m):
-    """One frame. Returns (q16 head outputs [11] or [26] int64, range_used)."""
+    """One frame. Returns (q16 head outputs [11], [26], or [27] with a depth head, int64, range_used)."""
     modalities, norm, t, stage = model
     fused = modalities == "fusion"
     tokens = 130 if fused else 65
@@ -234,7 +241,7 @@ def forward(model, visible, thermal, range_m):
         x[:nq] = sat(xq + to_resid(t, p + "mlp.fc2", a), -32768, 32767)
     c = layer_norm(t, "norm", x[:1])
     out = []
-    for head in HEADS_OF[stage]:
+    for head in heads_of(t, stage):
         a = gelu(t, f"head.{head}.gelu", linear8(t, f"head.{head}.fc1", c))
         acc, m, s = accumulate(t, f"head.{head}.fc2", a)
         out.append(sat(requant(acc, m, s), -2**31, 2**31 - 1)[0])

@@ -158,14 +158,18 @@ def write_crop_tier1(model, modalities, cs, path, model_ref, seed, f32_reference
     tensors = {}
     if f32_reference:
         with torch.no_grad():
-            kp32, tie32, _ = model.float()(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
-                                           torch.from_numpy(rng_m), torch.from_numpy(present))
+            kp32, tie32, depth32, _ = model.float().forward_all(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
+                                                                torch.from_numpy(rng_m), torch.from_numpy(present))
         tensors |= {"reference_f32.raw.keypoints": kp32.double().numpy(),
                     "reference_f32.raw.tie_break": tie32.double().numpy()}
+        if depth32 is not None:
+            tensors["reference_f32.raw.depth"] = depth32[:, 0].double().numpy()
     ref = model.double()
     with torch.no_grad():
-        kp, tie, used = ref(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
-                            torch.from_numpy(rng_m.astype(np.float64)), torch.from_numpy(present))
+        kp, tie, depth, used = ref.forward_all(torch.from_numpy(vis), torch.from_numpy(tir.astype(np.int32)),
+                                               torch.from_numpy(rng_m.astype(np.float64)), torch.from_numpy(present))
+    if depth is not None:  # the optional depth head: `[cases]`
+        tensors["expected.raw.depth"] = depth[:, 0].numpy()
     tensors |= {"visible": vis, "thermal": tir, "range_m": rng_m, "range_present": present.astype(np.uint8),
                 "expected.raw.keypoints": kp.numpy(), "expected.raw.tie_break": tie.numpy(),
                 "expected.range_used": used.numpy().astype(np.uint8)}

@@ -25,6 +25,10 @@ Variants (each one change from `symtb`, except `plain`):
 - `fusion`: the flight crate's crop pose network itself (`tmf_net.CropPoseNet`, fusion: the `kpconv`
             visible stem, thermal patches, the LRF range token) with `kpsym`'s loss; 10 % of the training
             frames have their range replaced by a null return so that the null token is learned.
+            With `--depth-head`, a third head regresses `ln(|c_C| / d_crop)` (the centroid's distance
+            over the one the crop side is sized for: smooth L1, weight `DEPTH_WEIGHT`), the depth the
+            crate's decode uses when no range is; validation logs its error and the PnP's on the
+            validation crops without a range return.
 
 The budget is the process's CPU time (`time.process_time`), not wall time, so runs side by side on a
 shared machine get equal compute whatever else runs; with one thread the two agree on an idle core.
@@ -54,7 +58,8 @@ from train import BODY_Z_SYMMETRY, KEYPOINTS, quat_to_matrix
 
 VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric", "kpconv", "kpcurric", "fusion")
 KEYPOINT_HEAD = ("kpsym", "kpconv", "kpcurric", "fusion")
-RANGE_DROPOUT = 0.1  # `fusion`: share of training frames whose LRF return is replaced by a null one
+RANGE_DROPOUT = 0.1
+DEPTH_WEIGHT = 1.0  # `--depth-head`: the depth loss beside the keypoints' (both smooth L1 on ~0.05-sized errors)  # `fusion`: share of training frames whose LRF return is replaced by a null one
 CONV_STEM = ("conv", "kpconv")
 CURRICULUM = ("curric", "kpcurric")
 SENSOR_F = 256.0 / math.tan(math.radians(15.0))  # 512×512 sensor, 30° field of view
@@ -73,6 +78,7 @@ def load(path: str) -> dict[str, torch.Tensor]:
     out["range_valid"] = torch.from_numpy(np.concatenate([p["range_valid"] for p, _ in parts]).astype(bool))
     for k in ("q", "t", "centroid_c", "range_m"):
         out[k] = torch.from_numpy(np.concatenate([p[k] for p, _ in parts]))
+    out["case"] = torch.from_numpy(np.concatenate([p["case"] for p, _ in parts]).astype(np.int64))  # 0 A, 1 B, 2 C, 3 cycle
     out["crop"] = torch.from_numpy(np.concatenate([c for _, c in parts]))
     r_cam = quat_to_matrix(out["q"])
     r_ray = ray_rotation(out["crop"])
@@ -156,6 +162,12 @@ def angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(torch.acos(((tr - 1) / 2).clamp(-1, 1)))
 
 
+def log_depth_ratio(b) -> torch.Tensor:
+    """[N] the depth head's target: ln(|c_C| / d_crop), d_crop = f · 1.8 m / side."""
+    d_crop = SENSOR_F * 1.8 / b["crop"][:, 2]
+    return torch.log(b["centroid_c"].norm(dim=-1) / d_crop)
+
+
 class PilotNet(nn.Module):
     def __init__(self, variant: str, mean: float, std: float):
         super().__init__()
@@ -184,20 +196,22 @@ class PilotNet(nn.Module):
 class FusionNet(nn.Module):
     """`fusion`: the crate's `CropPoseNet`, called like the other variants."""
 
-    def __init__(self, vis_mean: float, vis_std: float, tir_mean: float, tir_std: float):
+    def __init__(self, vis_mean: float, vis_std: float, tir_mean: float, tir_std: float, depth_head: bool = False):
         super().__init__()
         from tmf_net import CropPoseNet, Normalisation
         self.variant = "fusion"
         self.net = CropPoseNet(Config(), "fusion", Normalisation(visible_mean=vis_mean, visible_std=vis_std,
-                                                                 thermal_mean=tir_mean, thermal_std=tir_std))
+                                                                 thermal_mean=tir_mean, thermal_std=tir_std),
+                               depth_head=depth_head)
 
     def forward(self, vis, tir, rng, valid):
-        kp, tie, _ = self.net(vis, tir, rng, valid)
-        return kp, tie
+        kp, tie, depth, _ = self.net.forward_all(vis, tir, rng, valid)
+        return kp, tie, depth
 
 
-def loss_fn(variant: str, out, tie, b):
-    """Returns (loss, k*): k* the symmetry the main head's answer is closest to (the tie-break label)."""
+def loss_fn(variant: str, out, tie, b, depth=None):
+    """Returns (loss, k*): k* the symmetry the main head's answer is closest to (the tie-break label).
+    `depth`: the depth head's output [N,1], when the network has one."""
     r_gt = b["r_allo"]
     sym = SYM_R.to(r_gt.device)
     if variant in KEYPOINT_HEAD:
@@ -213,22 +227,31 @@ def loss_fn(variant: str, out, tie, b):
     if variant == "plain":
         return per[:, 0].mean(), torch.zeros(len(per), dtype=torch.long, device=per.device)
     lmin, kstar = per.min(1)
-    return lmin.mean() + 0.5 * F.cross_entropy(tie.float(), kstar), kstar
+    loss = lmin.mean() + 0.5 * F.cross_entropy(tie.float(), kstar)
+    if depth is not None:
+        loss = loss + DEPTH_WEIGHT * F.smooth_l1_loss(depth.float()[:, 0], log_depth_ratio(b), beta=0.02)
+    return loss, kstar
 
 
-def pnp_allo(kp: np.ndarray, crop: np.ndarray, r_ray: np.ndarray) -> np.ndarray:
-    """[N,11,2] crop-pixel keypoints → [N,3,3] allocentric rotations by EPnP refined with LM."""
+CENTROID_B = np.array([0.0, 0.009496761, 0.16883956])  # Tango's centroid, body frame (m), as the crate's
+
+
+def pnp_allo(kp: np.ndarray, crop: np.ndarray, r_ray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """[N,11,2] crop-pixel keypoints → ([N,3,3] allocentric rotations, [N] centroid distances |c_C|)
+    by EPnP refined with LM."""
     import cv2
     f, cx, cy = (a.numpy() for a in crop_camera(torch.from_numpy(crop)))
-    out = np.tile(np.eye(3), (len(kp), 1, 1))
+    out, dist = np.tile(np.eye(3), (len(kp), 1, 1)), np.full(len(kp), np.nan)
     obj = KEYPOINTS.double().numpy()
     for i in range(len(kp)):
         cam = np.array([[f[i], 0, cx[i]], [0, f[i], cy[i]], [0, 0, 1]])
         ok, rv, tv = cv2.solvePnP(obj, kp[i].astype(np.float64), cam, None, flags=cv2.SOLVEPNP_EPNP)
         if ok:
             rv, tv = cv2.solvePnPRefineLM(obj, kp[i].astype(np.float64), cam, None, rv, tv)
-            out[i] = r_ray[i].T @ cv2.Rodrigues(rv)[0]
-    return out
+            r = cv2.Rodrigues(rv)[0]
+            out[i] = r_ray[i].T @ r
+            dist[i] = np.linalg.norm(r @ CENTROID_B + tv[:, 0])
+    return out, dist
 
 
 def validate(net, variant, val, batch=250):
@@ -240,9 +263,20 @@ def validate(net, variant, val, batch=250):
     net.train()
     main = torch.cat([o[0] for o in outs]).float().cpu()
     tie = torch.cat([o[1] for o in outs]).float().cpu()
+    depth_m = {}
     if variant in KEYPOINT_HEAD:
         kp = (main.view(-1, 11, 2) * 64 + 64).numpy()
-        r = torch.from_numpy(pnp_allo(kp, val["crop"].numpy(), val["r_ray"].numpy())).float()
+        r, pnp_dist = pnp_allo(kp, val["crop"].numpy(), val["r_ray"].numpy())
+        r = torch.from_numpy(r).float()
+        # The depth without a range: on the crops whose LRF return is null, the PnP's and the head's.
+        null = ~val["range_valid"]
+        true_d = val["centroid_c"].norm(dim=-1).double()
+        rel = lambda d: float(((torch.as_tensor(d) - true_d).abs() / true_d)[null].median() * 100)  # noqa: E731
+        depth_m["depth_null_pnp_pct"] = rel(pnp_dist)
+        if len(outs[0]) > 2 and outs[0][2] is not None:
+            head = torch.cat([o[2] for o in outs]).float().cpu()[:, 0].double()
+            d_crop = SENSOR_F * 1.8 / val["crop"][:, 2].double()
+            depth_m["depth_null_head_pct"] = rel(d_crop * head.exp())
     else:
         r = gram_schmidt(main)
     r_gt = val["r_allo"]
@@ -250,14 +284,18 @@ def validate(net, variant, val, batch=250):
     sym, kstar = per.min(1)
     khat = torch.zeros_like(kstar) if variant == "plain" else tie.argmax(1)
     plain = angle_deg(r @ SYM_R[khat].transpose(1, 2), r_gt)
+    by_case = {f"phi_median_{c}": float(plain[val["case"] == k].median()) if bool((val["case"] == k).any()) else float("nan")
+               for k, c in enumerate(CASES)}
     return {"phi_mean": float(plain.mean()), "phi_median": float(plain.median()),
             "phi_lt10": float((plain < 10).float().mean()), "sym_mean": float(sym.mean()),
             "sym_median": float(sym.median()), "sym_lt10": float((sym < 10).float().mean()),
-            "tie_acc": float((khat == kstar).float().mean())}
+            "tie_acc": float((khat == kstar).float().mean()), **by_case,
+            "depth_null_pnp_pct": float("nan"), "depth_null_head_pct": float("nan"), **depth_m}
 
 
+CASES = ("a", "b", "c", "cycle")  # the shards' `case` codes 0..3
 FIELDS = ["step", "elapsed_s", "wall_s", "lr", "train_loss", "phi_mean", "phi_median", "phi_lt10", "sym_mean", "sym_median",
-          "sym_lt10", "tie_acc", "curriculum_deg"]
+          "sym_lt10", "tie_acc", "curriculum_deg"] + [f"phi_median_{c}" for c in CASES] + ["depth_null_pnp_pct", "depth_null_head_pct"]
 
 
 def plot(log_path, png_path, title):
@@ -320,6 +358,9 @@ def main():
     ap.add_argument("--rot90", action="store_true",
                     help="keypoint variants: turn each training crop (both images) by a random multiple of 90° in its "
                          "plane, the keypoint labels turned with it")
+    ap.add_argument("--depth-head", action="store_true",
+                    help="fusion: add the depth head (ln |c_C| / d_crop); a run --init'ed from a network without one "
+                         "starts it from its initial weights")
     ap.add_argument("--init", help="a new run starts from this checkpoint's weights and input normalisation "
                                    "(fresh optimiser, schedule and log): fine-tuning on other data or hardware")
     a = ap.parse_args()
@@ -333,7 +374,7 @@ def main():
     ck = torch.load(ck_path, weights_only=False) if os.path.exists(ck_path) else None
     if a.export and ck is not None and ck.get("norm") is not None:
         # The checkpoint carries its input normalisation: exporting reads no shards.
-        net = FusionNet(*ck["norm"]) if a.variant == "fusion" else PilotNet(a.variant, *ck["norm"])
+        net = FusionNet(*ck["norm"], depth_head=ck.get("depth_head", False)) if a.variant == "fusion" else PilotNet(a.variant, *ck["norm"])
         net.load_state_dict(ck["model"])
         export_crop_net(net, a.export)
         print(f"exported {a.out} (step {ck['step']}) -> {a.export}")
@@ -354,7 +395,10 @@ def main():
             norm += [float(th.mean()), float(th.std())]
     torch.manual_seed(a.seed)
     dev = torch.device(a.device)
-    net = (FusionNet(*norm) if a.variant == "fusion" else PilotNet(a.variant, *norm)).to(dev)
+    if a.depth_head and a.variant != "fusion":
+        raise SystemExit("--depth-head: the fusion variant only")
+    depth_head = ck.get("depth_head", False) if ck is not None else a.depth_head
+    net = (FusionNet(*norm, depth_head=depth_head) if a.variant == "fusion" else PilotNet(a.variant, *norm)).to(dev)
     # CPU: the process's CPU time (equal compute beside other work); CUDA: wall time.
     clock = time.process_time if dev.type == "cpu" else time.time
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.05)
@@ -373,12 +417,17 @@ def main():
             return
     else:
         if init is not None:
-            net.load_state_dict(init["model"])
+            missing, unexpected = net.load_state_dict(init["model"], strict=False)
+            # Only a head the --init network lacks may start fresh.
+            if unexpected or any(not k.startswith("net.depth.") for k in missing):
+                raise SystemExit(f"--init {a.init}: missing {missing}, unexpected {unexpected}")
             print(f"initialised from {a.init} (its step {init['step']}, {init['elapsed'] / 60:.1f} min)")
         with open(log_path, "w") as f:
             csv.writer(f).writerow(FIELDS)
         json.dump(vars(a), open(os.path.join(a.out, "args.json"), "w"), indent=1)
     allo_deg = angle_deg(tr["r_allo"], torch.eye(3).expand_as(tr["r_allo"]))
+    # A log begun before a column was added keeps its own columns.
+    fields = next(csv.reader(open(log_path))) if os.path.exists(log_path) else FIELDS
     t0 = clock() - elapsed
     w0 = time.time()
     run, run_n = 0.0, 0
@@ -391,7 +440,7 @@ def main():
         else:
             idx = pool[torch.randint(len(pool), (a.batch,), generator=g)]
         b = {k: tr[k][idx].to(dev, non_blocking=True)
-             for k in ("visible", "thermal", "range_m", "range_valid", "r_allo", "r_cam", "t", "crop")}
+             for k in ("visible", "thermal", "range_m", "range_valid", "r_allo", "r_cam", "t", "crop", "centroid_c")}
         if a.variant == "fusion":
             keep = torch.rand(a.batch, generator=g) >= RANGE_DROPOUT
             b["range_valid"] = b["range_valid"] & keep.to(dev)
@@ -402,8 +451,8 @@ def main():
         for pg in opt.param_groups:
             pg["lr"] = lr
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=a.bf16):
-            out, tie = net(b["visible"], b["thermal"], b["range_m"], b["range_valid"])
-        loss, _ = loss_fn(a.variant, out, tie, b)
+            out, tie, *depth = net(b["visible"], b["thermal"], b["range_m"], b["range_valid"])
+        loss, _ = loss_fn(a.variant, out, tie, b, depth[0] if depth else None)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -417,14 +466,15 @@ def main():
             row = {"step": step, "elapsed_s": round(elapsed, 1), "wall_s": round(time.time() - w0, 1), "lr": f"{lr:.3g}", "train_loss": f"{run / run_n:.5g}",
                    **{k: f"{x:.4f}" for k, x in m.items()}, "curriculum_deg": round(theta, 1)}
             with open(log_path, "a") as f:
-                csv.DictWriter(f, FIELDS).writerow(row)
+                csv.DictWriter(f, fields, extrasaction="ignore").writerow(row)
             print(f"{a.variant} step {step} {elapsed / 60:.1f} min loss {run / run_n:.4f} φ {m['phi_mean']:.1f}° "
                   f"(median {m['phi_median']:.1f}) mod sym {m['sym_mean']:.1f}° (median {m['sym_median']:.1f}) "
-                  f"tie {m['tie_acc']:.3f}", flush=True)
+                  f"tie {m['tie_acc']:.3f} by case (A B C cycle) " + " ".join(f"{m['phi_median_' + c]:.1f}" for c in CASES)
+                  + f"; depth without range: PnP {m['depth_null_pnp_pct']:.1f} %, head {m['depth_null_head_pct']:.1f} %", flush=True)
             run, run_n = 0.0, 0
             tmp = ck_path + ".tmp"
             torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": g.get_state(), "step": step,
-                        "elapsed": elapsed, "variant": a.variant, "norm": norm}, tmp)
+                        "elapsed": elapsed, "variant": a.variant, "norm": norm, "depth_head": depth_head}, tmp)
             os.replace(tmp, ck_path)
             plot(log_path, os.path.join(a.out, "curve.png"),
                  f"pilot {a.variant} ({'crops, fusion' if a.variant == 'fusion' else 'crops, visible'})")

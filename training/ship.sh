@@ -11,7 +11,8 @@
 #   training/ship.sh --crop FUSION_RUN VISUAL_RUN|- [PYTHON]     (`-`: keep the shipped visual network)
 #   FUSION_RUN (variant fusion)  -> weights/tmf-net-s-crop.{safetensors,onnx,f32.postcard}
 #   VISUAL_RUN (variant kpconv)  -> weights/visual-baseline-crop.{safetensors,onnx,f32.postcard}
-#   and their golden tiers fixtures/tier1/trained-crop-{fusion,visual}.safetensors, fixtures/tier2/trained-crop-*.json
+#   and their golden tiers fixtures/tier1/trained-crop-{fusion,visual}.safetensors, fixtures/tier2/trained-crop-*.json,
+#   and with CROP_CALIB (their int8 blobs) fixtures/tier3/trained-crop-*.safetensors
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mkdir -p weights
@@ -63,6 +64,11 @@ if [ "${1:-}" = --crop ]; then
     m=${pair%%:*}; stem=${pair#*:}
     ./target/release/tmf golden --weights "weights/$stem-crop.f32.postcard" --tier1 "fixtures/tier1/trained-crop-$m.safetensors" \
       --freeze "fixtures/tier2/trained-crop-$m.json" --reason "shipped crop pose network ($stem-crop), frozen when it shipped (training/ship.sh --crop); tier 1 within its bounds"
+    # Tier 3 of the int8 blobs just made: the numpy reference's Q16 heads on the tier-1 inputs.
+    if [ -n "${CROP_CALIB:-}" ]; then
+      "$py" training/int8_ref.py --blob "weights/$stem-crop.int8.postcard" --tier1 "fixtures/tier1/trained-crop-$m.safetensors" \
+        --write "fixtures/tier3/trained-crop-$m.safetensors"
+    fi
   done
   exit 0
 fi

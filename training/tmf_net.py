@@ -243,13 +243,15 @@ class CropPoseNet(nn.Module):
     """The pose network of locate → crop → estimate, on 128×128 crops: `[CLS, T_v (convolutional
     stem), T_t (16-px patches), T_r]` (fusion) or `[CLS, T_v]` (visual), TMF-Net-S's encoder, and two
     heads on the final CLS state: the 11 keypoints in crop pixels normalised as `(px − 64) / 64`
-    (22 values, `u, v` per point) and the 4-way symmetry tie-break logits. The thermal tokens keep
+    (22 values, `u, v` per point) and the 4-way symmetry tie-break logits; optionally (`depth_head`)
+    a third, `ln(|c_C| / d_crop)`: the centroid's distance over the distance the crop is sized for,
+    the depth the decode uses when no range is. The thermal tokens keep
     the patch projection: a second convolutional stem would take the network over its 50 M MAC
     budget, and the symmetry-breaking detail is in the visible image."""
 
     def __init__(self, cfg: Config = Config(), modalities: str = "fusion",
                  norm: Normalisation = Normalisation(), fourier_sigma: float = 4.0,
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, depth_head: bool = False):
         super().__init__()
         assert modalities in MODALITIES
         self.cfg, self.modalities, self.norm = cfg, modalities, norm
@@ -260,6 +262,8 @@ class CropPoseNet(nn.Module):
         add_shared_parts(self, fourier_sigma, generator)
         self.keypoints = Head(cfg, 2 * KEYPOINT_COUNT)
         self.tie_break = Head(cfg, 4)
+        # Created last, so that a network without it has the same initial weights as before.
+        self.depth = Head(cfg, 1) if depth_head else None
 
     fourier = TMFNet.fourier
 
@@ -267,12 +271,19 @@ class CropPoseNet(nn.Module):
                 range_m: torch.Tensor | None = None, range_present: torch.Tensor | None = None,
                 attn_out: list | None = None, cls_only_last: bool = False):
         """visible: [B,128,128] u8 crop; thermal: [B,128,128] counts; range_m: [B] metres;
-        range_present: [B] bool. Returns (keypoints [B,22], tie-break logits [B,4], ranges used)."""
+        range_present: [B] bool. Returns (keypoints [B,22], tie-break logits [B,4], ranges used);
+        see `forward_all` for the depth head."""
+        kp, tie, _, used = self.forward_all(visible, thermal, range_m, range_present, attn_out, cls_only_last)
+        return kp, tie, used
+
+    def forward_all(self, visible, thermal=None, range_m=None, range_present=None, attn_out=None,
+                    cls_only_last=False):
+        """As `forward`, with the depth head's `ln(|c_C| / d_crop)` [B,1] third (None without one)."""
         v = normalised_visible(self, visible)
         patchify = lambda x: TMFNet.patchify_static(x, self.cfg.patch)  # noqa: E731
         c, used = encode_tokens(self, self.visible_stem(v), patchify, thermal, range_m, range_present,
                                 attn_out, cls_only_last)
-        return self.keypoints(c), self.tie_break(c), used
+        return self.keypoints(c), self.tie_break(c), None if self.depth is None else self.depth(c), used
 
 
 def postprocess(t_raw, q_raw, dq_raw, range_scale_m: float, min_norm: float = 1e-6):
@@ -320,7 +331,8 @@ def blob_names(model: TMFNet | CropPoseNet) -> dict[str, str]:
                            ("fc1", "mlp.fc1"), ("fc2", "mlp.fc2")]:
             m[f"layers.{i}.{part}.weight"] = f"layers.{i}.{name}.w"
             m[f"layers.{i}.{part}.bias"] = f"layers.{i}.{name}.b"
-    for head in ("keypoints", "tie_break") if crop else ("translation", "rotation", "pointing"):
+    heads = ("keypoints", "tie_break") + (("depth",) if model.depth is not None else ()) if crop else ("translation", "rotation", "pointing")
+    for head in heads:
         for fc in ("fc1", "fc2"):
             m[f"{head}.{fc}.weight"] = f"head.{head}.{fc}.w"
             m[f"{head}.{fc}.bias"] = f"head.{head}.{fc}.b"
@@ -348,9 +360,11 @@ def load_safetensors(path: str) -> TMFNet | CropPoseNet:
 
     with safe_open(path, framework="pt") as f:
         meta = f.metadata()
-        cls = CropPoseNet if meta.get("stage") == "crop" else TMFNet
-        model = cls(Config(**json.loads(meta["config"])), meta["modalities"],
-                    Normalisation(**json.loads(meta["norm"])))
+        args = (Config(**json.loads(meta["config"])), meta["modalities"], Normalisation(**json.loads(meta["norm"])))
+        if meta.get("stage") == "crop":
+            model = CropPoseNet(*args, depth_head="head.depth.fc1.w" in f.keys())
+        else:
+            model = TMFNet(*args)
         inv = {v: k for k, v in blob_names(model).items()}
         sd = {inv[k]: f.get_tensor(k) for k in f.keys()}
     model.load_state_dict(sd)

@@ -157,6 +157,8 @@ pub struct CropCase {
     pub keypoints: [f64; 22],
     /// PyTorch's raw tie-break head.
     pub tie_break: [f64; 4],
+    /// PyTorch's raw depth head, for a network with one.
+    pub depth: Option<f64>,
     /// Whether PyTorch's range token came from the measured range.
     pub range_used: bool,
 }
@@ -168,9 +170,10 @@ pub struct CropTier1 {
     pub modalities: String,
     /// The cases.
     pub cases: Vec<CropCase>,
-    /// `[keypoints, tie-break]`: `max |PyTorch f32 − PyTorch f64|` of each head over all cases,
-    /// where the fixture records PyTorch's own f32 forward pass (the trained sets).
-    pub f32_reference_err: Option<[f64; 2]>,
+    /// `[keypoints, tie-break, depth]`: `max |PyTorch f32 − PyTorch f64|` of each head over all cases
+    /// (the tie-break as its softmax probabilities, [`crop_tier1_errors`]; 0 for a network without a
+    /// depth head), where the fixture records PyTorch's own f32 forward pass (the trained sets).
+    pub f32_reference_err: Option<[f64; 3]>,
 }
 
 /// The crop window every crop golden case is decoded in (the raw heads do not depend on it; the pose
@@ -186,31 +189,51 @@ impl CropTier1 {
         let (st, inputs) = read_inputs(&bytes)?;
         let used = tensor(&st, "expected.range_used")?.data().to_vec();
         let (kp, tie) = (f64s(&st, "expected.raw.keypoints")?, f64s(&st, "expected.raw.tie_break")?);
+        // Only a network with a depth head has its tensor.
+        let depth = f64s(&st, "expected.raw.depth").ok();
         // Optional: PyTorch's f32 outputs (as float64), written for the trained sets.
         let d = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-        let f32_reference_err = match (f64s(&st, "reference_f32.raw.keypoints"), f64s(&st, "reference_f32.raw.tie_break")) {
-            (Ok(k), Ok(t)) if k.len() == kp.len() && t.len() == tie.len() => Some([d(&k, &kp), d(&t, &tie)]),
+        let p = |logits: &[f64]| logits.chunks_exact(4).flat_map(softmax4).collect::<Vec<_>>();
+        let depth_ref_err = match (&depth, f64s(&st, "reference_f32.raw.depth")) {
+            (Some(e), Ok(r)) if r.len() == e.len() => Some(d(&r, e)),
+            (None, _) => Some(0.0),
             _ => None,
         };
+        let f32_reference_err = match (f64s(&st, "reference_f32.raw.keypoints"), f64s(&st, "reference_f32.raw.tie_break"), depth_ref_err) {
+            (Ok(k), Ok(t), Some(dr)) if k.len() == kp.len() && t.len() == tie.len() => Some([d(&k, &kp), d(&p(&t), &p(&tie)), dr]),
+            _ => None,
+        };
+        if depth.as_ref().is_some_and(|v| v.len() != inputs.frames.len()) {
+            bail!("{}: expected.raw.depth has {} values for {} cases", path.display(), depth.as_ref().map_or(0, Vec::len), inputs.frames.len());
+        }
         let cases = inputs
             .names
             .into_iter()
             .zip(inputs.frames)
             .enumerate()
-            .map(|(i, (name, (visible, thermal, range_m)))| CropCase { name, visible, thermal, range_m, keypoints: row(&kp, i), tie_break: row(&tie, i), range_used: used[i] != 0 })
+            .map(|(i, (name, (visible, thermal, range_m)))| CropCase {
+                name,
+                visible,
+                thermal,
+                range_m,
+                keypoints: row(&kp, i),
+                tie_break: row(&tie, i),
+                depth: depth.as_ref().and_then(|v| v.get(i).copied()),
+                range_used: used[i] != 0,
+            })
             .collect();
         Ok(CropTier1 { modalities: inputs.modalities, cases, f32_reference_err })
     }
 
-    /// The tier-1 bounds `[keypoints, tie-break]`: [`TIER1_TOLERANCE`], or for a head whose
-    /// PyTorch f32 forward pass is farther than that from its f64 one on this fixture, that
-    /// distance. `TIER1_TOLERANCE` assumes the ~1e-6 error growth of well-conditioned weights; a
-    /// trained head can amplify f32 rounding beyond it (measured: the shipped visual crop network's
-    /// tie-break logits, up to 6.4 in magnitude, lie up to 2.0e-5 from float64 in PyTorch's own f32
-    /// pass, its keypoints within 3.6e-6), and the crate is then asked to be no less accurate than
-    /// the reference framework in the same precision.
-    pub fn tier1_bounds(&self) -> [f64; 2] {
-        self.f32_reference_err.map_or([TIER1_TOLERANCE; 2], |e| e.map(|v| v.max(TIER1_TOLERANCE)))
+    /// The tier-1 bounds `[keypoints, tie-break probabilities, depth]`: [`TIER1_TOLERANCE`], or for a head
+    /// whose PyTorch f32 forward pass is farther than that from its f64 one on this fixture, that
+    /// distance: the crate is then asked to be no less accurate than the reference framework in the
+    /// same precision. `TIER1_TOLERANCE` assumes the ~1e-6 error growth of well-conditioned weights;
+    /// a trained network can amplify f32 rounding beyond it (measured on PyTorch's own f32 pass of
+    /// the visual crop network shipped 2026-12-17: tie-break logits up to 6.4 in magnitude, 2.0e-5
+    /// from float64; keypoints within 3.6e-6).
+    pub fn tier1_bounds(&self) -> [f64; 3] {
+        self.f32_reference_err.map_or([TIER1_TOLERANCE; 3], |e| e.map(|v| v.max(TIER1_TOLERANCE)))
     }
 
     /// Whether `path` is a crop-network tier-1 file (its `stage` metadata is `crop`).
@@ -225,9 +248,13 @@ pub fn crop_run(model: &CropModel<'_>, state: &mut CropRunState, case: &CropCase
     model.infer(state, &Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m }, &crop_golden_window())
 }
 
-/// `max |crate − PyTorch f64|` of each head `[keypoints, tie-break]` on each case: `(case, errors)`;
-/// also checks the range flag.
-pub fn crop_tier1_errors(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<Vec<(String, [f64; 2])>> {
+/// `max |crate − PyTorch f64|` of each head's normalised output on each case: `(case, [keypoints,
+/// tie-break, depth])`. The keypoints are compared as they are (crop coordinates over the half side,
+/// in [-1, 1]), the depth head's log ratio too (0 without one; a head on one side only is an error);
+/// the tie-break, a classifier whose logits have no scale of their own (a constant added to
+/// all four changes nothing), as its softmax probabilities, which are what it means. Also checks that
+/// the range flag and the chosen symmetry (the logits' first maximum) agree with PyTorch's.
+pub fn crop_tier1_errors(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<Vec<(String, [f64; 3])>> {
     let mut state = Box::new(CropRunState::new());
     let mut out = Vec::new();
     for case in &fixture.cases {
@@ -235,29 +262,66 @@ pub fn crop_tier1_errors(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::
         if est.flags.range_used != case.range_used {
             bail!("case {}: range_used {} but PyTorch used {}", case.name, est.flags.range_used, case.range_used);
         }
-        out.push((case.name.clone(), [max_err(&est.raw.keypoints, &case.keypoints), max_err(&est.raw.tie_break, &case.tie_break)]));
+        let crate_p = softmax4(&est.raw.tie_break.map(f64::from));
+        let reference_p = softmax4(&case.tie_break);
+        let chosen = first_max(&case.tie_break);
+        if usize::from(est.symmetry) != chosen {
+            bail!("case {}: the crate chose symmetry {} but PyTorch {chosen} (logits {:?} vs {:?})", case.name, est.symmetry, est.raw.tie_break, case.tie_break);
+        }
+        let p_err = crate_p.iter().zip(&reference_p).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let depth_err = match (est.raw.depth, case.depth) {
+            (Some(a), Some(b)) => (f64::from(a) - b).abs(),
+            (None, None) => 0.0,
+            (a, b) => bail!("case {}: depth head {} in the crate, {} in PyTorch", case.name, if a.is_some() { "present" } else { "absent" }, if b.is_some() { "present" } else { "absent" }),
+        };
+        out.push((case.name.clone(), [max_err(&est.raw.keypoints, &case.keypoints), p_err, depth_err]));
     }
     Ok(out)
 }
 
-/// The largest `|crate − PyTorch|` over every raw output of every case; also checks the range flag.
+/// The softmax of four logits (of the first four values of `logits`), in float64.
+fn softmax4(logits: &[f64]) -> [f64; 4] {
+    let mut z = [0.0; 4];
+    for (o, &l) in z.iter_mut().zip(logits) {
+        *o = l;
+    }
+    let m = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let e = z.map(|v| (v - m).exp());
+    let sum: f64 = e.iter().sum();
+    e.map(|v| v / sum)
+}
+
+/// The index of the first maximum, as the crate's decode chooses the symmetry.
+fn first_max(logits: &[f64]) -> usize {
+    let mut best = (0, f64::NEG_INFINITY);
+    for (k, &v) in logits.iter().enumerate() {
+        if v > best.1 {
+            best = (k, v);
+        }
+    }
+    best.0
+}
+
+/// The largest `|crate − PyTorch|` over both heads' normalised outputs ([`crop_tier1_errors`]) of
+/// every case; also checks the range flag and the chosen symmetry.
 pub fn crop_tier1_error(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<f64> {
     Ok(crop_tier1_errors(model, fixture)?.iter().flat_map(|c| c.1).fold(0.0, f64::max))
 }
 
-/// A crop tier-1 case outside its bound: `(case, errors, bounds)`, `[keypoints, tie-break]` each.
-pub type CropTier1Failure = (String, [f64; 2], [f64; 2]);
+/// A crop tier-1 case outside its bound: `(case, errors, bounds)`, `[keypoints, tie-break, depth]` each.
+pub type CropTier1Failure = (String, [f64; 3], [f64; 3]);
 
 /// The cases with a head farther from PyTorch than its bound ([`CropTier1::tier1_bounds`]); empty
 /// when tier 1 passes.
 pub fn crop_tier1_failures(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::Result<Vec<CropTier1Failure>> {
     let bounds = fixture.tier1_bounds();
-    Ok(crop_tier1_errors(model, fixture)?.into_iter().filter(|(_, e)| e[0] > bounds[0] || e[1] > bounds[1]).map(|(n, e)| (n, e, bounds)).collect())
+    Ok(crop_tier1_errors(model, fixture)?.into_iter().filter(|(_, e)| e.iter().zip(&bounds).any(|(v, b)| v > b)).map(|(n, e)| (n, e, bounds)).collect())
 }
 
 /// The bits of every output of one crop estimate, in a fixed order: raw keypoints (22), raw
 /// tie-break (4), t (3), q (4), centroid (3), Δq (4), pointing error, RMS reprojection error; then the
-/// chosen symmetry and the flags (as [`bits`]) as one word each.
+/// chosen symmetry and the flags (as [`bits`]) as one word each; last, for a network with a depth
+/// head, its raw output.
 pub fn crop_bits(e: &CropEstimate) -> Vec<u32> {
     e.raw.keypoints.iter()
         .chain(&e.raw.tie_break)
@@ -268,6 +332,7 @@ pub fn crop_bits(e: &CropEstimate) -> Vec<u32> {
         .chain([&e.pointing_error_rad, &e.rms_px])
         .map(|v| v.to_bits())
         .chain([u32::from(e.symmetry), flag_word(&e.flags)])
+        .chain(e.raw.depth.map(f32::to_bits))
         .collect()
 }
 
@@ -469,10 +534,10 @@ impl Tier3 {
         let (vis, tir, rng, present) = (t("visible")?, t("thermal")?, t("range_m")?, t("range_present")?);
         let (q16, raw, used) = (t("expected.q16")?, t("expected.raw")?, t("expected.range_used")?);
         let n = names.len();
-        // 11 outputs per case for the full-frame network, 26 for the crop pose network.
+        // 11 outputs per case for the full-frame network, 26 for the crop pose network (27 with a depth head).
         let width = q16.len() / (4 * n.max(1));
-        if vis.len() != n * PIXELS || tir.len() != 2 * n * PIXELS || ![11, 26].contains(&width) || q16.len() != 4 * width * n || raw.len() != q16.len() {
-            bail!("tier-3 fixture tensors do not match {n} cases of 11 or 26 outputs");
+        if vis.len() != n * PIXELS || tir.len() != 2 * n * PIXELS || ![11, 26, 27].contains(&width) || q16.len() != 4 * width * n || raw.len() != q16.len() {
+            bail!("tier-3 fixture tensors do not match {n} cases of 11, 26 or 27 outputs");
         }
         let word = |b: &[u8], i: usize| u32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
         let mut cases = Vec::with_capacity(n);

@@ -477,9 +477,9 @@ fn golden_crop(a: &GoldenArgs) -> anyhow::Result<()> {
     let model = tmf_nostd::CropModel::new_checked(blob.as_bytes()).map_err(|e| anyhow!("weights {}: {e}", a.weights.display()))?;
     let tier1 = fixtures::CropTier1::read(&a.tier1)?;
     let error = fixtures::crop_tier1_error(&model, &tier1)?;
-    println!("tier 1 (crop pose network): {} cases, max |crate - PyTorch(f64)|: {error:.3e}", tier1.cases.len());
+    println!("tier 1 (crop pose network): {} cases, max |crate - PyTorch(f64)| (keypoints; tie-break probabilities; depth): {error:.3e}", tier1.cases.len());
     if let Some((case, e, bounds)) = fixtures::crop_tier1_failures(&model, &tier1)?.first() {
-        bail!("tier 1 fails: case {case}: errors (keypoints, tie-break) {e:?}, bounds {bounds:?}");
+        bail!("tier 1 fails: case {case}: errors (keypoints, tie-break, depth) {e:?}, bounds {bounds:?}");
     }
     tier2(a, &blob, |p| fixtures::crop_freeze(&model, &tier1, p), |f| fixtures::crop_tier2_mismatches(&model, &tier1, f))
 }

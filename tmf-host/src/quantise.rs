@@ -286,7 +286,7 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
     }
     let c = ln(w, "norm", eps, &xs[0])?;
     rec.add("norm", &c);
-    for head in head_names(meta.stage) {
+    for head in head_names(meta.stage, w) {
         let mut a = rec.lin(w, &format!("head.{head}.fc1"), &c)?;
         rec.add(&format!("head.{head}.fc1"), &a);
         gelu(&mut a);
@@ -295,9 +295,11 @@ fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> a
     Ok(())
 }
 
-/// The heads of a network of `stage`, in blob order.
-fn head_names(stage: Stage) -> &'static [&'static str] {
+/// The heads of a network of `stage` with weights `w`, in blob order (the crop pose network's depth
+/// head where `w` has one).
+fn head_names(stage: Stage, w: &Tensors) -> &'static [&'static str] {
     match stage {
+        Stage::Crop if w.contains_key("head.depth.fc1.w") => &["keypoints", "tie_break", "depth"],
         Stage::Crop => &["keypoints", "tie_break"],
         _ => &["translation", "rotation", "pointing"],
     }
@@ -619,7 +621,7 @@ fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales, means: Option<&BTreeMap<S
     }
     let s_norm = site("norm")?;
     b.norm("norm", eps, sx, s_norm)?;
-    for head in head_names(meta.stage) {
+    for head in head_names(meta.stage, w) {
         let sa = site(&format!("head.{head}.fc1"))?;
         b.linear(&format!("head.{head}.fc1"), s_norm, 0, 0.0, sa)?;
         let (sg, zg) = b.gelu(&format!("head.{head}.gelu"), sa);
@@ -638,7 +640,8 @@ fn quantise(w: &Tensors, meta: &BlobMeta, sc: &Scales, means: Option<&BTreeMap<S
 pub struct Deltas {
     /// Frames compared.
     pub frames: usize,
-    /// Mean over frames of max |Δ| over the raw head outputs (11 full-frame, 26 crop).
+    /// Mean over frames of max |Δ| over the raw head outputs (11 full-frame, 26 crop, 27 with a
+    /// depth head).
     pub raw_mean_max_abs: f64,
     /// Largest |Δ| of any raw head output.
     pub raw_max_abs: f64,
@@ -704,7 +707,7 @@ fn full_frame_answer(e: &tmf_nostd::Estimate) -> Answer {
 
 fn crop_answer(e: &tmf_nostd::CropEstimate) -> Answer {
     Answer {
-        raw: e.raw.keypoints.iter().chain(&e.raw.tie_break).copied().collect(),
+        raw: e.raw.keypoints.iter().chain(&e.raw.tie_break).chain(&e.raw.depth).copied().collect(),
         translation_m: e.translation_m,
         rotation: e.rotation,
         pointing: e.pointing,

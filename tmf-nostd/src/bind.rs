@@ -59,6 +59,12 @@ impl<'b, 'a> Picker<'b, 'a> {
             .ok_or(Error::ShapeMismatch { name })
     }
 
+    /// Whether the blob holds any tensor whose name begins with `prefix` (an optional part: bound
+    /// when present, each of its tensors then required as usual).
+    pub(crate) fn has_prefix(&self, prefix: &str) -> bool {
+        self.blob.entries().any(|t| t.name.starts_with(prefix))
+    }
+
     /// Every table row must have been picked exactly once.
     pub(crate) fn finish(&self) -> Result<(), Error> {
         let n = self.blob.len();

@@ -56,6 +56,10 @@ pub const KEYPOINT_COUNT: usize = 11;
 pub const KEYPOINT_OUT: usize = 2 * KEYPOINT_COUNT;
 /// Outputs of the tie-break head: logits over the body's four z-symmetries.
 pub const TIE_BREAK_OUT: usize = 4;
+/// Outputs of the crop pose network's optional depth head: `ln(|c_C| / d_crop)`.
+pub const DEPTH_OUT: usize = 1;
+/// Tensor-name prefix of the optional depth head (its presence in a crop blob binds it).
+pub const DEPTH_HEAD_PREFIX: &str = "head.depth.";
 /// Longest token sequence: `[CLS, T_v, T_t, T_r]`.
 pub const MAX_TOKENS: usize = 1 + 2 * PATCHES + 1;
 
@@ -231,7 +235,8 @@ impl ModalitySet {
     }
 
     /// Learned parameters of the crop pose network with this modality set (a convolutional visible
-    /// stem in place of the visible patch projection; keypoint and tie-break heads).
+    /// stem in place of the visible patch projection; keypoint and tie-break heads), without the
+    /// optional depth head ([`DEPTH_OUT`]: `linear(DIM, HEAD_HIDDEN) + linear(HEAD_HIDDEN, 1)` more).
     ///
     /// ```
     /// use tmf_nostd::ModalitySet;

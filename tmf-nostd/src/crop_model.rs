@@ -13,7 +13,7 @@ use crate::error::Error;
 use crate::kernels::{add_assign, conv3x3_s2_row, gelu};
 use crate::model::{embed_cls, embed_fusion, encoder_layer, final_norm, head};
 use crate::output::{CropEstimate, Flags, KeypointHeads};
-use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, LRF_CENTROID_OFFSET_M};
+use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, CROP_EXTENT_M, LRF_CENTROID_OFFSET_M};
 use crate::pnp::{solve, PinholeCamera};
 use crate::state::{CropRunState, RunState, StemState};
 use crate::stem::{stream, taps, StemRows, S0, S1, S2, S3, S4};
@@ -131,15 +131,18 @@ impl Walk for CropModel<'_> {
         let w = &self.weights;
         final_norm(&w.encoder.norm, self.input_norm.layernorm_eps, &mut s.enc);
         let RunState { h: [h, ..], small, .. } = &mut s.enc;
-        KeypointHeads { keypoints: head(&w.keypoints, h, small), tie_break: head(&w.tie_break, h, small) }
+        let depth = w.depth.as_ref().and_then(|d| head(d, h, small).first().copied());
+        KeypointHeads { keypoints: head(&w.keypoints, h, small), tie_break: head(&w.tie_break, h, small), depth }
     }
 }
 
 /// The pose from the raw heads: keypoints to crop pixels, PnP on the crop's camera, the tie-break's
-/// symmetry undone, the centroid and pointing correction from the pose. With a range the network
-/// used, the centroid's depth is the range plus [`LRF_CENTROID_OFFSET_M`] (kept on the PnP's ray):
-/// the depth is the direction a PnP on noisy keypoints constrains worst, and the rangefinder
-/// measures it.
+/// symmetry undone, the centroid and pointing correction from the pose. The depth is the direction a
+/// PnP on noisy keypoints constrains worst, so the centroid is kept on the PnP's ray at a distance
+/// measured otherwise where there is one: with a range the network used, its depth is the range plus
+/// [`LRF_CENTROID_OFFSET_M`]; without one, and with a depth head, its distance from the camera is
+/// `d_crop · exp(depth)`, `d_crop = f_crop · CROP_EXTENT_M / 128` (the distance the crop is sized
+/// for, from the camera's focal length).
 pub(crate) fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera, range_m: Option<f32>) -> CropEstimate {
     let half = (IMAGE / 2) as f32;
     let mut keypoints_px = [[0.0f32; 2]; KEYPOINT_COUNT];
@@ -160,9 +163,16 @@ pub(crate) fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamer
     let c_b = Vector3::from(CENTROID_BODY_M);
     let mut centroid = pose.translation_m + pose.rotation * c_b;
     let mut translation = pose.translation_m;
-    if let (Some(r), true) = (range_m, pose.valid && centroid.z > 0.0) {
-        centroid *= (r + LRF_CENTROID_OFFSET_M) / centroid.z;
-        translation = centroid - pose.rotation * c_b;
+    if pose.valid && centroid.z > 0.0 {
+        let scale = match (range_m, raw.depth) {
+            (Some(r), _) => Some((r + LRF_CENTROID_OFFSET_M) / centroid.z),
+            (None, Some(ln_ratio)) => Some(camera.focal_px * CROP_EXTENT_M / IMAGE as f32 * libm::expf(ln_ratio) / libm::sqrtf(centroid.norm_squared())),
+            (None, None) => None,
+        };
+        if let Some(k) = scale.filter(|k| k.is_finite() && *k > 0.0) {
+            centroid *= k;
+            translation = centroid - pose.rotation * c_b;
+        }
     }
     let pointing = shortest_arc_from_z(&centroid);
     flags.translation_valid = pose.valid;
@@ -229,5 +239,51 @@ fn gelu_row<const I: usize, const O: usize, const WI: usize, const WO: usize>(
     if let Some(out) = output.get_mut(r % 3) {
         conv3x3_s2_row(conv, taps(input, r, height), out);
         gelu(out.as_flattened_mut());
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::indexing_slicing, clippy::unwrap_used)] // a test may panic: that is how it fails
+mod tests {
+    use super::*;
+    use crate::pnp::TANGO_KEYPOINTS_M;
+    use nalgebra::UnitQuaternion;
+
+    /// Raw heads for the exact keypoints of a pose (`q`, centroid `c`) on `camera`, tie-break on
+    /// symmetry 0, with the depth head's `depth`.
+    fn heads(q: &UnitQuaternion<f32>, c: &Vector3<f32>, camera: &PinholeCamera, depth: Option<f32>) -> KeypointHeads {
+        let t = c - q * Vector3::from(CENTROID_BODY_M);
+        let mut keypoints = [0.0; KEYPOINT_OUT];
+        for (uv, x) in keypoints.chunks_exact_mut(2).zip(TANGO_KEYPOINTS_M) {
+            let p = camera.project(&(q * Vector3::from(x) + t));
+            uv[0] = (p[0] - 64.0) / 64.0;
+            uv[1] = (p[1] - 64.0) / 64.0;
+        }
+        KeypointHeads { keypoints, tie_break: [1.0, 0.0, 0.0, 0.0], depth }
+    }
+
+    #[test]
+    fn without_a_range_the_depth_head_sets_the_centroid_distance_on_the_pnp_ray() {
+        // A crop of side 172 px (sized for 10.0 m) whose target's centroid lies 11 m away.
+        let window = CropWindow::new_checked(170, 170, 172).unwrap();
+        let camera = PinholeCamera::crop(&window, IMAGE as u32);
+        let q = UnitQuaternion::from_euler_angles(0.4, -0.3, 1.1);
+        let c = Vector3::new(0.3, -0.2, 11.0);
+        let d_crop = camera.focal_px * CROP_EXTENT_M / IMAGE as f32;
+        // The PnP alone recovers the exact pose; a depth head that says 12 m moves the centroid to
+        // 12 m along the same ray, and a range overrides it.
+        let pnp = decode(heads(&q, &c, &camera, None), Flags::default(), &camera, None);
+        assert!((pnp.centroid_m - c).norm() < 1e-3, "{:?}", pnp.centroid_m);
+        let ln_ratio = libm::logf(12.0 / d_crop);
+        let est = decode(heads(&q, &c, &camera, Some(ln_ratio)), Flags::default(), &camera, None);
+        assert!((est.centroid_m.norm() - 12.0).abs() < 1e-4, "{}", est.centroid_m.norm());
+        assert!(est.centroid_m.normalize().dot(&c.normalize()) > 1.0 - 1e-6);
+        assert!((est.translation_m - (est.centroid_m - est.rotation * Vector3::from(CENTROID_BODY_M))).norm() < 1e-5);
+        assert!(est.flags.translation_valid && est.rotation.angle_to(&q) < 1e-3);
+        let ranged = decode(heads(&q, &c, &camera, Some(ln_ratio)), Flags::default(), &camera, Some(10.8));
+        assert!((ranged.centroid_m.z - (10.8 + LRF_CENTROID_OFFSET_M)).abs() < 1e-4, "{:?}", ranged.centroid_m);
+        // A non-finite depth output leaves the PnP's depth.
+        let nan = decode(heads(&q, &c, &camera, Some(f32::NAN)), Flags::default(), &camera, None);
+        assert_eq!(nan.centroid_m, pnp.centroid_m);
     }
 }

@@ -83,6 +83,9 @@ pub struct KeypointHeads {
     pub keypoints: [f32; KEYPOINT_OUT],
     /// Logits over the body's four z-symmetries.
     pub tie_break: [f32; TIE_BREAK_OUT],
+    /// The depth head's `ln(|c_C| / d_crop)`, where the network has one: the centroid's distance over
+    /// the distance the crop is sized for (`d_crop = f_crop · CROP_EXTENT_M / 128`).
+    pub depth: Option<f32>,
 }
 
 /// One pose estimate of the crop pose network: the keypoints, the pose solved from them on the crop's

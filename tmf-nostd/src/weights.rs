@@ -129,6 +129,9 @@ pub struct CropWeights<'a> {
     pub keypoints: Head<'a, KEYPOINT_OUT>,
     /// Tie-break head (logits over the four z-symmetries).
     pub tie_break: Head<'a, TIE_BREAK_OUT>,
+    /// Depth head, optional (`ln(|c_C| / d_crop)`, [`crate::output::KeypointHeads::depth`]): present
+    /// when the blob holds `head.depth.*`.
+    pub depth: Option<Head<'a, DEPTH_OUT>>,
 }
 
 /// Every weight of a model, borrowed from the blob (immutable; the mutable working memory
@@ -288,7 +291,8 @@ impl<'a> CropWeights<'a> {
         let encoder = p.encoder(modalities)?;
         let keypoints = p.head("keypoints")?;
         let tie_break = p.head("tie_break")?;
+        let depth = if p.has_prefix(DEPTH_HEAD_PREFIX) { Some(p.head("depth")?) } else { None };
         p.finish()?;
-        Ok(CropWeights { stem, fusion, encoder, keypoints, tie_break })
+        Ok(CropWeights { stem, fusion, encoder, keypoints, tie_break, depth })
     }
 }

@@ -50,6 +50,7 @@ pub struct Int8CropRunState {
     enc: Int8RunState,
     stem: QStemState,
     heads: [i32; CROP_HEAD_OUTPUTS],
+    depth: [i32; DEPTH_OUT],
 }
 
 impl Int8CropRunState {
@@ -68,6 +69,7 @@ impl Int8CropRunState {
                 taps: [0; STEM_TAPS[3]],
             },
             heads: [0; CROP_HEAD_OUTPUTS],
+            depth: [0; DEPTH_OUT],
         }
     }
 
@@ -80,6 +82,11 @@ impl Int8CropRunState {
     /// tie-break logits. What tier 3 compares bit for bit.
     pub fn head_q16(&self) -> [i32; CROP_HEAD_OUTPUTS] {
         self.heads
+    }
+
+    /// The depth head's Q16 output of the last pass (0 for a network without one).
+    pub fn depth_q16(&self) -> i32 {
+        self.depth[0]
     }
 }
 
@@ -203,7 +210,14 @@ impl Walk for Int8CropModel<'_> {
             layer_norm(&w.norm, cls, h);
         }
         let (k, t) = s.heads.split_at_mut(KEYPOINT_OUT);
-        KeypointHeads { keypoints: head(&w.keypoints, h, small, acc, k), tie_break: head(&w.tie_break, h, small, acc, t) }
+        let depth = match &w.depth {
+            Some(d) => head(d, h, small, acc, &mut s.depth).first().copied(),
+            None => {
+                s.depth = [0; DEPTH_OUT];
+                None
+            }
+        };
+        KeypointHeads { keypoints: head(&w.keypoints, h, small, acc, k), tie_break: head(&w.tie_break, h, small, acc, t), depth }
     }
 }
 

@@ -175,6 +175,8 @@ pub struct Int8CropWeights<'a> {
     pub keypoints: QHead<'a, KEYPOINT_OUT>,
     /// Tie-break head.
     pub tie_break: QHead<'a, TIE_BREAK_OUT>,
+    /// Depth head, optional: present when the blob holds `head.depth.*`.
+    pub depth: Option<QHead<'a, DEPTH_OUT>>,
     /// `[EXP2_TABLE]` `round(2^15 · 2^(-f/64))`, each in `[1, 2^15]`.
     pub exp2: &'a [i32; EXP2_TABLE],
 }
@@ -357,8 +359,9 @@ impl<'a> Int8CropWeights<'a> {
         let (cls, embed, layers, norm) = p.q_encoder(modalities)?;
         let keypoints = p.q_head("keypoints")?;
         let tie_break = p.q_head("tie_break")?;
+        let depth = if p.has_prefix(DEPTH_HEAD_PREFIX) { Some(p.q_head("depth")?) } else { None };
         let exp2 = p.q_exp2()?;
         p.finish()?;
-        Ok(Int8CropWeights { stem, fusion, cls, embed, layers, norm, keypoints, tie_break, exp2 })
+        Ok(Int8CropWeights { stem, fusion, cls, embed, layers, norm, keypoints, tie_break, depth, exp2 })
     }
 }
