@@ -143,7 +143,7 @@ pub const TMF_PIPELINE_ALIGN: usize = 8;
 
 /// Size in bytes of [`tmf_pipeline_state`]: all working memory of one pipeline pass (the binned
 /// frames, then the crops, and both networks' activations), of either precision (the larger: the
-/// f32 one; an int8 pass uses its first 96 980 B).
+/// f32 one; an int8 pass uses its first 96 984 B).
 pub const TMF_PIPELINE_STATE_BYTES: usize = 202144;
 
 /// Alignment in bytes of [`tmf_pipeline_state`].

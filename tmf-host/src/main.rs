@@ -414,6 +414,11 @@ fn info(weights: &Path, pose: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Parameters and multiply-accumulates the optional depth head adds to a crop pose network.
+fn depth_head_cost(present: bool) -> (usize, usize) {
+    if present { (tmf_nostd::config::DEPTH_HEAD_PARAMETERS, tmf_nostd::config::DEPTH_HEAD_MACS) } else { (0, 0) }
+}
+
 /// `tmf info`'s description of one blob.
 fn describe(weights: &Path) -> anyhow::Result<serde_json::Value> {
     use tmf_nostd::blob::{Blob, Precision};
@@ -424,6 +429,12 @@ fn describe(weights: &Path) -> anyhow::Result<serde_json::Value> {
     let blob = Blob::parse(raw.as_bytes()).map_err(bad)?;
     let (precision, stage) = (blob.precision(), blob.info().stage);
     let (m, params, macs, state, norm) = match (precision, stage) {
+        (Precision::Int8, Stage::Crop) => {
+            let model = tmf_nostd::int8::crop::Int8CropModel::from_blob(&blob).map_err(bad)?;
+            let m = model.modalities();
+            let (p, c) = depth_head_cost(model.weights().depth.is_some());
+            (m, m.crop_parameters() + p, m.crop_macs() + c, tmf_nostd::int8::crop::Int8CropRunState::BYTES, None)
+        }
         (Precision::Int8, _) => {
             let m = Int8Model::from_blob(&blob).map_err(bad)?.modalities();
             (m, m.parameters(), m.macs(), Int8RunState::BYTES, None)
@@ -431,7 +442,8 @@ fn describe(weights: &Path) -> anyhow::Result<serde_json::Value> {
         (_, Stage::Crop) => {
             let model = tmf_nostd::CropModel::from_blob(&blob).map_err(bad)?;
             let m = model.modalities();
-            (m, m.crop_parameters(), m.crop_macs(), tmf_nostd::CropRunState::BYTES, None)
+            let (p, c) = depth_head_cost(model.weights().depth.is_some());
+            (m, m.crop_parameters() + p, m.crop_macs() + c, tmf_nostd::CropRunState::BYTES, None)
         }
         _ => {
             let model = Model::from_blob(&blob).map_err(bad)?;

@@ -60,6 +60,14 @@ pub const TIE_BREAK_OUT: usize = 4;
 pub const DEPTH_OUT: usize = 1;
 /// Tensor-name prefix of the optional depth head (its presence in a crop blob binds it).
 pub const DEPTH_HEAD_PREFIX: &str = "head.depth.";
+/// Learned parameters of the optional depth head (`fc1` then `fc2`, as the other heads).
+///
+/// ```
+/// assert_eq!(tmf_nostd::config::DEPTH_HEAD_PARAMETERS, 4_225);
+/// ```
+pub const DEPTH_HEAD_PARAMETERS: usize = DIM * HEAD_HIDDEN + HEAD_HIDDEN + HEAD_HIDDEN * DEPTH_OUT + DEPTH_OUT;
+/// Multiply-accumulates of the optional depth head.
+pub const DEPTH_HEAD_MACS: usize = DIM * HEAD_HIDDEN + HEAD_HIDDEN * DEPTH_OUT;
 /// Longest token sequence: `[CLS, T_v, T_t, T_r]`.
 pub const MAX_TOKENS: usize = 1 + 2 * PATCHES + 1;
 
