@@ -193,7 +193,7 @@ impl CropTier1 {
         let depth = f64s(&st, "expected.raw.depth").ok();
         // Optional: PyTorch's f32 outputs (as float64), written for the trained sets.
         let d = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-        let p = |logits: &[f64]| logits.chunks_exact(4).flat_map(softmax4).collect::<Vec<_>>();
+        let p = |logits: &[f64]| logits.chunks_exact(4).filter_map(|c| c.try_into().ok()).flat_map(softmax4).collect::<Vec<_>>();
         let depth_ref_err = match (&depth, f64s(&st, "reference_f32.raw.depth")) {
             (Some(e), Ok(r)) if r.len() == e.len() => Some(d(&r, e)),
             (None, _) => Some(0.0),
@@ -279,12 +279,8 @@ pub fn crop_tier1_errors(model: &CropModel<'_>, fixture: &CropTier1) -> anyhow::
     Ok(out)
 }
 
-/// The softmax of four logits (of the first four values of `logits`), in float64.
-fn softmax4(logits: &[f64]) -> [f64; 4] {
-    let mut z = [0.0; 4];
-    for (o, &l) in z.iter_mut().zip(logits) {
-        *o = l;
-    }
+/// The softmax of four logits, in float64.
+fn softmax4(z: &[f64; 4]) -> [f64; 4] {
     let m = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let e = z.map(|v| (v - m).exp());
     let sum: f64 = e.iter().sum();

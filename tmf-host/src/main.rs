@@ -414,11 +414,6 @@ fn info(weights: &Path, pose: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Parameters and multiply-accumulates the optional depth head adds to a crop pose network.
-fn depth_head_cost(present: bool) -> (usize, usize) {
-    if present { (tmf_nostd::config::DEPTH_HEAD_PARAMETERS, tmf_nostd::config::DEPTH_HEAD_MACS) } else { (0, 0) }
-}
-
 /// `tmf info`'s description of one blob.
 fn describe(weights: &Path) -> anyhow::Result<serde_json::Value> {
     use tmf_nostd::blob::{Blob, Precision};
@@ -431,9 +426,8 @@ fn describe(weights: &Path) -> anyhow::Result<serde_json::Value> {
     let (m, params, macs, state, norm) = match (precision, stage) {
         (Precision::Int8, Stage::Crop) => {
             let model = tmf_nostd::int8::crop::Int8CropModel::from_blob(&blob).map_err(bad)?;
-            let m = model.modalities();
-            let (p, c) = depth_head_cost(model.weights().depth.is_some());
-            (m, m.crop_parameters() + p, m.crop_macs() + c, tmf_nostd::int8::crop::Int8CropRunState::BYTES, None)
+            let (params, macs) = model.cost();
+            (model.modalities(), params, macs, tmf_nostd::int8::crop::Int8CropRunState::BYTES, None)
         }
         (Precision::Int8, _) => {
             let m = Int8Model::from_blob(&blob).map_err(bad)?.modalities();
@@ -441,9 +435,8 @@ fn describe(weights: &Path) -> anyhow::Result<serde_json::Value> {
         }
         (_, Stage::Crop) => {
             let model = tmf_nostd::CropModel::from_blob(&blob).map_err(bad)?;
-            let m = model.modalities();
-            let (p, c) = depth_head_cost(model.weights().depth.is_some());
-            (m, m.crop_parameters() + p, m.crop_macs() + c, tmf_nostd::CropRunState::BYTES, None)
+            let (params, macs) = model.cost();
+            (model.modalities(), params, macs, tmf_nostd::CropRunState::BYTES, None)
         }
         _ => {
             let model = Model::from_blob(&blob).map_err(bad)?;

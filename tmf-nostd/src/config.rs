@@ -68,6 +68,19 @@ pub const DEPTH_HEAD_PREFIX: &str = "head.depth.";
 pub const DEPTH_HEAD_PARAMETERS: usize = DIM * HEAD_HIDDEN + HEAD_HIDDEN + HEAD_HIDDEN * DEPTH_OUT + DEPTH_OUT;
 /// Multiply-accumulates of the optional depth head.
 pub const DEPTH_HEAD_MACS: usize = DIM * HEAD_HIDDEN + HEAD_HIDDEN * DEPTH_OUT;
+
+/// `(parameters, multiply-accumulates)` of a bound crop pose network: its modality set's, plus the
+/// depth head's where the blob has one.
+///
+/// ```
+/// use tmf_nostd::config::{crop_cost, DEPTH_HEAD_PARAMETERS};
+/// use tmf_nostd::ModalitySet;
+/// assert_eq!(crop_cost(ModalitySet::Fusion, true).0, ModalitySet::Fusion.crop_parameters() + DEPTH_HEAD_PARAMETERS);
+/// ```
+pub const fn crop_cost(modalities: ModalitySet, depth_head: bool) -> (usize, usize) {
+    let (p, m) = if depth_head { (DEPTH_HEAD_PARAMETERS, DEPTH_HEAD_MACS) } else { (0, 0) };
+    (modalities.crop_parameters() + p, modalities.crop_macs() + m)
+}
 /// Longest token sequence: `[CLS, T_v, T_t, T_r]`.
 pub const MAX_TOKENS: usize = 1 + 2 * PATCHES + 1;
 

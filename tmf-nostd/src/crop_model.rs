@@ -69,6 +69,11 @@ impl<'a> CropModel<'a> {
         self.modalities
     }
 
+    /// `(parameters, multiply-accumulates)` of this network, its depth head included where it has one.
+    pub fn cost(&self) -> (usize, usize) {
+        crop_cost(self.modalities, self.weights.depth.is_some())
+    }
+
     /// The bound weights.
     pub fn weights(&self) -> &CropWeights<'a> {
         &self.weights

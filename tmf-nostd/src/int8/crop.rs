@@ -146,6 +146,11 @@ impl<'a> Int8CropModel<'a> {
         self.modalities
     }
 
+    /// `(parameters, multiply-accumulates)` of this network, its depth head included where it has one.
+    pub fn cost(&self) -> (usize, usize) {
+        crop_cost(self.modalities, self.weights.depth.is_some())
+    }
+
     /// The bound weights.
     pub fn weights(&self) -> &Int8CropWeights<'a> {
         &self.weights
