@@ -64,8 +64,9 @@ fn bad_magic() {
 
 #[test]
 fn unsupported_version() {
-    // Version 1 (no stage in the header) and a future version 3 are both refused by number.
-    for v in [1u32, 3] {
+    // Versions 1 (no stage in the header) and 2 (no geometry) and a future version 4 are all
+    // refused by number.
+    for v in [1u32, 2, 4] {
         let mut blob = fusion_blob();
         blob[8..12].copy_from_slice(&v.to_le_bytes());
         assert_eq!(load(&blob), Err(Error::UnsupportedVersion { found: v }));
@@ -181,6 +182,30 @@ fn config_mismatch() {
 }
 
 #[test]
+fn geometry_mismatch() {
+    // A network trained for another crop scale or sensor frame is refused, whatever its tensors,
+    // in either precision and either stage.
+    let crop = std::fs::read(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/blobs/crop-fusion-random.int8.postcard")).unwrap();
+    let edits: [fn(&mut Header); 3] = [
+        |h| h.info.geometry.crop_extent_m = 2.0,
+        |h| h.info.geometry.sensor_px = 1024,
+        |h| h.info.geometry.focal_px *= 1.0 + f32::EPSILON,
+    ];
+    for edit in edits {
+        assert_eq!(load(&with_header(&fusion_blob(), edit)), Err(Error::GeometryMismatch));
+        let bytes = with_header(&crop, edit);
+        let int8 = tmf_nostd::int8::crop::Int8CropModel::new_checked(AlignedBytes::from_bytes(&bytes).as_bytes()).map(|_| ());
+        assert_eq!(int8, Err(Error::GeometryMismatch));
+    }
+    // It is checked after the configuration, as `docs/blob-format.md` orders them.
+    let both = with_header(&fusion_blob(), |h| {
+        h.info.config.layers = 6;
+        h.info.geometry.crop_extent_m = 2.0;
+    });
+    assert_eq!(load(&both), Err(Error::ConfigMismatch));
+}
+
+#[test]
 fn bad_normalisation() {
     let blob = with_header(&fusion_blob(), |h| h.info.norm.visible_std = 0.0);
     assert_eq!(load(&blob), Err(Error::BadNormalisation));
@@ -245,7 +270,7 @@ fn bad_input_changes_nothing() {
 
 /// A small blob (three tensors) so that every byte can be flipped in every way cheaply.
 fn small_blob() -> Vec<u8> {
-    let meta = BlobMeta { config: COMPILED, modalities: ModalitySet::Visual, stage: tmf_nostd::config::Stage::FullFrame, norm: Normalisation::IDENTITY };
+    let meta = BlobMeta { config: COMPILED, modalities: ModalitySet::Visual, stage: tmf_nostd::config::Stage::FullFrame, geometry: tmf_nostd::config::COMPILED_GEOMETRY, norm: Normalisation::IDENTITY };
     let tensors = vec![
         Tensor { name: "a".into(), shape: vec![3], data: vec![1.0, -2.0, 3.5] },
         Tensor { name: "layers.0.attn.q.w".into(), shape: vec![2, 5], data: (0..10).map(|i| i as f32 * 0.25).collect() },

@@ -30,7 +30,7 @@ fn a_clean_blob_scrubs_clean_and_cycles() {
 
 #[test]
 fn every_bit_of_a_small_blob_is_covered() {
-    let meta = BlobMeta { config: COMPILED, modalities: ModalitySet::Visual, stage: tmf_nostd::config::Stage::FullFrame, norm: Normalisation::IDENTITY };
+    let meta = BlobMeta { config: COMPILED, modalities: ModalitySet::Visual, stage: tmf_nostd::config::Stage::FullFrame, geometry: tmf_nostd::config::COMPILED_GEOMETRY, norm: Normalisation::IDENTITY };
     let tensors = vec![
         // 12 bytes each for "a": 4 bytes of alignment padding follow it, which must be covered too.
         Tensor { name: "a".into(), shape: vec![3], data: vec![1.0, -2.0, 3.5] },

@@ -58,13 +58,16 @@ def read_blob(path: str):
     b = open(path, "rb").read()
     assert b[:8] == b"TMFBLOB\0", "bad magic"
     version, hlen = struct.unpack_from("<II", b, 8)
-    assert version == 2, version
+    assert version == 3, version
     assert zlib.crc32(b[:-4]) == struct.unpack_from("<I", b, len(b) - 4)[0], "blob CRC"
     r = Reader(b[16:16 + hlen])
     config = [r.varint() for _ in range(9)]
     assert config == [128, 16, 64, 4, 4, 256, 16, 64, 64], config
     modalities = ["fusion", "visual"][r.varint()]
     stage = ["full-frame", "crop"][r.varint()]
+    # The pipeline geometry the network was trained for: sensor side, focal length, crop extent.
+    geometry = (r.varint(), r.f32(), r.f32())
+    assert geometry[0] == 512 and abs(geometry[1] - 955.4041) < 1e-3 and abs(geometry[2] - 1.8) < 1e-6, geometry
     keys = ["visible_mean", "visible_std", "thermal_full_scale", "thermal_mean", "thermal_std",
             "range_scale_m", "layernorm_eps"]
     norm = {k: r.f32() for k in keys}

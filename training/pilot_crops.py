@@ -59,6 +59,7 @@ from train import BODY_Z_SYMMETRY, KEYPOINTS, quat_to_matrix
 VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric", "kpconv", "kpcurric", "fusion")
 KEYPOINT_HEAD = ("kpsym", "kpconv", "kpcurric", "fusion")
 RANGE_DROPOUT = 0.1
+AUX_MAP_WEIGHT = 0.5  # `--aux-map`: the auxiliary keypoint map's loss beside the CLS keypoint head's
 DEPTH_WEIGHT = 1.0  # `--depth-head`: the depth loss beside the keypoints' (both smooth L1 on ~0.05-sized errors)  # `fusion`: share of training frames whose LRF return is replaced by a null one
 CONV_STEM = ("conv", "kpconv")
 CURRICULUM = ("curric", "kpcurric")
@@ -196,31 +197,46 @@ class PilotNet(nn.Module):
 class FusionNet(nn.Module):
     """`fusion`: the crate's `CropPoseNet`, called like the other variants."""
 
-    def __init__(self, vis_mean: float, vis_std: float, tir_mean: float, tir_std: float, depth_head: bool = False):
+    def __init__(self, vis_mean: float, vis_std: float, tir_mean: float, tir_std: float, depth_head: bool = False,
+                 keypoint_map: bool = False, aux_map: bool = False):
         super().__init__()
         from tmf_net import CropPoseNet, Normalisation
         self.variant = "fusion"
         self.net = CropPoseNet(Config(), "fusion", Normalisation(visible_mean=vis_mean, visible_std=vis_std,
                                                                  thermal_mean=tir_mean, thermal_std=tir_std),
-                               depth_head=depth_head)
+                               depth_head=depth_head, keypoint_map=keypoint_map)
+        # Training only (`--aux-map`): a keypoint map on the tokens entering the last layer, its loss
+        # beside the CLS head's; never exported.
+        from tmf_net import KeypointMap
+        self.aux = KeypointMap(Config(), self.net.norm.layernorm_eps) if aux_map else None
 
     def forward(self, vis, tir, rng, valid):
-        kp, tie, depth, _ = self.net.forward_all(vis, tir, rng, valid)
+        feats = [] if self.aux is not None and self.training else None
+        kp, tie, depth, _ = self.net.forward_all(vis, tir, rng, valid, features_out=feats)
+        if feats:
+            return kp, tie, depth, self.aux(feats[0][:, 1:1 + self.net.cfg.patches])
         return kp, tie, depth
 
 
-def loss_fn(variant: str, out, tie, b, depth=None):
+def symmetric_keypoint_loss(kp, b):
+    """[N, 22] keypoints → [N, 4]: the smooth-L1 loss against each of the four symmetric labellings."""
+    sym = SYM_R.to(kp.device)
+    kp = kp.float().view(-1, 11, 2)
+
+    def target(k):
+        px = keypoints_px(b["r_cam"] @ sym[k], b["t"], b["crop"])
+        return quarter_turn_px(px, b["quarter"]) if "quarter" in b else px
+    return torch.stack([F.smooth_l1_loss(kp, (target(k) - 64) / 64, beta=0.02, reduction="none").mean((1, 2))
+                        for k in range(4)], 1)
+
+
+def loss_fn(variant: str, out, tie, b, depth=None, aux=None):
     """Returns (loss, k*): k* the symmetry the main head's answer is closest to (the tie-break label).
     `depth`: the depth head's output [N,1], when the network has one."""
     r_gt = b["r_allo"]
     sym = SYM_R.to(r_gt.device)
     if variant in KEYPOINT_HEAD:
-        kp = out.float().view(-1, 11, 2)
-        def target(k):
-            px = keypoints_px(b["r_cam"] @ sym[k], b["t"], b["crop"])
-            return quarter_turn_px(px, b["quarter"]) if "quarter" in b else px
-        per = torch.stack([F.smooth_l1_loss(kp, (target(k) - 64) / 64, beta=0.02, reduction="none").mean((1, 2))
-                           for k in range(4)], 1)
+        per = symmetric_keypoint_loss(out, b)
     else:
         r = gram_schmidt(out.float())
         per = torch.stack([((r - r_gt @ sym[k]) ** 2).sum((1, 2)) for k in range(4)], 1)  # chordal²
@@ -230,6 +246,8 @@ def loss_fn(variant: str, out, tie, b, depth=None):
     loss = lmin.mean() + 0.5 * F.cross_entropy(tie.float(), kstar)
     if depth is not None:
         loss = loss + DEPTH_WEIGHT * F.smooth_l1_loss(depth.float()[:, 0], log_depth_ratio(b), beta=0.02)
+    if aux is not None:
+        loss = loss + AUX_MAP_WEIGHT * symmetric_keypoint_loss(aux, b).min(1).values.mean()
     return loss, kstar
 
 
@@ -361,6 +379,15 @@ def main():
     ap.add_argument("--depth-head", action="store_true",
                     help="fusion: add the depth head (ln |c_C| / d_crop); a run --init'ed from a network without one "
                          "starts it from its initial weights")
+    ap.add_argument("--keypoint-map", action="store_true",
+                    help="fusion: the keypoints from the spatial head (tmf_net.KeypointMap) on the visible tokens "
+                         "entering the last layer, in place of the CLS head (measured, not in the flight crate)")
+    ap.add_argument("--aux-map", action="store_true",
+                    help="fusion: train a keypoint map beside the CLS keypoint head as an auxiliary loss "
+                         "(AUX_MAP_WEIGHT; training only, not exported)")
+    ap.add_argument("--head-warmup", type=int, default=0,
+                    help="train only the keypoint map for the first N steps (the encoder and the other heads frozen), "
+                         "so that a fresh head does not disturb a trained encoder")
     ap.add_argument("--init", help="a new run starts from this checkpoint's weights and input normalisation "
                                    "(fresh optimiser, schedule and log): fine-tuning on other data or hardware")
     a = ap.parse_args()
@@ -374,7 +401,7 @@ def main():
     ck = torch.load(ck_path, weights_only=False) if os.path.exists(ck_path) else None
     if a.export and ck is not None and ck.get("norm") is not None:
         # The checkpoint carries its input normalisation: exporting reads no shards.
-        net = FusionNet(*ck["norm"], depth_head=ck.get("depth_head", False)) if a.variant == "fusion" else PilotNet(a.variant, *ck["norm"])
+        net = FusionNet(*ck["norm"], depth_head=ck.get("depth_head", False), keypoint_map=bool(ck.get("keypoint_map")), aux_map=ck.get("aux_map", False)) if a.variant == "fusion" else PilotNet(a.variant, *ck["norm"])
         net.load_state_dict(ck["model"])
         export_crop_net(net, a.export)
         print(f"exported {a.out} (step {ck['step']}) -> {a.export}")
@@ -397,8 +424,14 @@ def main():
     dev = torch.device(a.device)
     if a.depth_head and a.variant != "fusion":
         raise SystemExit("--depth-head: the fusion variant only")
+    if a.keypoint_map and a.variant != "fusion":
+        raise SystemExit("--keypoint-map: the fusion variant only")
     depth_head = ck.get("depth_head", False) if ck is not None else a.depth_head
-    net = (FusionNet(*norm, depth_head=depth_head) if a.variant == "fusion" else PilotNet(a.variant, *norm)).to(dev)
+    keypoint_map = bool(ck.get("keypoint_map")) if ck is not None else a.keypoint_map
+    aux_map = ck.get("aux_map", False) if ck is not None else a.aux_map
+    if aux_map and (keypoint_map or a.variant != "fusion"):
+        raise SystemExit("--aux-map: the fusion variant with its CLS keypoint head only")
+    net = (FusionNet(*norm, depth_head=depth_head, keypoint_map=keypoint_map, aux_map=aux_map) if a.variant == "fusion" else PilotNet(a.variant, *norm)).to(dev)
     # CPU: the process's CPU time (equal compute beside other work); CUDA: wall time.
     clock = time.process_time if dev.type == "cpu" else time.time
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.05)
@@ -418,8 +451,11 @@ def main():
     else:
         if init is not None:
             missing, unexpected = net.load_state_dict(init["model"], strict=False)
-            # Only a head the --init network lacks may start fresh.
-            if unexpected or any(not k.startswith("net.depth.") for k in missing):
+            # Only a head the --init network lacks may start fresh, and a keypoint map replaces
+            # the CLS keypoint head.
+            fresh = ("net.depth.", "net.kp_map.", "aux.")
+            dropped = [k for k in unexpected if not (keypoint_map and k.startswith("net.keypoints."))]
+            if dropped or any(not k.startswith(fresh) for k in missing):
                 raise SystemExit(f"--init {a.init}: missing {missing}, unexpected {unexpected}")
             print(f"initialised from {a.init} (its step {init['step']}, {init['elapsed'] / 60:.1f} min)")
         with open(log_path, "w") as f:
@@ -431,7 +467,16 @@ def main():
     t0 = clock() - elapsed
     w0 = time.time()
     run, run_n = 0.0, 0
+    def freeze(frozen: bool) -> None:
+        for name, prm in net.named_parameters():
+            prm.requires_grad_(not frozen or name.startswith("net.kp_map."))
+
+    if a.head_warmup and not keypoint_map:
+        raise SystemExit("--head-warmup needs --keypoint-map")
+    freeze(step < a.head_warmup)
     while True:
+        if step == a.head_warmup and a.head_warmup:
+            freeze(False)
         p = elapsed / budget
         theta = 60 + 120 * min(1.0, p / 0.5) if a.variant in CURRICULUM else 180.0
         pool = torch.nonzero(allo_deg <= theta + 1e-3)[:, 0] if theta < 180 else None
@@ -451,8 +496,8 @@ def main():
         for pg in opt.param_groups:
             pg["lr"] = lr
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=a.bf16):
-            out, tie, *depth = net(b["visible"], b["thermal"], b["range_m"], b["range_valid"])
-        loss, _ = loss_fn(a.variant, out, tie, b, depth[0] if depth else None)
+            out, tie, *rest = net(b["visible"], b["thermal"], b["range_m"], b["range_valid"])
+        loss, _ = loss_fn(a.variant, out, tie, b, rest[0] if rest else None, rest[1] if len(rest) > 1 else None)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -474,7 +519,8 @@ def main():
             run, run_n = 0.0, 0
             tmp = ck_path + ".tmp"
             torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": g.get_state(), "step": step,
-                        "elapsed": elapsed, "variant": a.variant, "norm": norm, "depth_head": depth_head}, tmp)
+                        "elapsed": elapsed, "variant": a.variant, "norm": norm, "depth_head": depth_head,
+                        "keypoint_map": keypoint_map, "aux_map": aux_map}, tmp)
             os.replace(tmp, ck_path)
             plot(log_path, os.path.join(a.out, "curve.png"),
                  f"pilot {a.variant} ({'crops, fusion' if a.variant == 'fusion' else 'crops, visible'})")

@@ -32,10 +32,11 @@
  * blob, blob format version 2); 4 — the locate → crop → estimate pipeline (`tmf_pipeline_*`,
  * `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203); 5 — the tracking filter
  * (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204); 6 — `tmf_pipeline_load` also
- * binds a pair of int8 blobs (the int8 pipeline; `tmf_pipeline_state` serves both). The layouts of
- * 1–5 are unchanged.
+ * binds a pair of int8 blobs (the int8 pipeline; `tmf_pipeline_state` serves both); 7 — status code
+ * 116 (`TMF_ERR_BLOB_GEOMETRY_MISMATCH`, blob format version 3: the header records the sensor
+ * frame and crop scale). The layouts of 1–6 are unchanged.
  */
-#define TMF_ABI_VERSION 6
+#define TMF_ABI_VERSION 7
 
 /**
  * Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
@@ -321,6 +322,11 @@ enum tmf_status
    * The tensor table holds a tensor the model does not use, or one twice (`detail.value`: index).
    */
   TMF_ERR_BLOB_UNEXPECTED_TENSOR = 115,
+  /**
+   * The blob was made for another sensor frame or crop scale than the pipeline this library is
+   * built for.
+   */
+  TMF_ERR_BLOB_GEOMETRY_MISMATCH = 116,
   /**
    * The core rejected the blob for a reason newer than this ABI version knows.
    */

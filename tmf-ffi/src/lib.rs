@@ -97,9 +97,10 @@ use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, Ru
 /// blob, blob format version 2); 4 — the locate → crop → estimate pipeline (`tmf_pipeline_*`,
 /// `tmf_sensor_frame`, `tmf_pipeline_estimate`, status code 203); 5 — the tracking filter
 /// (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204); 6 — `tmf_pipeline_load` also
-/// binds a pair of int8 blobs (the int8 pipeline; `tmf_pipeline_state` serves both). The layouts of
-/// 1–5 are unchanged.
-pub const TMF_ABI_VERSION: u32 = 6;
+/// binds a pair of int8 blobs (the int8 pipeline; `tmf_pipeline_state` serves both); 7 — status code
+/// 116 (`TMF_ERR_BLOB_GEOMETRY_MISMATCH`, blob format version 3: the header records the sensor
+/// frame and crop scale). The layouts of 1–6 are unchanged.
+pub const TMF_ABI_VERSION: u32 = 7;
 
 /// Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
 pub const TMF_IMAGE_SIDE: usize = 128;
@@ -256,6 +257,9 @@ pub enum tmf_status {
     TMF_ERR_BLOB_SHAPE_MISMATCH = 114,
     /// The tensor table holds a tensor the model does not use, or one twice (`detail.value`: index).
     TMF_ERR_BLOB_UNEXPECTED_TENSOR = 115,
+    /// The blob was made for another sensor frame or crop scale than the pipeline this library is
+    /// built for.
+    TMF_ERR_BLOB_GEOMETRY_MISMATCH = 116,
     /// The core rejected the blob for a reason newer than this ABI version knows.
     TMF_ERR_BLOB_OTHER = 199,
     /// An int8 blob's quantisation parameter (scale, shift, zero point, lookup table) is out of
@@ -459,6 +463,7 @@ fn blob_status(e: &tmf_nostd::Error) -> (tmf_status, tmf_load_detail) {
             TMF_ERR_BLOB_TENSOR_CHECKSUM
         }
         E::ConfigMismatch => TMF_ERR_BLOB_CONFIG_MISMATCH,
+        E::GeometryMismatch => TMF_ERR_BLOB_GEOMETRY_MISMATCH,
         E::BadNormalisation => TMF_ERR_BLOB_BAD_NORMALISATION,
         E::MissingTensor { name } => {
             copy_name(&mut d.tensor, name.as_bytes());
@@ -1193,7 +1198,7 @@ pub extern "C" fn tmf_status_name(code: i32) -> *const c_char {
 }
 
 /// Every code with its NUL-terminated name; also the tests' list of all codes.
-const NAMES: [(tmf_status, &str); 31] = {
+const NAMES: [(tmf_status, &str); 32] = {
     use tmf_status::*;
     [
         (TMF_OK, "TMF_OK\0"),
@@ -1217,6 +1222,7 @@ const NAMES: [(tmf_status, &str); 31] = {
         (TMF_ERR_BLOB_TENSOR_OUT_OF_BOUNDS, "TMF_ERR_BLOB_TENSOR_OUT_OF_BOUNDS\0"),
         (TMF_ERR_BLOB_TENSOR_CHECKSUM, "TMF_ERR_BLOB_TENSOR_CHECKSUM\0"),
         (TMF_ERR_BLOB_CONFIG_MISMATCH, "TMF_ERR_BLOB_CONFIG_MISMATCH\0"),
+        (TMF_ERR_BLOB_GEOMETRY_MISMATCH, "TMF_ERR_BLOB_GEOMETRY_MISMATCH\0"),
         (TMF_ERR_BLOB_BAD_NORMALISATION, "TMF_ERR_BLOB_BAD_NORMALISATION\0"),
         (TMF_ERR_BLOB_MISSING_TENSOR, "TMF_ERR_BLOB_MISSING_TENSOR\0"),
         (TMF_ERR_BLOB_SHAPE_MISMATCH, "TMF_ERR_BLOB_SHAPE_MISMATCH\0"),
@@ -1706,6 +1712,7 @@ mod tests {
             (E::TensorOutOfBounds { index: 4 }, TMF_ERR_BLOB_TENSOR_OUT_OF_BOUNDS, 4, 0, ""),
             (E::TensorChecksumMismatch { index: 5 }, TMF_ERR_BLOB_TENSOR_CHECKSUM, 5, 0, ""),
             (E::ConfigMismatch, TMF_ERR_BLOB_CONFIG_MISMATCH, 0, 0, ""),
+            (E::GeometryMismatch, TMF_ERR_BLOB_GEOMETRY_MISMATCH, 0, 0, ""),
             (E::BadNormalisation, TMF_ERR_BLOB_BAD_NORMALISATION, 0, 0, ""),
             (E::MissingTensor { name: name("cls") }, TMF_ERR_BLOB_MISSING_TENSOR, 0, 0, "cls"),
             (

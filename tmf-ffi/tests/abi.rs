@@ -216,6 +216,19 @@ fn an_out_of_range_quantisation_parameter_has_its_own_code() {
 }
 
 #[test]
+fn a_blob_for_another_crop_scale_has_its_own_code() {
+    let good = blob("fusion");
+    let mut header = tmf_host::blob_writer::decode_header(good.as_bytes()).unwrap();
+    let data = tmf_host::blob_writer::data_section(good.as_bytes(), &header).unwrap().to_vec();
+    header.info.geometry.crop_extent_m = 2.0;
+    let bad = AlignedBytes::from_bytes(&tmf_host::blob_writer::assemble(header, &data).unwrap());
+    let mut model = zeroed_model();
+    let (s, _) = load(&mut model, bad.as_bytes());
+    assert_eq!(s, TMF_ERR_BLOB_GEOMETRY_MISMATCH);
+    assert_eq!(info_of(&model).0, TMF_ERR_NOT_LOADED, "a failed load leaves the model as it was");
+}
+
+#[test]
 fn a_crop_pose_network_blob_has_its_own_code() {
     let crop = AlignedBytes::read(&root().join("fixtures/blobs/crop-fusion-random.f32.postcard")).unwrap();
     let mut model = zeroed_model();
@@ -347,8 +360,8 @@ fn versions_and_status_names() {
         assert!(!names.contains(&name));
         names.push(name);
     }
-    assert_eq!(names.len(), 31);
-    for code in [-1, 9, 99, 116, 205, 299, 300, i32::MAX, i32::MIN] {
+    assert_eq!(names.len(), 32);
+    for code in [-1, 9, 99, 117, 205, 299, 300, i32::MAX, i32::MIN] {
         assert!(tmf_status_name(code).is_null(), "{code}");
     }
 }

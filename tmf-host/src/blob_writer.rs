@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Context};
 use tmf_nostd::blob::{DType, Header, HeaderInfo, TensorEntry, CRC32, DATA_ALIGN, MAGIC, PREAMBLE_LEN, TENSOR_ALIGN, VERSION};
-use tmf_nostd::config::Stage;
+use tmf_nostd::config::{PipelineGeometry, Stage};
 use tmf_nostd::{ModalitySet, ModelConfig, Normalisation};
 
 /// One f32 tensor to store, in the blob's layout (linear weights `[in, out]`).
@@ -79,6 +79,8 @@ pub struct BlobMeta {
     pub modalities: ModalitySet,
     /// Which network of the pipeline.
     pub stage: Stage,
+    /// The sensor frame and crop scale the network was trained for.
+    pub geometry: PipelineGeometry,
     /// Input normalisation.
     pub norm: Normalisation,
 }
@@ -118,7 +120,7 @@ pub fn encode_typed(meta: &BlobMeta, tensors: &[TypedTensor]) -> anyhow::Result<
         entries.push(entry).map_err(|_| anyhow::anyhow!("more than {} tensors", tmf_nostd::blob::MAX_TENSORS))?;
         data.extend_from_slice(bytes);
     }
-    let info = HeaderInfo { config: meta.config, modalities: meta.modalities, stage: meta.stage, norm: meta.norm, data_offset: 0, data_len: 0 };
+    let info = HeaderInfo { config: meta.config, modalities: meta.modalities, stage: meta.stage, geometry: meta.geometry, norm: meta.norm, data_offset: 0, data_len: 0 };
     assemble(Header { info, tensors: entries }, &data)
 }
 

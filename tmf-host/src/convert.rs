@@ -10,7 +10,7 @@ use crate::blob_writer::{encode, BlobMeta, Tensor};
 use anyhow::{anyhow, bail, Context};
 use safetensors::{Dtype, SafeTensors};
 use serde::Deserialize;
-use tmf_nostd::config::Stage;
+use tmf_nostd::config::{PipelineGeometry, Stage, COMPILED_GEOMETRY};
 use tmf_nostd::{ModalitySet, ModelConfig, Normalisation};
 
 #[derive(Deserialize)]
@@ -48,6 +48,27 @@ pub fn read_stage(st_bytes: &[u8]) -> anyhow::Result<Stage> {
     }
 }
 
+#[derive(Deserialize)]
+struct GeometryJson {
+    sensor_px: u16,
+    focal_px: f32,
+    crop_extent_m: f32,
+}
+
+/// The `geometry` metadata of a TMF safetensors file: the sensor frame and crop scale the network was
+/// trained for (absent: the compiled pipeline's, which every file written before it was recorded
+/// was trained for).
+pub fn read_geometry(st_bytes: &[u8]) -> anyhow::Result<PipelineGeometry> {
+    let (_, meta) = SafeTensors::read_metadata(st_bytes).context("not a safetensors file")?;
+    match meta.metadata().as_ref().and_then(|m| m.get("geometry")) {
+        None => Ok(COMPILED_GEOMETRY),
+        Some(g) => {
+            let g: GeometryJson = serde_json::from_str(g).context("metadata `geometry`")?;
+            Ok(PipelineGeometry { sensor_px: g.sensor_px, focal_px: g.focal_px, crop_extent_m: g.crop_extent_m })
+        }
+    }
+}
+
 /// Parse the metadata of a TMF safetensors file.
 pub fn read_meta(st_bytes: &[u8]) -> anyhow::Result<BlobMeta> {
     let (_, meta) = SafeTensors::read_metadata(st_bytes).context("not a safetensors file")?;
@@ -74,6 +95,7 @@ pub fn read_meta(st_bytes: &[u8]) -> anyhow::Result<BlobMeta> {
         },
         modalities,
         stage: read_stage(st_bytes)?,
+        geometry: read_geometry(st_bytes)?,
         norm: Normalisation {
             visible_mean: n.visible_mean,
             visible_std: n.visible_std,

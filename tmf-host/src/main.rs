@@ -447,6 +447,11 @@ fn describe(weights: &Path) -> anyhow::Result<serde_json::Value> {
     let mut out = serde_json::json!({
         "precision": if precision == Precision::Int8 { "int8" } else { "f32" },
         "stage": if stage == Stage::Crop { "crop" } else { "full-frame" },
+        "geometry": {
+            "sensor_px": blob.info().geometry.sensor_px,
+            "focal_px": blob.info().geometry.focal_px,
+            "crop_extent_m": blob.info().geometry.crop_extent_m,
+        },
         "modalities": modality_name(m),
         "tokens": m.tokens(),
         "parameters": params,

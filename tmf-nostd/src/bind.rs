@@ -6,7 +6,7 @@
 //! Below: `blob`, `config`, `error`. Above: `weights`, `int8::weights`.
 
 use crate::blob::{Blob, DType, Precision, MAX_TENSORS};
-use crate::config::{Stage, COMPILED};
+use crate::config::{Stage, COMPILED, COMPILED_GEOMETRY};
 use crate::error::{Error, TensorName};
 use core::fmt::Write;
 
@@ -18,13 +18,16 @@ pub(crate) struct Picker<'b, 'a> {
 }
 
 impl<'b, 'a> Picker<'b, 'a> {
-    /// Start binding `blob` as the `stage` network in `precision`: the configuration must be the
-    /// compiled one, the normalisation valid, the blob's precision `precision` and its stage `stage`
+    /// Start binding `blob` as the `stage` network in `precision`: the configuration and the
+    /// pipeline geometry must be the compiled ones, the normalisation valid, the blob's precision `precision` and its stage `stage`
     /// (checked in that order).
     pub(crate) fn new(blob: &'b Blob<'a>, precision: Precision, stage: Stage) -> Result<Self, Error> {
         let header = blob.info();
         if header.config != COMPILED {
             return Err(Error::ConfigMismatch);
+        }
+        if header.geometry != COMPILED_GEOMETRY {
+            return Err(Error::GeometryMismatch);
         }
         if !header.norm.is_valid() {
             return Err(Error::BadNormalisation);

@@ -15,15 +15,15 @@
 //! [`Blob::parse`] checks everything once; afterwards [`Blob::tensor`] cannot fail for an
 //! index below [`Header::tensors`]`.len()` (it still returns `Option` so no path panics).
 
-use crate::config::{ModalitySet, ModelConfig, Stage};
+use crate::config::{ModalitySet, ModelConfig, PipelineGeometry, Stage};
 use crate::error::{Error, TensorName};
 use serde::{Deserialize, Serialize};
 
 /// First eight bytes of every blob.
 pub const MAGIC: [u8; 8] = *b"TMFBLOB\0";
-/// The one format version this crate reads (2: the header records the [`Stage`]; version-1 blobs
-/// are [`Error::UnsupportedVersion`]).
-pub const VERSION: u32 = 2;
+/// The one format version this crate reads (3: the header records the [`Stage`] and the
+/// [`PipelineGeometry`]; older blobs are [`Error::UnsupportedVersion`]).
+pub const VERSION: u32 = 3;
 /// Bytes before the postcard header: magic, version, header length.
 pub const PREAMBLE_LEN: usize = 16;
 /// Bytes of the trailing whole-blob CRC.
@@ -153,6 +153,8 @@ pub struct HeaderInfo {
     pub modalities: ModalitySet,
     /// Which network of the pipeline the blob holds.
     pub stage: Stage,
+    /// The sensor frame and crop scale the network was trained for.
+    pub geometry: PipelineGeometry,
     /// Input normalisation and model scalars.
     pub norm: Normalisation,
     /// Start of the data section, from the start of the blob.

@@ -2,7 +2,8 @@
 //!
 //! Every buffer in the crate is sized from these constants; a blob whose recorded
 //! [`ModelConfig`] differs from [`COMPILED`] is rejected at load
-//! ([`crate::Error::ConfigMismatch`]).
+//! ([`crate::Error::ConfigMismatch`]), and one whose [`PipelineGeometry`] differs from
+//! [`COMPILED_GEOMETRY`] likewise ([`crate::Error::GeometryMismatch`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -129,6 +130,43 @@ pub const COMPILED: ModelConfig = ModelConfig {
     range_hidden: RANGE_HIDDEN as u16,
     head_hidden: HEAD_HIDDEN as u16,
 };
+
+/// Side of the square sensor frame the pipeline runs on (pixels): the locator reads it binned 4×4 to
+/// `IMAGE`, the pose network a crop of it resampled to `IMAGE`.
+pub const SENSOR_PX: usize = 512;
+/// Focal length of the sensor frame (pixels): `≈ 256 / tan 15°` (30° field of view; the simulator's
+/// exact value, 955.40501, is one part in a million away).
+pub const SENSOR_FOCAL_PX: f32 = 955.404_1;
+/// Object-space side of a crop (m): the antenna tips lie 0.73 m from the centroid, the rest is margin
+/// for locator error.
+pub const CROP_EXTENT_M: f32 = 1.8;
+
+/// The pipeline geometry a network was trained for, recorded in its blob header: the sensor frame
+/// and the object-space extent a crop is sized for (a pose network's crop spans
+/// `focal_px · crop_extent_m / depth` sensor pixels, resampled to `IMAGE`). A blob whose geometry
+/// differs from [`COMPILED_GEOMETRY`] is rejected at load ([`crate::Error::GeometryMismatch`]): a
+/// pose network trained for another crop scale, or a locator for another sensor, would run and be
+/// wrong.
+///
+/// ```
+/// use tmf_nostd::config::COMPILED_GEOMETRY;
+/// assert_eq!(COMPILED_GEOMETRY.sensor_px, 512);
+/// assert_eq!(COMPILED_GEOMETRY.crop_extent_m, 1.8);
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct PipelineGeometry {
+    /// Side of the square sensor frame (pixels).
+    pub sensor_px: u16,
+    /// Focal length of the sensor frame (pixels).
+    pub focal_px: f32,
+    /// Object-space side a crop is sized for (m).
+    pub crop_extent_m: f32,
+}
+
+/// The pipeline geometry this build of the crate runs.
+pub const COMPILED_GEOMETRY: PipelineGeometry =
+    PipelineGeometry { sensor_px: SENSOR_PX as u16, focal_px: SENSOR_FOCAL_PX, crop_extent_m: CROP_EXTENT_M };
 
 /// Parameters of a linear layer `i → o` with bias.
 const fn linear(i: usize, o: usize) -> usize {

@@ -9,7 +9,7 @@ use crate::config::{IMAGE, PIXELS};
 use crate::error::Error;
 
 /// Sensor frame side (pixels).
-pub const SENSOR: usize = 512;
+pub const SENSOR: usize = crate::config::SENSOR_PX;
 /// Pixels in one sensor frame.
 pub const SENSOR_PIXELS: usize = SENSOR * SENSOR;
 /// Smallest crop side (sensor pixels): beyond 4× upsampling a crop holds no more information.

@@ -65,6 +65,8 @@ pub enum Error {
     },
     /// The blob was made for another model configuration than the compiled one.
     ConfigMismatch,
+    /// The blob was made for another sensor frame or crop scale than the compiled pipeline's.
+    GeometryMismatch,
     /// The blob's input normalisation is not finite and positive where it must be.
     BadNormalisation,
     /// A contention-guard tolerance is negative or not finite.
@@ -132,6 +134,9 @@ impl core::fmt::Display for Error {
             Error::NonZeroPadding { index } => write!(f, "padding before tensor #{index} is not zero"),
             Error::ConfigMismatch => {
                 f.write_str("blob model configuration differs from the compiled one")
+            }
+            Error::GeometryMismatch => {
+                f.write_str("blob was made for another sensor frame or crop scale than the compiled pipeline")
             }
             Error::BadNormalisation => f.write_str("blob input normalisation is invalid"),
             Error::GuardToleranceOutOfRange => f.write_str("contention-guard tolerance is negative or not finite"),

@@ -9,13 +9,9 @@
 use crate::crop::{CropWindow, SENSOR};
 use nalgebra::{UnitQuaternion, Vector3};
 
-/// Focal length of the 512×512 sensor frame (pixels): `256 / tan 15°` (30° field of view).
-pub const SENSOR_FOCAL_PX: f32 = 955.404_1;
+pub use crate::config::{CROP_EXTENT_M, SENSOR_FOCAL_PX};
 /// Principal point of the sensor frame (pixels; pixel `i` spans `[i, i+1)`).
 pub const SENSOR_CENTRE_PX: f32 = SENSOR as f32 / 2.0;
-/// Object-space side of a crop (m): the antenna tips lie 0.73 m from the centroid, the rest is margin
-/// for locator error.
-pub const CROP_EXTENT_M: f32 = 1.8;
 /// How far (m) the target centroid's depth lies beyond the LRF return on average: the beam (the
 /// boresight) stops at the near surface. Measured on simulator frames with a valid, non-outlier
 /// return: 0.20 ± 0.16 m (`training/README.md`, crop pose network).
