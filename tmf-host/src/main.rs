@@ -395,8 +395,15 @@ fn info(weights: &Path, pose: Option<&Path>) -> anyhow::Result<()> {
     };
     let crop = describe(pose)?;
     let (lb, pb) = (AlignedBytes::read(weights)?, AlignedBytes::read(pose)?);
-    tmf_nostd::pipeline::Pipeline::new_checked(lb.as_bytes(), pb.as_bytes())
-        .map_err(|e| anyhow!("locator {}, pose network {}: {e}", weights.display(), pose.display()))?;
+    // The locator's precision says which pipeline binds the pair (a pose network of the other is
+    // `WrongPrecision`).
+    use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineState};
+    let run_state_bytes = if locator["precision"] == "int8" {
+        Int8Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).map(|_| Int8PipelineState::BYTES)
+    } else {
+        Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).map(|_| PipelineState::BYTES)
+    }
+    .map_err(|e| anyhow!("locator {}, pose network {}: {e}", weights.display(), pose.display()))?;
     let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or(0);
     // With an admitted range the guarded locator runs twice (image only, then with the range).
     let fused = locator["modalities"] == "fusion";
@@ -404,7 +411,7 @@ fn info(weights: &Path, pose: Option<&Path>) -> anyhow::Result<()> {
         "locator": locator,
         "pose": crop,
         "pipeline": {
-            "run_state_bytes": tmf_nostd::pipeline::PipelineState::BYTES,
+            "run_state_bytes": run_state_bytes,
             "blob_bytes": n(&locator, "blob_bytes") + n(&crop, "blob_bytes"),
             "macs_per_frame": n(&locator, "macs") * if fused { 2 } else { 1 } + n(&crop, "macs"),
             "macs_per_frame_without_range": n(&locator, "macs") + n(&crop, "macs"),

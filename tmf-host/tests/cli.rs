@@ -219,4 +219,11 @@ fn info_describes_a_pipeline_pair() {
     assert_eq!(j["pipeline"]["run_state_bytes"].as_u64(), Some(tmf_nostd::pipeline::PipelineState::BYTES as u64));
     let visual = root().join("weights/visual-baseline.f32.postcard").display().to_string();
     fails_with(&["info", "--weights", &visual, "--pose", &pose], "different modality sets");
+    // An int8 pair is described as the int8 pipeline; a pair of mixed precisions is refused.
+    let locator8 = root().join("weights/tmf-net-s.int8.postcard").display().to_string();
+    let pose8 = root().join("weights/tmf-net-s-crop.int8.postcard").display().to_string();
+    let j = json(&tmf(&["info", "--weights", &locator8, "--pose", &pose8]));
+    assert_eq!((j["locator"]["precision"].as_str(), j["pose"]["precision"].as_str()), (Some("int8"), Some("int8")));
+    assert_eq!(j["pipeline"]["run_state_bytes"].as_u64(), Some(tmf_nostd::pipeline::Int8PipelineState::BYTES as u64));
+    fails_with(&["info", "--weights", &locator8, "--pose", &pose], "precision");
 }
