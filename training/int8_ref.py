@@ -67,7 +67,8 @@ def read_blob(path: str):
     stage = ["full-frame", "crop"][r.varint()]
     # The pipeline geometry the network was trained for: sensor side, focal length, crop extent.
     geometry = (r.varint(), r.f32(), r.f32())
-    assert geometry[0] == 512 and abs(geometry[1] - 955.4041) < 1e-3 and abs(geometry[2] - 1.8) < 1e-6, geometry
+    # The compiled pipeline's, exactly (the f32 fields as the crate's f32 constants).
+    assert geometry == (512, float(np.float32(955.4041)), float(np.float32(1.8))), geometry
     keys = ["visible_mean", "visible_std", "thermal_full_scale", "thermal_mean", "thermal_std",
             "range_scale_m", "layernorm_eps"]
     norm = {k: r.f32() for k in keys}

@@ -53,12 +53,13 @@ import torch.nn.functional as F
 from safetensors.numpy import load_file
 from torch import nn
 
-from tmf_net import Config, ConvStem, EncoderLayer, Head, TMFNet
+from tmf_net import KEYPOINT_COUNT, Config, ConvStem, EncoderLayer, Head, Linear, TMFNet
 from train import BODY_Z_SYMMETRY, KEYPOINTS, quat_to_matrix
 
 VARIANTS = ("plain", "symtb", "conv", "kpsym", "curric", "kpconv", "kpcurric", "fusion")
 KEYPOINT_HEAD = ("kpsym", "kpconv", "kpcurric", "fusion")
 RANGE_DROPOUT = 0.1
+KEYPOINT_MAP_ROLES = (None, "output", "aux")  # FusionNet's keypoint map: none, the keypoints, an auxiliary loss
 AUX_MAP_WEIGHT = 0.5  # `--aux-map`: the auxiliary keypoint map's loss beside the CLS keypoint head's
 DEPTH_WEIGHT = 1.0  # `--depth-head`: the depth loss beside the keypoints' (both smooth L1 on ~0.05-sized errors)  # `fusion`: share of training frames whose LRF return is replaced by a null one
 CONV_STEM = ("conv", "kpconv")
@@ -194,28 +195,66 @@ class PilotNet(nn.Module):
         return self.main(c), self.tie(c)
 
 
+class KeypointMap(nn.Module):
+    """The keypoint map, a spatial keypoint head (measured here, not in the flight crate:
+    training/README.md, "The keypoint map"): on each of the 64 visible token states entering the
+    last layer (its own LayerNorm, then
+    64 → 64 → 33 with GELU), 11 logits and 11 offsets `(du, dv)`; keypoint k is the softmax over the
+    tokens of its logits weighting the token's cell centre plus its offset (integral regression).
+    Cell centres and offsets are in the keypoint head's units, `(px − 64) / 64`: cell `(row, col)`
+    of the 8×8 grid is centred at `((col − 3.5) / 4, (row − 3.5) / 4)`, and an offset of 1 raw unit
+    is a quarter of that range (one cell). Output `[B, 22]`, `u, v` per point, as the CLS head's."""
+
+    OFFSET_SCALE = 0.25
+
+    def __init__(self, cfg: Config, eps: float):
+        super().__init__()
+        g = int(round(math.sqrt(cfg.patches)))
+        self.norm = nn.LayerNorm(cfg.dim, eps=eps)
+        self.fc1 = Linear(cfg.dim, cfg.head_hidden)
+        self.fc2 = Linear(cfg.head_hidden, 3 * KEYPOINT_COUNT)
+        idx = torch.arange(cfg.patches)
+        centres = torch.stack([(idx % g).float(), (idx // g).float()], -1)
+        self.register_buffer("centres", ((centres - (g - 1) / 2) / (g / 2)), persistent=False)  # [64, 2]
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        """tokens [B, 64, D] → keypoints [B, 22]."""
+        k = KEYPOINT_COUNT
+        h = self.fc2(F.gelu(self.fc1(self.norm(tokens))))  # [B, 64, 33]
+        p = h[..., :k].softmax(dim=1)  # [B, 64, 11]: over the tokens
+        off = h[..., k:].reshape(*h.shape[:2], k, 2) * self.OFFSET_SCALE  # [B, 64, 11, 2]
+        kp = (p[..., None] * (self.centres.to(h.dtype)[None, :, None, :] + off)).sum(1)  # [B, 11, 2]
+        return kp.reshape(len(kp), 2 * k)
+
+
 class FusionNet(nn.Module):
     """`fusion`: the crate's `CropPoseNet`, called like the other variants."""
 
     def __init__(self, vis_mean: float, vis_std: float, tir_mean: float, tir_std: float, depth_head: bool = False,
-                 keypoint_map: bool = False, aux_map: bool = False):
+                 keypoint_map: str | None = None):
         super().__init__()
         from tmf_net import CropPoseNet, Normalisation
         self.variant = "fusion"
         self.net = CropPoseNet(Config(), "fusion", Normalisation(visible_mean=vis_mean, visible_std=vis_std,
                                                                  thermal_mean=tir_mean, thermal_std=tir_std),
-                               depth_head=depth_head, keypoint_map=keypoint_map)
-        # Training only (`--aux-map`): a keypoint map on the tokens entering the last layer, its loss
-        # beside the CLS head's; never exported.
-        from tmf_net import KeypointMap
-        self.aux = KeypointMap(Config(), self.net.norm.layernorm_eps) if aux_map else None
+                               depth_head=depth_head)
+        # `--keypoint-map` ("output"): the map's keypoints replace the CLS head's (which stays, unused);
+        # `--aux-map` ("aux"): the map is trained beside the CLS head, its loss an auxiliary one.
+        # Either way the map lives here, not in the exported network.
+        assert keypoint_map in KEYPOINT_MAP_ROLES
+        self.map_role = keypoint_map
+        self.kp_map = KeypointMap(Config(), self.net.norm.layernorm_eps) if keypoint_map else None
 
     def forward(self, vis, tir, rng, valid):
-        feats = [] if self.aux is not None and self.training else None
+        """(keypoints, tie-break, depth), then the auxiliary map's keypoints in training with `aux`."""
+        feats = [] if self.kp_map is not None else None
         kp, tie, depth, _ = self.net.forward_all(vis, tir, rng, valid, features_out=feats)
-        if feats:
-            return kp, tie, depth, self.aux(feats[0][:, 1:1 + self.net.cfg.patches])
-        return kp, tie, depth
+        if feats is None:
+            return kp, tie, depth
+        mapped = self.kp_map(feats[0][:, 1:1 + self.net.cfg.patches])
+        if self.map_role == "output":
+            return mapped, tie, depth
+        return (kp, tie, depth, mapped) if self.training else (kp, tie, depth)
 
 
 def symmetric_keypoint_loss(kp, b):
@@ -343,6 +382,8 @@ def export_crop_net(net: nn.Module, path: str) -> None:
     """A `kpconv` pilot network as the flight crate's crop pose network (visual): the same stem, encoder
     and heads; the pilot has no modality embeddings, so they are zero. A `fusion` network is one."""
     from tmf_net import CropPoseNet, Normalisation, export_safetensors
+    if net.variant == "fusion" and net.map_role == "output":
+        raise SystemExit("the flight crate has no keypoint map: a --keypoint-map network is not exported")
     if net.variant == "fusion":
         export_safetensors(net.net.eval(), path)
         return
@@ -380,8 +421,8 @@ def main():
                     help="fusion: add the depth head (ln |c_C| / d_crop); a run --init'ed from a network without one "
                          "starts it from its initial weights")
     ap.add_argument("--keypoint-map", action="store_true",
-                    help="fusion: the keypoints from the spatial head (tmf_net.KeypointMap) on the visible tokens "
-                         "entering the last layer, in place of the CLS head (measured, not in the flight crate)")
+                    help="fusion: the keypoints from the spatial head (KeypointMap) on the visible tokens entering "
+                         "the last layer, in place of the CLS head's (measured, not in the flight crate: not exported)")
     ap.add_argument("--aux-map", action="store_true",
                     help="fusion: train a keypoint map beside the CLS keypoint head as an auxiliary loss "
                          "(AUX_MAP_WEIGHT; training only, not exported)")
@@ -401,7 +442,7 @@ def main():
     ck = torch.load(ck_path, weights_only=False) if os.path.exists(ck_path) else None
     if a.export and ck is not None and ck.get("norm") is not None:
         # The checkpoint carries its input normalisation: exporting reads no shards.
-        net = FusionNet(*ck["norm"], depth_head=ck.get("depth_head", False), keypoint_map=bool(ck.get("keypoint_map")), aux_map=ck.get("aux_map", False)) if a.variant == "fusion" else PilotNet(a.variant, *ck["norm"])
+        net = FusionNet(*ck["norm"], depth_head=ck.get("depth_head", False), keypoint_map=ck.get("keypoint_map")) if a.variant == "fusion" else PilotNet(a.variant, *ck["norm"])
         net.load_state_dict(ck["model"])
         export_crop_net(net, a.export)
         print(f"exported {a.out} (step {ck['step']}) -> {a.export}")
@@ -426,12 +467,13 @@ def main():
         raise SystemExit("--depth-head: the fusion variant only")
     if a.keypoint_map and a.variant != "fusion":
         raise SystemExit("--keypoint-map: the fusion variant only")
+    if a.keypoint_map and a.aux_map:
+        raise SystemExit("--keypoint-map and --aux-map: one role for the keypoint map")
+    if a.aux_map and a.variant != "fusion":
+        raise SystemExit("--aux-map: the fusion variant only")
     depth_head = ck.get("depth_head", False) if ck is not None else a.depth_head
-    keypoint_map = bool(ck.get("keypoint_map")) if ck is not None else a.keypoint_map
-    aux_map = ck.get("aux_map", False) if ck is not None else a.aux_map
-    if aux_map and (keypoint_map or a.variant != "fusion"):
-        raise SystemExit("--aux-map: the fusion variant with its CLS keypoint head only")
-    net = (FusionNet(*norm, depth_head=depth_head, keypoint_map=keypoint_map, aux_map=aux_map) if a.variant == "fusion" else PilotNet(a.variant, *norm)).to(dev)
+    keypoint_map = ck.get("keypoint_map") if ck is not None else "output" if a.keypoint_map else "aux" if a.aux_map else None
+    net = (FusionNet(*norm, depth_head=depth_head, keypoint_map=keypoint_map) if a.variant == "fusion" else PilotNet(a.variant, *norm)).to(dev)
     # CPU: the process's CPU time (equal compute beside other work); CUDA: wall time.
     clock = time.process_time if dev.type == "cpu" else time.time
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.05)
@@ -451,11 +493,8 @@ def main():
     else:
         if init is not None:
             missing, unexpected = net.load_state_dict(init["model"], strict=False)
-            # Only a head the --init network lacks may start fresh, and a keypoint map replaces
-            # the CLS keypoint head.
-            fresh = ("net.depth.", "net.kp_map.", "aux.")
-            dropped = [k for k in unexpected if not (keypoint_map and k.startswith("net.keypoints."))]
-            if dropped or any(not k.startswith(fresh) for k in missing):
+            # Only a head the --init network lacks may start fresh.
+            if unexpected or any(not k.startswith(("net.depth.", "kp_map.")) for k in missing):
                 raise SystemExit(f"--init {a.init}: missing {missing}, unexpected {unexpected}")
             print(f"initialised from {a.init} (its step {init['step']}, {init['elapsed'] / 60:.1f} min)")
         with open(log_path, "w") as f:
@@ -469,9 +508,9 @@ def main():
     run, run_n = 0.0, 0
     def freeze(frozen: bool) -> None:
         for name, prm in net.named_parameters():
-            prm.requires_grad_(not frozen or name.startswith("net.kp_map."))
+            prm.requires_grad_(not frozen or name.startswith("kp_map."))
 
-    if a.head_warmup and not keypoint_map:
+    if a.head_warmup and keypoint_map != "output":
         raise SystemExit("--head-warmup needs --keypoint-map")
     freeze(step < a.head_warmup)
     while True:
@@ -520,7 +559,7 @@ def main():
             tmp = ck_path + ".tmp"
             torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": g.get_state(), "step": step,
                         "elapsed": elapsed, "variant": a.variant, "norm": norm, "depth_head": depth_head,
-                        "keypoint_map": keypoint_map, "aux_map": aux_map}, tmp)
+                        "keypoint_map": keypoint_map}, tmp)
             os.replace(tmp, ck_path)
             plot(log_path, os.path.join(a.out, "curve.png"),
                  f"pilot {a.variant} ({'crops, fusion' if a.variant == 'fusion' else 'crops, visible'})")

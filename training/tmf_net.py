@@ -244,37 +244,6 @@ KEYPOINT_COUNT = 11
 GEOMETRY = {"sensor_px": 512, "focal_px": 955.4041, "crop_extent_m": 1.8}
 
 
-class KeypointMap(nn.Module):
-    """The spatial keypoint head (measured on crops, not in the flight crate: training/README.md,
-    "The keypoint map"): on each of the 64 visible token states entering the last layer (its own LayerNorm, then
-    64 → 64 → 33 with GELU), 11 logits and 11 offsets `(du, dv)`; keypoint k is the softmax over the
-    tokens of its logits weighting the token's cell centre plus its offset (integral regression).
-    Cell centres and offsets are in the keypoint head's units, `(px − 64) / 64`: cell `(row, col)`
-    of the 8×8 grid is centred at `((col − 3.5) / 4, (row − 3.5) / 4)`, and an offset of 1 raw unit
-    is a quarter of that range (one cell). Output `[B, 22]`, `u, v` per point, as the CLS head's."""
-
-    OFFSET_SCALE = 0.25
-
-    def __init__(self, cfg: Config, eps: float):
-        super().__init__()
-        g = int(round(math.sqrt(cfg.patches)))
-        self.norm = nn.LayerNorm(cfg.dim, eps=eps)
-        self.fc1 = Linear(cfg.dim, cfg.head_hidden)
-        self.fc2 = Linear(cfg.head_hidden, 3 * KEYPOINT_COUNT)
-        idx = torch.arange(cfg.patches)
-        centres = torch.stack([(idx % g).float(), (idx // g).float()], -1)
-        self.register_buffer("centres", ((centres - (g - 1) / 2) / (g / 2)), persistent=False)  # [64, 2]
-
-    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        """tokens [B, 64, D] → keypoints [B, 22]."""
-        k = KEYPOINT_COUNT
-        h = self.fc2(F.gelu(self.fc1(self.norm(tokens))))  # [B, 64, 33]
-        p = h[..., :k].softmax(dim=1)  # [B, 64, 11]: over the tokens
-        off = h[..., k:].reshape(*h.shape[:2], k, 2) * self.OFFSET_SCALE  # [B, 64, 11, 2]
-        kp = (p[..., None] * (self.centres.to(h.dtype)[None, :, None, :] + off)).sum(1)  # [B, 11, 2]
-        return kp.reshape(len(kp), 2 * k)
-
-
 class CropPoseNet(nn.Module):
     """The pose network of locate → crop → estimate, on 128×128 crops: `[CLS, T_v (convolutional
     stem), T_t (16-px patches), T_r]` (fusion) or `[CLS, T_v]` (visual), TMF-Net-S's encoder, and two
@@ -287,8 +256,7 @@ class CropPoseNet(nn.Module):
 
     def __init__(self, cfg: Config = Config(), modalities: str = "fusion",
                  norm: Normalisation = Normalisation(), fourier_sigma: float = 4.0,
-                 generator: torch.Generator | None = None, depth_head: bool = False,
-                 keypoint_map: bool = False):
+                 generator: torch.Generator | None = None, depth_head: bool = False):
         super().__init__()
         assert modalities in MODALITIES
         self.cfg, self.modalities, self.norm = cfg, modalities, norm
@@ -297,11 +265,10 @@ class CropPoseNet(nn.Module):
         self.tokens = 1 + cfg.patches + (cfg.patches + 1 if self.fused else 0)
         self.visible_stem = ConvStem(d)
         add_shared_parts(self, fourier_sigma, generator)
-        self.keypoints = None if keypoint_map else Head(cfg, 2 * KEYPOINT_COUNT)
+        self.keypoints = Head(cfg, 2 * KEYPOINT_COUNT)
         self.tie_break = Head(cfg, 4)
-        # Created last, so that a network without them has the same initial weights as before.
+        # Created last, so that a network without it has the same initial weights as before.
         self.depth = Head(cfg, 1) if depth_head else None
-        self.kp_map = KeypointMap(cfg, norm.layernorm_eps) if keypoint_map else None
 
     fourier = TMFNet.fourier
 
@@ -317,15 +284,13 @@ class CropPoseNet(nn.Module):
     def forward_all(self, visible, thermal=None, range_m=None, range_present=None, attn_out=None,
                     cls_only_last=False, features_out=None):
         """As `forward`, with the depth head's `ln(|c_C| / d_crop)` [B,1] third (None without one).
-        With `features_out`, the token states entering the last layer are appended to it (a
-        training-only auxiliary head reads them)."""
+        With `features_out`, the token states entering the last layer are appended to it (the
+        training pilot's keypoint map reads them)."""
         v = normalised_visible(self, visible)
         patchify = lambda x: TMFNet.patchify_static(x, self.cfg.patch)  # noqa: E731
-        pre = [] if features_out is None else features_out
         c, used = encode_tokens(self, self.visible_stem(v), patchify, thermal, range_m, range_present,
-                                attn_out, cls_only_last, pre)
-        kp = self.keypoints(c) if self.kp_map is None else self.kp_map(pre[-1][:, 1:1 + self.cfg.patches])
-        return kp, self.tie_break(c), None if self.depth is None else self.depth(c), used
+                                attn_out, cls_only_last, features_out)
+        return self.keypoints(c), self.tie_break(c), None if self.depth is None else self.depth(c), used
 
 
 def postprocess(t_raw, q_raw, dq_raw, range_scale_m: float, min_norm: float = 1e-6):
@@ -373,8 +338,6 @@ def blob_names(model: TMFNet | CropPoseNet) -> dict[str, str]:
                            ("fc1", "mlp.fc1"), ("fc2", "mlp.fc2")]:
             m[f"layers.{i}.{part}.weight"] = f"layers.{i}.{name}.w"
             m[f"layers.{i}.{part}.bias"] = f"layers.{i}.{name}.b"
-    if crop and model.kp_map is not None:
-        raise ValueError("the flight crate has no keypoint map (measured on crops, not shipped: training/README.md)")
     heads = ("keypoints", "tie_break") + (("depth",) if model.depth is not None else ()) if crop else ("translation", "rotation", "pointing")
     for head in heads:
         for fc in ("fc1", "fc2"):
