@@ -7,9 +7,15 @@
 fn main() {
     println!("cargo::rustc-check-cfg=cfg(tmf_avx512)");
     println!("cargo::rustc-check-cfg=cfg(tmf_avx512_vbmi)");
+    println!("cargo::rustc-check-cfg=cfg(tmf_arm_dsp)");
     let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_default();
     let features = std::env::var("CARGO_CFG_TARGET_FEATURE").unwrap_or_default();
     let has = |f: &str| features.split(',').any(|x| x == f);
+    // Armv7E-M: every core of the `thumbv7em-*` targets has the DSP extension (`int8::dsp`);
+    // rustc does not report the `dsp` feature in `CARGO_CFG_TARGET_FEATURE` on stable.
+    if arch == "arm" && std::env::var("TARGET").unwrap_or_default().starts_with("thumbv7em") {
+        println!("cargo::rustc-cfg=tmf_arm_dsp");
+    }
     if arch == "x86_64" && ["avx512f", "avx512bw", "avx512vnni"].iter().all(|f| has(f)) {
         println!("cargo::rustc-cfg=tmf_avx512");
         if has("avx512vbmi") {

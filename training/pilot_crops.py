@@ -398,6 +398,20 @@ def export_crop_net(net: nn.Module, path: str) -> None:
     export_safetensors(out.eval(), path)
 
 
+def case_sampling_weights(spec: str, case: torch.Tensor) -> torch.Tensor:
+    """Per-crop sampling weights from `A,B,C,CYCLE` case weights (the shards' case codes 0..3)."""
+    try:
+        w = [float(x) for x in spec.split(",")]
+    except ValueError:
+        raise SystemExit(f"--case-weights {spec!r}: four numbers, A,B,C,CYCLE")
+    if len(w) != len(CASES) or any(not math.isfinite(x) or x < 0 for x in w) or sum(w) <= 0:
+        raise SystemExit(f"--case-weights {spec!r}: four finite non-negative numbers (A,B,C,CYCLE), not all zero")
+    per_crop = torch.tensor(w, dtype=torch.float64)[case]
+    shares = [float(per_crop[case == k].sum() / per_crop.sum()) for k in range(len(CASES))]
+    print("case sampling shares (A B C cycle): " + " ".join(f"{x:.3f}" for x in shares))
+    return per_crop
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--variant", choices=VARIANTS, required=True)
@@ -429,6 +443,9 @@ def main():
     ap.add_argument("--head-warmup", type=int, default=0,
                     help="train only the keypoint map for the first N steps (the encoder and the other heads frozen), "
                          "so that a fresh head does not disturb a trained encoder")
+    ap.add_argument("--case-weights", default=None, metavar="A,B,C,CYCLE",
+                    help="hard-example sampling by case: draw each training crop with probability proportional to "
+                         "its case's weight (e.g. 1,3,1,1 triples the eclipse crops); default uniform over crops")
     ap.add_argument("--init", help="a new run starts from this checkpoint's weights and input normalisation "
                                    "(fresh optimiser, schedule and log): fine-tuning on other data or hardware")
     a = ap.parse_args()
@@ -501,6 +518,9 @@ def main():
             csv.writer(f).writerow(FIELDS)
         json.dump(vars(a), open(os.path.join(a.out, "args.json"), "w"), indent=1)
     allo_deg = angle_deg(tr["r_allo"], torch.eye(3).expand_as(tr["r_allo"]))
+    crop_weight = case_sampling_weights(a.case_weights, tr["case"]) if a.case_weights else None
+    if crop_weight is not None and a.variant in CURRICULUM:
+        raise SystemExit("--case-weights and the curriculum variant: one sampling rule at a time")
     # A log begun before a column was added keeps its own columns.
     fields = next(csv.reader(open(log_path))) if os.path.exists(log_path) else FIELDS
     t0 = clock() - elapsed
@@ -519,7 +539,9 @@ def main():
         p = elapsed / budget
         theta = 60 + 120 * min(1.0, p / 0.5) if a.variant in CURRICULUM else 180.0
         pool = torch.nonzero(allo_deg <= theta + 1e-3)[:, 0] if theta < 180 else None
-        if pool is None:
+        if crop_weight is not None:
+            idx = torch.multinomial(crop_weight, a.batch, replacement=True, generator=g)
+        elif pool is None:
             idx = torch.randint(len(tr["q"]), (a.batch,), generator=g)
         else:
             idx = pool[torch.randint(len(pool), (a.batch,), generator=g)]

@@ -16,10 +16,28 @@ pub fn round_shift(x: i64, s: u32) -> i64 {
     }
 }
 
-/// Fixed-point requantisation: `round_shift(acc · m, s)`.
+/// Fixed-point requantisation: `round_shift(acc · m, s)` (the product is exact in `i64`).
+///
+/// On 32-bit cores (the Cortex-M7) the usual shifts, `s ≥ 33`, take [`requant_high_word`]: the
+/// same value from the product's high word alone, without 64-bit shifts.
 #[inline(always)]
-pub fn requant(acc: i64, m: i32, s: i32) -> i64 {
-    round_shift(acc.wrapping_mul(m as i64), s as u32)
+pub fn requant(acc: i32, m: i32, s: i32) -> i64 {
+    #[cfg(target_pointer_width = "32")]
+    if (33..=62).contains(&s) {
+        return requant_high_word(acc, m, s) as i64;
+    }
+    round_shift((acc as i64).wrapping_mul(m as i64), s as u32)
+}
+
+/// [`requant`] for `33 ≤ s ≤ 62` in 32-bit operations: with `x = acc · m` (`|x| < 2^62`, so
+/// `x + 2^(s-1)` does not overflow), `round_shift(x, s) = ⌊(⌊x / 2^(s-1)⌋ + 1) / 2⌋`, and
+/// `⌊x / 2^(s-1)⌋` is the high word shifted right by `s − 33` (`|·| < 2^30`, so `+ 1` fits).
+/// Compiled everywhere so that the host tests check it against [`round_shift`].
+#[cfg_attr(all(not(target_pointer_width = "32"), not(test)), allow(dead_code))]
+#[inline(always)]
+fn requant_high_word(acc: i32, m: i32, s: i32) -> i32 {
+    let high = ((acc as i64).wrapping_mul(m as i64) >> 32) as i32;
+    (high.wrapping_shr(s.wrapping_sub(33) as u32).wrapping_add(1)) >> 1
 }
 
 /// Saturate to `i8`.
@@ -172,6 +190,22 @@ pub(super) mod tests {
         assert_eq!(requant(1000, 3 << 29, 31), 750);
         assert_eq!(requant(-1000, 3 << 29, 31), -750);
         assert_eq!(requant(1, 3 << 29, 31), 1); // 0.75 rounds up
+    }
+
+    #[test]
+    fn the_high_word_requant_is_the_rounding_rule() {
+        // Every shift it takes, the extremes of both operands (m < 2^31 by the load-time
+        // checks, either sign for the test) and random ones.
+        let mut rng = xorshift(0x243f_6a88_85a3_08d3);
+        for s in 33..=62 {
+            let edges = [(i32::MIN, i32::MAX), (i32::MAX, i32::MAX), (i32::MIN, i32::MIN + 1), (-1, 1), (1, 1), (0, 7), (-7, 1 << 30)];
+            let random = (0..2000).map(|_| ((rng() >> 32) as i32, (rng() >> 33) as i32));
+            for (acc, m) in edges.into_iter().chain(random) {
+                let want = round_shift((acc as i64) * (m as i64), s as u32);
+                assert_eq!(requant_high_word(acc, m, s) as i64, want, "acc {acc} m {m} s {s}");
+                assert_eq!(requant(acc, m, s), want);
+            }
+        }
     }
 
     #[test]

@@ -321,6 +321,6 @@ fn first_layer(conv: &QConv<'_, { STEM_TAPS[0] }, STEM_C1>, t: &[i8; STEM_TAPS[0
     let [bias, m, s] = conv.lin.rq;
     for ((((o, w), b), m), s) in out.iter_mut().zip(conv.lin.w.iter()).zip(bias.iter()).zip(m.iter()).zip(s.iter()) {
         let acc = t.iter().zip(w.iter()).fold(*b, |a, (&x, &w)| a.wrapping_add(i32::from(x) * i32::from(w)));
-        *o = sat8(requant(i64::from(acc), *m, *s));
+        *o = sat8(requant(acc, *m, *s));
     }
 }

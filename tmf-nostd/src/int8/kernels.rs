@@ -22,7 +22,7 @@ pub const CHANNEL_BLOCK: usize = 8;
 /// AVX2-class x86, but on baseline x86-64 (SSE2) it vectorises it only as partial sums over
 /// fixed 8-element chunks (measured: 1.3–2.0× and 1.9–2.1× over the `[in, out]` axpy tiles of
 /// the first int8 layout, each build against itself). The bits do not depend on the form.
-#[cfg(not(all(target_arch = "x86_64", not(target_feature = "avx2"))))]
+#[cfg(not(any(all(target_arch = "x86_64", not(target_feature = "avx2")), tmf_arm_dsp)))]
 #[inline(always)]
 fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
     x.iter().zip(w.iter()).fold(0i32, |s, (&a, &b)| s.wrapping_add((a as i32).wrapping_mul(b as i32)))
@@ -44,6 +44,14 @@ fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
     })
 }
 
+/// See the other definition: on `thumbv7em` the inputs come reordered by
+/// [`super::dsp::pair_inputs`] and the sum is `SMLAD`'s.
+#[cfg(tmf_arm_dsp)]
+#[inline(always)]
+fn dot<const I: usize>(x: &super::dsp::Paired<I>, w: &[i8; I]) -> i32 {
+    super::dsp::dot(&x.0, w)
+}
+
 /// `acc_o = bias_o + Σ_i x_i · w[o][i]` (exact; order irrelevant), into `acc[..O]`.
 ///
 /// The `[out, in]` layout makes each output a dot product over contiguous memory. On x86_64
@@ -55,6 +63,9 @@ fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
 pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
     // Widened once per call: both loop forms read `i16` inputs.
     let x: [i16; I] = x.map(Into::into);
+    // On Armv7E-M the DSP kernel reads the inputs in SMLAD's pair order.
+    #[cfg(tmf_arm_dsp)]
+    let x = super::dsp::Paired(super::dsp::pair_inputs(&x));
     let blocks = O / CHANNEL_BLOCK;
     for ((ab, wb), bb) in acc.chunks_exact_mut(CHANNEL_BLOCK).zip(l.w.chunks_exact(CHANNEL_BLOCK)).zip(l.rq[0].chunks_exact(CHANNEL_BLOCK)).take(blocks) {
         block(&x, wb, ab, bb);
@@ -98,8 +109,21 @@ fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i
     }
 }
 
+/// See the x86_64 definition: on `thumbv7em` (`cfg(tmf_arm_dsp)`) the block's rows are walked
+/// four inputs at a time with `SXTB16` + `SMLAD` (`int8::dsp`).
+#[cfg(tmf_arm_dsp)]
+#[inline(always)]
+fn block<const I: usize>(x: &super::dsp::Paired<I>, w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
+    const R: usize = super::dsp::ROWS;
+    for ((a, w), b) in acc.chunks_exact_mut(R).zip(w.chunks_exact(R)).zip(bias.chunks_exact(R)) {
+        if let (Ok(a), Ok(w), Ok(b)) = (<&mut [i32; R]>::try_from(a), <&[[i8; I]; R]>::try_from(w), <&[i32; R]>::try_from(b)) {
+            super::dsp::block_rows(x, w, a, b);
+        }
+    }
+}
+
 /// See the x86_64 definition.
-#[cfg(not(target_arch = "x86_64"))]
+#[cfg(not(any(target_arch = "x86_64", tmf_arm_dsp)))]
 #[inline(always)]
 fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
     let mut s = [0i32; CHANNEL_BLOCK];
@@ -121,7 +145,7 @@ fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i
 fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x [i32]) -> impl Iterator<Item = i64> + 'x {
     acc.iter()
         .zip(l.rq[1].iter().zip(l.rq[2].iter()))
-        .map(|(&a, (&m, &s))| requant(a as i64, m, s))
+        .map(|(&a, (&m, &s))| requant(a, m, s))
 }
 
 /// `y = sat8(requant(x W + b))`.
@@ -468,7 +492,7 @@ mod tests {
         for _ in 0..8 {
             let x: [i8; I] = core::array::from_fn(|_| (rng() >> 56) as i8);
             let res: [i16; O] = core::array::from_fn(|_| (rng() >> 48) as i16);
-            let want = |o: usize| requant((rq[0][o] + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>()) as i64, rq[1][o], rq[2][o]);
+            let want = |o: usize| requant(rq[0][o] + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i32 * b as i32).sum::<i32>(), rq[1][o], rq[2][o]);
             let (mut acc, mut y) = ([0i32; MLP_HIDDEN], [0i8; O]);
             linear_i8(&lin, &x, &mut acc, &mut y);
             for (o, &v) in y.iter().enumerate() {
@@ -511,7 +535,7 @@ mod tests {
             linear_embed(&emb, &x, &mut acc, &add, &mut y);
             for (o, &v) in y.iter().enumerate() {
                 let sum = rq[0][o] as i64 + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i64 * b as i64).sum::<i64>();
-                assert_eq!(v, sat16(requant(sum, rq[1][o], rq[2][o]) + add[o] as i64), "output {o}");
+                assert_eq!(v, sat16(requant(i32::try_from(sum).expect("the sum fits i32"), rq[1][o], rq[2][o]) + add[o] as i64), "output {o}");
             }
         }
     }

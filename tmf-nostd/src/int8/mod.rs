@@ -12,6 +12,8 @@ mod arith;
 pub mod crop;
 #[cfg(tmf_avx512)]
 mod avx512;
+#[cfg(any(tmf_arm_dsp, test))]
+mod dsp;
 pub mod kernels;
 mod state;
 pub mod weights;
@@ -241,7 +243,7 @@ fn encoder_layer<O: AttentionObserver>(
             observer.attention_q15(l, head, i, row);
         }
         for (c, &sc) in ctx.iter_mut().zip(attention_context(scores, v, tokens).iter()) {
-            *c = sat8(requant(sc as i64, m_ctx, s_ctx));
+            *c = sat8(requant(sc, m_ctx, s_ctx));
         }
         linear_residual(&wo, ctx, acc, xi);
         mlp(layer, &fc1, &fc2, xi, h, hidden, acc);
