@@ -40,15 +40,24 @@ fn requant_high_word(acc: i32, m: i32, s: i32) -> i32 {
     (high.wrapping_shr(s.wrapping_sub(33) as u32).wrapping_add(1)) >> 1
 }
 
-/// Saturate to `i8`.
+/// Saturate to `i8`. On 32-bit cores a value that fits `i32` (every requantised one,
+/// [`requant_high_word`]) is clamped in 32 bits (one `SSAT` on the M7), not in 64.
 #[inline(always)]
 pub fn sat8(v: i64) -> i8 {
+    #[cfg(target_pointer_width = "32")]
+    if let Ok(v) = i32::try_from(v) {
+        return v.clamp(i8::MIN as i32, i8::MAX as i32) as i8;
+    }
     v.clamp(i8::MIN as i64, i8::MAX as i64) as i8
 }
 
-/// Saturate to `i16`.
+/// Saturate to `i16` (in 32 bits where the value fits, as [`sat8`]).
 #[inline(always)]
 pub fn sat16(v: i64) -> i16 {
+    #[cfg(target_pointer_width = "32")]
+    if let Ok(v) = i32::try_from(v) {
+        return v.clamp(i16::MIN as i32, i16::MAX as i32) as i16;
+    }
     v.clamp(i16::MIN as i64, i16::MAX as i64) as i16
 }
 

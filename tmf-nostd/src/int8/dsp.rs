@@ -1,54 +1,69 @@
-//! Armv7E-M DSP form of the int8 linear layers' multiply-accumulate (`SXTB16` + `SMLAD`: two
-//! `i16 × i16` products per instruction), compiled into the kernels only under
-//! `cfg(tmf_arm_dsp)` (`build.rs`: `thumbv7em-*` targets, whose cores all have the DSP
-//! extension). The same integers as the portable kernels: every sum is exact in `i32` by the
-//! load-time bounds, so the order of the additions does not change the bits (tier 3 on the
-//! target, and `packed_dot_gives_the_plain_sum` on every host, which runs the same packing with
-//! portable stand-ins for the three instructions).
+//! Armv7E-M DSP forms of the int8 kernels' multiply-accumulates (`SXTB16` + `SMLAD`: two
+//! `i16 × i16` products per instruction): the linear layers, the attention scores and the
+//! attention context, with the key and value tables in the layouts they read. The kernels use
+//! them only under `cfg(tmf_arm_dsp)` (`build.rs`: `thumbv7em-*` targets, whose cores all have
+//! the DSP extension). The same integers as the portable kernels: every sum is exact in `i32`
+//! by the load-time bounds, so the order of the additions does not change the bits (tier 3 on
+//! the target; on every host the tests below run these forms with portable stand-ins for the
+//! instructions and for the one `asm!` loop, against the plain sums).
 //!
 //! **The packing.** `SXTB16 w` sign-extends bytes 0 and 2 of a word into two `i16` lanes,
 //! `SXTB16 w, ROR #8` bytes 1 and 3; `SMLAD a, b, acc` adds `a.lo·b.lo + a.hi·b.hi` to `acc`.
-//! Four consecutive weights `w0..w3` of one output row are one word, so their products pair
-//! with the inputs `(x0, x2)` and `(x1, x3)`: [`pair_inputs`] reorders the widened inputs that
-//! way once per layer call, and each group of four inputs then costs one load, two `SXTB16` and
-//! two `SMLAD` per output (CMSIS-NN's `arm_nn_mat_mult_kernel_s8_s16` reads its weights the
-//! same way).
+//! Four consecutive `i8` of one row (a layer's weights, a head's key, a value column) are one
+//! word, so their products pair with the inputs `(x0, x2)` and `(x1, x3)`: [`pair_inputs`]
+//! reorders the `i16` inputs that way once per call, and each group of four then costs one load,
+//! two `SXTB16` and two `SMLAD` per row (CMSIS-NN's `arm_nn_mat_mult_kernel_s8_s16` reads its
+//! weights the same way).
+//!
+//! **The attention context** multiplies Q15 probabilities `P ∈ [0, 2^15]` (one more than `i16`
+//! holds) by values: as `Σ_j (P_j − 2^14) v_j + 2^14 Σ_j v_j`, the offset probabilities fit
+//! `i16` and the column sums ([`ValueSums`]) are taken once per layer.
 //!
 //! **Why `unsafe` is allowed here (and only here on this target).** `core::arch::arm`'s DSP
 //! intrinsics are unstable and LLVM does not form `SMLAD` from `i8` code (`tmf-fw/README.md`),
-//! so each instruction is one stable `asm!` statement on registers only: no memory, no stack,
-//! and (`SXTB16`) no flags. `SMLAD` may set the sticky Q flag on an `i32` overflow, which the
-//! load-time bounds rule out and nothing in the crate reads; it is declared as touching the
-//! flags all the same.
+//! so each instruction is one stable `asm!` statement on registers, and the inner loop one
+//! `asm!` block ([`rows_strided`]) whose reads are bounded by checks before it. `SMLAD` may set
+//! the sticky Q flag on an `i32` overflow, which the load-time bounds rule out and nothing in
+//! the crate reads; it is declared as touching the flags all the same.
 
 #![cfg_attr(tmf_arm_dsp, allow(unsafe_code))]
 
-/// Inputs per packed group: one word of four `i8` weights.
+use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
+
+/// Inputs per packed group: one word of four `i8`.
 pub const GROUP: usize = 4;
 
-/// Output rows per [`block`]: four accumulators, the two input pairs, the weight word and its
-/// two unpacked halves stay in the M7's registers (eight rows spill accumulators to the stack
-/// in every group: measured, more instructions).
+/// Rows per [`rows_strided`] call: four accumulators, the two input pairs, the weight word and
+/// its unpacked half stay in the M7's registers (eight rows spill accumulators to the stack in
+/// every group: measured, more instructions).
 pub const ROWS: usize = 4;
 const _: () = assert!(super::kernels::CHANNEL_BLOCK.is_multiple_of(ROWS));
 
-/// `x` reordered for [`dot`]: in each group of four, `[x0, x2, x1, x3]`, so that the group's
-/// input pairs are the `i16` pairs `(x0, x2)` and `(x1, x3)` (a tail shorter than a group keeps
-/// its order and is summed plainly).
+/// Inputs per pass of [`rows_strided`]'s loop: two groups.
+const PASS: usize = 2 * GROUP;
+
+/// Inputs in [`pair_inputs`] order, 4-byte aligned for `LDRD`.
+#[repr(C, align(4))]
+pub struct Paired<const N: usize>(pub [i16; N]);
+
+/// `x` reordered for the packed sums: in each group of four, `[x0, x2, x1, x3]`, so that the
+/// group's input pairs are the `i16` pairs `(x0, x2)` and `(x1, x3)` (a tail shorter than a
+/// group keeps its order).
 #[inline(always)]
-pub fn pair_inputs<const I: usize>(x: &[i16; I]) -> [i16; I] {
+pub fn pair_inputs<const N: usize>(x: &[i16; N]) -> Paired<N> {
     let mut p = *x;
     let (groups, _) = p.as_chunks_mut::<GROUP>();
     for g in groups {
         g.swap(1, 2);
     }
-    p
+    Paired(p)
 }
 
-/// `Σ_i x_i · w_i` with `xp = pair_inputs(x)` (exact in `i32` by the load-time bounds).
+/// `Σ_i x_i · w_i` with `xp = pair_inputs(x)` (exact in `i32` by the load-time bounds): one
+/// output of a linear layer (the heads' 3- and 4-wide outputs, past the last block of rows).
 #[inline(always)]
-pub fn dot<const I: usize>(xp: &[i16; I], w: &[i8; I]) -> i32 {
-    let (xg, xt) = xp.as_chunks::<GROUP>();
+pub fn dot<const I: usize>(xp: &Paired<I>, w: &[i8; I]) -> i32 {
+    let (xg, xt) = xp.0.as_chunks::<GROUP>();
     let (wg, wt) = w.as_chunks::<GROUP>();
     let mut s = 0i32;
     for (x, w) in xg.iter().zip(wg.iter()) {
@@ -57,53 +72,133 @@ pub fn dot<const I: usize>(xp: &[i16; I], w: &[i8; I]) -> i32 {
     xt.iter().zip(wt.iter()).fold(s, |s, (&a, &b)| s.wrapping_add((a as i32).wrapping_mul(b as i32)))
 }
 
-/// `acc_j = bias_j + x · w_j` for a block of output rows with `xp = pair_inputs(x)`: the steps
-/// of [`block_rows`]'s loop in Rust, with the stand-ins, so that the host tests check the
-/// packing that the target's loop performs.
-#[cfg(test)]
-pub fn block<const I: usize, const B: usize>(xp: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
-    let mut s = [0i32; B];
-    for (s, b) in s.iter_mut().zip(bias.iter()) {
-        *s = *b;
-    }
-    let rows: [&[i8; I]; B] = core::array::from_fn(|j| w.get(j).unwrap_or(&[0; I]));
-    let (xg, xt) = xp.as_chunks::<GROUP>();
-    for (g, x) in xg.iter().enumerate() {
-        let (x02, x13) = (word_i16(x[0], x[1]), word_i16(x[2], x[3]));
-        let at = g * GROUP;
-        for (s, r) in s.iter_mut().zip(rows.iter()) {
-            let Some(Ok(wv)) = r.get(at..at + GROUP).map(<[i8; GROUP]>::try_from) else { continue };
-            *s = group(*s, x02, x13, u32::from_le_bytes(wv.map(|b| b as u8)));
-        }
-    }
-    let tail = xg.len() * GROUP;
-    for (s, r) in s.iter_mut().zip(rows.iter()) {
-        for (&a, &b) in xt.iter().zip(r.get(tail..).unwrap_or(&[])) {
-            *s = s.wrapping_add((a as i32).wrapping_mul(b as i32));
-        }
-    }
-    for (a, s) in acc.iter_mut().zip(s.iter()) {
-        *a = *s;
+/// `acc = bias + x · w_r` for [`ROWS`] rows of a linear layer ([`rows_strided`] over all its
+/// inputs), `xp = pair_inputs(x)`.
+#[inline(always)]
+pub fn block_rows<const I: usize>(xp: &Paired<I>, w: &[[i8; I]; ROWS], acc: &mut [i32; ROWS], bias: &[i32; ROWS]) {
+    const { assert!(I.is_multiple_of(PASS) && I > 0, "whole passes of two groups") };
+    *acc = *bias;
+    rows_strided::<I, I>(xp, I / PASS, w.as_flattened(), acc);
+}
+
+/// Store `key` as token `token` of the key table in the layout [`attention_scores`] reads:
+/// token-major (`[tokens, DIM]` in the table's bytes), so that a head's key is 16 contiguous
+/// bytes.
+#[inline(always)]
+pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
+    if let Some(row) = kt.as_flattened_mut().get_mut(token * DIM..(token + 1) * DIM) {
+        row.copy_from_slice(key);
     }
 }
 
-/// [`block`] for [`ROWS`] rows of a layer whose input count is a whole number of groups, as one
-/// `asm!` loop: per group of four inputs one `LDRD` of the input pairs, then per row one `LDR`
-/// of its weight word, two `SXTB16` and two `SMLAD`, all in registers, two groups per pass of
-/// the loop (its three instructions of overhead halved; written out because
-/// LLVM, given the same steps, keeps part of the accumulators on the stack: measured, ~30 %
-/// more instructions per group).
+/// Raw attention scores of one query against the first `n` tokens, every head
+/// (`s[h][j] = Σ_{d ∈ h} q_d · k_j[d]`), with the keys as [`store_key`] lays them out: [`ROWS`]
+/// tokens per [`rows_strided`] call over the head's 16 dimensions, the tokens past the last
+/// whole block one by one.
+#[inline(always)]
+pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
+    let n = n.min(MAX_TOKENS);
+    let k = kt.as_flattened();
+    let (qh, _) = q.as_chunks::<HEAD_DIM>();
+    for (h, (sh, qh)) in s.iter_mut().zip(qh.iter()).enumerate() {
+        let xp = pair_inputs(&qh.map(i16::from));
+        let whole = n / ROWS * ROWS;
+        let (blocks, _) = sh.as_chunks_mut::<ROWS>();
+        for (b, out) in blocks.iter_mut().enumerate().take(whole / ROWS) {
+            let mut acc = [0i32; ROWS];
+            rows_strided::<HEAD_DIM, DIM>(&xp, HEAD_DIM / PASS, k.get(b * ROWS * DIM + h * HEAD_DIM..).unwrap_or(&[]), &mut acc);
+            *out = acc;
+        }
+        for (j, sj) in sh.iter_mut().enumerate().take(n).skip(whole) {
+            let kj = k.get(j * DIM + h * HEAD_DIM..).unwrap_or(&[]);
+            *sj = qh.iter().zip(kj.iter()).fold(0i32, |a, (&qd, &kd)| a.wrapping_add((qd as i32).wrapping_mul(kd as i32)));
+        }
+    }
+}
+
+/// Store `value` as token `token` of the value table in the layout [`attention_context`] reads:
+/// transposed (`[DIM, MAX_TOKENS]` in the table's bytes), so that a column's values over the
+/// tokens are contiguous.
+#[inline(always)]
+pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
+    let vt = v.as_flattened_mut();
+    for (d, &x) in value.iter().enumerate() {
+        if let Some(slot) = vt.get_mut(d * MAX_TOKENS + token) {
+            *slot = x;
+        }
+    }
+}
+
+/// The value table's column sums over the first `n` tokens (`Σ_j v_j[d]`, exact: `|·| ≤ 2^7 ·
+/// MAX_TOKENS`), taken once per layer for [`attention_context`]'s offset.
+pub struct ValueSums(pub [i32; DIM]);
+
+impl ValueSums {
+    /// The sums of `v` (laid out by [`store_value`]) over its first `n` tokens.
+    #[inline(always)]
+    pub fn new(v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> Self {
+        let (columns, _) = v.as_flattened().as_chunks::<MAX_TOKENS>();
+        let mut s = [0i32; DIM];
+        for (sd, col) in s.iter_mut().zip(columns.iter()) {
+            *sd = col.iter().take(n).fold(0i32, |a, &x| a.wrapping_add(x as i32));
+        }
+        ValueSums(s)
+    }
+}
+
+/// Offset of the probabilities: `P − 2^14 ∈ [−2^14, 2^14]` fits `i16`.
+const P_OFFSET: i32 = 1 << 14;
+
+/// Attention context sums of one query (`c_d = Σ_j P[h(d)][j] · v_j[d]` over the first `n`
+/// tokens) with the values as [`store_value`] lays them out and `sums` their column sums:
+/// `Σ_j (P_j − 2^14) v_j[d]` by [`rows_strided`] over the tokens, [`ROWS`] columns per call,
+/// the tokens past the last whole pass one by one, plus `2^14 · sums_d` (exact in `i32`:
+/// `|Σ (P − 2^14) v| ≤ MAX_TOKENS · 2^21`, and the context itself is below 2^23).
+#[inline(always)]
+pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], sums: &ValueSums, n: usize) -> [i32; DIM] {
+    let n = n.min(MAX_TOKENS);
+    let vt = v.as_flattened();
+    let passes = n / PASS;
+    let mut out = [0i32; DIM];
+    let (out_heads, _) = out.as_chunks_mut::<HEAD_DIM>();
+    let (sum_heads, _) = sums.0.as_chunks::<HEAD_DIM>();
+    for (h, ((oh, sh), ph)) in out_heads.iter_mut().zip(sum_heads.iter()).zip(p.iter()).enumerate() {
+        let mut po = [0i16; MAX_TOKENS];
+        for (o, &pj) in po.iter_mut().zip(ph.iter()).take(n) {
+            *o = pj.wrapping_sub(P_OFFSET) as i16;
+        }
+        let xp = pair_inputs(&po);
+        let (oc, _) = oh.as_chunks_mut::<ROWS>();
+        let (sc, _) = sh.as_chunks::<ROWS>();
+        for (c, (o, s)) in oc.iter_mut().zip(sc.iter()).enumerate() {
+            let first = (h * HEAD_DIM + c * ROWS) * MAX_TOKENS;
+            let mut acc = [0i32; ROWS];
+            rows_strided::<MAX_TOKENS, MAX_TOKENS>(&xp, passes, vt.get(first..).unwrap_or(&[]), &mut acc);
+            for (r, ((o, a), s)) in o.iter_mut().zip(acc.iter()).zip(s.iter()).enumerate() {
+                let col = vt.get(first + r * MAX_TOKENS..).unwrap_or(&[]);
+                let tail = po.iter().zip(col.iter()).take(n).skip(passes * PASS).fold(*a, |t, (&pj, &vj)| t.wrapping_add((pj as i32).wrapping_mul(vj as i32)));
+                *o = tail.wrapping_add(s.wrapping_mul(P_OFFSET));
+            }
+        }
+    }
+    out
+}
+
 #[cfg(tmf_arm_dsp)]
 #[inline(always)]
-pub fn block_rows<const I: usize>(xp: &Paired<I>, w: &[[i8; I]; ROWS], acc: &mut [i32; ROWS], bias: &[i32; ROWS]) {
-    const { assert!(I.is_multiple_of(2 * GROUP) && I > 0 && 3 * I + 4 <= 4095, "whole pairs of groups; row offsets within LDR's 12-bit immediate") };
-    let [mut a0, mut a1, mut a2, mut a3] = *bias;
+pub fn rows_strided<const N: usize, const STRIDE: usize>(xp: &Paired<N>, passes: usize, w: &[i8], acc: &mut [i32; ROWS]) {
+    const { assert!(3 * STRIDE + 4 <= 4095, "row offsets within LDR's 12-bit immediate") };
+    if passes == 0 || passes > N / (2 * GROUP) || w.len() < 3 * STRIDE + 2 * GROUP * passes {
+        return;
+    }
+    let [mut a0, mut a1, mut a2, mut a3] = *acc;
     let x = xp.0.as_ptr();
-    // SAFETY: the loop reads `I / 4` groups (two per pass): 8 bytes of `xp` per group from its start (`I`
-    // i16 in all, 4-byte aligned by `Paired`, as LDRD needs), and per group one word of each of
-    // the four rows `w[j]` at `w + j·I + 4g` (inside `w`: `4g + 4 ≤ I`; LDR needs no alignment
-    // on the M7). It writes only the registers named, uses no stack, and leaves when the input
-    // pointer reaches its end (`I / 8 ≥ 1` passes).
+    // SAFETY: the loop runs `passes ≥ 1` times and reads, per pass, 16 bytes of `xp` (two LDRD
+    // of two words: `8 · passes ≤ N` i16 in all, 4-byte aligned by `Paired`, as LDRD needs)
+    // and from each row `r < 4` the two words at `w + r·STRIDE + 8p` and `+ 4` (inside `w`:
+    // `3·STRIDE + 8·passes ≤ w.len()`, checked above; LDR needs no alignment on the M7). It
+    // writes only the registers named, uses no stack, and leaves when the input pointer
+    // reaches `x + 8 · passes`.
     unsafe {
         core::arch::asm!(
             "2:",
@@ -153,8 +248,8 @@ pub fn block_rows<const I: usize>(xp: &Paired<I>, w: &[[i8; I]; ROWS], acc: &mut
             "cmp {x}, {end}",
             "bne 2b",
             x = inout(reg) x => _,
-            end = in(reg) x.wrapping_add(I),
-            wp = inout(reg) w.as_ptr().cast::<i8>() => _,
+            end = in(reg) x.wrapping_add(2 * GROUP * passes),
+            wp = inout(reg) w.as_ptr() => _,
             a0 = inout(reg) a0,
             a1 = inout(reg) a1,
             a2 = inout(reg) a2,
@@ -163,22 +258,36 @@ pub fn block_rows<const I: usize>(xp: &Paired<I>, w: &[[i8; I]; ROWS], acc: &mut
             x13 = out(reg) _,
             w = out(reg) _,
             t = out(reg) _,
-            r1 = const I,
-            r2 = const 2 * I,
-            r3 = const 3 * I,
-            r1b = const I + 4,
-            r2b = const 2 * I + 4,
-            r3b = const 3 * I + 4,
+            r1 = const STRIDE,
+            r2 = const 2 * STRIDE,
+            r3 = const 3 * STRIDE,
+            r1b = const STRIDE + 4,
+            r2b = const 2 * STRIDE + 4,
+            r3b = const 3 * STRIDE + 4,
             options(readonly, nostack),
         );
     }
     *acc = [a0, a1, a2, a3];
 }
 
-/// Inputs in [`pair_inputs`] order, 4-byte aligned for `LDRD`.
-#[cfg(tmf_arm_dsp)]
-#[repr(C, align(4))]
-pub struct Paired<const I: usize>(pub [i16; I]);
+/// Portable stand-in for [`rows_strided`]'s `asm!` loop (the host tests run the forms above
+/// with it): the same contract, the same steps through the stand-in instructions.
+#[cfg(not(tmf_arm_dsp))]
+#[allow(clippy::indexing_slicing)] // bounded by the same check as the target's loop
+pub fn rows_strided<const N: usize, const STRIDE: usize>(xp: &Paired<N>, passes: usize, w: &[i8], acc: &mut [i32; ROWS]) {
+    if passes == 0 || passes > N / PASS || w.len() < 3 * STRIDE + PASS * passes {
+        return;
+    }
+    for g in 0..2 * passes {
+        let x = &xp.0[g * GROUP..(g + 1) * GROUP];
+        let (x02, x13) = (word_i16(x[0], x[1]), word_i16(x[2], x[3]));
+        for (r, a) in acc.iter_mut().enumerate() {
+            let at = r * STRIDE + g * GROUP;
+            let wv = u32::from_le_bytes([w[at] as u8, w[at + 1] as u8, w[at + 2] as u8, w[at + 3] as u8]);
+            *a = group(*a, x02, x13, wv);
+        }
+    }
+}
 
 /// One group: `s + w0·x0 + w2·x2 + w1·x1 + w3·x3` with `x02 = (x0, x2)`, `x13 = (x1, x3)` and
 /// `w` the four weights as one little-endian word.
@@ -250,6 +359,7 @@ fn smlad(a: u32, b: u32, acc: i32) -> i32 {
 }
 
 #[cfg(test)]
+#[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
 mod tests {
     use super::*;
     use crate::int8::arith::tests::xorshift;
@@ -258,20 +368,31 @@ mod tests {
         x.iter().zip(w.iter()).map(|(&a, &b)| a as i32 * b as i32).sum()
     }
 
-    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
-    fn check<const I: usize>(next: &mut impl FnMut() -> i8) {
-        // The extremes of both operands and random ones.
-        let xs: [[i16; I]; 4] = [[i16::MIN; I], [i16::MAX; I], core::array::from_fn(|i| (next() as i16) << (i % 9)), core::array::from_fn(|_| next() as i16)];
+    /// The extremes of both operands and random ones; up to 256 inputs even full scale fits
+    /// i32 (256 · 2^15 · 2^7 = 2^30).
+    fn cases<const I: usize>(next: &mut impl FnMut() -> i8) -> ([[i16; I]; 4], [[i8; I]; 3]) {
+        let xs = [[i16::MIN; I], [i16::MAX; I], core::array::from_fn(|i| (next() as i16) << (i % 9)), core::array::from_fn(|_| next() as i16)];
+        (xs, [[-128i8; I], [127; I], core::array::from_fn(|_| next())])
+    }
+
+    fn check_dot<const I: usize>(next: &mut impl FnMut() -> i8) {
+        let (xs, ws) = cases::<I>(next);
         for x in xs {
-            for w in [[-128i8; I], [127; I], core::array::from_fn(|_| next())] {
-                // Up to 256 inputs even full scale fits i32 (256 · 2^15 · 2^7 = 2^30).
-                let xp = pair_inputs(&x);
-                assert_eq!(dot(&xp, &w), plain(&x, &w), "I {I}");
-                let rows = [w, w.map(|v| v.wrapping_neg()), core::array::from_fn(|_| next())];
-                let bias = [7, -3, 1 << 20];
-                let mut acc = [0i32; 3];
-                block::<I, 3>(&xp, &rows, &mut acc, &bias);
-                for j in 0..3 {
+            for w in ws {
+                assert_eq!(dot(&pair_inputs(&x), &w), plain(&x, &w), "I {I}");
+            }
+        }
+    }
+
+    fn check_block<const I: usize>(next: &mut impl FnMut() -> i8) {
+        let (xs, ws) = cases::<I>(next);
+        for x in xs {
+            for w in ws {
+                let rows = [w, w.map(|v| v.wrapping_neg()), core::array::from_fn(|_| next()), [-128; I]];
+                let bias = [7, -3, 1 << 20, 0];
+                let mut acc = [0i32; ROWS];
+                block_rows(&pair_inputs(&x), &rows, &mut acc, &bias);
+                for j in 0..ROWS {
                     assert_eq!(acc[j], bias[j] + plain(&x, &rows[j]), "I {I} row {j}");
                 }
             }
@@ -279,27 +400,67 @@ mod tests {
     }
 
     #[test]
-    fn packed_dot_gives_the_plain_sum() {
+    fn packed_sums_give_the_plain_sums() {
         let mut rng = xorshift(0x5eed_d5b);
         let mut next = move || rng() as i8;
-        // Whole groups, a tail of each length, and the model's widths.
-        check::<4>(&mut next);
-        check::<5>(&mut next);
-        check::<7>(&mut next);
-        check::<9>(&mut next);
-        check::<64>(&mut next);
-        check::<144>(&mut next);
-        check::<256>(&mut next);
+        // A tail of each length (dot), whole passes, and the model's widths.
+        check_dot::<4>(&mut next);
+        check_dot::<5>(&mut next);
+        check_dot::<7>(&mut next);
+        check_dot::<9>(&mut next);
+        check_dot::<64>(&mut next);
+        check_block::<8>(&mut next);
+        check_block::<16>(&mut next);
+        check_block::<64>(&mut next);
+        check_block::<144>(&mut next);
+        check_block::<256>(&mut next);
     }
 
     #[test]
-    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn the_dsp_attention_gives_the_plain_sums() {
+        let mut rng = xorshift(0x7f4a_7c15_9e37_79b9);
+        let mut next = move || (rng() >> 56) as i8;
+        let k: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
+        let v: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
+        let mut q: [i8; DIM] = core::array::from_fn(|_| next());
+        q[0] = -128;
+        let (mut kt, mut vt) = ([[0i8; MAX_TOKENS]; DIM], [[0i8; DIM]; MAX_TOKENS]);
+        for j in 0..MAX_TOKENS {
+            store_key(&mut kt, j, &k[j]);
+            store_value(&mut vt, j, &v[j]);
+        }
+        // Probabilities at both ends of Q15 (0 and 2^15) and between.
+        let p: [[i32; MAX_TOKENS]; HEADS] = core::array::from_fn(|h| core::array::from_fn(|j| match (h + j) % 5 {
+            0 => 0,
+            1 => 1 << 15,
+            _ => ((h * 977 + j * 131) % 32769) as i32,
+        }));
+        // Whole blocks and passes plus remainders (130, 65, 129), fewer tokens than one block
+        // or pass, one token.
+        for n in [MAX_TOKENS, 65, 3, 1, 8, 16, 128, 129, 7] {
+            let mut s = [[i32::MIN; MAX_TOKENS]; HEADS];
+            attention_scores(&q, &kt, n, &mut s);
+            for (h, sh) in s.iter().enumerate() {
+                for (j, &sj) in sh.iter().enumerate().take(n) {
+                    let want: i32 = (h * HEAD_DIM..(h + 1) * HEAD_DIM).map(|d| q[d] as i32 * k[j][d] as i32).sum();
+                    assert_eq!(sj, want, "n {n} head {h} token {j}");
+                }
+            }
+            let c = attention_context(&p, &vt, &ValueSums::new(&vt, n), n);
+            for (d, &cd) in c.iter().enumerate() {
+                let want: i32 = (0..n).map(|j| p[d / HEAD_DIM][j] * v[j][d] as i32).sum();
+                assert_eq!(cd, want, "n {n} column {d}");
+            }
+        }
+    }
+
+    #[test]
     fn the_stand_ins_are_the_instructions() {
         // SXTB16 on bytes 0x80, 0x7f, 0xff, 0x01 (little-endian word 0x01ff_7f80).
         let w = 0x01ff_7f80u32;
         assert_eq!(sxtb16(w), word_i16(-128, -1));
         assert_eq!(sxtb16_ror8(w), word_i16(127, 1));
         assert_eq!(smlad(word_i16(-2, 3), word_i16(5, -7), 100), 100 - 10 - 21);
-        assert_eq!(pair_inputs(&[0i16, 1, 2, 3, 4, 5, 6, 7, 8]), [0, 2, 1, 3, 4, 6, 5, 7, 8]);
+        assert_eq!(pair_inputs(&[0i16, 1, 2, 3, 4, 5, 6, 7, 8]).0, [0, 2, 1, 3, 4, 6, 5, 7, 8]);
     }
 }

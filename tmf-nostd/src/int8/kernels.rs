@@ -49,7 +49,7 @@ fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
 #[cfg(tmf_arm_dsp)]
 #[inline(always)]
 fn dot<const I: usize>(x: &super::dsp::Paired<I>, w: &[i8; I]) -> i32 {
-    super::dsp::dot(&x.0, w)
+    super::dsp::dot(x, w)
 }
 
 /// `acc_o = bias_o + Σ_i x_i · w[o][i]` (exact; order irrelevant), into `acc[..O]`.
@@ -65,7 +65,7 @@ pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLine
     let x: [i16; I] = x.map(Into::into);
     // On Armv7E-M the DSP kernel reads the inputs in SMLAD's pair order.
     #[cfg(tmf_arm_dsp)]
-    let x = super::dsp::Paired(super::dsp::pair_inputs(&x));
+    let x = super::dsp::pair_inputs(&x);
     let blocks = O / CHANNEL_BLOCK;
     for ((ab, wb), bb) in acc.chunks_exact_mut(CHANNEL_BLOCK).zip(l.w.chunks_exact(CHANNEL_BLOCK)).zip(l.rq[0].chunks_exact(CHANNEL_BLOCK)).take(blocks) {
         block(&x, wb, ab, bb);
@@ -231,7 +231,9 @@ pub const SCORE_TILE: usize = 4;
 pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
     #[cfg(tmf_avx512)]
     return super::avx512::attention_scores(q, kt, n, s);
-    #[cfg(not(tmf_avx512))]
+    #[cfg(tmf_arm_dsp)]
+    return super::dsp::attention_scores(q, kt, n, s);
+    #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
     attention_scores_portable(q, kt, n, s)
 }
 
@@ -242,7 +244,9 @@ pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s
 pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
     #[cfg(tmf_avx512)]
     return super::avx512::store_key(kt, token, key);
-    #[cfg(not(tmf_avx512))]
+    #[cfg(tmf_arm_dsp)]
+    return super::dsp::store_key(kt, token, key);
+    #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
     crate::kernels::store_key_column(kt, token, key)
 }
 
@@ -253,7 +257,9 @@ pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]
 pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
     #[cfg(tmf_avx512)]
     return super::avx512::store_value(v, token, value);
-    #[cfg(not(tmf_avx512))]
+    #[cfg(tmf_arm_dsp)]
+    return super::dsp::store_value(v, token, value);
+    #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
     if let Some(row) = v.get_mut(token) {
         *row = *value;
     }
@@ -292,11 +298,35 @@ pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n:
 /// exact: P_j ≥ 0 and Σ_j P_j ≤ 2^15 + tokens/2 (each P_j is e_j·⌊2^46/Σe⌋/2^31 rounded), so
 /// |c_d| ≤ 128 · (2^15 + 65) < 2^23.
 #[inline]
-pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
+pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], sums: &ValueSums, n: usize) -> [i32; DIM] {
     #[cfg(tmf_avx512)]
     return super::avx512::attention_context(p, v, n);
-    #[cfg(not(tmf_avx512))]
-    attention_context_portable(p, v, n)
+    #[cfg(tmf_arm_dsp)]
+    return super::dsp::attention_context(p, v, &sums.0, n);
+    #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
+    {
+        let _ = sums;
+        attention_context_portable(p, v, n)
+    }
+}
+
+/// What this build's [`attention_context`] needs of the value table once per layer, after the
+/// values are stored: on `thumbv7em` the column sums (`int8::dsp::ValueSums`), elsewhere
+/// nothing.
+pub struct ValueSums(#[cfg(tmf_arm_dsp)] super::dsp::ValueSums);
+
+impl ValueSums {
+    /// From the value table `v` (laid out by [`store_value`]) and its first `n` tokens.
+    #[inline(always)]
+    pub fn new(v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> Self {
+        #[cfg(tmf_arm_dsp)]
+        return ValueSums(super::dsp::ValueSums::new(v, n));
+        #[cfg(not(tmf_arm_dsp))]
+        {
+            let _ = (v, n);
+            ValueSums()
+        }
+    }
 }
 
 /// The portable form of [`attention_context`].
@@ -603,7 +633,7 @@ mod tests {
             for (j, vj) in v.iter().enumerate() {
                 store_value(&mut vt, j, vj);
             }
-            let c = attention_context(&p, &vt, n);
+            let c = attention_context(&p, &vt, &ValueSums::new(&vt, n), n);
             for (d, &cd) in c.iter().enumerate() {
                 let want: i32 = (0..n).map(|j| p[d / HEAD_DIM][j] * v[j][d] as i32).sum();
                 assert_eq!(cd, want, "n {n} column {d}");

@@ -27,7 +27,7 @@ use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
 use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{attention_context, attention_scores, gelu, layer_norm, linear_embed, Embedding, PreparedLinear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
+use kernels::{attention_context, attention_scores, ValueSums, gelu, layer_norm, linear_embed, Embedding, PreparedLinear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
@@ -232,6 +232,7 @@ fn encoder_layer<O: AttentionObserver>(
         linear_i8(&wv, h, acc, key);
         store_value(v, j, key);
     }
+    let sums = ValueSums::new(v, tokens);
     let [m_sm, s_sm, m_ctx, s_ctx] = *layer.attn;
     for (i, xi) in x.iter_mut().enumerate().take(queries) {
         layer_norm(&layer.ln1, xi, h);
@@ -242,7 +243,7 @@ fn encoder_layer<O: AttentionObserver>(
             softmax(exp2, m_sm, s_sm, row);
             observer.attention_q15(l, head, i, row);
         }
-        for (c, &sc) in ctx.iter_mut().zip(attention_context(scores, v, tokens).iter()) {
+        for (c, &sc) in ctx.iter_mut().zip(attention_context(scores, v, &sums, tokens).iter()) {
             *c = sat8(requant(sc, m_ctx, s_ctx));
         }
         linear_residual(&wo, ctx, acc, xi);
