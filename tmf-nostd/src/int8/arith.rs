@@ -138,6 +138,25 @@ fn div_u48_fixed(n: u64, d: u32) -> u64 {
     q
 }
 
+/// `round_shift(x, s)` of a product `x < 2^62` formed unsigned (so `≥ 0`), for `softmax_term`:
+/// on 32-bit cores the usual shifts (`33 ≤ s ≤ 62`) from the high word alone, as
+/// [`requant_high_word`] (`⌊(⌊x / 2^(s-1)⌋ + 1) / 2⌋`, `⌊x / 2^(s-1)⌋ < 2^30`).
+#[inline(always)]
+fn unsigned_round_shift(x: u64, s: i32) -> u64 {
+    #[cfg(target_pointer_width = "32")]
+    if (33..=62).contains(&s) {
+        return unsigned_high_word(x, s) as u64;
+    }
+    round_shift(x as i64, s as u32).max(0) as u64
+}
+
+/// The high-word form of [`unsigned_round_shift`] (compiled everywhere, for the host tests).
+#[cfg_attr(all(not(target_pointer_width = "32"), not(test)), allow(dead_code))]
+#[inline(always)]
+fn unsigned_high_word(x: u64, s: i32) -> u32 {
+    (((x >> 32) as u32).wrapping_shr(s.wrapping_sub(33) as u32).wrapping_add(1)) >> 1
+}
+
 /// One score's term `e = 2^(-u/64)` in Q15 (`docs/int8-spec.md` §7), given the row maximum.
 #[inline(always)]
 pub(crate) fn softmax_term(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, max: i64, v: i32) -> u32 {
@@ -145,10 +164,10 @@ pub(crate) fn softmax_term(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, max: i64, v
     // and 0 ≤ M < 2^31 both fit u32, so it is one 32 × 32 → 64 multiply (cheaper than a
     // signed 64-bit one on the M7: 1.7 M instructions per fusion frame).
     let delta = max.wrapping_sub(v as i64) as u32 as u64;
-    let u = round_shift(delta.wrapping_mul(m as u32 as u64) as i64, s as u32);
+    let prod = delta.wrapping_mul(m as u32 as u64);
     // u ≥ 0. Clamped to 2048 (k = 32, still past 31, so still e = 0) the rest is 32-bit
     // (16 lanes per AVX-512 register instead of 8).
-    let u = u.clamp(0, 2048) as u32;
+    let u = unsigned_round_shift(prod, s).min(2048) as u32;
     let k = u >> 6;
     let t = exp2.get((u & 63) as usize).copied().unwrap_or(0) as u32;
     // e = rs(t, k) for k ≤ 31, else 0, evaluated the same way for every k (32-bit: t ≤ 2^15,
@@ -213,6 +232,20 @@ pub(super) mod tests {
                 let want = round_shift((acc as i64) * (m as i64), s as u32);
                 assert_eq!(requant_high_word(acc, m, s) as i64, want, "acc {acc} m {m} s {s}");
                 assert_eq!(requant(acc, m, s), want);
+            }
+        }
+    }
+
+    #[test]
+    fn the_unsigned_high_word_shift_is_the_rounding_rule() {
+        // The softmax's products: Δ < 2^20 times M < 2^31, and the edges.
+        let mut rng = xorshift(0x1319_8a2e_0370_7344);
+        for s in 33..=62 {
+            let random = (0..2000).map(|_| (rng() >> 44) * (rng() >> 33));
+            for x in [0u64, 1, (1 << 50) - 1, (1 << 62) - 1, 1 << (s - 1), (1 << (s - 1)) - 1].into_iter().chain(random) {
+                let want = round_shift(x as i64, s as u32);
+                assert_eq!(unsigned_high_word(x, s) as i64, want, "x {x} s {s}");
+                assert_eq!(unsigned_round_shift(x, s) as i64, want);
             }
         }
     }

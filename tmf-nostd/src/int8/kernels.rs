@@ -373,19 +373,52 @@ pub fn layer_norm(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
     let (b, tail) = rest.split_at(DIM);
     let e = tail.first().copied().unwrap_or(1) as i64;
     let q = tail.get(1).copied().unwrap_or(1) as u32;
-    let sum: i64 = x.iter().fold(0i64, |s, &v| s.wrapping_add(v as i64));
-    let dev = |v: i16| (DIM as i64).wrapping_mul(v as i64).wrapping_sub(sum);
+    // |S| < 2^21 and |d_i| < 2^22 fit i32; V < 2^51 does not.
+    let sum: i32 = x.iter().fold(0i32, |s, &v| s.wrapping_add(v as i32));
+    let dev = |v: i16| (DIM as i32).wrapping_mul(v as i32).wrapping_sub(sum);
     let var: i64 = x.iter().fold(0i64, |s, &v| {
-        let d = dev(v);
+        let d = dev(v) as i64;
         s.wrapping_add(d.wrapping_mul(d))
     });
-    let den = isqrt(((var >> 6).wrapping_add(e)) as u64).max(1) as i64;
+    let den = isqrt(((var >> 6).wrapping_add(e)) as u64).max(1);
     // den < 2^23: ⌊V/64⌋ + E < 2^46 (V < 2^51, E < 2^31).
-    let r = div_u48(1 << 40, den as u32) as i64;
+    let r = div_u48(1 << 40, den as u32);
     for (((yo, &xi), &gi), &bi) in y.iter_mut().zip(x.iter()).zip(g.iter()).zip(b.iter()) {
-        let nq = round_shift(dev(xi).wrapping_mul(r), 24);
-        *yo = sat8(round_shift(nq.wrapping_mul(gi as i64).wrapping_add(bi as i64), q));
+        *yo = layer_norm_output(dev(xi), r, gi, bi, q);
     }
+}
+
+/// One LayerNorm output: `sat8(rs(rs(d · R, 24) · G + B, Q))` (`docs/int8-spec.md` §6) for
+/// `|d| < 2^22`, `R ≤ 2^40`, `Q ∈ [1, 62]`.
+#[inline(always)]
+fn layer_norm_output(d: i32, r: u64, g: i32, b: i32, q: u32) -> i8 {
+    #[cfg(target_pointer_width = "32")]
+    return layer_norm_output_32(d, r, g, b, q);
+    #[cfg(not(target_pointer_width = "32"))]
+    {
+        let n = round_shift((d as i64).wrapping_mul(r as i64), 24);
+        sat8(round_shift(n.wrapping_mul(g as i64).wrapping_add(b as i64), q))
+    }
+}
+
+/// [`layer_norm_output`] in 32-bit steps (the Cortex-M7; compiled everywhere so that the host
+/// tests check it against the definition):
+/// - `d · R` (`|·| < 2^62`) as a high and a low word: the unsigned product of `d` with `R`'s low
+///   word, less `R_lo · 2^32` for a negative `d`, plus `d · R_hi · 2^32`;
+/// - `n = rs(·, 24) = ⌊(⌊· / 2^23⌋ + 1) / 2⌋`, and `⌊· / 2^23⌋` fits i32 because `|n| ≤ 2^20`
+///   (§6: `|d_i| ≤ √V ≤ 8·D`);
+/// - `n · G + B` exactly in `i64` (`|·| < 2^52`) and `rs(·, Q) = ⌊(⌊· / 2^(Q−1)⌋ + 1) / 2⌋`.
+#[cfg_attr(all(not(target_pointer_width = "32"), not(test)), allow(dead_code))]
+#[inline(always)]
+fn layer_norm_output_32(d: i32, r: u64, g: i32, b: i32, q: u32) -> i8 {
+    let (r_lo, r_hi) = (r as u32, (r >> 32) as u32);
+    let low = (d as u32 as u64).wrapping_mul(r_lo as u64);
+    let hi = ((low >> 32) as u32).wrapping_sub(r_lo & ((d >> 31) as u32)).wrapping_add((d as u32).wrapping_mul(r_hi));
+    let t = (((low as u32) >> 23) | (hi << 9)) as i32;
+    let n = (t >> 1).wrapping_add(t & 1);
+    let m = (n as i64).wrapping_mul(g as i64).wrapping_add(b as i64);
+    let t = m.wrapping_shr(q.wrapping_sub(1));
+    sat8((t >> 1).wrapping_add(t & 1))
 }
 
 const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
@@ -638,6 +671,35 @@ mod tests {
                 let want: i32 = (0..n).map(|j| p[d / HEAD_DIM][j] * v[j][d] as i32).sum();
                 assert_eq!(cd, want, "n {n} column {d}");
             }
+        }
+    }
+
+    #[test]
+    fn the_32_bit_layer_norm_output_is_the_definition() {
+        // The whole ranges of §6 (|d| < 2^22, 1 ≤ R ≤ 2^40, G and B any i32, Q ∈ [1, 62]) with
+        // |n| ≤ 2^20 as the square root guarantees, and their edges.
+        let mut rng = xorshift(0xa409_3822_299f_31d0);
+        let mut count = 0;
+        while count < 20_000 {
+            let r = match count % 4 {
+                0 => 1 + (rng() >> 24),
+                1 => 1 << 40,
+                2 => 1 + (rng() >> 40),
+                _ => 1 + (rng() >> 33),
+            };
+            // |d| up to its range or to where |n| reaches 2^20.
+            let d_max = ((1u64 << 44) / r).min((1 << 22) - 1);
+            let d = (rng() % (2 * d_max + 1)) as i64 as i32 - d_max as i32;
+            let n = ((d as i64 * r as i64) + (1 << 23)) >> 24;
+            if n.abs() > 1 << 20 {
+                continue;
+            }
+            let g = (rng() >> 32) as i32;
+            let b = if count % 3 == 0 { i32::MIN } else { (rng() >> 32) as i32 };
+            let q = 1 + (rng() % 62) as u32;
+            let want = sat8(round_shift(n * g as i64 + b as i64, q));
+            assert_eq!(layer_norm_output_32(d, r, g, b, q), want, "d {d} r {r} g {g} b {b} q {q}");
+            count += 1;
         }
     }
 
