@@ -6,7 +6,7 @@
 //! symmetry, range depth), so both precisions give a [`CropEstimate`] the same way.
 
 use super::arith::{requant, sat8};
-use super::kernels::{gelu, layer_norm, linear_i8, linear_residual, PreparedLinear};
+use super::kernels::{gelu, layer_norm, linear_i8, linear_i8_pair, linear_residual, PreparedLinear};
 use super::weights::{Int8CropWeights, QConv, QStem, STEM_TAPS};
 use super::{embed_fusion, encoder_layer, head, Int8RunState, VISIBLE_ZERO};
 use crate::blob::{Blob, Normalisation};
@@ -307,8 +307,19 @@ fn hidden_row<const I: usize, const W: usize, const K: usize, const O: usize, co
 ) {
     let Some(out) = out else { return };
     let lin = PreparedLinear::new(&conv.lin);
-    for (c, o) in out.iter_mut().enumerate() {
-        if let Ok(t) = <&mut [i8; K]>::try_from(gather(conv, rows, c, col)) {
+    // Two output pixels at a time through the linear kernel (`linear_i8_pair`); the second
+    // pixel's taps on the stack.
+    let mut col_b = [0i8; STEM_TAPS[3]];
+    let (pairs, rest) = out.as_chunks_mut::<2>();
+    for (p, [oa, ob]) in pairs.iter_mut().enumerate() {
+        let ta = <&mut [i8; K]>::try_from(gather(conv, rows, 2 * p, col));
+        let tb = <&mut [i8; K]>::try_from(gather(conv, rows, 2 * p + 1, &mut col_b));
+        if let (Ok(ta), Ok(tb)) = (ta, tb) {
+            linear_i8_pair(&lin, [ta, tb], acc, [oa, ob]);
+        }
+    }
+    for (c, o) in rest.iter_mut().enumerate() {
+        if let Ok(t) = <&mut [i8; K]>::try_from(gather(conv, rows, 2 * pairs.len() + c, col)) {
             linear_i8(&lin, t, acc, o);
         }
     }

@@ -81,6 +81,37 @@ pub fn block_rows<const I: usize>(xp: &Paired<I>, w: &[[i8; I]; ROWS], acc: &mut
     rows_strided::<I, I>(xp, I / PASS, w.as_flattened(), acc);
 }
 
+/// Two tokens' inputs for [`rows_strided_pair`], interleaved group by group: group `g` of
+/// token `t` (in [`pair_inputs`] order) at `8g + 4t .. 8g + 4t + 4` of the flattened array.
+#[repr(C, align(4))]
+pub struct PairedTwo<const I: usize>(pub [[i16; I]; 2]);
+
+/// `a` and `b` interleaved as [`PairedTwo`] (whole groups only: `I` a multiple of 8).
+#[inline(always)]
+pub fn pair_two<const I: usize>(a: &[i16; I], b: &[i16; I]) -> PairedTwo<I> {
+    const { assert!(I.is_multiple_of(PASS), "whole passes of two groups") };
+    let mut p = PairedTwo([[0i16; I]; 2]);
+    let (dst, _) = p.0.as_flattened_mut().as_chunks_mut::<PASS>();
+    let (ga, _) = a.as_chunks::<GROUP>();
+    let (gb, _) = b.as_chunks::<GROUP>();
+    for ((d, a), b) in dst.iter_mut().zip(ga.iter()).zip(gb.iter()) {
+        *d = [a[0], a[2], a[1], a[3], b[0], b[2], b[1], b[3]];
+    }
+    p
+}
+
+/// Output rows per [`rows_strided_pair`] call (for each of its two tokens).
+pub const PAIR_ROWS: usize = 2;
+
+/// `acc[t] = bias + x_t · w_r` for [`PAIR_ROWS`] rows of a linear layer and two tokens
+/// (`acc[r][t]`), the weights unpacked once for both.
+#[inline(always)]
+pub fn block_rows_pair<const I: usize>(xp: &PairedTwo<I>, w: &[[i8; I]; PAIR_ROWS], acc: &mut [[i32; 2]; PAIR_ROWS], bias: &[i32; PAIR_ROWS]) {
+    const { assert!(I.is_multiple_of(PASS) && I > 0, "whole passes of two groups") };
+    *acc = bias.map(|b| [b; 2]);
+    rows_strided_pair::<I, I>(xp, I / PASS, w.as_flattened(), acc);
+}
+
 /// Store `key` as token `token` of the key table in the layout [`attention_scores`] reads:
 /// token-major (`[tokens, DIM]` in the table's bytes), so that a head's key is 16 contiguous
 /// bytes.
@@ -270,6 +301,106 @@ pub fn rows_strided<const N: usize, const STRIDE: usize>(xp: &Paired<N>, passes:
     *acc = [a0, a1, a2, a3];
 }
 
+/// `acc[r][t] += Σ_{i < 8·passes} x_{t,i} · w[r·STRIDE + i]` for [`PAIR_ROWS`] rows and the
+/// two tokens of `xp`: as [`rows_strided`], but each weight word, once unpacked, serves both
+/// tokens (per group two `LDRD`, and per row one `LDR`, two `SXTB16`, four `SMLAD`). Its twelve
+/// registers are all the asm may use, so the loop's end address waits on the stack.
+#[cfg(tmf_arm_dsp)]
+#[inline(always)]
+pub fn rows_strided_pair<const I: usize, const STRIDE: usize>(xp: &PairedTwo<I>, passes: usize, w: &[i8], acc: &mut [[i32; 2]; PAIR_ROWS]) {
+    const { assert!(STRIDE + 4 <= 4095, "row offsets within LDR's 12-bit immediate") };
+    if passes == 0 || passes > I / PASS || w.len() < STRIDE + PASS * passes {
+        return;
+    }
+    let [[mut a0, mut b0], [mut a1, mut b1]] = *acc;
+    let x = xp.0.as_flattened().as_ptr();
+    // SAFETY: the loop runs `passes ≥ 1` times and reads, per pass, 32 bytes of `xp` (four
+    // LDRD: `16 · passes ≤ 2I` i16 in all, 4-byte aligned by `PairedTwo`) and from each of the
+    // two rows the two words at `w + r·STRIDE + 8p` and `+ 4` (inside `w`: `STRIDE + 8·passes
+    // ≤ w.len()`, checked above; LDR needs no alignment on the M7). Besides the registers named
+    // it writes only one 8-byte stack slot below `sp`, which it releases before it ends
+    // (hence no `nostack`), and it leaves when the input pointer reaches `x + 16 · passes`.
+    unsafe {
+        core::arch::asm!(
+            "str {t}, [sp, #-8]!",
+            "2:",
+            "ldrd {xa02}, {xa13}, [{x}], #16",
+            "ldrd {xb02}, {xb13}, [{x}, #-8]",
+            "ldr {w}, [{wp}]",
+            "sxtb16 {t}, {w}",
+            "smlad {a0}, {t}, {xa02}, {a0}",
+            "smlad {b0}, {t}, {xb02}, {b0}",
+            "sxtb16 {w}, {w}, ror #8",
+            "smlad {a0}, {w}, {xa13}, {a0}",
+            "smlad {b0}, {w}, {xb13}, {b0}",
+            "ldr {w}, [{wp}, #{r1}]",
+            "sxtb16 {t}, {w}",
+            "smlad {a1}, {t}, {xa02}, {a1}",
+            "smlad {b1}, {t}, {xb02}, {b1}",
+            "sxtb16 {w}, {w}, ror #8",
+            "smlad {a1}, {w}, {xa13}, {a1}",
+            "smlad {b1}, {w}, {xb13}, {b1}",
+            "ldrd {xa02}, {xa13}, [{x}], #16",
+            "ldrd {xb02}, {xb13}, [{x}, #-8]",
+            "ldr {w}, [{wp}, #4]",
+            "sxtb16 {t}, {w}",
+            "smlad {a0}, {t}, {xa02}, {a0}",
+            "smlad {b0}, {t}, {xb02}, {b0}",
+            "sxtb16 {w}, {w}, ror #8",
+            "smlad {a0}, {w}, {xa13}, {a0}",
+            "smlad {b0}, {w}, {xb13}, {b0}",
+            "ldr {w}, [{wp}, #{r1b}]",
+            "sxtb16 {t}, {w}",
+            "smlad {a1}, {t}, {xa02}, {a1}",
+            "smlad {b1}, {t}, {xb02}, {b1}",
+            "sxtb16 {w}, {w}, ror #8",
+            "smlad {a1}, {w}, {xa13}, {a1}",
+            "smlad {b1}, {w}, {xb13}, {b1}",
+            "adds {wp}, #8",
+            "ldr {t}, [sp]",
+            "cmp {x}, {t}",
+            "bne 2b",
+            "add sp, #8",
+            x = inout(reg) x => _,
+            t = inout(reg) x.wrapping_add(2 * PASS * passes) => _,
+            wp = inout(reg) w.as_ptr() => _,
+            a0 = inout(reg) a0,
+            b0 = inout(reg) b0,
+            a1 = inout(reg) a1,
+            b1 = inout(reg) b1,
+            xa02 = out(reg) _,
+            xa13 = out(reg) _,
+            xb02 = out(reg) _,
+            xb13 = out(reg) _,
+            w = out(reg) _,
+            r1 = const STRIDE,
+            r1b = const STRIDE + 4,
+        );
+    }
+    *acc = [[a0, b0], [a1, b1]];
+}
+
+/// Portable stand-in for [`rows_strided_pair`]'s `asm!` loop (the host tests run the paired
+/// forms with it).
+#[cfg(not(tmf_arm_dsp))]
+#[allow(clippy::indexing_slicing)] // bounded by the same check as the target's loop
+pub fn rows_strided_pair<const I: usize, const STRIDE: usize>(xp: &PairedTwo<I>, passes: usize, w: &[i8], acc: &mut [[i32; 2]; PAIR_ROWS]) {
+    if passes == 0 || passes > I / PASS || w.len() < STRIDE + PASS * passes {
+        return;
+    }
+    let x = xp.0.as_flattened();
+    for g in 0..2 * passes {
+        for (t, xt) in x[g * PASS..(g + 1) * PASS].chunks_exact(GROUP).enumerate() {
+            let (x02, x13) = (word_i16(xt[0], xt[1]), word_i16(xt[2], xt[3]));
+            for (r, a) in acc.iter_mut().enumerate() {
+                let at = r * STRIDE + g * GROUP;
+                let wv = u32::from_le_bytes([w[at] as u8, w[at + 1] as u8, w[at + 2] as u8, w[at + 3] as u8]);
+                a[t] = group(a[t], x02, x13, wv);
+            }
+        }
+    }
+}
+
 /// Portable stand-in for [`rows_strided`]'s `asm!` loop (the host tests run the forms above
 /// with it): the same contract, the same steps through the stand-in instructions.
 #[cfg(not(tmf_arm_dsp))]
@@ -399,6 +530,21 @@ mod tests {
         }
     }
 
+    fn check_pair<const I: usize>(next: &mut impl FnMut() -> i8) {
+        let (xs, ws) = cases::<I>(next);
+        for (x, y) in xs.iter().zip(xs.iter().rev()) {
+            for w in ws {
+                let rows = [w, core::array::from_fn(|_| next())];
+                let bias = [-11, 1 << 20];
+                let mut acc = [[0i32; 2]; PAIR_ROWS];
+                block_rows_pair(&pair_two(x, y), &rows, &mut acc, &bias);
+                for r in 0..PAIR_ROWS {
+                    assert_eq!(acc[r], [bias[r] + plain(x, &rows[r]), bias[r] + plain(y, &rows[r])], "I {I} row {r}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn packed_sums_give_the_plain_sums() {
         let mut rng = xorshift(0x5eed_d5b);
@@ -414,6 +560,10 @@ mod tests {
         check_block::<64>(&mut next);
         check_block::<144>(&mut next);
         check_block::<256>(&mut next);
+        check_pair::<8>(&mut next);
+        check_pair::<64>(&mut next);
+        check_pair::<144>(&mut next);
+        check_pair::<288>(&mut next);
     }
 
     #[test]

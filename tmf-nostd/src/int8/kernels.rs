@@ -216,6 +216,96 @@ pub fn linear_q16<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, 
     }
 }
 
+/// [`accumulate`] for two tokens of one layer (`acc[t][o] = bias_o + x_t · w[o]`): on
+/// `thumbv7em` each weight word, once unpacked, serves both tokens (`int8::dsp`); elsewhere the
+/// `*_pair` kernels below are two single calls (this form is compiled there for the tests).
+#[cfg(any(tmf_arm_dsp, test))]
+#[inline(always)]
+fn accumulate_pair<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: [&[X; I]; 2], acc: [&mut [i32]; 2]) {
+    use super::dsp::{block_rows_pair, pair_two, PAIR_ROWS};
+    const { assert!(O.is_multiple_of(PAIR_ROWS)) };
+    let [x0, x1] = x;
+    let [a0, a1] = acc;
+    let xp = pair_two(&x0.map(Into::into), &x1.map(Into::into));
+    for (((c0, c1), w), b) in a0.chunks_exact_mut(PAIR_ROWS).zip(a1.chunks_exact_mut(PAIR_ROWS)).zip(l.w.chunks_exact(PAIR_ROWS)).zip(l.rq[0].chunks_exact(PAIR_ROWS)) {
+        if let (Ok(w), Ok(b)) = (<&[[i8; I]; PAIR_ROWS]>::try_from(w), <&[i32; PAIR_ROWS]>::try_from(b)) {
+            let mut rt = [[0i32; 2]; PAIR_ROWS];
+            block_rows_pair(&xp, w, &mut rt, b);
+            for ((o0, o1), [t0, t1]) in c0.iter_mut().zip(c1.iter_mut()).zip(rt) {
+                (*o0, *o1) = (t0, t1);
+            }
+        }
+    }
+}
+
+/// [`linear_i8`] on two tokens (`y_t = sat8(requant(x_t W + b))`), the pair's second
+/// accumulators on the stack.
+#[inline]
+pub fn linear_i8_pair<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O>, x: [&[i8; I]; 2], acc: &mut [i32], y: [&mut [i8; O]; 2]) {
+    let [y0, y1] = y;
+    #[cfg(tmf_arm_dsp)]
+    {
+        let mut acc1 = [0i32; O];
+        accumulate_pair(l.l, x, [&mut *acc, &mut acc1[..]]);
+        for (yo, v) in y0.iter_mut().zip(rq_out(l.l, acc)) {
+            *yo = sat8(v);
+        }
+        for (yo, v) in y1.iter_mut().zip(rq_out(l.l, &acc1)) {
+            *yo = sat8(v);
+        }
+    }
+    #[cfg(not(tmf_arm_dsp))]
+    {
+        linear_i8(l, x[0], acc, y0);
+        linear_i8(l, x[1], acc, y1);
+    }
+}
+
+/// [`linear_residual`] on two tokens.
+#[inline]
+pub fn linear_residual_pair<const I: usize>(l: &PreparedLinear<'_, '_, I, DIM>, h: [&[i8; I]; 2], acc: &mut [i32], x: [&mut [i16; DIM]; 2]) {
+    let [x0, x1] = x;
+    #[cfg(tmf_arm_dsp)]
+    {
+        let mut acc1 = [0i32; DIM];
+        accumulate_pair(l.l, h, [&mut *acc, &mut acc1[..]]);
+        for (xo, v) in x0.iter_mut().zip(rq_out(l.l, acc)) {
+            *xo = sat16((*xo as i64).wrapping_add(v));
+        }
+        for (xo, v) in x1.iter_mut().zip(rq_out(l.l, &acc1)) {
+            *xo = sat16((*xo as i64).wrapping_add(v));
+        }
+    }
+    #[cfg(not(tmf_arm_dsp))]
+    {
+        linear_residual(l, h[0], acc, x0);
+        linear_residual(l, h[1], acc, x1);
+    }
+}
+
+/// [`linear_embed`] on two tokens.
+#[inline]
+pub fn linear_embed_pair<const I: usize>(l: &Embedding<'_, '_, I>, x: [&[i16; I]; 2], acc: &mut [i32], add: [&[i16; DIM]; 2], y: [&mut [i16; DIM]; 2]) {
+    let [y0, y1] = y;
+    #[cfg(tmf_arm_dsp)]
+    {
+        let Embedding(l) = l;
+        let mut acc1 = [0i32; DIM];
+        accumulate_pair(l.l, x, [&mut *acc, &mut acc1[..]]);
+        for ((yo, v), a) in y0.iter_mut().zip(rq_out(l.l, acc)).zip(add[0].iter()) {
+            *yo = sat16(v.wrapping_add(*a as i64));
+        }
+        for ((yo, v), a) in y1.iter_mut().zip(rq_out(l.l, &acc1)).zip(add[1].iter()) {
+            *yo = sat16(v.wrapping_add(*a as i64));
+        }
+    }
+    #[cfg(not(tmf_arm_dsp))]
+    {
+        linear_embed(l, x[0], acc, add[0], y0);
+        linear_embed(l, x[1], acc, add[1], y1);
+    }
+}
+
 /// Tokens per register tile of [`attention_scores_portable`]: 64 `i32` sums on x86_64 (four
 /// AVX-512 registers per head), 4 on scalar cores. The bits do not depend on it.
 #[cfg(target_arch = "x86_64")]
@@ -672,6 +762,23 @@ mod tests {
                 assert_eq!(cd, want, "n {n} column {d}");
             }
         }
+    }
+
+    #[test]
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn the_paired_accumulation_gives_each_token_its_sums() {
+        let mut rng = xorshift(0x082e_fa98_ec4e_6c89);
+        let mut next = move || (rng() >> 56) as i8;
+        let w: [[i8; MLP_HIDDEN]; DIM] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
+        let rq: [[i32; DIM]; 3] = [core::array::from_fn(|o| o as i32 * 1000 - 7), [1; DIM], [1; DIM]];
+        let l = QLinear { w: &w, rq: &rq };
+        let (x0, x1): ([i8; MLP_HIDDEN], [i8; MLP_HIDDEN]) = (core::array::from_fn(|_| next()), [-128; MLP_HIDDEN]);
+        let (mut a0, mut a1, mut want) = ([0i32; DIM], [0i32; DIM], [0i32; DIM]);
+        accumulate_pair(&l, [&x0, &x1], [&mut a0, &mut a1]);
+        accumulate(&l, &x0, &mut want);
+        assert_eq!(a0, want);
+        accumulate(&l, &x1, &mut want);
+        assert_eq!(a1, want);
     }
 
     #[test]

@@ -27,7 +27,7 @@ use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
 use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
-use kernels::{attention_context, attention_scores, ValueSums, gelu, layer_norm, linear_embed, Embedding, PreparedLinear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
+use kernels::{attention_context, attention_scores, linear_embed_pair, linear_i8_pair, linear_residual_pair, ValueSums, gelu, layer_norm, linear_embed, Embedding, PreparedLinear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
 use weights::{QHead, QLayer, SIN_TABLE};
 
 /// Fractional bits of the fixed-point range input: `r_q = ⌊r · 2^10⌋` (units of 2^-10 m).
@@ -147,10 +147,7 @@ impl Walk for Run<'_, '_> {
             }
         }
         let visible = Embedding::new(&w.visible);
-        for (p, (xt, e)) in (0..PATCHES).zip(slots.by_ref()) {
-            gather_patch(patch, frame.visible, p, |v| v as i16 - VISIBLE_ZERO);
-            linear_embed(&visible, patch, acc, e, xt);
-        }
+        embed_patches(&visible, frame.visible, |v| v as i16 - VISIBLE_ZERO, patch, acc, slots.by_ref());
         if let Some(fusion) = &w.fusion {
             embed_fusion(fusion, s, w.embed, frame, range);
         }
@@ -183,10 +180,7 @@ fn embed_fusion(fusion: &weights::QFusion<'_>, s: &mut Int8RunState, embed: &[[i
     let Int8RunState { x, patch, acc, gamma, small, .. } = s;
     let mut slots = x.iter_mut().zip(embed.iter()).skip(1 + PATCHES);
     let thermal = Embedding::new(&fusion.thermal);
-    for (p, (xt, e)) in (0..PATCHES).zip(slots.by_ref()) {
-        gather_patch(patch, frame.thermal, p, |c| c.min(THERMAL_MAX) as i16 - THERMAL_ZERO);
-        linear_embed(&thermal, patch, acc, e, xt);
-    }
+    embed_patches(&thermal, frame.thermal, |c| c.min(THERMAL_MAX) as i16 - THERMAL_ZERO, patch, acc, slots.by_ref());
     if let Some((xt, e)) = slots.next() {
         let enc = &fusion.range;
         // The range MLP also runs for a null return (on r = 0, then replaced by the null
@@ -199,6 +193,27 @@ fn embed_fusion(fusion: &weights::QFusion<'_>, s: &mut Int8RunState, embed: &[[i
         }
     }
 }
+
+/// The `PATCHES` image tokens of one modality into the next slots (token, embedding): each
+/// patch gathered and normalised by `pixel`, projected by `proj`, plus its embedding; two
+/// patches at a time (`linear_embed_pair`), the second's pixels on the stack.
+fn embed_patches<'x, T: Copy>(
+    proj: &Embedding<'_, '_, PATCH_DIM>,
+    image: &[T; PIXELS],
+    pixel: impl Fn(T) -> i16 + Copy,
+    patch: &mut [i16; PATCH_DIM],
+    acc: &mut [i32],
+    mut slots: impl Iterator<Item = (&'x mut [i16; DIM], &'x [i16; DIM])>,
+) {
+    let mut patch_b = [0i16; PATCH_DIM];
+    for p in (0..PATCHES).step_by(2) {
+        let (Some((xa, ea)), Some((xb, eb))) = (slots.next(), slots.next()) else { return };
+        gather_patch(patch, image, p, pixel);
+        gather_patch(&mut patch_b, image, p + 1, pixel);
+        linear_embed_pair(proj, [patch, &patch_b], acc, [ea, eb], [xa, xb]);
+    }
+}
+const _: () = assert!(PATCHES.is_multiple_of(2), "the patches are embedded in pairs");
 
 /// One head: Q16 outputs into `q16` (kept in the run state) and their exact f32 value.
 fn head<const K: usize>(hd: &QHead<'_, K>, h: &[i8; DIM], hidden: &mut [i8; HEAD_HIDDEN], acc: &mut [i32], q16: &mut [i32]) -> [f32; K] {
@@ -225,29 +240,74 @@ fn encoder_layer<O: AttentionObserver>(
     let Int8RunState { x, kt, v, scores, h, key, q, ctx, hidden, acc, .. } = s;
     let (wk, wv, wq, wo) = (PreparedLinear::new(&layer.k), PreparedLinear::new(&layer.v), PreparedLinear::new(&layer.q), PreparedLinear::new(&layer.out));
     let (fc1, fc2) = (PreparedLinear::new(&layer.fc1), PreparedLinear::new(&layer.fc2));
-    for (j, xj) in x.iter().enumerate().take(tokens) {
+    // Tokens go through the linear layers two at a time (the Cortex-M7's kernel unpacks each
+    // weight once for both); the second token's working rows are on the stack.
+    let (mut h_b, mut key_b, mut q_b, mut ctx_b) = ([0i8; DIM], [0i8; DIM], [0i8; DIM], [0i8; DIM]);
+    let (pairs, rest) = x.get(..tokens).unwrap_or(&[]).as_chunks::<2>();
+    for (p, [xa, xb]) in pairs.iter().enumerate() {
+        layer_norm(&layer.ln1, xa, h);
+        layer_norm(&layer.ln1, xb, &mut h_b);
+        linear_i8_pair(&wk, [h, &h_b], acc, [key, &mut key_b]);
+        store_key(kt, 2 * p, key);
+        store_key(kt, 2 * p + 1, &key_b);
+        linear_i8_pair(&wv, [h, &h_b], acc, [key, &mut key_b]);
+        store_value(v, 2 * p, key);
+        store_value(v, 2 * p + 1, &key_b);
+    }
+    if let [xj] = rest {
         layer_norm(&layer.ln1, xj, h);
         linear_i8(&wk, h, acc, key);
-        store_key(kt, j, key);
+        store_key(kt, 2 * pairs.len(), key);
         linear_i8(&wv, h, acc, key);
-        store_value(v, j, key);
+        store_value(v, 2 * pairs.len(), key);
     }
     let sums = ValueSums::new(v, tokens);
-    let [m_sm, s_sm, m_ctx, s_ctx] = *layer.attn;
-    for (i, xi) in x.iter_mut().enumerate().take(queries) {
+    let attn = Attention { kt, v, sums: &sums, exp2, rq: *layer.attn, tokens, layer: l };
+    let (pairs, rest) = x.get_mut(..queries).unwrap_or(&mut []).as_chunks_mut::<2>();
+    for (p, [xa, xb]) in pairs.iter_mut().enumerate() {
+        layer_norm(&layer.ln1, xa, h);
+        layer_norm(&layer.ln1, xb, &mut h_b);
+        linear_i8_pair(&wq, [h, &h_b], acc, [q, &mut q_b]);
+        attn.context(q, 2 * p, scores, observer, ctx);
+        attn.context(&q_b, 2 * p + 1, scores, observer, &mut ctx_b);
+        linear_residual_pair(&wo, [ctx, &ctx_b], acc, [xa, xb]);
+        mlp_pair(layer, &fc1, &fc2, [xa, xb], [h, &mut h_b], hidden, acc);
+    }
+    if let [xi] = rest {
         layer_norm(&layer.ln1, xi, h);
         linear_i8(&wq, h, acc, q);
-        attention_scores(q, kt, tokens, scores);
-        for (head, sh) in scores.iter_mut().enumerate() {
-            let row = sh.get_mut(..tokens).unwrap_or(&mut []);
-            softmax(exp2, m_sm, s_sm, row);
-            observer.attention_q15(l, head, i, row);
-        }
-        for (c, &sc) in ctx.iter_mut().zip(attention_context(scores, v, &sums, tokens).iter()) {
-            *c = sat8(requant(sc, m_ctx, s_ctx));
-        }
+        attn.context(q, 2 * pairs.len(), scores, observer, ctx);
         linear_residual(&wo, ctx, acc, xi);
         mlp(layer, &fc1, &fc2, xi, h, hidden, acc);
+    }
+}
+
+/// One layer's attention over its stored keys and values: for a query, the scores, the
+/// softmax (reported to the observer) and the requantised context.
+struct Attention<'s, 'w> {
+    kt: &'s [[i8; MAX_TOKENS]; DIM],
+    v: &'s [[i8; DIM]; MAX_TOKENS],
+    sums: &'s ValueSums,
+    exp2: &'w [i32; weights::EXP2_TABLE],
+    /// `[M_sm, s_sm, M_ctx, s_ctx]`.
+    rq: [i32; 4],
+    tokens: usize,
+    layer: usize,
+}
+
+impl Attention<'_, '_> {
+    #[inline(always)]
+    fn context<O: AttentionObserver>(&self, q: &[i8; DIM], query: usize, scores: &mut [[i32; MAX_TOKENS]; HEADS], observer: &mut O, ctx: &mut [i8; DIM]) {
+        let [m_sm, s_sm, m_ctx, s_ctx] = self.rq;
+        attention_scores(q, self.kt, self.tokens, scores);
+        for (head, sh) in scores.iter_mut().enumerate() {
+            let row = sh.get_mut(..self.tokens).unwrap_or(&mut []);
+            softmax(self.exp2, m_sm, s_sm, row);
+            observer.attention_q15(self.layer, head, query, row);
+        }
+        for (c, &sc) in ctx.iter_mut().zip(attention_context(scores, self.v, self.sums, self.tokens).iter()) {
+            *c = sat8(requant(sc, m_ctx, s_ctx));
+        }
     }
 }
 
@@ -274,6 +334,27 @@ fn range_encoding(
     linear_i8(&PreparedLinear::new(&enc.fc1), gamma, acc, hidden);
     gelu(enc.gelu, hidden);
     linear_embed(&Embedding::new(&enc.fc2), &hidden.map(i16::from), acc, add, out);
+}
+
+/// [`mlp`] on two tokens (the second's hidden row on the stack).
+#[inline(always)]
+fn mlp_pair(
+    layer: &QLayer<'_>,
+    fc1: &PreparedLinear<'_, '_, DIM, MLP_HIDDEN>,
+    fc2: &PreparedLinear<'_, '_, MLP_HIDDEN, DIM>,
+    x: [&mut [i16; DIM]; 2],
+    h: [&mut [i8; DIM]; 2],
+    hidden: &mut [i8; MLP_HIDDEN],
+    acc: &mut [i32],
+) {
+    let ([xa, xb], [ha, hb]) = (x, h);
+    let mut hidden_b = [0i8; MLP_HIDDEN];
+    layer_norm(&layer.ln2, xa, ha);
+    layer_norm(&layer.ln2, xb, hb);
+    linear_i8_pair(fc1, [ha, hb], acc, [hidden, &mut hidden_b]);
+    gelu(layer.gelu, hidden);
+    gelu(layer.gelu, &mut hidden_b);
+    linear_residual_pair(fc2, [hidden, &hidden_b], acc, [xa, xb]);
 }
 
 /// The encoder layer's MLP on one token: `x += fc2(GELU(fc1(LN2(x))))`.
