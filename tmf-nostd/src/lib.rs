@@ -23,14 +23,16 @@
 //! - [`int8`]: the integer-only int8 forward pass ([`Int8Model`], [`Int8RunState`]),
 //!   specified in `docs/int8-spec.md`, sharing the model walk with the f32 path; on x86_64
 //!   builds with AVX-512 VNNI (`cfg(tmf_avx512)`; GELU also needs VBMI, `build.rs`) its kernels have
-//!   explicit-SIMD forms with the same bits (`int8::avx512`, the crate's only `unsafe`).
+//!   explicit-SIMD forms with the same bits (`int8::avx512`), and on `thumbv7em` (the Cortex-M7,
+//!   `cfg(tmf_arm_dsp)`) packed DSP forms (`int8::dsp`): the crate's only `unsafe`.
 //!
 //! Weights are immutable and read in place from the blob; all mutable memory is the
 //! caller's [`RunState`] ([`RunState::BYTES`] bytes).
 #![no_std]
-// `deny`, not `forbid`: one module, `int8::avx512` (x86_64 AVX-512 builds only, never the
-// Cortex-M7), allows `unsafe` for the calls into its `#[target_feature]` functions; its header
-// says why. Nothing else may.
+// `deny`, not `forbid`: two modules allow `unsafe`, each for one target and each saying why
+// in its header: `int8::avx512` (x86_64 AVX-512 builds) for the calls into its
+// `#[target_feature]` functions, and `int8::dsp` (`thumbv7em` builds) for its `asm!` blocks.
+// Nothing else may.
 #![deny(unsafe_code)]
 #![deny(clippy::undocumented_unsafe_blocks)]
 #![deny(missing_docs)]

@@ -20,7 +20,7 @@
 //! `i16` and the column sums ([`ValueSums`]) are taken once per layer.
 //!
 //! **Why `unsafe` is allowed here (and only here on this target).** `core::arch::arm`'s DSP
-//! intrinsics are unstable and LLVM does not form `SMLAD` from `i8` code (`tmf-fw/README.md`),
+//! intrinsics are unstable and LLVM forms no `SMLAD` from `i8` code (none in the images before this module),
 //! so each instruction is one stable `asm!` statement on registers, and the inner loop one
 //! `asm!` block ([`rows_strided`]) whose reads are bounded by checks before it. `SMLAD` may set
 //! the sticky Q flag on an `i32` overflow, which the load-time bounds rule out and nothing in
@@ -547,7 +547,7 @@ mod tests {
 
     #[test]
     fn packed_sums_give_the_plain_sums() {
-        let mut rng = xorshift(0x5eed_d5b);
+        let mut rng = xorshift(0x05ee_dd5b);
         let mut next = move || rng() as i8;
         // A tail of each length (dot), whole passes, and the model's widths.
         check_dot::<4>(&mut next);

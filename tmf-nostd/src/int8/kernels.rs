@@ -670,7 +670,7 @@ mod tests {
         check_embedding::<DIM>(&mut rng); // the range MLP's output layer (widened i8 inputs)
     }
 
-    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    #[allow(clippy::indexing_slicing, clippy::expect_used)] // a test may panic: that is how it fails
     fn check_embedding<const I: usize>(rng: &mut impl FnMut() -> u64) {
         let w: [[i8; I]; DIM] = core::array::from_fn(|_| core::array::from_fn(|_| (rng() >> 56) as i8));
         let rq: [[i32; DIM]; 3] = [
