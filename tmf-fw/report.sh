@@ -14,7 +14,10 @@ OUT="$ROOT/out/firmware"
 # fusion image would leave under 7 KiB of the 2 MiB, so two slices keep headroom
 # (tmf-fw/README.md, "flash budget"). An int8 image (~0.3 MB blob + 23 tier-3 cases × 48 KiB)
 # fits in one slice.
-IMAGES=("fusion-f32 2" "visual-f32 2" "fusion-int8 1" "visual-int8 1" "crop-fusion-int8 1" "crop-visual-int8 1")
+# The int8 pipelines: one 512×512 sensor frame per image (768 KiB), one image per frame of the
+# tier-3 pipeline fixture (build.rs, `Pipeline`).
+IMAGES=("fusion-f32 2" "visual-f32 2" "fusion-int8 1" "visual-int8 1" "crop-fusion-int8 1" "crop-visual-int8 1"
+        "pipeline-fusion-int8 6" "pipeline-visual-int8 6")
 # A slice runs ~10 inferences of ~1.5e8 instructions: seconds under qemu. The timeout only
 # catches a hung image (e.g. a fault loop).
 QEMU_TIMEOUT=${QEMU_TIMEOUT:-300}
@@ -25,6 +28,10 @@ for tool in qemu-system-arm defmt-print readelf python3 cargo; do
 done
 
 rm -rf "$OUT" && mkdir -p "$OUT/images"
+
+# The pipeline images' sensor frames (pipeline-frames.sh: rendered again by the simulator).
+TMF_FW_FRAMES=$("$FW/pipeline-frames.sh" "$OUT/pipeline-frames")
+export TMF_FW_FRAMES
 cd "$FW"
 failed=0
 for entry in "${IMAGES[@]}"; do

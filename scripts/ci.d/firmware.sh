@@ -42,10 +42,14 @@ fi
 rm -f "$probe_log"
 echo "ok: panic-probe fails to link with panic-never's error"
 
-echo "-- clippy (firmware, both engines: the variant picks the cfg(tmf_precision) module)"
-for v in fusion-f32 fusion-int8 crop-fusion-int8; do
-  (cd tmf-fw && TMF_FW_VARIANT=$v cargo clippy --locked --release --features panic-never -- -D warnings)
+echo "-- clippy (firmware, every engine: the variant picks the cfg(tmf_precision, tmf_network) module)"
+TMF_FW_FRAMES=$(tmf-fw/pipeline-frames.sh out/firmware-clippy-frames)
+export TMF_FW_FRAMES
+for v in fusion-f32 fusion-int8 crop-fusion-int8 "pipeline-fusion-int8 1/6"; do
+  read -r variant part <<<"$v"
+  (cd tmf-fw && TMF_FW_VARIANT=$variant TMF_FW_PART=${part:-1/1} cargo clippy --locked --release --features panic-never -- -D warnings)
 done
+rm -rf out/firmware-clippy-frames
 
 echo "-- firmware images under qemu (f32 and int8, every slice)"
 # The suite's last line is report.py's `firmware: N passed, M failed`, over the golden cases of

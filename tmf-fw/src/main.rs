@@ -19,7 +19,6 @@ use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
 use engine::{Engine, State};
 use fixtures::{Case, CASES, WORDS};
-use tmf_nostd::Frame;
 
 /// The forward pass of one precision, chosen by build.rs (`tmf_precision`) from the variant.
 /// Each engine provides `State` (its working memory, with a `const fn new`), `load` and
@@ -27,7 +26,7 @@ use tmf_nostd::Frame;
 /// `#[cfg(tmf_precision = "int8")]` module of the same shape.
 #[cfg(tmf_precision = "f32")]
 mod engine {
-    use crate::fixtures::{BLOB, WORDS};
+    use crate::fixtures::{Case, BLOB, WORDS};
     use tmf_nostd::{Estimate, Frame, Model};
 
     pub type State = tmf_nostd::RunState;
@@ -43,8 +42,8 @@ mod engine {
     }
 
     /// One forward pass; the output bits, and the estimate for a mismatch report.
-    pub fn infer(model: &Engine, state: &mut State, frame: &Frame<'_>) -> ([u32; WORDS], Estimate) {
-        let estimate = model.infer(state, frame);
+    pub fn infer(model: &Engine, state: &mut State, case: &Case) -> ([u32; WORDS], Estimate) {
+        let estimate = model.infer(state, &Frame { visible: case.visible, thermal: case.thermal, range_m: case.range_m });
         (bits(&estimate), estimate)
     }
 
@@ -103,7 +102,7 @@ mod engine {
 /// state), the 11 raw-head f32 bit patterns, and the range_used flag.
 #[cfg(all(tmf_precision = "int8", tmf_network = "full-frame"))]
 mod engine {
-    use crate::fixtures::{BLOB, WORDS};
+    use crate::fixtures::{Case, BLOB, WORDS};
     use tmf_nostd::{Estimate, Frame, Int8Model};
 
     pub type State = tmf_nostd::Int8RunState;
@@ -118,8 +117,8 @@ mod engine {
     }
 
     /// One forward pass; the output words, and the estimate for a mismatch report.
-    pub fn infer(model: &Engine, state: &mut State, frame: &Frame<'_>) -> ([u32; WORDS], Estimate) {
-        let estimate = model.infer(state, frame);
+    pub fn infer(model: &Engine, state: &mut State, case: &Case) -> ([u32; WORDS], Estimate) {
+        let estimate = model.infer(state, &Frame { visible: case.visible, thermal: case.thermal, range_m: case.range_m });
         let q16 = state.head_q16();
         let r = &estimate.raw;
         let mut out = [0u32; WORDS];
@@ -146,7 +145,7 @@ mod engine {
 /// window), so the instruction count is the whole network's, PnP included.
 #[cfg(all(tmf_precision = "int8", tmf_network = "crop"))]
 mod engine {
-    use crate::fixtures::{BLOB, WORDS};
+    use crate::fixtures::{Case, BLOB, WORDS};
     use tmf_nostd::crop::CropWindow;
     use tmf_nostd::int8::crop::{Int8CropModel, Int8CropRunState};
     use tmf_nostd::{CropEstimate, Frame};
@@ -162,10 +161,11 @@ mod engine {
     }
 
     /// One forward pass and pose solve; the output words, and the estimate for a mismatch report.
-    pub fn infer(model: &Engine, state: &mut State, frame: &Frame<'_>) -> ([u32; WORDS], CropEstimate) {
+    pub fn infer(model: &Engine, state: &mut State, case: &Case) -> ([u32; WORDS], CropEstimate) {
         // The window the golden crops are decoded on (`tmf_host::fixtures::crop_golden_window`);
         // the head outputs do not depend on it.
-        let estimate = model.infer(state, frame, &CropWindow::from_centre(256.0, 256.0, 172.0));
+        let frame = Frame { visible: case.visible, thermal: case.thermal, range_m: case.range_m };
+        let estimate = model.infer(state, &frame, &CropWindow::from_centre(256.0, 256.0, 172.0));
         let q16 = state.head_q16();
         let r = &estimate.raw;
         let mut out = [0u32; WORDS];
@@ -182,6 +182,59 @@ mod engine {
     /// Log what the model produced, for a case whose bits differ.
     pub fn explain(e: &CropEstimate) {
         defmt::error!("  raw heads {}, flags {}", e.raw, e.flags);
+    }
+}
+
+/// The int8 locate → crop → estimate pipeline on the image's one 512×512 sensor frame (tier 3
+/// of the pipeline, what `tests/pipeline_reference.rs` compares): binning, the guarded locator,
+/// the crop and the pose network with its solve. The output words: both networks' raw heads
+/// (exact Q16 values as f32 bit patterns), the crop window, and both range_used flags.
+#[cfg(all(tmf_precision = "int8", tmf_network = "pipeline"))]
+mod engine {
+    use crate::fixtures::{Case, BLOB, FRAME_THERMAL_LE, FRAME_VISIBLE, POSE_BLOB, WORDS};
+    use tmf_nostd::crop::SENSOR_PIXELS;
+    use tmf_nostd::pipeline::{Int8Pipeline, PipelineEstimate, SensorFrame};
+
+    pub type State = tmf_nostd::pipeline::Int8PipelineState;
+    pub type Engine = Int8Pipeline<'static>;
+    pub type Error = tmf_nostd::Error;
+
+    /// Validate and bind both blobs (out of line, as for the others).
+    #[inline(never)]
+    pub fn load() -> Result<Engine, Error> {
+        Int8Pipeline::new_checked(&BLOB.0, &POSE_BLOB.0)
+    }
+
+    /// The frame's thermal counts, viewed in place (little-endian in flash, 16-byte aligned).
+    fn thermal() -> Option<&'static [u16; SENSOR_PIXELS]> {
+        bytemuck::try_cast_slice::<u8, u16>(&FRAME_THERMAL_LE.0).ok()?.try_into().ok()
+    }
+
+    /// One pipeline pass; the output words, and the estimate for a mismatch report. (A frame
+    /// that cannot be viewed, which the build rules out, gives all-ones words: a mismatch.)
+    pub fn infer(pipeline: &Engine, state: &mut State, case: &Case) -> ([u32; WORDS], Option<PipelineEstimate>) {
+        let Some(thermal) = thermal() else { return ([u32::MAX; WORDS], None) };
+        let frame = SensorFrame { visible: &FRAME_VISIBLE.0, thermal, range_m: case.range_m };
+        let e = pipeline.infer(state, &frame);
+        let (l, p) = (&e.locator.raw, &e.pose.raw);
+        let raw = l.translation.iter().chain(l.rotation.iter()).chain(l.pointing.iter()).chain(p.keypoints.iter()).chain(p.tie_break.iter());
+        let mut out = [0u32; WORDS];
+        for (o, v) in out.iter_mut().zip(raw) {
+            *o = v.to_bits();
+        }
+        let tail = [e.window.x0() as u32, e.window.y0() as u32, e.window.side(), u32::from(e.locator.flags.range_used), u32::from(e.pose.flags.range_used)];
+        for (o, v) in out.iter_mut().skip(WORDS - tail.len()).zip(tail) {
+            *o = v;
+        }
+        (out, Some(e))
+    }
+
+    /// Log what the pipeline produced, for a case whose bits differ.
+    pub fn explain(e: &Option<PipelineEstimate>) {
+        match e {
+            Some(e) => defmt::error!("  locator {}, {}; pose {}, {}", e.locator.raw, e.locator.flags, e.pose.raw, e.pose.flags),
+            None => defmt::error!("  the frame could not be viewed"),
+        }
     }
 }
 
@@ -237,9 +290,8 @@ fn run(state: &mut State) -> bool {
     stack::repaint();
     let mut exact = 0usize;
     for case in CASES.iter() {
-        let frame = Frame { visible: case.visible, thermal: case.thermal, range_m: case.range_m };
         let t0 = counter::ticks();
-        let (got, estimate) = engine::infer(&model, state, &frame);
+        let (got, estimate) = engine::infer(&model, state, case);
         let t1 = counter::ticks();
         let ok = got == case.expected;
         exact += usize::from(ok);

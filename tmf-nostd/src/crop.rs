@@ -129,8 +129,9 @@ impl CropWindow {
         let lo = 1 - s as i32;
         let corner = |c: f32| {
             if c.is_finite() {
-                // Clamped in f32 first so the cast is exact; the bounds are integers.
-                libm::roundf(c - half).clamp(lo as f32, (SENSOR - 1) as f32) as i32
+                // Clamped in f32 first so the cast is exact; the bounds are integers. `max`/`min`,
+                // not `clamp`, which has a panic path for bounds the compiler cannot order.
+                libm::roundf(c - half).max(lo as f32).min((SENSOR - 1) as f32) as i32
             } else {
                 // Inside the bounds for every side up to SIDE_MAX.
                 (SENSOR / 2) as i32 - (s / 2) as i32
@@ -199,7 +200,9 @@ fn taps(origin: i32, side: u32, k: usize) -> (i64, [u32; MAX_TAPS]) {
 /// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 pub fn crop<P: Sample>(src: &[P; SENSOR_PIXELS], window: &CropWindow, dst: &mut [P; PIXELS]) {
-    let s2 = u64::from(window.side) * u64::from(window.side);
+    // side ≥ SIDE_MIN by construction; `max(1)` keeps a division-by-zero panic path out of the
+    // flight build all the same (the panic-never link of the firmware pipeline found it).
+    let s2 = (u64::from(window.side) * u64::from(window.side)).max(1);
     let mut cols = [(0i64, [0u32; MAX_TAPS]); IMAGE];
     for (j, c) in cols.iter_mut().enumerate() {
         *c = taps(window.x0, window.side, j);
