@@ -18,7 +18,7 @@ pub fn round_shift(x: i64, s: u32) -> i64 {
 
 /// Fixed-point requantisation: `round_shift(acc · m, s)` (the product is exact in `i64`).
 ///
-/// On 32-bit cores (the Cortex-M7) the usual shifts, `s ≥ 33`, take [`requant_high_word`]: the
+/// On 32-bit cores (the Cortex-M7) the usual shifts, `s ≥ 33`, take `requant_high_word`: the
 /// same value from the product's high word alone, without 64-bit shifts.
 #[inline(always)]
 pub fn requant(acc: i32, m: i32, s: i32) -> i64 {
@@ -41,7 +41,7 @@ fn requant_high_word(acc: i32, m: i32, s: i32) -> i32 {
 }
 
 /// Saturate to `i8`. On 32-bit cores a value that fits `i32` (every requantised one,
-/// [`requant_high_word`]) is clamped in 32 bits (one `SSAT` on the M7), not in 64.
+/// `requant_high_word`) is clamped in 32 bits (one `SSAT` on the M7), not in 64.
 #[inline(always)]
 pub fn sat8(v: i64) -> i8 {
     #[cfg(target_pointer_width = "32")]
