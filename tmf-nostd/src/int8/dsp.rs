@@ -219,7 +219,7 @@ pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOK
 #[inline(always)]
 pub fn rows_strided<const N: usize, const STRIDE: usize>(xp: &Paired<N>, passes: usize, w: &[i8], acc: &mut [i32; ROWS]) {
     const { assert!(3 * STRIDE + 4 <= 4095, "row offsets within LDR's 12-bit immediate") };
-    if passes == 0 || passes > N / (2 * GROUP) || w.len() < 3 * STRIDE + 2 * GROUP * passes {
+    if !fits(passes, N, 3 * STRIDE, w.len()) {
         return;
     }
     let [mut a0, mut a1, mut a2, mut a3] = *acc;
@@ -309,7 +309,7 @@ pub fn rows_strided<const N: usize, const STRIDE: usize>(xp: &Paired<N>, passes:
 #[inline(always)]
 pub fn rows_strided_pair<const I: usize, const STRIDE: usize>(xp: &PairedTwo<I>, passes: usize, w: &[i8], acc: &mut [[i32; 2]; PAIR_ROWS]) {
     const { assert!(STRIDE + 4 <= 4095, "row offsets within LDR's 12-bit immediate") };
-    if passes == 0 || passes > I / PASS || w.len() < STRIDE + PASS * passes {
+    if !fits(passes, I, STRIDE, w.len()) {
         return;
     }
     let [[mut a0, mut b0], [mut a1, mut b1]] = *acc;
@@ -385,7 +385,7 @@ pub fn rows_strided_pair<const I: usize, const STRIDE: usize>(xp: &PairedTwo<I>,
 #[cfg(not(tmf_arm_dsp))]
 #[allow(clippy::indexing_slicing)] // bounded by the same check as the target's loop
 pub fn rows_strided_pair<const I: usize, const STRIDE: usize>(xp: &PairedTwo<I>, passes: usize, w: &[i8], acc: &mut [[i32; 2]; PAIR_ROWS]) {
-    if passes == 0 || passes > I / PASS || w.len() < STRIDE + PASS * passes {
+    if !fits(passes, I, STRIDE, w.len()) {
         return;
     }
     let x = xp.0.as_flattened();
@@ -394,7 +394,7 @@ pub fn rows_strided_pair<const I: usize, const STRIDE: usize>(xp: &PairedTwo<I>,
             let (x02, x13) = (word_i16(xt[0], xt[1]), word_i16(xt[2], xt[3]));
             for (r, a) in acc.iter_mut().enumerate() {
                 let at = r * STRIDE + g * GROUP;
-                let wv = u32::from_le_bytes([w[at] as u8, w[at + 1] as u8, w[at + 2] as u8, w[at + 3] as u8]);
+                let wv = weight_word(w, at);
                 a[t] = group(a[t], x02, x13, wv);
             }
         }
@@ -406,7 +406,7 @@ pub fn rows_strided_pair<const I: usize, const STRIDE: usize>(xp: &PairedTwo<I>,
 #[cfg(not(tmf_arm_dsp))]
 #[allow(clippy::indexing_slicing)] // bounded by the same check as the target's loop
 pub fn rows_strided<const N: usize, const STRIDE: usize>(xp: &Paired<N>, passes: usize, w: &[i8], acc: &mut [i32; ROWS]) {
-    if passes == 0 || passes > N / PASS || w.len() < 3 * STRIDE + PASS * passes {
+    if !fits(passes, N, 3 * STRIDE, w.len()) {
         return;
     }
     for g in 0..2 * passes {
@@ -414,10 +414,24 @@ pub fn rows_strided<const N: usize, const STRIDE: usize>(xp: &Paired<N>, passes:
         let (x02, x13) = (word_i16(x[0], x[1]), word_i16(x[2], x[3]));
         for (r, a) in acc.iter_mut().enumerate() {
             let at = r * STRIDE + g * GROUP;
-            let wv = u32::from_le_bytes([w[at] as u8, w[at + 1] as u8, w[at + 2] as u8, w[at + 3] as u8]);
+            let wv = weight_word(w, at);
             *a = group(*a, x02, x13, wv);
         }
     }
+}
+
+/// Whether a loop of `passes` passes over `inputs` inputs, whose last row starts `last_row`
+/// bytes into `w` (of `w_len` bytes), reads only inside both: the one check before every loop.
+#[inline(always)]
+fn fits(passes: usize, inputs: usize, last_row: usize, w_len: usize) -> bool {
+    passes > 0 && passes <= inputs / PASS && last_row + PASS * passes <= w_len
+}
+
+/// Four weights at `at` as one little-endian word (the stand-in loops' load).
+#[cfg(not(tmf_arm_dsp))]
+#[inline(always)]
+fn weight_word(w: &[i8], at: usize) -> u32 {
+    u32::from_le_bytes(core::array::from_fn(|k| w.get(at + k).copied().unwrap_or(0) as u8))
 }
 
 /// One group: `s + w0·x0 + w2·x2 + w1·x1 + w3·x3` with `x02 = (x0, x2)`, `x13 = (x1, x3)` and
@@ -568,40 +582,7 @@ mod tests {
 
     #[test]
     fn the_dsp_attention_gives_the_plain_sums() {
-        let mut rng = xorshift(0x7f4a_7c15_9e37_79b9);
-        let mut next = move || (rng() >> 56) as i8;
-        let k: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
-        let v: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
-        let mut q: [i8; DIM] = core::array::from_fn(|_| next());
-        q[0] = -128;
-        let (mut kt, mut vt) = ([[0i8; MAX_TOKENS]; DIM], [[0i8; DIM]; MAX_TOKENS]);
-        for j in 0..MAX_TOKENS {
-            store_key(&mut kt, j, &k[j]);
-            store_value(&mut vt, j, &v[j]);
-        }
-        // Probabilities at both ends of Q15 (0 and 2^15) and between.
-        let p: [[i32; MAX_TOKENS]; HEADS] = core::array::from_fn(|h| core::array::from_fn(|j| match (h + j) % 5 {
-            0 => 0,
-            1 => 1 << 15,
-            _ => ((h * 977 + j * 131) % 32769) as i32,
-        }));
-        // Whole blocks and passes plus remainders (130, 65, 129), fewer tokens than one block
-        // or pass, one token.
-        for n in [MAX_TOKENS, 65, 3, 1, 8, 16, 128, 129, 7] {
-            let mut s = [[i32::MIN; MAX_TOKENS]; HEADS];
-            attention_scores(&q, &kt, n, &mut s);
-            for (h, sh) in s.iter().enumerate() {
-                for (j, &sj) in sh.iter().enumerate().take(n) {
-                    let want: i32 = (h * HEAD_DIM..(h + 1) * HEAD_DIM).map(|d| q[d] as i32 * k[j][d] as i32).sum();
-                    assert_eq!(sj, want, "n {n} head {h} token {j}");
-                }
-            }
-            let c = attention_context(&p, &vt, &ValueSums::new(&vt, n), n);
-            for (d, &cd) in c.iter().enumerate() {
-                let want: i32 = (0..n).map(|j| p[d / HEAD_DIM][j] * v[j][d] as i32).sum();
-                assert_eq!(cd, want, "n {n} column {d}");
-            }
-        }
+        crate::int8::kernels::tests::check_attention(store_key, attention_scores, store_value, |p, v, n| attention_context(p, v, &ValueSums::new(v, n), n));
     }
 
     #[test]

@@ -156,7 +156,13 @@ pub fn linear_i8<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O
         return super::avx512::linear(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::I8(y));
     }
     accumulate(l.l, x, acc);
-    for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
+    out_i8(l.l, acc, y);
+}
+
+/// [`linear_i8`]'s output step from the accumulators.
+#[inline(always)]
+fn out_i8<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, acc: &[i32], y: &mut [i8; O]) {
+    for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
         *yo = sat8(v);
     }
 }
@@ -189,7 +195,13 @@ pub fn linear_embed<const I: usize>(l: &Embedding<'_, '_, I>, x: &[i16; I], acc:
         return super::avx512::linear_i16(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::Residual(y));
     }
     accumulate(l.l, x, acc);
-    for ((yo, v), a) in y.iter_mut().zip(rq_out(l.l, acc)).zip(add.iter()) {
+    out_embed(l.l, acc, add, y);
+}
+
+/// [`linear_embed`]'s output step from the accumulators.
+#[inline(always)]
+fn out_embed<const I: usize>(l: &QLinear<'_, I, DIM>, acc: &[i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
+    for ((yo, v), a) in y.iter_mut().zip(rq_out(l, acc)).zip(add.iter()) {
         *yo = sat16(v.wrapping_add(*a as i64));
     }
 }
@@ -202,7 +214,13 @@ pub fn linear_residual<const I: usize>(l: &PreparedLinear<'_, '_, I, DIM>, h: &[
         return super::avx512::linear(l.l.w, &l.offset, l.l.rq, h, super::avx512::Out::Residual(x));
     }
     accumulate(l.l, h, acc);
-    for (xo, v) in x.iter_mut().zip(rq_out(l.l, acc)) {
+    out_residual(l.l, acc, x);
+}
+
+/// [`linear_residual`]'s output step from the accumulators.
+#[inline(always)]
+fn out_residual<const I: usize>(l: &QLinear<'_, I, DIM>, acc: &[i32], x: &mut [i16; DIM]) {
+    for (xo, v) in x.iter_mut().zip(rq_out(l, acc)) {
         *xo = sat16((*xo as i64).wrapping_add(v));
     }
 }
@@ -247,12 +265,8 @@ pub fn linear_i8_pair<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_,
     {
         let mut acc1 = [0i32; O];
         accumulate_pair(l.l, x, [&mut *acc, &mut acc1[..]]);
-        for (yo, v) in y0.iter_mut().zip(rq_out(l.l, acc)) {
-            *yo = sat8(v);
-        }
-        for (yo, v) in y1.iter_mut().zip(rq_out(l.l, &acc1)) {
-            *yo = sat8(v);
-        }
+        out_i8(l.l, acc, y0);
+        out_i8(l.l, &acc1, y1);
     }
     #[cfg(not(tmf_arm_dsp))]
     {
@@ -269,12 +283,8 @@ pub fn linear_residual_pair<const I: usize>(l: &PreparedLinear<'_, '_, I, DIM>, 
     {
         let mut acc1 = [0i32; DIM];
         accumulate_pair(l.l, h, [&mut *acc, &mut acc1[..]]);
-        for (xo, v) in x0.iter_mut().zip(rq_out(l.l, acc)) {
-            *xo = sat16((*xo as i64).wrapping_add(v));
-        }
-        for (xo, v) in x1.iter_mut().zip(rq_out(l.l, &acc1)) {
-            *xo = sat16((*xo as i64).wrapping_add(v));
-        }
+        out_residual(l.l, acc, x0);
+        out_residual(l.l, &acc1, x1);
     }
     #[cfg(not(tmf_arm_dsp))]
     {
@@ -292,12 +302,8 @@ pub fn linear_embed_pair<const I: usize>(l: &Embedding<'_, '_, I>, x: [&[i16; I]
         let Embedding(l) = l;
         let mut acc1 = [0i32; DIM];
         accumulate_pair(l.l, x, [&mut *acc, &mut acc1[..]]);
-        for ((yo, v), a) in y0.iter_mut().zip(rq_out(l.l, acc)).zip(add[0].iter()) {
-            *yo = sat16(v.wrapping_add(*a as i64));
-        }
-        for ((yo, v), a) in y1.iter_mut().zip(rq_out(l.l, &acc1)).zip(add[1].iter()) {
-            *yo = sat16(v.wrapping_add(*a as i64));
-        }
+        out_embed(l.l, acc, add[0], y0);
+        out_embed(l.l, &acc1, add[1], y1);
     }
     #[cfg(not(tmf_arm_dsp))]
     {
@@ -542,7 +548,7 @@ pub fn softmax_portable(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [
 
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::config::{MLP_HIDDEN, PATCH_DIM as PATCH};
 
@@ -670,7 +676,7 @@ mod tests {
         check_embedding::<DIM>(&mut rng); // the range MLP's output layer (widened i8 inputs)
     }
 
-    #[allow(clippy::indexing_slicing, clippy::expect_used)] // a test may panic: that is how it fails
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
     fn check_embedding<const I: usize>(rng: &mut impl FnMut() -> u64) {
         let w: [[i8; I]; DIM] = core::array::from_fn(|_| core::array::from_fn(|_| (rng() >> 56) as i8));
         let rq: [[i32; DIM]; 3] = [
@@ -688,7 +694,9 @@ mod tests {
             linear_embed(&emb, &x, &mut acc, &add, &mut y);
             for (o, &v) in y.iter().enumerate() {
                 let sum = rq[0][o] as i64 + x.iter().zip(w[o].iter()).map(|(&a, &b)| a as i64 * b as i64).sum::<i64>();
-                assert_eq!(v, sat16(requant(i32::try_from(sum).expect("the sum fits i32"), rq[1][o], rq[2][o]) + add[o] as i64), "output {o}");
+                // The sum is exact in i32 (the kernel's premise): check it, then requantise it.
+                assert!(i32::try_from(sum).is_ok(), "output {o}: the sum leaves i32");
+                assert_eq!(v, sat16(requant(sum as i32, rq[1][o], rq[2][o]) + add[o] as i64), "output {o}");
             }
         }
     }
@@ -727,41 +735,53 @@ mod tests {
         check_linear::<DIM, 4>(&mut next);
     }
 
-    #[test]
+    /// One layout's attention forms (how keys and values are stored, the scores, the context)
+    /// against the plain sums, over whole tiles, blocks and passes and their remainders (130,
+    /// 65, 129), fewer tokens than one of them, one token, and the AVX-512 layouts' boundaries
+    /// (16 tokens per chunk; 128 grouped values); probabilities at both ends of Q15 and between.
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
-    fn attention_kernels_give_the_plain_sums() {
+    pub(in crate::int8) fn check_attention(
+        store_key: impl Fn(&mut [[i8; MAX_TOKENS]; DIM], usize, &[i8; DIM]),
+        scores: impl Fn(&[i8; DIM], &[[i8; MAX_TOKENS]; DIM], usize, &mut [[i32; MAX_TOKENS]; HEADS]),
+        store_value: impl Fn(&mut [[i8; DIM]; MAX_TOKENS], usize, &[i8; DIM]),
+        context: impl Fn(&[[i32; MAX_TOKENS]; HEADS], &[[i8; DIM]; MAX_TOKENS], usize) -> [i32; DIM],
+    ) {
         let mut rng = xorshift(0x2545_f491_4f6c_dd1d);
         let mut next = move || (rng() >> 56) as i8;
         let k: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
         let v: [[i8; DIM]; MAX_TOKENS] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
         let mut q: [i8; DIM] = core::array::from_fn(|_| next());
         q[0] = -128;
-        let mut kt = [[0i8; MAX_TOKENS]; DIM];
-        for (j, kj) in k.iter().enumerate() {
-            store_key(&mut kt, j, kj);
+        let (mut kt, mut vt) = ([[0i8; MAX_TOKENS]; DIM], [[0i8; DIM]; MAX_TOKENS]);
+        for j in 0..MAX_TOKENS {
+            store_key(&mut kt, j, &k[j]);
+            store_value(&mut vt, j, &v[j]);
         }
-        // Whole tiles plus a remainder (130, 65, 129), fewer tokens than one tile, one token,
-        // and the AVX-512 layouts' boundaries (16 tokens per chunk; 128 grouped values).
-        for n in [MAX_TOKENS, 65, 3, 1, 16, 128, 129] {
+        let p: [[i32; MAX_TOKENS]; HEADS] = core::array::from_fn(|h| core::array::from_fn(|j| match (h + j) % 5 {
+            0 => 0,
+            1 => 1 << 15,
+            _ => ((h * 977 + j * 131) % 32769) as i32,
+        }));
+        for n in [MAX_TOKENS, 65, 3, 1, 7, 8, 16, 128, 129] {
             let mut s = [[i32::MIN; MAX_TOKENS]; HEADS];
-            attention_scores(&q, &kt, n, &mut s);
+            scores(&q, &kt, n, &mut s);
             for (h, sh) in s.iter().enumerate() {
                 for (j, &sj) in sh.iter().enumerate().take(n) {
                     let want: i32 = (h * HEAD_DIM..(h + 1) * HEAD_DIM).map(|d| q[d] as i32 * k[j][d] as i32).sum();
                     assert_eq!(sj, want, "n {n} head {h} token {j}");
                 }
             }
-            let p: [[i32; MAX_TOKENS]; HEADS] = core::array::from_fn(|h| core::array::from_fn(|j| ((h * 977 + j * 131) % 32769) as i32));
-            let mut vt = [[0i8; DIM]; MAX_TOKENS];
-            for (j, vj) in v.iter().enumerate() {
-                store_value(&mut vt, j, vj);
-            }
-            let c = attention_context(&p, &vt, &ValueSums::new(&vt, n), n);
-            for (d, &cd) in c.iter().enumerate() {
+            for (d, &cd) in context(&p, &vt, n).iter().enumerate() {
                 let want: i32 = (0..n).map(|j| p[d / HEAD_DIM][j] * v[j][d] as i32).sum();
                 assert_eq!(cd, want, "n {n} column {d}");
             }
         }
+    }
+
+    #[test]
+    fn attention_kernels_give_the_plain_sums() {
+        // This build's forms (portable, or AVX-512 where compiled).
+        check_attention(store_key, attention_scores, store_value, |p, v, n| attention_context(p, v, &ValueSums::new(v, n), n));
     }
 
     #[test]
