@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The project's test command (README "Test"). Installs what the tests need, then runs:
 #   1. cargo test --workspace (debug): unit, integration, doc tests, golden tiers 1-2;
-#   2. the golden conformance tests again in release and with -C target-cpu=native (tier 2
-#      and 3, and the flight crate's kernel unit tests in the native build;
+#   2. the golden conformance tests again in release, in each run-time kernel tier this CPU has
+#      (TMF_KERNELS), and with -C target-cpu=native (tier 2
+#      and 3, and the flight crate's kernel unit tests in those builds;
 #      must be bit-identical in every build, docs/architecture.md, golden tiers);
 #   3. the flight crate for thumbv7em-none-eabihf (Cortex-M7);
 #   4. clippy -D warnings and rustdoc without warnings;
@@ -21,8 +22,17 @@ python3 -c 'import numpy, safetensors' 2>/dev/null || python3 -m pip install --q
 step "cargo test --workspace (debug)"
 cargo test --workspace --locked
 
-step "golden tiers, release"
-cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test int8_crop_conformance --test crop_conformance --test pnp_reference --test crop_model_conformance --test pipeline --test pipeline_reference --test track_conformance
+# The default build selects its kernels at run time (tmf-nostd's `dispatch` feature): the
+# golden tiers in release once per kernel tier this CPU has, each forced by TMF_KERNELS (a
+# test fails if the run's tier is not the one named), with the kernel unit tests beside them.
+tiers=baseline
+if grep -qw avx2 /proc/cpuinfo && grep -qw fma /proc/cpuinfo; then tiers="avx2 baseline"; fi
+for tier in $tiers; do
+  step "golden tiers, release, kernel tier $tier (TMF_KERNELS=$tier)"
+  TMF_KERNELS=$tier cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test int8_crop_conformance --test crop_conformance --test pnp_reference --test crop_model_conformance --test pipeline --test pipeline_reference --test track_conformance
+  TMF_KERNELS=$tier cargo test --release --locked -p tmf-nostd --features dispatch --lib
+done
+echo "run-time kernel tiers exercised: $tiers (target-cpu=native below)"
 
 step "golden tiers and kernel unit tests, release + target-cpu=native (expf = libm with the wider vectors; the AVX-512 int8 kernels where the CPU has them)"
 CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \

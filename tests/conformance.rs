@@ -122,3 +122,16 @@ fn attention_observer_sees_every_row_and_changes_nothing() {
     assert_eq!(obs.calls, 4 * (3 * 130 + 1));
     assert!(obs.max_sum_err < 1e-5);
 }
+
+/// The kernel tier of this run is the one asked for: `scripts/test.sh` runs the golden tiers
+/// once per tier this CPU has (`TMF_KERNELS`), and this proves each run used the tier it names.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn the_golden_tiers_run_in_the_requested_kernel_tier() {
+    use tmf_nostd::dispatch::{kernel_tier, KernelTier};
+    let tier = kernel_tier();
+    eprintln!("kernel tier: {} (this CPU's highest: {})", tier.name(), KernelTier::detected().name());
+    if let Ok(name) = std::env::var("TMF_KERNELS") {
+        assert_eq!(Some(tier), KernelTier::from_name(&name), "TMF_KERNELS={name}: not a tier this CPU and build run");
+    }
+}

@@ -1,4 +1,5 @@
-//! `tmf_nostd::kernels::expf` (the branch-free exponential of the softmax) against
+//! `tmf_nostd::kernels::expf` (the branch-free exponential of the softmax, in both its
+//! truncation forms) against
 //! `libm::expf`, and `tmf_nostd::kernels::gelu` (two passes) against GELU through
 //! `libm::erff`, on all 2^32 bit patterns: the frozen f32 tier rests on them being the same
 //! functions, bit for bit.
@@ -41,6 +42,15 @@ fn assert_same_on_every_f32(ours: fn(&mut [f32; BLOCK]), theirs: fn(f32) -> f32)
 #[test]
 fn expf_is_bit_identical_to_libm_on_every_f32() {
     assert_same_on_every_f32(|xs| xs.iter_mut().for_each(|x| *x = tmf_nostd::kernels::expf(*x)), libm::expf);
+}
+
+/// Both truncations of the argument reduction: the cast (baseline x86-64, the M7) and the
+/// vector-friendly constant form (AVX2 builds and the run-time AVX2 tier), whichever this
+/// build's `expf` uses.
+#[test]
+fn both_expf_truncations_are_bit_identical_to_libm_on_every_f32() {
+    assert_same_on_every_f32(|xs| xs.iter_mut().for_each(|x| *x = tmf_nostd::kernels::expf_with::<true>(*x)), libm::expf);
+    assert_same_on_every_f32(|xs| xs.iter_mut().for_each(|x| *x = tmf_nostd::kernels::expf_with::<false>(*x)), libm::expf);
 }
 
 #[test]

@@ -8,6 +8,7 @@ fn main() {
     println!("cargo::rustc-check-cfg=cfg(tmf_avx512)");
     println!("cargo::rustc-check-cfg=cfg(tmf_avx512_vbmi)");
     println!("cargo::rustc-check-cfg=cfg(tmf_arm_dsp)");
+    println!("cargo::rustc-check-cfg=cfg(tmf_dispatch)");
     let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_default();
     let features = std::env::var("CARGO_CFG_TARGET_FEATURE").unwrap_or_default();
     let has = |f: &str| features.split(',').any(|x| x == f);
@@ -15,6 +16,11 @@ fn main() {
     // rustc does not report the `dsp` feature in `CARGO_CFG_TARGET_FEATURE` on stable.
     if arch == "arm" && std::env::var("TARGET").unwrap_or_default().starts_with("thumbv7em") {
         println!("cargo::rustc-cfg=tmf_arm_dsp");
+    }
+    // Run-time selection (`dispatch`) only where the build leaves something to select: an
+    // x86_64 build that does not already enable AVX2 everywhere.
+    if std::env::var_os("CARGO_FEATURE_DISPATCH").is_some() && arch == "x86_64" && !has("avx2") {
+        println!("cargo::rustc-cfg=tmf_dispatch");
     }
     if arch == "x86_64" && ["avx512f", "avx512bw", "avx512vnni"].iter().all(|f| has(f)) {
         println!("cargo::rustc-cfg=tmf_avx512");

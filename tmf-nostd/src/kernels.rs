@@ -50,12 +50,17 @@ pub fn linear<const I: usize, const O: usize>(l: &Linear<'_, I, O>, x: &[f32; I]
 /// the same for any `R` and `TILE`.
 #[inline]
 pub fn linear_rows<const I: usize, const O: usize, const R: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.linear_rows(l, x, y);
+    }
     linear_tiled::<I, O, R, TILE>(l, x, y);
 }
 
-/// [`linear_rows`] with the tile width as a parameter (so tests can check every target's).
+/// [`linear_rows`] with the tile width as a parameter (so tests can check every target's, and
+/// the run-time AVX2 tier, `crate::dispatch`, can compile it with its own).
 #[inline(always)]
-fn linear_tiled<const I: usize, const O: usize, const R: usize, const T: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
+pub(crate) fn linear_tiled<const I: usize, const O: usize, const R: usize, const T: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
     let tiles = O / T;
     for t in 0..tiles {
         let cols = t * T..(t + 1) * T;
@@ -117,6 +122,16 @@ pub fn layer_norm(n: &Norm<'_>, eps: f32, x: &[f32; DIM], y: &mut [f32; DIM]) {
 /// so their serial chains of additions run side by side.
 #[inline]
 pub fn layer_norm_rows<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32; DIM]; R], y: &mut [[f32; DIM]; R]) {
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.layer_norm_rows(n, eps, x, y);
+    }
+    layer_norm_body(n, eps, x, y);
+}
+
+/// The body of [`layer_norm_rows`] (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn layer_norm_body<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32; DIM]; R], y: &mut [[f32; DIM]; R]) {
     let inv = 1.0 / DIM as f32;
     let mut mean = [0.0f32; R];
     for i in 0..DIM {
@@ -151,6 +166,16 @@ pub fn layer_norm_rows<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32; DIM]; 
 /// input-dependence than it saved (Cortex-M7, `tmf-fw/README.md`).
 #[inline]
 pub fn gelu(x: &mut [f32]) {
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.gelu(x);
+    }
+    gelu_body(x);
+}
+
+/// The body of [`gelu`] (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn gelu_body(x: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
         const CHUNK: usize = 64;
@@ -205,6 +230,17 @@ fn erf_first_interval(u: f32) -> f32 {
 /// additions, run side by side.
 #[inline]
 pub fn softmax_rows<const R: usize>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize) {
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.softmax_rows(rows, n);
+    }
+    softmax_body::<R, VECTOR_TRUNC>(rows, n);
+}
+
+/// The body of [`softmax_rows`], its exponential truncating as [`expf_with`]`::<MAGIC>`
+/// (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn softmax_body<const R: usize, const MAGIC: bool>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize) {
     let n = n.min(MAX_TOKENS);
     let mut max = [f32::NEG_INFINITY; R];
     for (m, row) in max.iter_mut().zip(rows.iter()) {
@@ -212,7 +248,7 @@ pub fn softmax_rows<const R: usize>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize)
     }
     for (row, m) in rows.iter_mut().zip(max) {
         for v in row.get_mut(..n).unwrap_or(&mut []) {
-            *v = expf(*v - m);
+            *v = expf_with::<MAGIC>(*v - m);
         }
     }
     let mut sum = [0.0f32; R];
@@ -264,15 +300,14 @@ fn row_max(row: &[f32]) -> f32 {
 /// covers every `t` whose `k` [`expf`] keeps (|x| ≤ 104, so |t| ≤ 151); other values (NaN,
 /// huge) give some integer, never a panic, and `expf` selects its special result for them.
 ///
-/// x86_64 with AVX2 (the `target-cpu=native` build here, AVX-512): through the `1.5 · 2^23`
-/// rounding constant and a correction toward zero, all vector-friendly operations. Rust's
-/// saturating `as i32` is lowered lane by lane there (scalar conversions, NaN and range
-/// fix-ups, re-insertion), which made the exponential the softmax's largest cost: the softmax
-/// of a block went 1.16 → 0.89 µs. Elsewhere, the cast: one instruction on the M7, and on
-/// baseline x86-64 (SSE2) the constant form measured 1.3 % slower for the whole pass.
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+/// The form for x86_64 with AVX2 (AVX2 builds and the run-time AVX2 tier): through the
+/// `1.5 · 2^23` rounding constant and a correction toward zero, all vector-friendly
+/// operations. Rust's saturating `as i32` is lowered lane by lane there (scalar conversions,
+/// NaN and range fix-ups, re-insertion), which made the exponential the softmax's largest
+/// cost. Elsewhere, the cast ([`trunc_i32`]): one instruction on the M7, and on baseline
+/// x86-64 (SSE2) the constant form was slower for the whole pass.
 #[inline(always)]
-fn trunc_i32(t: f32) -> i32 {
+fn trunc_i32_magic(t: f32) -> i32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23: t + MAGIC holds round(t) in its low bits
     let r = (t + MAGIC) - MAGIC; // nearest integer (|t| < 2^22)
     let r = if t >= 0.0 {
@@ -285,11 +320,15 @@ fn trunc_i32(t: f32) -> i32 {
     ((r + MAGIC).to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32)
 }
 
-/// See the AVX2 definition.
-#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+/// Whether this build's [`expf`] truncates through [`trunc_i32_magic`] (AVX2 builds) or the
+/// cast (elsewhere). The run-time AVX2 tier (`crate::dispatch`) uses the magic form too.
+const VECTOR_TRUNC: bool = cfg!(all(target_arch = "x86_64", target_feature = "avx2"));
+
+/// The truncation of [`expf_with`]: [`trunc_i32_magic`] or the cast, the same integer for
+/// every `t` whose `k` is kept.
 #[inline(always)]
-fn trunc_i32(t: f32) -> i32 {
-    t as i32
+fn trunc_i32<const MAGIC: bool>(t: f32) -> i32 {
+    if MAGIC { trunc_i32_magic(t) } else { t as i32 }
 }
 
 /// `e^x`, bit-identical to `libm::expf` for every `f32` (FreeBSD `e_expf.c`: the same
@@ -299,6 +338,13 @@ fn trunc_i32(t: f32) -> i32 {
 /// on the input. `tests/expf.rs` compares all 2^32 inputs.
 #[inline(always)]
 pub fn expf(x: f32) -> f32 {
+    expf_with::<VECTOR_TRUNC>(x)
+}
+
+/// [`expf`] with the truncation chosen by `MAGIC` ([`trunc_i32`]): the same bits either way
+/// (`tests/expf.rs` checks both forms on all 2^32 inputs).
+#[inline(always)]
+pub fn expf_with<const MAGIC: bool>(x: f32) -> f32 {
     // The bit patterns of libm's constants (ln 2 split hi/lo, 1/ln 2, the rational-approximation
     // coefficients).
     const LN2_HI: f32 = f32::from_bits(0x3f31_7200);
@@ -311,7 +357,7 @@ pub fn expf(x: f32) -> f32 {
     let hx = bits & 0x7fff_ffff;
     // Argument reduction x = k ln2 + r, |r| ≤ ln2 / 2 (k = 0 near zero gives hi = x, lo = 0).
     let half = if negative { -0.5 } else { 0.5 };
-    let k_far = trunc_i32(INV_LN2 * x + half); // |x| > 1.5 ln2
+    let k_far = trunc_i32::<MAGIC>(INV_LN2 * x + half); // |x| > 1.5 ln2
     let k_near = if negative { -1 } else { 1 }; // 0.5 ln2 < |x| ≤ 1.5 ln2
     let k = if hx > 0x3f85_1592 { k_far } else if hx > 0x3eb1_7218 { k_near } else { 0 };
     let kf = k as f32;
@@ -386,13 +432,30 @@ pub fn attention_scores_rows<const R: usize>(
     rows: &mut [[f32; MAX_TOKENS]; R],
     n: usize,
 ) {
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.attention_scores_rows(q, kt_head, scale, rows, n);
+    }
+    attention_scores_tiled::<R, TILE>(q, kt_head, scale, rows, n);
+}
+
+/// [`attention_scores_rows`] with the tile width `T` as a parameter (inlined into each tier's
+/// entry point).
+#[inline(always)]
+pub(crate) fn attention_scores_tiled<const R: usize, const T: usize>(
+    q: &[[f32; HEAD_DIM]; R],
+    kt_head: &[[f32; MAX_TOKENS]; HEAD_DIM],
+    scale: f32,
+    rows: &mut [[f32; MAX_TOKENS]; R],
+    n: usize,
+) {
     let n = n.min(MAX_TOKENS);
-    let whole = n / TILE;
+    let whole = n / T;
     for t in 0..whole {
-        let cols = t * TILE..(t + 1) * TILE;
-        let mut acc = [[0.0f32; TILE]; R];
+        let cols = t * T..(t + 1) * T;
+        let mut acc = [[0.0f32; T]; R];
         for (d, kd) in kt_head.iter().enumerate() {
-            let Some(Ok(k)) = kd.get(cols.clone()).map(<&[f32; TILE]>::try_from) else { continue };
+            let Some(Ok(k)) = kd.get(cols.clone()).map(<&[f32; T]>::try_from) else { continue };
             for (ar, qr) in acc.iter_mut().zip(q) {
                 let qd = qr.get(d).copied().unwrap_or(0.0);
                 for (a, kj) in ar.iter_mut().zip(k) {
@@ -407,7 +470,7 @@ pub fn attention_scores_rows<const R: usize>(
         }
     }
     // Tokens past the last whole tile: the plain dot product.
-    for j in whole * TILE..n {
+    for j in whole * T..n {
         for (row, qr) in rows.iter_mut().zip(q) {
             let dot = qr.iter().zip(kt_head).fold(0.0f32, |s, (qd, kd)| s + qd * kd.get(j).copied().unwrap_or(0.0));
             if let Some(sj) = row.get_mut(j) {
@@ -422,6 +485,16 @@ pub fn attention_scores_rows<const R: usize>(
 /// for the `R` queries and their `R` sums are independent chains.
 #[inline]
 pub fn attention_context_rows<const R: usize>(p: &[[f32; MAX_TOKENS]; R], n: usize, v: &[[f32; DIM]], head: usize) -> [[f32; HEAD_DIM]; R] {
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.attention_context_rows(p, n, v, head);
+    }
+    attention_context_body(p, n, v, head)
+}
+
+/// The body of [`attention_context_rows`] (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn attention_context_body<const R: usize>(p: &[[f32; MAX_TOKENS]; R], n: usize, v: &[[f32; DIM]], head: usize) -> [[f32; HEAD_DIM]; R] {
     let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
     let mut acc = [[0.0f32; HEAD_DIM]; R];
     for (j, vj) in v.iter().enumerate().take(n) {

@@ -24,15 +24,19 @@
 //!   specified in `docs/int8-spec.md`, sharing the model walk with the f32 path; on x86_64
 //!   builds with AVX-512 VNNI (`cfg(tmf_avx512)`; GELU also needs VBMI, `build.rs`) its kernels have
 //!   explicit-SIMD forms with the same bits (`int8::avx512`), and on `thumbv7em` (the Cortex-M7,
-//!   `cfg(tmf_arm_dsp)`) packed DSP forms (`int8::dsp`): the crate's only `unsafe`.
+//!   `cfg(tmf_arm_dsp)`) packed DSP forms (`int8::dsp`);
+//! - [`dispatch`] (feature `dispatch`, x86_64 hosts built for baseline x86-64): the hot kernels
+//!   of both precisions compiled a second time for AVX2, chosen at run time by the CPU.
+//!
+//! `int8::avx512`, `int8::dsp` and `dispatch` hold the crate's only `unsafe`.
 //!
 //! Weights are immutable and read in place from the blob; all mutable memory is the
 //! caller's [`RunState`] ([`RunState::BYTES`] bytes).
 #![no_std]
-// `deny`, not `forbid`: two modules allow `unsafe`, each for one target and each saying why
-// in its header: `int8::avx512` (x86_64 AVX-512 builds) for the calls into its
-// `#[target_feature]` functions, and `int8::dsp` (`thumbv7em` builds) for its `asm!` blocks.
-// Nothing else may.
+// `deny`, not `forbid`: three modules allow `unsafe`, each for one kind of build and each
+// saying why in its header: `int8::avx512` (x86_64 AVX-512 builds) and `dispatch` (x86_64
+// host builds with the `dispatch` feature) for the calls into their `#[target_feature]`
+// functions, and `int8::dsp` (`thumbv7em` builds) for its `asm!` blocks. Nothing else may.
 #![deny(unsafe_code)]
 #![deny(clippy::undocumented_unsafe_blocks)]
 #![deny(missing_docs)]
@@ -46,6 +50,8 @@ pub mod blob;
 pub mod config;
 pub mod crop;
 mod crop_model;
+#[cfg(all(feature = "dispatch", target_arch = "x86_64"))]
+pub mod dispatch;
 pub mod guard;
 mod error;
 pub mod int8;

@@ -190,11 +190,11 @@ pub(crate) fn softmax_probability(e: u32, recip: u64) -> i32 {
 
 #[cfg(test)]
 #[allow(clippy::indexing_slicing, clippy::unwrap_used)] // a test may panic: that is how it fails
-pub(super) mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A xorshift64 stream: reproducible test inputs (also for `int8::kernels`' tests).
-    pub(in crate::int8) fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
+    pub(crate) fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
         move || {
             seed ^= seed << 13;
             seed ^= seed >> 7;

@@ -22,16 +22,28 @@ pub const CHANNEL_BLOCK: usize = 8;
 /// AVX2-class x86, but on baseline x86-64 (SSE2) it vectorises it only as partial sums over
 /// fixed 8-element chunks (measured: 1.3–2.0× and 1.9–2.1× over the `[in, out]` axpy tiles of
 /// the first int8 layout, each build against itself). The bits do not depend on the form.
-#[cfg(not(any(all(target_arch = "x86_64", not(target_feature = "avx2")), tmf_arm_dsp)))]
+#[cfg(not(tmf_arm_dsp))]
 #[inline(always)]
-fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
+fn dot<const I: usize, const FOLD: bool>(x: &[i16; I], w: &[i8; I]) -> i32 {
+    if FOLD { dot_fold(x, w) } else { dot_chunks(x, w) }
+}
+
+/// Whether this build's [`dot`] is the plain fold (AVX2-class x86 and scalar cores) or the
+/// chunked partial sums (baseline x86-64). The run-time AVX2 tier (`crate::dispatch`) folds.
+#[cfg(not(tmf_arm_dsp))]
+const FOLD: bool = !cfg!(all(target_arch = "x86_64", not(target_feature = "avx2")));
+
+/// [`dot`] as one reduction over the inputs.
+#[cfg(not(tmf_arm_dsp))]
+#[inline(always)]
+fn dot_fold<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
     x.iter().zip(w.iter()).fold(0i32, |s, (&a, &b)| s.wrapping_add((a as i32).wrapping_mul(b as i32)))
 }
 
-/// See the other definition.
-#[cfg(all(target_arch = "x86_64", not(target_feature = "avx2")))]
+/// [`dot`] as partial sums over 8-element chunks (what baseline x86-64 vectorises).
+#[cfg(not(tmf_arm_dsp))]
 #[inline(always)]
-fn dot<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
+fn dot_chunks<const I: usize>(x: &[i16; I], w: &[i8; I]) -> i32 {
     const { assert!(I.is_multiple_of(8)) };
     let (xc, _) = x.as_chunks::<8>();
     let (wc, _) = w.as_chunks::<8>();
@@ -65,14 +77,40 @@ pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLine
     let x: [i16; I] = x.map(Into::into);
     // On Armv7E-M the DSP kernel reads the inputs in SMLAD's pair order.
     #[cfg(tmf_arm_dsp)]
-    let x = super::dsp::pair_inputs(&x);
+    return accumulate_with(l, &super::dsp::pair_inputs(&x), acc, block, dot);
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.int8_accumulate(l, &x, acc);
+    }
+    #[cfg(not(tmf_arm_dsp))]
+    accumulate_body::<I, O, FOLD>(l, &x, acc);
+}
+
+/// [`accumulate`] on widened inputs, its dot products as [`dot`]`::<FOLD>` (inlined into each
+/// tier's entry point).
+#[cfg(not(tmf_arm_dsp))]
+#[inline(always)]
+pub(crate) fn accumulate_body<const I: usize, const O: usize, const FOLD: bool>(l: &QLinear<'_, I, O>, x: &[i16; I], acc: &mut [i32]) {
+    accumulate_with(l, x, acc, block::<I, FOLD>, dot::<I, FOLD>);
+}
+
+/// The loop of [`accumulate`] over blocks of [`CHANNEL_BLOCK`] outputs, for the inputs `x` as
+/// this target's `block` and `dot` read them.
+#[inline(always)]
+fn accumulate_with<const I: usize, const O: usize, T>(
+    l: &QLinear<'_, I, O>,
+    x: &T,
+    acc: &mut [i32],
+    block: impl Fn(&T, &[[i8; I]], &mut [i32], &[i32]),
+    dot: impl Fn(&T, &[i8; I]) -> i32,
+) {
     let blocks = O / CHANNEL_BLOCK;
     for ((ab, wb), bb) in acc.chunks_exact_mut(CHANNEL_BLOCK).zip(l.w.chunks_exact(CHANNEL_BLOCK)).zip(l.rq[0].chunks_exact(CHANNEL_BLOCK)).take(blocks) {
-        block(&x, wb, ab, bb);
+        block(x, wb, ab, bb);
     }
     // Outputs past the last whole block (the 3- and 4-wide heads): one dot product each.
     for ((a, w), b) in acc.iter_mut().zip(l.w.iter()).zip(l.rq[0].iter()).take(O).skip(blocks * CHANNEL_BLOCK) {
-        *a = b.wrapping_add(dot(&x, w));
+        *a = b.wrapping_add(dot(x, w));
     }
 }
 
@@ -103,9 +141,9 @@ impl<'l, 'a, const I: usize, const O: usize> PreparedLinear<'l, 'a, I, O> {
 /// One block of [`CHANNEL_BLOCK`] outputs: `acc_j = bias_j + x · w_j`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
+fn block<const I: usize, const FOLD: bool>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
     for ((a, w), b) in acc.iter_mut().zip(w.iter()).zip(bias.iter()) {
-        *a = b.wrapping_add(dot(x, w));
+        *a = b.wrapping_add(dot::<I, FOLD>(x, w));
     }
 }
 
@@ -125,7 +163,7 @@ fn block<const I: usize>(x: &super::dsp::Paired<I>, w: &[[i8; I]], acc: &mut [i3
 /// See the x86_64 definition.
 #[cfg(not(any(target_arch = "x86_64", tmf_arm_dsp)))]
 #[inline(always)]
-fn block<const I: usize>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
+fn block<const I: usize, const FOLD: bool>(x: &[i16; I], w: &[[i8; I]], acc: &mut [i32], bias: &[i32]) {
     let mut s = [0i32; CHANNEL_BLOCK];
     for (s, b) in s.iter_mut().zip(bias.iter()) {
         *s = *b;
@@ -329,6 +367,10 @@ pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s
     return super::avx512::attention_scores(q, kt, n, s);
     #[cfg(tmf_arm_dsp)]
     return super::dsp::attention_scores(q, kt, n, s);
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.int8_attention_scores(q, kt, n, s);
+    }
     #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
     attention_scores_portable(q, kt, n, s)
 }
@@ -364,6 +406,12 @@ pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; D
 /// The portable form of [`attention_scores`] (`kt` as `[DIM, tokens]`).
 #[inline]
 pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
+    attention_scores_body(q, kt, n, s);
+}
+
+/// The body of [`attention_scores_portable`] (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn attention_scores_body(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
     let n = n.min(MAX_TOKENS);
     let whole = n / SCORE_TILE;
     for ((sh, qh), kh) in s.iter_mut().zip(q.chunks_exact(HEAD_DIM)).zip(kt.chunks_exact(HEAD_DIM)) {
@@ -402,6 +450,10 @@ pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOK
     #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
     {
         let _ = sums;
+        #[cfg(tmf_dispatch)]
+        if let Some(avx2) = crate::dispatch::Avx2::detected() {
+            return avx2.int8_attention_context(p, v, n);
+        }
         attention_context_portable(p, v, n)
     }
 }
@@ -428,6 +480,12 @@ impl ValueSums {
 /// The portable form of [`attention_context`].
 #[inline]
 pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
+    attention_context_body(p, v, n)
+}
+
+/// The body of [`attention_context_portable`] (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn attention_context_body(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
     let mut acc = [0i32; DIM];
     for (head, (ah, ph)) in acc.chunks_exact_mut(HEAD_DIM).zip(p.iter()).enumerate() {
         let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
@@ -465,6 +523,16 @@ pub fn gelu_portable(table: &[i8; GELU_TABLE], x: &mut [i8]) {
 /// Integer LayerNorm of one residual token (`docs/int8-spec.md` §6).
 #[inline]
 pub fn layer_norm(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.int8_layer_norm(n, x, y);
+    }
+    layer_norm_body(n, x, y);
+}
+
+/// The body of [`layer_norm`] (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn layer_norm_body(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
     let (g, rest) = n.p.split_at(DIM);
     let (b, tail) = rest.split_at(DIM);
     let e = tail.first().copied().unwrap_or(1) as i64;
@@ -525,6 +593,10 @@ const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
     #[cfg(tmf_avx512)]
     return super::avx512::softmax(exp2, m, s, scores);
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.int8_softmax(exp2, m, s, scores);
+    }
     #[cfg(not(tmf_avx512))]
     softmax_portable(exp2, m, s, scores)
 }
@@ -532,6 +604,12 @@ pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
 /// The portable form of [`softmax`] (the definition the AVX-512 form is tested against).
 #[inline]
 pub fn softmax_portable(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
+    softmax_body(exp2, m, s, scores);
+}
+
+/// The body of [`softmax_portable`] (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn softmax_body(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
     let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v)) as i64;
     let mut sum = 0u32;
     for v in scores.iter_mut() {

@@ -8,7 +8,7 @@
 //! [`Int8RunState`] so that an int8 build carries only the small integer working memory
 //! ([`Int8RunState::BYTES`]), not the f32 one.
 
-mod arith;
+pub(crate) mod arith;
 pub mod crop;
 #[cfg(tmf_avx512)]
 mod avx512;
