@@ -181,13 +181,15 @@ def torch_engine(safetensors: Path, cases: list[dict]) -> PyEngine:
 class RustEngines:
     """The tmf-peers process (crate f32/int8 and tract), driven over its line protocol."""
 
-    def __init__(self, binary: Path, args: list[str]):
-        self.proc = subprocess.Popen([str(binary), *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    def __init__(self, binary: Path, args: list[str], kernels: str | None = None):
+        env = dict(os.environ, TMF_KERNELS=kernels) if kernels else None
+        self.proc = subprocess.Popen([str(binary), *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
         ready = self.proc.stdout.readline().split()
         if not ready or ready[0] != "ready":
             self.proc.wait()
             raise SystemExit(f"tmf-peers failed to start (exit {self.proc.returncode}); see its error above")
         self.names = ready[1:]
+        self.kernels = self.ask("kernels")[0]
 
     def ask(self, command: str) -> list[str]:
         self.proc.stdin.write(command + "\n")
@@ -246,10 +248,17 @@ def main() -> None:
     rust_args = ["--blob-f32", str(a.blob_f32), "--onnx", str(tract_onnx), "--inputs", str(a.inputs)]
     if a.blob_int8:
         rust_args += ["--blob-int8", str(a.blob_int8)]
+    # The default build picks its kernels at run time (`tmf_nostd::dispatch`): its main rows
+    # run the tier it picks here; a second process forced to the baseline tier (what a default
+    # build ran before run-time selection) is added when that is a different tier.
     server = RustEngines(a.peers_bin, rust_args)
     int8_onnx = quantise(a.onnx, cases, a.out / (a.onnx.stem + ".ort-int8.onnx"))
-    crate = [server.engine(name) for name in server.names if name.startswith("crate-")]
+    crate = [server.engine(name, f" (default build, {server.kernels} kernels)") for name in server.names if name.startswith("crate-")]
     others = [server.engine(name) for name in server.names if not name.startswith("crate-")]
+    baseline_server = RustEngines(a.peers_bin, rust_args, kernels="baseline") if server.kernels != "baseline" else None
+    if baseline_server:
+        crate += [baseline_server.engine(name, " (default build, baseline kernels forced)")
+                  for name in baseline_server.names if name.startswith("crate-")]
     # The crate built for this CPU (AVX-512 here, as ONNX Runtime picks its kernels at run time):
     # the same bits (tier 2 runs in that build too), wider vectors.
     native_server = RustEngines(a.peers_bin_native, rust_args) if a.peers_bin_native else None
@@ -282,6 +291,8 @@ def main() -> None:
             times[i] += engines[i].run(a.iters, n)
     load_after = os.getloadavg()
     server.close()
+    if baseline_server:
+        baseline_server.close()
     if native_server:
         native_server.close()
 

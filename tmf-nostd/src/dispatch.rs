@@ -172,7 +172,7 @@ impl Avx2 {
 
     /// [`crate::int8::kernels::accumulate`]'s sums for AVX2 (each output one `vpmaddwd` chain).
     #[inline]
-    pub(crate) fn int8_accumulate<const I: usize, const O: usize>(self, l: &QLinear<'_, I, O>, x: &[i16; I], acc: &mut [i32]) {
+    pub(crate) fn int8_accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(self, l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
         // SAFETY: as for `linear_rows`.
         unsafe { int8_accumulate_avx2(l, x, acc) }
     }
@@ -254,8 +254,8 @@ fn gelu_avx2(x: &mut [f32]) {
 
 #[cfg(tmf_dispatch)]
 #[target_feature(enable = "avx2,fma")]
-fn int8_accumulate_avx2<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, x: &[i16; I], acc: &mut [i32]) {
-    crate::int8::kernels::accumulate_body::<I, O, true>(l, x, acc);
+fn int8_accumulate_avx2<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
+    crate::int8::kernels::accumulate_body::<I, O, X, true>(l, x, acc);
 }
 
 #[cfg(tmf_dispatch)]
@@ -370,7 +370,7 @@ mod tests {
         let x: [i16; DIM] = core::array::from_fn(|i| if i % 5 == 0 { i16::MIN + i as i16 } else { next() as i16 * 200 });
         let (mut got, mut want) = ([0i32; DIM + 3], [0i32; DIM + 3]);
         avx2.int8_accumulate(&l, &x, &mut got);
-        crate::int8::kernels::accumulate_body::<DIM, { DIM + 3 }, false>(&l, &x, &mut want);
+        crate::int8::kernels::accumulate_body::<DIM, { DIM + 3 }, i16, false>(&l, &x, &mut want);
         assert_eq!(got, want, "accumulate");
 
         let q: [i8; DIM] = core::array::from_fn(|_| next());

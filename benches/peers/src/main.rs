@@ -10,7 +10,9 @@
 //! - `run ENGINE N`: N single-frame inferences over the golden inputs in order (case
 //!   `i mod cases`); prints the N wall-clock times in nanoseconds on one line;
 //! - `outputs ENGINE`: prints the 11 raw head outputs (translation 3, rotation 4, pointing 4)
-//!   of every case on one line, so the driver can check that all engines run the same model.
+//!   of every case on one line, so the driver can check that all engines run the same model;
+//! - `kernels`: prints the crate's kernel tier (`tmf_nostd::dispatch::kernel_tier`: the run-time
+//!   selection of a default build, `TMF_KERNELS` to force one).
 //!
 //! Every engine is single-threaded: the crate by construction, tract by its default
 //! executor (`Executor::SingleThread`; the multithreaded one is behind a feature not enabled
@@ -238,8 +240,9 @@ fn serve() -> Result<()> {
                 }
                 writeln!(out, "{}", vals.join(" "))?;
             }
+            ["kernels"] => writeln!(out, "{}", tmf_nostd::dispatch::kernel_tier().name())?,
             [] => continue,
-            _ => bail!("bad command `{line}` (expected `run ENGINE N` or `outputs ENGINE`)"),
+            _ => bail!("bad command `{line}` (expected `run ENGINE N`, `outputs ENGINE` or `kernels`)"),
         }
         out.flush()?;
     }

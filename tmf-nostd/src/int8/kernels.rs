@@ -71,27 +71,27 @@ fn dot<const I: usize>(x: &super::dsp::Paired<I>, w: &[i8; I]) -> i32 {
 /// scalar cores such as the Cortex-M7 the block walks the inputs once with [`CHANNEL_BLOCK`]
 /// accumulators in registers (each input loaded once per block). Integer sums are exact, so
 /// both orders give the same bits.
-#[inline]
+#[inline(always)]
 pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
-    // Widened once per call: both loop forms read `i16` inputs.
-    let x: [i16; I] = x.map(Into::into);
     // On Armv7E-M the DSP kernel reads the inputs in SMLAD's pair order.
     #[cfg(tmf_arm_dsp)]
-    return accumulate_with(l, &super::dsp::pair_inputs(&x), acc, block, dot);
+    return accumulate_with(l, &super::dsp::pair_inputs(&x.map(Into::into)), acc, block, dot);
     #[cfg(tmf_dispatch)]
     if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_accumulate(l, &x, acc);
+        return avx2.int8_accumulate(l, x, acc);
     }
     #[cfg(not(tmf_arm_dsp))]
-    accumulate_body::<I, O, FOLD>(l, &x, acc);
+    accumulate_body::<I, O, X, FOLD>(l, x, acc);
 }
 
-/// [`accumulate`] on widened inputs, its dot products as [`dot`]`::<FOLD>` (inlined into each
-/// tier's entry point).
+/// [`accumulate`] with its dot products as [`dot`]`::<FOLD>` (inlined into each tier's entry
+/// point).
 #[cfg(not(tmf_arm_dsp))]
 #[inline(always)]
-pub(crate) fn accumulate_body<const I: usize, const O: usize, const FOLD: bool>(l: &QLinear<'_, I, O>, x: &[i16; I], acc: &mut [i32]) {
-    accumulate_with(l, x, acc, block::<I, FOLD>, dot::<I, FOLD>);
+pub(crate) fn accumulate_body<const I: usize, const O: usize, X: Copy + Into<i16>, const FOLD: bool>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
+    // Widened once per call: both loop forms read `i16` inputs.
+    let x: [i16; I] = x.map(Into::into);
+    accumulate_with(l, &x, acc, block::<I, FOLD>, dot::<I, FOLD>);
 }
 
 /// The loop of [`accumulate`] over blocks of [`CHANNEL_BLOCK`] outputs, for the inputs `x` as
