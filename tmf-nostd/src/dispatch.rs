@@ -273,7 +273,7 @@ fn int8_attention_context_avx2(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; M
 #[cfg(tmf_dispatch)]
 #[target_feature(enable = "avx2,fma")]
 fn int8_softmax_avx2(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    crate::int8::kernels::softmax_body(exp2, m, s, scores);
+    crate::int8::kernels::softmax_portable(exp2, m, s, scores);
 }
 
 #[cfg(tmf_dispatch)]
@@ -384,7 +384,7 @@ mod tests {
             assert_eq!(s1, s2, "scores, n = {n}");
             for (r1, r2) in s1.iter_mut().zip(s2.iter_mut()) {
                 avx2.int8_softmax(&exp2, 1 << 30, 40, &mut r1[..n]);
-                crate::int8::kernels::softmax_body(&exp2, 1 << 30, 40, &mut r2[..n]);
+                crate::int8::kernels::softmax_portable(&exp2, 1 << 30, 40, &mut r2[..n]);
             }
             assert_eq!(s1, s2, "softmax, n = {n}");
             assert_eq!(avx2.int8_attention_context(&s1, &v, n), crate::int8::kernels::attention_context_body(&s2, &v, n), "context, n = {n}");

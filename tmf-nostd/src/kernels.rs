@@ -48,7 +48,8 @@ pub fn linear<const I: usize, const O: usize>(l: &Linear<'_, I, O>, x: &[f32; I]
 /// (the `[in, out]` layout makes each tile row contiguous) and the `R × TILE` sums are
 /// independent chains. The order of operations per output is the plain loop's, so the bits are
 /// the same for any `R` and `TILE`.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_rows<const I: usize, const O: usize, const R: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
     #[cfg(tmf_dispatch)]
     if let Some(avx2) = crate::dispatch::Avx2::detected() {
@@ -120,7 +121,8 @@ pub fn layer_norm(n: &Norm<'_>, eps: f32, x: &[f32; DIM], y: &mut [f32; DIM]) {
 /// LayerNorm over `R` tokens at once, each exactly as [`layer_norm`]: the mean and the
 /// variance are sums in increasing index order per token, interleaved across the `R` tokens
 /// so their serial chains of additions run side by side.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn layer_norm_rows<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32; DIM]; R], y: &mut [[f32; DIM]; R]) {
     #[cfg(tmf_dispatch)]
     if let Some(avx2) = crate::dispatch::Avx2::detected() {
@@ -164,7 +166,8 @@ pub(crate) fn layer_norm_body<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32;
 /// bits as the call on each element: `tests/expf.rs` checks all 2^32 inputs. Scalar cores
 /// call `libm::erff` on each element: there the extra pass cost more instructions and more
 /// input-dependence than it saved (Cortex-M7, `tmf-fw/README.md`).
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn gelu(x: &mut [f32]) {
     #[cfg(tmf_dispatch)]
     if let Some(avx2) = crate::dispatch::Avx2::detected() {
@@ -228,7 +231,8 @@ fn erf_first_interval(u: f32) -> f32 {
 /// no dependency between elements (they vectorise), and each row's sum runs in increasing
 /// index order. The rows are interleaved so that their `R` sums, each a serial chain of
 /// additions, run side by side.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn softmax_rows<const R: usize>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize) {
     #[cfg(tmf_dispatch)]
     if let Some(avx2) = crate::dispatch::Avx2::detected() {
@@ -424,7 +428,8 @@ pub fn store_key_column<T: Copy>(kt: &mut [[T; MAX_TOKENS]; DIM], token: usize, 
 /// token, bit for bit. [`TILE`] tokens at a time for all `R` queries, in local accumulators
 /// (registers): each key row is loaded once for the `R` queries and the `R × TILE` sums are
 /// independent chains. `kt_head` is the head's `HEAD_DIM` rows of the transposed key table.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn attention_scores_rows<const R: usize>(
     q: &[[f32; HEAD_DIM]; R],
     kt_head: &[[f32; MAX_TOKENS]; HEAD_DIM],
@@ -483,7 +488,8 @@ pub(crate) fn attention_scores_tiled<const R: usize, const T: usize>(
 /// Attention contexts of `R` queries for one head: `Σ_j p[r][j] v_j[head]` over the first `n`
 /// tokens, `j` increasing, summed in local arrays (registers); each value row is loaded once
 /// for the `R` queries and their `R` sums are independent chains.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn attention_context_rows<const R: usize>(p: &[[f32; MAX_TOKENS]; R], n: usize, v: &[[f32; DIM]], head: usize) -> [[f32; HEAD_DIM]; R] {
     #[cfg(tmf_dispatch)]
     if let Some(avx2) = crate::dispatch::Avx2::detected() {

@@ -71,7 +71,7 @@ fn dot<const I: usize>(x: &super::dsp::Paired<I>, w: &[i8; I]) -> i32 {
 /// scalar cores such as the Cortex-M7 the block walks the inputs once with [`CHANNEL_BLOCK`]
 /// accumulators in registers (each input loaded once per block). Integer sums are exact, so
 /// both orders give the same bits.
-#[inline(always)]
+#[inline]
 pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
     // On Armv7E-M the DSP kernel reads the inputs in SMLAD's pair order.
     #[cfg(tmf_arm_dsp)]
@@ -187,7 +187,8 @@ fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x
 }
 
 /// `y = sat8(requant(x W + b))`.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_i8<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O>, x: &[i8; I], acc: &mut [i32], y: &mut [i8; O]) {
     #[cfg(tmf_avx512)]
     if super::avx512::handles(I, O) {
@@ -223,7 +224,8 @@ impl<'l, 'a, const I: usize> Embedding<'l, 'a, I> {
 }
 
 /// `y = sat16(requant(x W + b) + add)`: a token embedding (`add` = positional + modality).
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_embed<const I: usize>(l: &Embedding<'_, '_, I>, x: &[i16; I], acc: &mut [i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
     let Embedding(l) = l;
     #[cfg(tmf_avx512)]
@@ -245,7 +247,8 @@ fn out_embed<const I: usize>(l: &QLinear<'_, I, DIM>, acc: &[i32], add: &[i16; D
 }
 
 /// `x = sat16(x + requant(h W + b))`: a sublayer joining the residual stream.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_residual<const I: usize>(l: &PreparedLinear<'_, '_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
     #[cfg(tmf_avx512)]
     if super::avx512::handles(I, DIM) {
@@ -264,7 +267,8 @@ fn out_residual<const I: usize>(l: &QLinear<'_, I, DIM>, acc: &[i32], x: &mut [i
 }
 
 /// `y = sat32(requant(h W + b))`: a head output in Q16 fixed point.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_q16<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
     accumulate(l.l, h, acc);
     for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
@@ -361,7 +365,8 @@ pub const SCORE_TILE: usize = 4;
 /// Raw attention scores of one query against the first `n` tokens, every head at once:
 /// `s[h][j] = Σ_{d ∈ head h} q_d · kt[d][j]` (exact: |s| ≤ 16 · 2^14). [`SCORE_TILE`] tokens
 /// at a time in local sums, each key row loaded once; tokens past the last whole tile one by one.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
     #[cfg(tmf_avx512)]
     return super::avx512::attention_scores(q, kt, n, s);
@@ -441,7 +446,8 @@ pub(crate) fn attention_scores_body(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM],
 /// tokens (`h(d)` the head of column `d`), head by head, the head's sums in registers. i32 is
 /// exact: P_j ≥ 0 and Σ_j P_j ≤ 2^15 + tokens/2 (each P_j is e_j·⌊2^46/Σe⌋/2^31 rounded), so
 /// |c_d| ≤ 128 · (2^15 + 65) < 2^23.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], sums: &ValueSums, n: usize) -> [i32; DIM] {
     #[cfg(tmf_avx512)]
     return super::avx512::attention_context(p, v, n);
@@ -521,7 +527,8 @@ pub fn gelu_portable(table: &[i8; GELU_TABLE], x: &mut [i8]) {
 
 
 /// Integer LayerNorm of one residual token (`docs/int8-spec.md` §6).
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn layer_norm(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
     #[cfg(tmf_dispatch)]
     if let Some(avx2) = crate::dispatch::Avx2::detected() {
@@ -589,7 +596,8 @@ const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
 
 /// Integer softmax in place over `scores[..n]` (`docs/int8-spec.md` §7): raw `q·k` dot
 /// products in, Q15 probabilities out.
-#[inline]
+#[cfg_attr(target_arch = "x86_64", inline(never))]
+#[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
     #[cfg(tmf_avx512)]
     return super::avx512::softmax(exp2, m, s, scores);
@@ -602,14 +610,13 @@ pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
 }
 
 /// The portable form of [`softmax`] (the definition the AVX-512 form is tested against).
-#[inline]
+///
+/// Inlined always where the run-time AVX2 tier (`crate::dispatch`) compiles it a second time;
+/// elsewhere a hint, as the other kernels (on the Cortex-M7 a forced inline here cost 2 M
+/// instructions per fusion inference).
+#[cfg_attr(tmf_dispatch, inline(always))]
+#[cfg_attr(not(tmf_dispatch), inline)]
 pub fn softmax_portable(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    softmax_body(exp2, m, s, scores);
-}
-
-/// The body of [`softmax_portable`] (inlined into each tier's entry point).
-#[inline(always)]
-pub(crate) fn softmax_body(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
     let max = scores.iter().fold(i32::MIN, |a, &v| a.max(v)) as i64;
     let mut sum = 0u32;
     for v in scores.iter_mut() {
