@@ -22,8 +22,8 @@
 //!
 //! **Why `unsafe` is allowed here (and only here on this target).** Calling a
 //! `#[target_feature]` function from code compiled without the feature is `unsafe`: the CPU
-//! must have it. The only way to call one is through an [`Avx2`] token, which only
-//! [`Avx2::detected`] creates, after the CPU reported AVX2 and FMA; each `unsafe` call rests
+//! must have it. The only way to call one is through an `Avx2` token, which only
+//! `Avx2::detected` creates, after the CPU reported AVX2 and FMA; each `unsafe` call rests
 //! on that.
 
 #![allow(unsafe_code)]
@@ -170,11 +170,18 @@ impl Avx2 {
         unsafe { gelu_avx2(x) }
     }
 
-    /// [`crate::int8::kernels::accumulate`]'s sums for AVX2 (each output one `vpmaddwd` chain).
+    /// An int8 linear layer for AVX2: [`crate::int8::kernels::accumulate`]'s sums (each output
+    /// one `vpmaddwd` chain), then `out`, the layer's requantising output step, on them.
     #[inline]
-    pub(crate) fn int8_accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(self, l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
+    pub(crate) fn int8_linear<const I: usize, const O: usize, X: Copy + Into<i16>, F: FnOnce(&[i32])>(
+        self,
+        l: &QLinear<'_, I, O>,
+        x: &[X; I],
+        acc: &mut [i32],
+        out: F,
+    ) {
         // SAFETY: as for `linear_rows`.
-        unsafe { int8_accumulate_avx2(l, x, acc) }
+        unsafe { int8_linear_avx2(l, x, acc, out) }
     }
 
     /// [`crate::int8::kernels::attention_scores_portable`] for AVX2.
@@ -254,8 +261,9 @@ fn gelu_avx2(x: &mut [f32]) {
 
 #[cfg(tmf_dispatch)]
 #[target_feature(enable = "avx2,fma")]
-fn int8_accumulate_avx2<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32]) {
+fn int8_linear_avx2<const I: usize, const O: usize, X: Copy + Into<i16>, F: FnOnce(&[i32])>(l: &QLinear<'_, I, O>, x: &[X; I], acc: &mut [i32], out: F) {
     crate::int8::kernels::accumulate_body::<I, O, X, true>(l, x, acc);
+    out(acc);
 }
 
 #[cfg(tmf_dispatch)]
@@ -369,9 +377,11 @@ mod tests {
         // Extreme inputs as well: the i16 range the residual stream uses.
         let x: [i16; DIM] = core::array::from_fn(|i| if i % 5 == 0 { i16::MIN + i as i16 } else { next() as i16 * 200 });
         let (mut got, mut want) = ([0i32; DIM + 3], [0i32; DIM + 3]);
-        avx2.int8_accumulate(&l, &x, &mut got);
+        let mut seen = [0i32; DIM + 3];
+        avx2.int8_linear(&l, &x, &mut got, |acc| seen.copy_from_slice(acc));
         crate::int8::kernels::accumulate_body::<DIM, { DIM + 3 }, i16, false>(&l, &x, &mut want);
         assert_eq!(got, want, "accumulate");
+        assert_eq!(seen, want, "the output step sees the sums");
 
         let q: [i8; DIM] = core::array::from_fn(|_| next());
         let kt: [[i8; MAX_TOKENS]; DIM] = core::array::from_fn(|_| core::array::from_fn(|_| next()));

@@ -345,7 +345,7 @@ pub fn expf(x: f32) -> f32 {
     expf_with::<VECTOR_TRUNC>(x)
 }
 
-/// [`expf`] with the truncation chosen by `MAGIC` ([`trunc_i32`]): the same bits either way
+/// [`expf`] with the truncation chosen by `MAGIC` (`trunc_i32`): the same bits either way
 /// (`tests/expf.rs` checks both forms on all 2^32 inputs).
 #[inline(always)]
 pub fn expf_with<const MAGIC: bool>(x: f32) -> f32 {

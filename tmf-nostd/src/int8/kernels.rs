@@ -76,10 +76,6 @@ pub fn accumulate<const I: usize, const O: usize, X: Copy + Into<i16>>(l: &QLine
     // On Armv7E-M the DSP kernel reads the inputs in SMLAD's pair order.
     #[cfg(tmf_arm_dsp)]
     return accumulate_with(l, &super::dsp::pair_inputs(&x.map(Into::into)), acc, block, dot);
-    #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_accumulate(l, x, acc);
-    }
     #[cfg(not(tmf_arm_dsp))]
     accumulate_body::<I, O, X, FOLD>(l, x, acc);
 }
@@ -194,6 +190,10 @@ pub fn linear_i8<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O
     if super::avx512::handles(I, O) {
         return super::avx512::linear(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::I8(y));
     }
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.int8_linear(l.l, x, acc, |acc| out_i8(l.l, acc, y));
+    }
     accumulate(l.l, x, acc);
     out_i8(l.l, acc, y);
 }
@@ -234,6 +234,10 @@ pub fn linear_embed<const I: usize>(l: &Embedding<'_, '_, I>, x: &[i16; I], acc:
         *y = *add;
         return super::avx512::linear_i16(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::Residual(y));
     }
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.int8_linear(l.l, x, acc, |acc| out_embed(l.l, acc, add, y));
+    }
     accumulate(l.l, x, acc);
     out_embed(l.l, acc, add, y);
 }
@@ -254,6 +258,10 @@ pub fn linear_residual<const I: usize>(l: &PreparedLinear<'_, '_, I, DIM>, h: &[
     if super::avx512::handles(I, DIM) {
         return super::avx512::linear(l.l.w, &l.offset, l.l.rq, h, super::avx512::Out::Residual(x));
     }
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.int8_linear(l.l, h, acc, |acc| out_residual(l.l, acc, x));
+    }
     accumulate(l.l, h, acc);
     out_residual(l.l, acc, x);
 }
@@ -270,8 +278,18 @@ fn out_residual<const I: usize>(l: &QLinear<'_, I, DIM>, acc: &[i32], x: &mut [i
 #[cfg_attr(target_arch = "x86_64", inline(never))]
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_q16<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
+    #[cfg(tmf_dispatch)]
+    if let Some(avx2) = crate::dispatch::Avx2::detected() {
+        return avx2.int8_linear(l.l, h, acc, |acc| out_q16(l.l, acc, y));
+    }
     accumulate(l.l, h, acc);
-    for (yo, v) in y.iter_mut().zip(rq_out(l.l, acc)) {
+    out_q16(l.l, acc, y);
+}
+
+/// [`linear_q16`]'s output step from the accumulators.
+#[inline(always)]
+fn out_q16<const I: usize, const O: usize>(l: &QLinear<'_, I, O>, acc: &[i32], y: &mut [i32; O]) {
+    for (yo, v) in y.iter_mut().zip(rq_out(l, acc)) {
         *yo = v.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
     }
 }
