@@ -8,6 +8,16 @@ use tmf_host::fixtures::{self, Provenance, Tier1, Tier2};
 use tmf_host::report::{modality_name, EstimateJson};
 use tmf_nostd::{Frame, Int8Model, Int8RunState, Model, RunState};
 
+
+/// `println!` that hands a failed write back as an error instead of panicking, so that a closed
+/// stdout (`tmf info … | head -1`) ends the command quietly (see `main`).
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*).map_err(anyhow::Error::from)?
+    }};
+}
+
 #[derive(Parser)]
 #[command(name = "tmf", version, about = "TMF-Net: multi-modal spacecraft pose estimation")]
 struct Cli {
@@ -313,13 +323,13 @@ fn convert(a: &ConvertArgs) -> anyhow::Result<()> {
                 .iter()
                 .map(|m| format!("{:?}: raw {:.5}, t {:.4} m, q {:.3} deg", m.method, m.held_out.raw_mean_max_abs, m.held_out.translation_mean_m, m.held_out.rotation_mean_deg))
                 .collect();
-            println!("calibration on {} frames, {} held out; {}; kept {:?}", report.calibration_frames, report.held_out_frames, summary.join("; "), report.chosen);
+            outln!("calibration on {} frames, {} held out; {}; kept {:?}", report.calibration_frames, report.held_out_frames, summary.join("; "), report.chosen);
             blob
         }
         _ => tmf_host::convert::safetensors_to_blob(&st).with_context(|| format!("converting {}", a.safetensors.display()))?,
     };
     std::fs::write(&a.out, &blob).with_context(|| format!("cannot write {}", a.out.display()))?;
-    println!("wrote {} ({} bytes, sha256 {})", a.out.display(), blob.len(), fixtures::sha256_hex(&blob));
+    outln!("wrote {} ({} bytes, sha256 {})", a.out.display(), blob.len(), fixtures::sha256_hex(&blob));
     Ok(())
 }
 
@@ -334,14 +344,14 @@ fn infer(a: &InferArgs) -> anyhow::Result<()> {
     if let Ok(m8) = Int8Model::new_checked(raw.as_bytes()) {
         let mut state = Box::new(Int8RunState::new());
         let est = m8.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m });
-        println!("{}", serde_json::to_string_pretty(&EstimateJson::new(&est, m8.modalities()))?);
+        outln!("{}", serde_json::to_string_pretty(&EstimateJson::new(&est, m8.modalities()))?);
         return Ok(());
     }
     let blob = load(&a.weights)?;
     let model = model(&blob)?;
     let mut state = Box::new(RunState::new());
     let est = model.infer(&mut state, &Frame { visible: &visible, thermal: &thermal, range_m });
-    println!("{}", serde_json::to_string_pretty(&EstimateJson::new(&est, model.modalities()))?);
+    outln!("{}", serde_json::to_string_pretty(&EstimateJson::new(&est, model.modalities()))?);
     Ok(())
 }
 
@@ -353,7 +363,7 @@ fn infer_pipeline(a: &InferArgs, pose: &Path) -> anyhow::Result<()> {
     let pipeline = tmf_host::engines::PipelineEngine::open(&a.weights, pose)?;
     let e = pipeline.estimate(&tmf_nostd::pipeline::SensorFrame { visible: &visible, thermal: &thermal, range_m });
     let json = tmf_host::report::PipelineJson::new(&e, pipeline.modalities());
-    println!("{}", serde_json::to_string_pretty(&json)?);
+    outln!("{}", serde_json::to_string_pretty(&json)?);
     Ok(())
 }
 
@@ -363,7 +373,7 @@ fn crop_shards(a: &CropShardsArgs) -> anyhow::Result<()> {
     let bar = indicatif::ProgressBar::new(a.frames);
     let n = tmf_host::crop_shards::write(&sim, a.seed, a.frames, a.frames_per_shard, &jitter, &a.out, &bar)?;
     bar.finish_and_clear();
-    println!("tmf crop-shards: {n} crops cut by the flight crate's crop -> {}", a.out.display());
+    outln!("tmf crop-shards: {n} crops cut by the flight crate's crop -> {}", a.out.display());
     Ok(())
 }
 
@@ -383,14 +393,14 @@ fn int8_eval(a: &Int8EvalArgs) -> anyhow::Result<()> {
             }
         }
     }
-    println!("{}", serde_json::to_string_pretty(&v)?);
+    outln!("{}", serde_json::to_string_pretty(&v)?);
     Ok(())
 }
 
 fn info(weights: &Path, pose: Option<&Path>) -> anyhow::Result<()> {
     let locator = describe(weights)?;
     let Some(pose) = pose else {
-        println!("{}", serde_json::to_string_pretty(&locator)?);
+        outln!("{}", serde_json::to_string_pretty(&locator)?);
         return Ok(());
     };
     let crop = describe(pose)?;
@@ -417,7 +427,7 @@ fn info(weights: &Path, pose: Option<&Path>) -> anyhow::Result<()> {
             "macs_per_frame_without_range": n(&locator, "macs") + n(&crop, "macs"),
         },
     });
-    println!("{}", serde_json::to_string_pretty(&out)?);
+    outln!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
 }
 
@@ -481,7 +491,7 @@ fn golden(a: &GoldenArgs) -> anyhow::Result<()> {
     let model = model(&blob)?;
     let tier1 = Tier1::read(&a.tier1)?;
     let errors = fixtures::tier1_errors(&model, &tier1)?;
-    println!("tier 1: {} cases, max |crate - PyTorch(f64)|: {}", tier1.cases.len(), serde_json::to_string(&errors)?);
+    outln!("tier 1: {} cases, max |crate - PyTorch(f64)|: {}", tier1.cases.len(), serde_json::to_string(&errors)?);
     if errors.max() > fixtures::TIER1_TOLERANCE {
         bail!("tier 1 fails: {} > {}", errors.max(), fixtures::TIER1_TOLERANCE);
     }
@@ -494,7 +504,7 @@ fn golden_crop(a: &GoldenArgs) -> anyhow::Result<()> {
     let model = tmf_nostd::CropModel::new_checked(blob.as_bytes()).map_err(|e| anyhow!("weights {}: {e}", a.weights.display()))?;
     let tier1 = fixtures::CropTier1::read(&a.tier1)?;
     let error = fixtures::crop_tier1_error(&model, &tier1)?;
-    println!("tier 1 (crop pose network): {} cases, max |crate - PyTorch(f64)| (keypoints; tie-break probabilities; depth): {error:.3e}", tier1.cases.len());
+    outln!("tier 1 (crop pose network): {} cases, max |crate - PyTorch(f64)| (keypoints; tie-break probabilities; depth): {error:.3e}", tier1.cases.len());
     if let Some((case, e, bounds)) = fixtures::crop_tier1_failures(&model, &tier1)?.first() {
         bail!("tier 1 fails: case {case}: errors (keypoints, tie-break, depth) {e:?}, bounds {bounds:?}");
     }
@@ -519,7 +529,7 @@ fn tier2(
         };
         let frozen = freeze(provenance);
         std::fs::write(out, serde_json::to_string_pretty(&frozen)? + "\n").with_context(|| format!("cannot write {}", out.display()))?;
-        println!("tier 2: froze {} cases into {}", frozen.cases.len(), out.display());
+        outln!("tier 2: froze {} cases into {}", frozen.cases.len(), out.display());
     }
     if let Some(path) = &a.tier2 {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -528,7 +538,7 @@ fn tier2(
         if !bad.is_empty() {
             bail!("tier 2 fails on {} cases: {}", bad.len(), bad.join(", "));
         }
-        println!("tier 2: {} cases bit-exact", frozen.cases.len());
+        outln!("tier 2: {} cases bit-exact", frozen.cases.len());
     }
     Ok(())
 }
@@ -544,8 +554,8 @@ fn eval(a: &EvalArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let results = eval::evaluate(&engines, &pipelines, &opt)?;
     let table = eval::write(&results, &opt, &a.out)?;
-    println!("{table}");
-    println!(
+    outln!("{table}");
+    outln!(
         "wrote {0}/table1.md, {0}/eval.json, {0}/fig3_translation.png, {0}/fig3_rotation.png in {1:.1} s",
         a.out.display(),
         t0.elapsed().as_secs_f64()
@@ -575,8 +585,8 @@ fn track_eval(a: &TrackEvalArgs) -> anyhow::Result<()> {
     track_eval::write(&results, &views, a.rate_hz, &a.out)?;
     let table = track_eval::table(&results);
     std::fs::write(a.out.join("track.md"), &table).context("cannot write track.md")?;
-    println!("{table}");
-    println!("wrote {0}/track.json, {0}/track.md, {0}/track.png in {1:.1} s", a.out.display(), t0.elapsed().as_secs_f64());
+    outln!("{table}");
+    outln!("wrote {0}/track.json, {0}/track.md, {0}/track.png in {1:.1} s", a.out.display(), t0.elapsed().as_secs_f64());
     Ok(())
 }
 
@@ -586,7 +596,7 @@ fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let path = a.out.join("faults.json");
     std::fs::write(&path, serde_json::to_string_pretty(&c)? + "\n")?;
-    println!("{} flips, {} detected ({:.4} %) by verdict {:?} -> {}", c.flips, c.detected, 100.0 * c.detection_rate, c.by_verdict, path.display());
+    outln!("{} flips, {} detected ({:.4} %) by verdict {:?} -> {}", c.flips, c.detected, 100.0 * c.detection_rate, c.by_verdict, path.display());
     if a.impact_flips > 0 {
         if a.impact_frames == 0 {
             bail!("--impact-frames must be at least 1");
@@ -595,14 +605,14 @@ fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
         std::fs::write(a.out.join("impact.json"), serde_json::to_string_pretty(&imp)? + "\n")?;
         let name = a.weights.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         tmf_host::faults::plot_impact(&imp, &a.out.join("impact.png"), &format!("Undetected single-bit flips (scrubbing off): {name}"))?;
-        println!("| class | bytes | flips | median |Δt̂| m | p90 |Δt̂| m | max m | t moved > 0.1 m | q turned > 1° | invalid | rejected by loader |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        outln!("| class | bytes | flips | median |Δt̂| m | p90 |Δt̂| m | max m | t moved > 0.1 m | q turned > 1° | invalid | rejected by loader |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for c in &imp.classes {
-            println!(
+            outln!(
                 "| {} | {} | {} | {:.1e} | {:.1e} | {:.1e} | {} | {} | {} | {} |",
                 c.class, c.bytes, c.flips, c.median_dt_m, c.p90_dt_m, c.max_dt_m, c.harmful, c.harmful_rot, c.invalid, c.rejected_by_loader
             );
         }
-        println!("wrote {0}/impact.json, {0}/impact.png", a.out.display());
+        outln!("wrote {0}/impact.json, {0}/impact.png", a.out.display());
     }
     Ok(())
 }
@@ -619,7 +629,7 @@ fn report_json(value: &serde_json::Value, out: Option<&Path>) -> anyhow::Result<
     if let Some(out) = out {
         std::fs::write(out, text.clone() + "\n").with_context(|| format!("cannot write {}", out.display()))?;
     }
-    println!("{text}");
+    outln!("{text}");
     Ok(())
 }
 
@@ -648,7 +658,7 @@ fn guard_eval(a: &GuardEvalArgs) -> anyhow::Result<()> {
         .or_else(|f32_err| Engine::load("fusion", "int8", &a.weights).map_err(|i8_err| anyhow::anyhow!("{f32_err} (as int8: {i8_err})")))?;
     let r = tmf_host::guard_eval::guard_eval(&engine, &guard, a.seed, a.frames, &a.out)?;
     print!("{}", tmf_host::guard_eval::markdown(&r));
-    println!("wrote {0}/guard.json, {0}/guard.md, {0}/guard.png", a.out.display());
+    outln!("wrote {0}/guard.json, {0}/guard.md, {0}/guard.png", a.out.display());
     Ok(())
 }
 
@@ -675,7 +685,7 @@ fn saliency(a: &SaliencyArgs) -> anyhow::Result<()> {
         let png = a.out.join(format!("fig2_case_{name}.png"));
         panels(&png, &f.visible, &f.thermal, &r)?;
         let [cls, vis, tir, rng] = shares(&r);
-        println!("case {name}: frame {index}, rollout share visible {vis:.3} thermal {tir:.3} range {rng:.3} cls {cls:.3} -> {}", png.display());
+        outln!("case {name}: frame {index}, rollout share visible {vis:.3} thermal {tir:.3} range {rng:.3} cls {cls:.3} -> {}", png.display());
         report.insert(name.into(), serde_json::json!({"frame": index, "share_cls": cls, "share_visible": vis, "share_thermal": tir, "share_range": rng}));
     }
     std::fs::write(a.out.join("saliency.json"), serde_json::to_string_pretty(&report)? + "\n")?;
@@ -711,6 +721,11 @@ fn main() {
         Command::TrackEval(a) => track_eval(a),
     };
     if let Err(e) = result {
+        // A reader that stopped reading (`| head`) is not a failure of the command: stop quietly,
+        // as the Unix tools do.
+        if e.chain().any(|c| c.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)) {
+            return;
+        }
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }

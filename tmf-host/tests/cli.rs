@@ -227,3 +227,21 @@ fn info_describes_a_pipeline_pair() {
     assert_eq!(j["pipeline"]["run_state_bytes"].as_u64(), Some(tmf_nostd::pipeline::Int8PipelineState::BYTES as u64));
     fails_with(&["info", "--weights", &locator8, "--pose", &pose], "precision");
 }
+
+/// A reader that closes its end before `tmf` writes (`tmf info … | head -0`) ends the command
+/// quietly with success: no panic on the broken pipe, no error message.
+#[test]
+fn a_closed_stdout_ends_the_command_quietly() {
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tmf"))
+        .args(["info", "--weights", &blob("fusion")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Close the read end at once: the blob is read and checked before anything is written.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "exit {:?}, stderr: {}", out.status, stderr(&out));
+    assert!(stderr(&out).is_empty(), "stderr: {}", stderr(&out));
+}
