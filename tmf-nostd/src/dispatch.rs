@@ -287,7 +287,7 @@ fn int8_softmax_avx2(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32
 #[cfg(tmf_dispatch)]
 #[target_feature(enable = "avx2,fma")]
 fn int8_layer_norm_avx2(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
-    crate::int8::kernels::layer_norm_body(n, x, y);
+    crate::int8::kernels::layer_norm_body::<true>(n, x, y);
 }
 
 #[cfg(all(test, tmf_dispatch))]

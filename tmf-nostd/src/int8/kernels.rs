@@ -552,12 +552,13 @@ pub fn layer_norm(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
     if let Some(avx2) = crate::dispatch::Avx2::detected() {
         return avx2.int8_layer_norm(n, x, y);
     }
-    layer_norm_body(n, x, y);
+    layer_norm_body::<{ cfg!(target_pointer_width = "32") }>(n, x, y);
 }
 
-/// The body of [`layer_norm`] (inlined into each tier's entry point).
+/// The body of [`layer_norm`], its outputs in 32-bit steps ([`layer_norm_output_32`]) when
+/// `W32` (inlined into each tier's entry point).
 #[inline(always)]
-pub(crate) fn layer_norm_body(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
+pub(crate) fn layer_norm_body<const W32: bool>(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
     let (g, rest) = n.p.split_at(DIM);
     let (b, tail) = rest.split_at(DIM);
     let e = tail.first().copied().unwrap_or(1) as i64;
@@ -573,7 +574,7 @@ pub(crate) fn layer_norm_body(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) 
     // den < 2^23: ⌊V/64⌋ + E < 2^46 (V < 2^51, E < 2^31).
     let r = div_u48(1 << 40, den as u32);
     for (((yo, &xi), &gi), &bi) in y.iter_mut().zip(x.iter()).zip(g.iter()).zip(b.iter()) {
-        *yo = layer_norm_output(dev(xi), r, gi, bi, q);
+        *yo = if W32 { layer_norm_output_32(dev(xi), r, gi, bi, q) } else { layer_norm_output(dev(xi), r, gi, bi, q) };
     }
 }
 
@@ -581,13 +582,8 @@ pub(crate) fn layer_norm_body(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) 
 /// `|d| < 2^22`, `R ≤ 2^40`, `Q ∈ [1, 62]`.
 #[inline(always)]
 fn layer_norm_output(d: i32, r: u64, g: i32, b: i32, q: u32) -> i8 {
-    #[cfg(target_pointer_width = "32")]
-    return layer_norm_output_32(d, r, g, b, q);
-    #[cfg(not(target_pointer_width = "32"))]
-    {
-        let n = round_shift((d as i64).wrapping_mul(r as i64), 24);
-        sat8(round_shift(n.wrapping_mul(g as i64).wrapping_add(b as i64), q))
-    }
+    let n = round_shift((d as i64).wrapping_mul(r as i64), 24);
+    sat8(round_shift(n.wrapping_mul(g as i64).wrapping_add(b as i64), q))
 }
 
 /// [`layer_norm_output`] in 32-bit steps (the Cortex-M7; compiled everywhere so that the host
@@ -597,7 +593,6 @@ fn layer_norm_output(d: i32, r: u64, g: i32, b: i32, q: u32) -> i8 {
 /// - `n = rs(·, 24) = ⌊(⌊· / 2^23⌋ + 1) / 2⌋`, and `⌊· / 2^23⌋` fits i32 because `|n| ≤ 2^20`
 ///   (§6: `|d_i| ≤ √V ≤ 8·D`);
 /// - `n · G + B` exactly in `i64` (`|·| < 2^52`) and `rs(·, Q) = ⌊(⌊· / 2^(Q−1)⌋ + 1) / 2⌋`.
-#[cfg_attr(all(not(target_pointer_width = "32"), not(test)), allow(dead_code))]
 #[inline(always)]
 fn layer_norm_output_32(d: i32, r: u64, g: i32, b: i32, q: u32) -> i8 {
     let (r_lo, r_hi) = (r as u32, (r >> 32) as u32);
