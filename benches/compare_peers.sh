@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Side-by-side latency, one thread each, same model, same inputs:
-# tmf-nostd f32 (and int8 when the crate and its blob have it), ONNX Runtime f32 and int8
+# tmf-nostd f32 and int8 (the default build, which picks its kernels at run time, and the same
+# binary forced to the baseline kernels), ONNX Runtime f32 and int8
 # (quantize_static of the same ONNX, calibrated on the golden inputs), tract f32, PyTorch
 # eager f32. Interleaved rounds; prints medians and ratios to ONNX Runtime f32 and writes
 # out/peers/peers.json (+ peers-detail.json). Method: benches/compare_peers.py.
@@ -27,7 +28,7 @@ while [ $# -gt 0 ]; do
     --model) model=${2:?--model needs auto, shipped or fixture}; shift 2 ;;
     --native) native=yes; shift ;;
     --rounds|--iters|--warmup) py_args+=("$1" "${2:?$1 needs a number}"); shift 2 ;;
-    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
     *) echo "compare_peers.sh: unknown argument $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -51,11 +52,9 @@ fi
 # The golden inputs are model-independent frames (every lighting case and the LRF edge cases).
 inputs=fixtures/tier1/fusion.safetensors
 
-# The crate's int8 row needs both the engine in this tree and the blob (same probe as build.rs).
+# The crate's int8 row needs the int8 blob.
 int8_args=() int8_note=""
-if ! grep -q Int8Model tmf-nostd/src/lib.rs; then
-  int8_note="pending: this tree's tmf-nostd has no int8 engine (Int8Model)"
-elif [ ! -f "$int8" ]; then
+if [ ! -f "$int8" ]; then
   int8_note="pending: $int8 is missing"
 else
   int8_args=(--blob-int8 "$int8")
