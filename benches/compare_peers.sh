@@ -28,7 +28,7 @@ while [ $# -gt 0 ]; do
     --model) model=${2:?--model needs auto, shipped or fixture}; shift 2 ;;
     --native) native=yes; shift ;;
     --rounds|--iters|--warmup) py_args+=("$1" "${2:?$1 needs a number}"); shift 2 ;;
-    -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
     *) echo "compare_peers.sh: unknown argument $1 (try --help)" >&2; exit 2 ;;
   esac
 done
