@@ -269,13 +269,13 @@ fn int8_linear_avx2<const I: usize, const O: usize, X: Copy + Into<i16>, F: FnOn
 #[cfg(tmf_dispatch)]
 #[target_feature(enable = "avx2,fma")]
 fn int8_attention_scores_avx2(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
-    crate::int8::kernels::attention_scores_body(q, kt, n, s);
+    crate::int8::kernels::attention_scores_portable(q, kt, n, s);
 }
 
 #[cfg(tmf_dispatch)]
 #[target_feature(enable = "avx2,fma")]
 fn int8_attention_context_avx2(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
-    crate::int8::kernels::attention_context_body(p, v, n)
+    crate::int8::kernels::attention_context_portable(p, v, n)
 }
 
 #[cfg(tmf_dispatch)]
@@ -307,6 +307,20 @@ mod tests {
         }
     }
 
+    /// The AVX2 token for a kernel test, or `None` on a CPU (or under `TMF_KERNELS`) without the
+    /// tier, where no AVX2 kernel can run and the selected tier must say so.
+    fn avx2_for_test() -> Option<Avx2> {
+        let token = Avx2::detected();
+        assert_eq!(token.is_none(), kernel_tier() < KernelTier::Avx2);
+        token
+    }
+
+    /// Test inputs: the xorshift stream `seed` as `i8`.
+    fn bytes(seed: u64) -> impl FnMut() -> i8 {
+        let mut stream = xorshift(seed);
+        move || stream() as i8
+    }
+
     /// Long-mantissa values in `[-1, 1)` from the xorshift stream.
     fn values<const N: usize>(next: &mut impl FnMut() -> i8) -> [f32; N] {
         core::array::from_fn(|_| (next() as f32 + (next() as f32) / 131.0) / 128.0)
@@ -315,12 +329,8 @@ mod tests {
     /// Each f32 AVX2 kernel gives the bits of the baseline body, on every token count shape.
     #[test]
     fn the_avx2_f32_kernels_give_the_baseline_bits() {
-        let Some(avx2) = Avx2::detected() else {
-            assert!(kernel_tier() < KernelTier::Avx2);
-            return;
-        };
-        let mut stream = xorshift(0x5eed);
-        let mut next = move || stream() as i8;
+        let Some(avx2) = avx2_for_test() else { return };
+        let mut next = bytes(0x5eed);
         let w: [[f32; DIM]; DIM] = core::array::from_fn(|_| values(&mut next));
         let b: [f32; DIM] = values(&mut next);
         let l = Linear { w: &w, b: &b };
@@ -365,12 +375,8 @@ mod tests {
     /// Each int8 AVX2 kernel gives the integers of the baseline body.
     #[test]
     fn the_avx2_int8_kernels_give_the_baseline_integers() {
-        let Some(avx2) = Avx2::detected() else {
-            assert!(kernel_tier() < KernelTier::Avx2);
-            return;
-        };
-        let mut stream = xorshift(0x1e55);
-        let mut next = move || stream() as i8;
+        let Some(avx2) = avx2_for_test() else { return };
+        let mut next = bytes(0x1e55);
         let w: [[i8; DIM]; DIM + 3] = core::array::from_fn(|_| core::array::from_fn(|_| next()));
         let rq: [[i32; DIM + 3]; 3] = core::array::from_fn(|r| core::array::from_fn(|_| if r == 0 { next() as i32 * 1000 } else { 1 }));
         let l = QLinear { w: &w, rq: &rq };
@@ -390,14 +396,14 @@ mod tests {
         for n in [1, 63, 64, 65, MAX_TOKENS] {
             let (mut s1, mut s2) = ([[0i32; MAX_TOKENS]; HEADS], [[0i32; MAX_TOKENS]; HEADS]);
             avx2.int8_attention_scores(&q, &kt, n, &mut s1);
-            crate::int8::kernels::attention_scores_body(&q, &kt, n, &mut s2);
+            crate::int8::kernels::attention_scores_portable(&q, &kt, n, &mut s2);
             assert_eq!(s1, s2, "scores, n = {n}");
             for (r1, r2) in s1.iter_mut().zip(s2.iter_mut()) {
                 avx2.int8_softmax(&exp2, 1 << 30, 40, &mut r1[..n]);
                 crate::int8::kernels::softmax_portable(&exp2, 1 << 30, 40, &mut r2[..n]);
             }
             assert_eq!(s1, s2, "softmax, n = {n}");
-            assert_eq!(avx2.int8_attention_context(&s1, &v, n), crate::int8::kernels::attention_context_body(&s2, &v, n), "context, n = {n}");
+            assert_eq!(avx2.int8_attention_context(&s1, &v, n), crate::int8::kernels::attention_context_portable(&s2, &v, n), "context, n = {n}");
         }
     }
 }

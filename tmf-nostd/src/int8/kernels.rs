@@ -427,14 +427,11 @@ pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; D
 }
 
 /// The portable form of [`attention_scores`] (`kt` as `[DIM, tokens]`).
-#[inline]
+///
+/// Inlined always where the run-time AVX2 tier (`crate::dispatch`) compiles it a second time.
+#[cfg_attr(tmf_dispatch, inline(always))]
+#[cfg_attr(not(tmf_dispatch), inline)]
 pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
-    attention_scores_body(q, kt, n, s);
-}
-
-/// The body of [`attention_scores_portable`] (inlined into each tier's entry point).
-#[inline(always)]
-pub(crate) fn attention_scores_body(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
     let n = n.min(MAX_TOKENS);
     let whole = n / SCORE_TILE;
     for ((sh, qh), kh) in s.iter_mut().zip(q.chunks_exact(HEAD_DIM)).zip(kt.chunks_exact(HEAD_DIM)) {
@@ -502,14 +499,11 @@ impl ValueSums {
 }
 
 /// The portable form of [`attention_context`].
-#[inline]
+///
+/// Inlined always where the run-time AVX2 tier (`crate::dispatch`) compiles it a second time.
+#[cfg_attr(tmf_dispatch, inline(always))]
+#[cfg_attr(not(tmf_dispatch), inline)]
 pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
-    attention_context_body(p, v, n)
-}
-
-/// The body of [`attention_context_portable`] (inlined into each tier's entry point).
-#[inline(always)]
-pub(crate) fn attention_context_body(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
     let mut acc = [0i32; DIM];
     for (head, (ah, ph)) in acc.chunks_exact_mut(HEAD_DIM).zip(p.iter()).enumerate() {
         let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
