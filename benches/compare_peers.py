@@ -178,6 +178,10 @@ def torch_engine(safetensors: Path, cases: list[dict]) -> PyEngine:
     return PyEngine("pytorch", "f32", step)
 
 
+# The crate's run-time kernel tiers, lowest first (`tmf_nostd::dispatch::KernelTier::ALL`).
+KERNEL_TIERS = ["baseline", "avx2", "avx512", "avx512-vnni", "avx512-vbmi"]
+
+
 class RustEngines:
     """The tmf-peers process (crate f32/int8 and tract), driven over its line protocol."""
 
@@ -249,16 +253,18 @@ def main() -> None:
     if a.blob_int8:
         rust_args += ["--blob-int8", str(a.blob_int8)]
     # The default build picks its kernels at run time (`tmf_nostd::dispatch`): its main rows
-    # run the tier it picks here; a second process forced to the baseline tier (what a default
-    # build ran before run-time selection) is added when that is a different tier.
+    # run the tier it picks here; one more process per lower tier, forced by TMF_KERNELS, adds
+    # that tier's rows (what the default build runs on CPUs with fewer features; `baseline` is
+    # what it ran before run-time selection).
     server = RustEngines(a.peers_bin, rust_args)
     int8_onnx = quantise(a.onnx, cases, a.out / (a.onnx.stem + ".ort-int8.onnx"))
     crate = [server.engine(name, f" (default build, {server.kernels} kernels)") for name in server.names if name.startswith("crate-")]
     others = [server.engine(name) for name in server.names if not name.startswith("crate-")]
-    baseline_server = RustEngines(a.peers_bin, rust_args, kernels="baseline") if server.kernels != "baseline" else None
-    if baseline_server:
-        crate += [baseline_server.engine(name, " (default build, baseline kernels forced)")
-                  for name in baseline_server.names if name.startswith("crate-")]
+    lower = KERNEL_TIERS[:KERNEL_TIERS.index(server.kernels)] if server.kernels in KERNEL_TIERS else []
+    forced_servers = [RustEngines(a.peers_bin, rust_args, kernels=tier) for tier in reversed(lower)]
+    for forced in forced_servers:
+        crate += [forced.engine(name, f" (default build, {forced.kernels} kernels forced)")
+                  for name in forced.names if name.startswith("crate-")]
     # The crate built for this CPU (AVX-512 here, as ONNX Runtime picks its kernels at run time):
     # the same bits (tier 2 runs in that build too), wider vectors.
     native_server = RustEngines(a.peers_bin_native, rust_args) if a.peers_bin_native else None
@@ -291,8 +297,8 @@ def main() -> None:
             times[i] += engines[i].run(a.iters, n)
     load_after = os.getloadavg()
     server.close()
-    if baseline_server:
-        baseline_server.close()
+    for forced in forced_servers:
+        forced.close()
     if native_server:
         native_server.close()
 

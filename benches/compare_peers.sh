@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Side-by-side latency, one thread each, same model, same inputs:
 # tmf-nostd f32 and int8 (the default build, which picks its kernels at run time, and the same
-# binary forced to the baseline kernels), ONNX Runtime f32 and int8
+# binary forced to each lower kernel tier this CPU has), ONNX Runtime f32 and int8
 # (quantize_static of the same ONNX, calibrated on the golden inputs), tract f32, PyTorch
 # eager f32. Interleaved rounds; prints medians and ratios to ONNX Runtime f32 and writes
 # out/peers/peers.json (+ peers-detail.json). Method: benches/compare_peers.py.

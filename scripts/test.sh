@@ -25,8 +25,17 @@ cargo test --workspace --locked
 # The default build selects its kernels at run time (tmf-nostd's `dispatch` feature): the
 # golden tiers in release once per kernel tier this CPU has, each forced by TMF_KERNELS (a
 # test fails if the run's tier is not the one named), with the kernel unit tests beside them.
+# This CPU's tiers, highest first (tmf_nostd::dispatch::KernelTier::detected's tests).
+flags=$(grep -m1 '^flags' /proc/cpuinfo || true)
+has() { for f in "$@"; do [[ " $flags " == *" $f "* ]] || return 1; done; }
 tiers=baseline
-if grep -qw avx2 /proc/cpuinfo && grep -qw fma /proc/cpuinfo; then tiers="avx2 baseline"; fi
+if has avx2 fma; then tiers="avx2 $tiers"
+  if has avx512f avx512bw avx512vl; then tiers="avx512 $tiers"
+    if has avx512_vnni; then tiers="avx512-vnni $tiers"
+      if has avx512vbmi; then tiers="avx512-vbmi $tiers"; fi
+    fi
+  fi
+fi
 for tier in $tiers; do
   step "golden tiers, release, kernel tier $tier (TMF_KERNELS=$tier)"
   TMF_KERNELS=$tier cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test int8_crop_conformance --test crop_conformance --test pnp_reference --test crop_model_conformance --test pipeline --test pipeline_reference --test track_conformance

@@ -52,14 +52,14 @@ pub fn linear<const I: usize, const O: usize>(l: &Linear<'_, I, O>, x: &[f32; I]
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_rows<const I: usize, const O: usize, const R: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.linear_rows(l, x, y);
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.linear_rows(l, x, y);
     }
     linear_tiled::<I, O, R, TILE>(l, x, y);
 }
 
 /// [`linear_rows`] with the tile width as a parameter (so tests can check every target's, and
-/// the run-time AVX2 tier, `crate::dispatch`, can compile it with its own).
+/// the run-time tiers, `crate::dispatch`, can compile it with theirs).
 #[inline(always)]
 pub(crate) fn linear_tiled<const I: usize, const O: usize, const R: usize, const T: usize>(l: &Linear<'_, I, O>, x: &[[f32; I]; R], y: &mut [[f32; O]; R]) {
     let tiles = O / T;
@@ -125,8 +125,8 @@ pub fn layer_norm(n: &Norm<'_>, eps: f32, x: &[f32; DIM], y: &mut [f32; DIM]) {
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn layer_norm_rows<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32; DIM]; R], y: &mut [[f32; DIM]; R]) {
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.layer_norm_rows(n, eps, x, y);
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.layer_norm_rows(n, eps, x, y);
     }
     layer_norm_body(n, eps, x, y);
 }
@@ -170,8 +170,8 @@ pub(crate) fn layer_norm_body<const R: usize>(n: &Norm<'_>, eps: f32, x: &[[f32;
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn gelu(x: &mut [f32]) {
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.gelu(x);
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.gelu(x);
     }
     gelu_body(x);
 }
@@ -235,8 +235,8 @@ fn erf_first_interval(u: f32) -> f32 {
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn softmax_rows<const R: usize>(rows: &mut [[f32; MAX_TOKENS]; R], n: usize) {
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.softmax_rows(rows, n);
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.softmax_rows(rows, n);
     }
     softmax_body::<R, VECTOR_TRUNC>(rows, n);
 }
@@ -304,7 +304,7 @@ fn row_max(row: &[f32]) -> f32 {
 /// covers every `t` whose `k` [`expf`] keeps (|x| ≤ 104, so |t| ≤ 151); other values (NaN,
 /// huge) give some integer, never a panic, and `expf` selects its special result for them.
 ///
-/// The form for x86_64 with AVX2 (AVX2 builds and the run-time AVX2 tier): through the
+/// The form for x86_64 with AVX2 (AVX2 builds and the run-time AVX2 and AVX-512 tiers): through the
 /// `1.5 · 2^23` rounding constant and a correction toward zero, all vector-friendly
 /// operations. Rust's saturating `as i32` is lowered lane by lane there (scalar conversions,
 /// NaN and range fix-ups, re-insertion), which made the exponential the softmax's largest
@@ -325,7 +325,7 @@ fn trunc_i32_magic(t: f32) -> i32 {
 }
 
 /// Whether this build's [`expf`] truncates through [`trunc_i32_magic`] (AVX2 builds) or the
-/// cast (elsewhere). The run-time AVX2 tier (`crate::dispatch`) uses the magic form too.
+/// cast (elsewhere). The run-time tiers above the baseline (`crate::dispatch`) use the magic form too.
 const VECTOR_TRUNC: bool = cfg!(all(target_arch = "x86_64", target_feature = "avx2"));
 
 /// The truncation of [`expf_with`]: [`trunc_i32_magic`] or the cast, the same integer for
@@ -438,8 +438,8 @@ pub fn attention_scores_rows<const R: usize>(
     n: usize,
 ) {
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.attention_scores_rows(q, kt_head, scale, rows, n);
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.attention_scores_rows(q, kt_head, scale, rows, n);
     }
     attention_scores_tiled::<R, TILE>(q, kt_head, scale, rows, n);
 }
@@ -492,8 +492,8 @@ pub(crate) fn attention_scores_tiled<const R: usize, const T: usize>(
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn attention_context_rows<const R: usize>(p: &[[f32; MAX_TOKENS]; R], n: usize, v: &[[f32; DIM]], head: usize) -> [[f32; HEAD_DIM]; R] {
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.attention_context_rows(p, n, v, head);
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.attention_context_rows(p, n, v, head);
     }
     attention_context_body(p, n, v, head)
 }

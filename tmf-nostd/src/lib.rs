@@ -22,11 +22,13 @@
 //! - [`Model`], [`RunState`]: the f32 network's stages;
 //! - [`int8`]: the integer-only int8 forward pass ([`Int8Model`], [`Int8RunState`]),
 //!   specified in `docs/int8-spec.md`, sharing the model walk with the f32 path; on x86_64
-//!   builds with AVX-512 VNNI (`cfg(tmf_avx512)`; GELU also needs VBMI, `build.rs`) its kernels have
-//!   explicit-SIMD forms with the same bits (`int8::avx512`), and on `thumbv7em` (the Cortex-M7,
-//!   `cfg(tmf_arm_dsp)`) packed DSP forms (`int8::dsp`);
+//!   with AVX-512 VNNI (builds that enable it, `cfg(tmf_avx512)`, or the run-time tiers that
+//!   have it; GELU also needs VBMI) its kernels have explicit-SIMD forms with the same bits
+//!   (`int8::avx512`), and on `thumbv7em` (the Cortex-M7, `cfg(tmf_arm_dsp)`) packed DSP forms
+//!   (`int8::dsp`);
 //! - [`dispatch`] (feature `dispatch`, x86_64 hosts built for baseline x86-64): the hot kernels
-//!   of both precisions compiled a second time for AVX2, chosen at run time by the CPU.
+//!   of both precisions compiled once per tier (AVX2, AVX-512, AVX-512 VNNI, VBMI), chosen at
+//!   run time by the CPU.
 //!
 //! `int8::avx512`, `int8::dsp` and `dispatch` hold the crate's only `unsafe`.
 //!
@@ -34,9 +36,10 @@
 //! caller's [`RunState`] ([`RunState::BYTES`] bytes).
 #![no_std]
 // `deny`, not `forbid`: three modules allow `unsafe`, each for one kind of build and each
-// saying why in its header: `int8::avx512` (x86_64 AVX-512 builds) and `dispatch` (x86_64
-// host builds with the `dispatch` feature) for the calls into their `#[target_feature]`
-// functions, and `int8::dsp` (`thumbv7em` builds) for its `asm!` blocks. Nothing else may.
+// saying why in its header: `int8::avx512` (x86_64 AVX-512 builds, and host builds with the
+// `dispatch` feature) and `dispatch` (those host builds) for the calls into their
+// `#[target_feature]` functions, and `int8::dsp` (`thumbv7em` builds) for its `asm!` blocks.
+// Nothing else may.
 #![deny(unsafe_code)]
 #![deny(clippy::undocumented_unsafe_blocks)]
 #![deny(missing_docs)]

@@ -1,27 +1,36 @@
 //! AVX-512 forms of the int8 kernels (linear layers, attention scores and context, softmax,
-//! GELU), compiled only under `cfg(tmf_avx512)`: x86_64 builds that enable `avx512f`,
-//! `avx512bw` and `avx512vnni` at compile time (`build.rs`; e.g. `-C target-cpu=native` on
-//! Cascade Lake, Ice Lake, Zen 4 and later). GELU also needs `avx512vbmi`
-//! (`cfg(tmf_avx512_vbmi)`: not Cascade Lake, whose builds keep the portable GELU). Same
-//! integers as the portable forms: the bits are identical (tier 3, and the
-//! `*_give_the_plain_sums` / `*_forms_agree` unit tests in `kernels.rs`, which test whichever
-//! form the build compiles).
+//! GELU), with the same integers as the portable forms: the bits are identical (tier 3, and
+//! the `*_give_the_plain_sums` / `*_forms_agree` unit tests in `kernels.rs`, which test
+//! whichever form the build or the process runs).
+//!
+//! Two kinds of build compile them (`cfg(tmf_avx512_kernels)`, `build.rs`):
+//! - x86_64 builds that enable `avx512f`, `avx512bw` and `avx512vnni` at compile time
+//!   (`cfg(tmf_avx512)`; e.g. `-C target-cpu=native` on Cascade Lake, Ice Lake, Zen 4 and
+//!   later), where they always run, the GELU only where `avx512vbmi` is enabled too
+//!   (`cfg(tmf_avx512_vbmi)`: not Cascade Lake);
+//! - the host builds that select their kernels at run time (`cfg(tmf_dispatch)`,
+//!   `crate::dispatch`), where they run in the AVX-512 tiers of a process that selected one.
+//!
+//! Each kernel is a method of a zero-sized token ([`Avx512`], [`Vnni`], [`Vbmi`]) whose
+//! `get()` is the only constructor: `Some` where the build enables the features, or where
+//! the process's tier has them; `None` elsewhere.
 //!
 //! **Why `unsafe` is allowed here (and only here).** LLVM auto-vectorises each output's dot
 //! product but reduces each output horizontally on its own, which costs as many instructions
 //! as its multiply-adds, and it never forms the 4-way `vpdpbusd` from the crate's loops
 //! (`docs/perf/README.md`: without these kernels the linear layers are the largest part of the
 //! native int8 pass).
-//! Calling a `#[target_feature]` function from a function without the attribute is `unsafe`
-//! in Rust even when the build enables the features globally, so each entry point below holds
-//! one `unsafe` call whose soundness rests on `cfg(tmf_avx512)`. The intrinsics themselves
-//! are safe functions; loads and stores go through `bytemuck` (no pointers). The Cortex-M7
-//! and every other target compile none of this.
+//! Calling a `#[target_feature]` function from a function without the attribute is `unsafe`,
+//! so each token method holds one `unsafe` call whose soundness rests on the token. The
+//! intrinsics themselves are safe functions; loads and stores go through `bytemuck` (no
+//! pointers). The Cortex-M7 and every other target compile none of this.
 
 #![allow(unsafe_code)]
 
-// The `SAFETY` arguments below rest on these features being enabled for the whole build; a
-// `cfg(tmf_avx512)` that disagreed with them (flags given to the last compile only) stops here.
+// In compile-time builds the tokens rest on these features being enabled for the whole
+// build; a `cfg(tmf_avx512)` that disagreed with them (flags given to the last compile only)
+// stops here.
+#[cfg(tmf_avx512)]
 const _: () = assert!(
     cfg!(target_feature = "avx512f") && cfg!(target_feature = "avx512bw") && cfg!(target_feature = "avx512vnni"),
     "cfg(tmf_avx512) without the AVX-512 features it stands for"
@@ -29,11 +38,45 @@ const _: () = assert!(
 #[cfg(tmf_avx512_vbmi)]
 const _: () = assert!(cfg!(target_feature = "avx512vbmi"), "cfg(tmf_avx512_vbmi) without avx512vbmi");
 
+/// A token type: proof that the kernels of one feature set may run.
+macro_rules! token {
+    ($(#[$doc:meta])* $name:ident, compiled: $compiled:expr, tier: $tier:ident) => {
+        $(#[$doc])*
+        #[derive(Clone, Copy)]
+        pub struct $name(());
+
+        impl $name {
+            /// The token, where this build (compile-time features) or this process (the
+            /// selected run-time tier) runs these kernels; `None` elsewhere.
+            #[inline(always)]
+            pub fn get() -> Option<Self> {
+                #[cfg(tmf_avx512)]
+                let runs = $compiled;
+                #[cfg(tmf_dispatch)]
+                let runs = crate::dispatch::kernel_tier() >= crate::dispatch::KernelTier::$tier;
+                runs.then_some($name(()))
+            }
+        }
+    };
+}
+
+token!(
+    /// AVX-512 F and BW: [`Avx512::softmax`].
+    Avx512, compiled: true, tier: Avx512
+);
+token!(
+    /// AVX-512 F, BW and VNNI: the linear layers and attention, with their key and value layouts.
+    Vnni, compiled: true, tier: Avx512Vnni
+);
+token!(
+    /// AVX-512 F, BW and VBMI: [`Vbmi::gelu`].
+    Vbmi, compiled: cfg!(tmf_avx512_vbmi), tier: Avx512Vbmi
+);
+
 use core::arch::x86_64::*;
 
 use super::arith::{div_u48, softmax_probability, softmax_term};
 use super::weights::EXP2_TABLE;
-#[cfg(tmf_avx512_vbmi)]
 use super::weights::GELU_TABLE;
 use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
 
@@ -43,24 +86,26 @@ use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
 /// [`attention_scores`]; the portable form keeps `[DIM, tokens]`.
 type KeyGroups = [[[u8; 4]; MAX_TOKENS]; DIM / 4];
 
-/// Store `key` as token `token` of the key table (this build's layout, [`KeyGroups`]).
-#[inline]
-pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
-    let groups: &mut KeyGroups = bytemuck::must_cast_mut(kt);
-    for (g, k4) in groups.iter_mut().zip(key.as_chunks::<4>().0.iter()) {
-        if let Some(slot) = g.get_mut(token) {
-            *slot = k4.map(|k| k as u8 ^ 0x80);
+impl Vnni {
+    /// Store `key` as token `token` of the key table (the VNNI layout, [`KeyGroups`]).
+    #[inline]
+    pub fn store_key(self, kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
+        let groups: &mut KeyGroups = bytemuck::must_cast_mut(kt);
+        for (g, k4) in groups.iter_mut().zip(key.as_chunks::<4>().0.iter()) {
+            if let Some(slot) = g.get_mut(token) {
+                *slot = k4.map(|k| k as u8 ^ 0x80);
+            }
         }
     }
-}
 
-/// [`super::kernels::attention_scores`] from the [`KeyGroups`] layout: sixteen tokens of a head
-/// in one register, four `vpdpbusd` (one per group of four dimensions) against the query's
-/// groups broadcast. `Σ q (k + 128) − 128 Σ q = Σ q k`, exact.
-#[inline]
-pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
-    // SAFETY: as for `linear`.
-    unsafe { attention_scores_vnni(q, kt, n, s) }
+    /// [`super::kernels::attention_scores`] from the [`KeyGroups`] layout: sixteen tokens of a head
+    /// in one register, four `vpdpbusd` (one per group of four dimensions) against the query's
+    /// groups broadcast. `Σ q (k + 128) − 128 Σ q = Σ q k`, exact.
+    #[inline]
+    pub fn attention_scores(self, q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
+        // SAFETY: as for `linear`.
+        unsafe { attention_scores_vnni(q, kt, n, s) }
+    }
 }
 
 /// Groups of four dimensions per head.
@@ -110,13 +155,14 @@ pub const fn handles(i: usize, o: usize) -> bool {
     i.is_multiple_of(LANES8) && i <= MAX_IN_REGS * LANES8 && o.is_multiple_of(OUTS)
 }
 
-/// [`super::kernels::softmax`] sixteen scores at a time: the same integers (the 64-bit
-/// requantisation as two `vpmuludq` halves, the `2^(-f/64)` table as two `vpermt2d` lookups).
-#[inline]
-pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    // SAFETY: as for `linear`: `softmax_avx512` needs avx512f, which `cfg(tmf_avx512)`
-    // guarantees the build enables.
-    unsafe { softmax_avx512(exp2, m, s, scores) }
+impl Avx512 {
+    /// [`super::kernels::softmax`] sixteen scores at a time: the same integers (the 64-bit
+    /// requantisation as two `vpmuludq` halves, the `2^(-f/64)` table as two `vpermt2d` lookups).
+    #[inline]
+    pub fn softmax(self, exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
+        // SAFETY: `softmax_avx512` needs avx512f, which the token proves the CPU has.
+        unsafe { softmax_avx512(exp2, m, s, scores) }
+    }
 }
 
 /// Sixteen `i32` lanes.
@@ -189,33 +235,35 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
 /// `MAX_TOKENS` = 130) stay rows.
 const GROUPED_TOKENS: usize = MAX_TOKENS / 4 * 4;
 
-/// Store `value` as token `token` of the value table, this build's layout: tokens below
-/// [`GROUPED_TOKENS`] in groups of four, `[token / 4][DIM][4]` (a head's sixteen columns for
-/// four tokens are one register: `vpdpbusd`'s groups run over tokens), the rest as rows, in
-/// the same bytes as the portable `[tokens, DIM]`.
-#[inline]
-pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
-    let Some((grouped, rows)) = v.split_at_mut_checked(GROUPED_TOKENS) else { return };
-    if let Some(row) = token.checked_sub(GROUPED_TOKENS).and_then(|t| rows.get_mut(t)) {
-        *row = *value;
-    } else if let Some(group) = grouped.as_chunks_mut::<4>().0.get_mut(token / 4) {
-        let group: &mut [[i8; 4]; DIM] = bytemuck::must_cast_mut(group);
-        for (d, &x) in group.iter_mut().zip(value.iter()) {
-            if let Some(slot) = d.get_mut(token % 4) {
-                *slot = x;
+impl Vnni {
+    /// Store `value` as token `token` of the value table, the VNNI layout: tokens below
+    /// [`GROUPED_TOKENS`] in groups of four, `[token / 4][DIM][4]` (a head's sixteen columns for
+    /// four tokens are one register: `vpdpbusd`'s groups run over tokens), the rest as rows, in
+    /// the same bytes as the portable `[tokens, DIM]`.
+    #[inline]
+    pub fn store_value(self, v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
+        let Some((grouped, rows)) = v.split_at_mut_checked(GROUPED_TOKENS) else { return };
+        if let Some(row) = token.checked_sub(GROUPED_TOKENS).and_then(|t| rows.get_mut(t)) {
+            *row = *value;
+        } else if let Some(group) = grouped.as_chunks_mut::<4>().0.get_mut(token / 4) {
+            let group: &mut [[i8; 4]; DIM] = bytemuck::must_cast_mut(group);
+            for (d, &x) in group.iter_mut().zip(value.iter()) {
+                if let Some(slot) = d.get_mut(token % 4) {
+                    *slot = x;
+                }
             }
         }
     }
-}
 
-/// [`super::kernels::attention_context`] from [`store_value`]'s layout. The Q15 probability
-/// `p ≤ 2^15` of each token is split into bytes, `p = 256 p_hi + p_lo`, so both halves are
-/// `vpdpbusd`'s unsigned operand (four tokens per lane) against the values as its signed one:
-/// `c = 256 Σ p_hi v + Σ p_lo v`, exact (|c| < 2^23).
-#[inline]
-pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
-    // SAFETY: as for `linear`.
-    unsafe { attention_context_vnni(p, v, n) }
+    /// [`super::kernels::attention_context`] from [`store_value`]'s layout. The Q15 probability
+    /// `p ≤ 2^15` of each token is split into bytes, `p = 256 p_hi + p_lo`, so both halves are
+    /// `vpdpbusd`'s unsigned operand (four tokens per lane) against the values as its signed one:
+    /// `c = 256 Σ p_hi v + Σ p_lo v`, exact (|c| < 2^23).
+    #[inline]
+    pub fn attention_context(self, p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
+        // SAFETY: as for `linear`.
+        unsafe { attention_context_vnni(p, v, n) }
+    }
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
@@ -264,16 +312,17 @@ fn attention_context_vnni(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TO
     bytemuck::must_cast(sums)
 }
 
-/// [`super::kernels::gelu`] 64 bytes at a time: the 256-entry table as two 128-entry
-/// `vpermt2b` lookups, selected by the index's top bit. Needs VBMI: `cfg(tmf_avx512_vbmi)`.
-#[cfg(tmf_avx512_vbmi)]
-#[inline]
-pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
-    // SAFETY: as for `linear` (avx512f, avx512bw, avx512vbmi).
-    unsafe { gelu_vbmi(table, x) }
+impl Vbmi {
+    /// [`super::kernels::gelu`] 64 bytes at a time: the 256-entry table as two 128-entry
+    /// `vpermt2b` lookups, selected by the index's top bit.
+    #[inline]
+    pub fn gelu(self, table: &[i8; GELU_TABLE], x: &mut [i8]) {
+        // SAFETY: `gelu_vbmi` needs avx512f, avx512bw and avx512vbmi, which the token proves the
+        // CPU has.
+        unsafe { gelu_vbmi(table, x) }
+    }
 }
 
-#[cfg(tmf_avx512_vbmi)]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
 #[inline]
 fn gelu_vbmi(table: &[i8; GELU_TABLE], x: &mut [i8]) {
@@ -407,24 +456,26 @@ pub enum Out<'y, const O: usize> {
     Residual(&'y mut [i16; O]),
 }
 
-/// [`super::kernels::linear_i8`], [`super::kernels::linear_residual`] and
-/// [`super::kernels::linear_embed`] with the requantisation fused into each block of sixteen
-/// outputs, given `offset = offset_bias(w, rq[0])` (for layers where [`handles`] holds;
-/// otherwise nothing is written).
-#[inline]
-pub fn linear<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
-    // SAFETY: `linear_i8_vnni` needs avx512f, avx512bw and avx512vnni; this module is compiled
-    // only when the build enables them (`cfg(tmf_avx512)` on `mod avx512`, set by `build.rs`,
-    // and the `const` assertion at the top of this file), i.e. the binary was built for CPUs
-    // that have them. It has no other precondition.
-    unsafe { linear_i8_vnni(w, offset, rq, x, out) }
-}
+impl Vnni {
+    /// [`super::kernels::linear_i8`], [`super::kernels::linear_residual`] and
+    /// [`super::kernels::linear_embed`] with the requantisation fused into each block of sixteen
+    /// outputs, given `offset = offset_bias(w, rq[0])` (for layers where [`handles`] holds;
+    /// otherwise nothing is written).
+    #[inline]
+    pub fn linear<const I: usize, const O: usize>(self, w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
+        // SAFETY: `linear_i8_vnni` needs avx512f, avx512bw and avx512vnni, which the token proves
+        // the CPU has: either the build enables them (`cfg(tmf_avx512)`, and the `const` assertion
+        // at the top of this file) or the process detected them (`crate::dispatch`). It has no
+        // other precondition.
+        unsafe { linear_i8_vnni(w, offset, rq, x, out) }
+    }
 
-/// [`linear`] for `i16` inputs (the patch embeddings), given `offset = offset_bias_i16(w, rq[0])`.
-#[inline]
-pub fn linear_i16<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
-    // SAFETY: as for `linear`.
-    unsafe { linear_i16_vnni(w, offset, rq, x, out) }
+    /// [`linear`] for `i16` inputs (the patch embeddings), given `offset = offset_bias_i16(w, rq[0])`.
+    #[inline]
+    pub fn linear_i16<const I: usize, const O: usize>(self, w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
+        // SAFETY: as for `linear`.
+        unsafe { linear_i16_vnni(w, offset, rq, x, out) }
+    }
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]

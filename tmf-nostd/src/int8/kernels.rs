@@ -2,9 +2,10 @@
 //! integer arithmetic (the scalar helpers, with the one rounding rule [`round_shift`], are in
 //! `int8::arith`). The load-time checks of
 //! [`super::weights`] bound every intermediate, so the `wrapping_*` operations below never
-//! actually wrap (they only keep panic paths out of debug builds). On `cfg(tmf_avx512)` builds
-//! most kernels dispatch to `int8::avx512`, whose `i16`-input sums may wrap in `i32` on the way
-//! to a result that fits (exact modulo 2^32; see `avx512::i16_inputs`).
+//! actually wrap (they only keep panic paths out of debug builds). Where `int8::avx512` runs
+//! (`cfg(tmf_avx512)` builds, and the AVX-512 tiers of `crate::dispatch`) most kernels hand
+//! over to it; its `i16`-input sums may wrap in `i32` on the way to a result that fits (exact
+//! modulo 2^32; see `avx512::i16_inputs`).
 
 pub use super::arith::{div_u48, isqrt, requant, round_shift, sat16, sat8};
 use super::arith::{softmax_probability, softmax_term};
@@ -29,7 +30,7 @@ fn dot<const I: usize, const FOLD: bool>(x: &[i16; I], w: &[i8; I]) -> i32 {
 }
 
 /// Whether this build's [`dot`] is the plain fold (AVX2-class x86 and scalar cores) or the
-/// chunked partial sums (baseline x86-64). The run-time AVX2 tier (`crate::dispatch`) folds.
+/// chunked partial sums (baseline x86-64). The run-time tiers above the baseline (`crate::dispatch`) fold.
 #[cfg(not(tmf_arm_dsp))]
 const FOLD: bool = !cfg!(all(target_arch = "x86_64", not(target_feature = "avx2")));
 
@@ -110,13 +111,12 @@ fn accumulate_with<const I: usize, const O: usize, T>(
     }
 }
 
-/// An `i8`-input linear layer ready to be applied to many tokens: on AVX-512 builds it holds
-/// the bias that `int8::avx512`'s kernel needs (computed once, here), elsewhere just the
-/// layer. The encoder builds one per layer and sublayer; one-off uses build it in place.
+/// An `i8`-input linear layer ready to be applied to many tokens: where `int8::avx512`'s VNNI
+/// kernels run it holds the bias they need (computed once, here), elsewhere just the layer. The encoder builds one per layer and sublayer; one-off uses build it in place.
 pub struct PreparedLinear<'l, 'a, const I: usize, const O: usize> {
     l: &'l QLinear<'a, I, O>,
-    /// `[O]` bias − 128 · `Σ_i w[o][i]`.
-    #[cfg(tmf_avx512)]
+    /// `[O]` bias − 128 · `Σ_i w[o][i]` (zeros where the VNNI kernels do not run).
+    #[cfg(tmf_avx512_kernels)]
     offset: [i32; O],
 }
 
@@ -128,8 +128,8 @@ impl<'l, 'a, const I: usize, const O: usize> PreparedLinear<'l, 'a, I, O> {
             l,
             // Only for the layers the AVX-512 kernel takes (the heads' 3- and 4-wide outputs
             // and the range MLP's 32-input layer stay portable).
-            #[cfg(tmf_avx512)]
-            offset: if super::avx512::handles(I, O) { super::avx512::offset_bias(l.w, &l.rq[0]) } else { [0; O] },
+            #[cfg(tmf_avx512_kernels)]
+            offset: if super::avx512::Vnni::get().is_some() && super::avx512::handles(I, O) { super::avx512::offset_bias(l.w, &l.rq[0]) } else { [0; O] },
         }
     }
 }
@@ -186,13 +186,13 @@ fn rq_out<'x, const I: usize, const O: usize>(l: &'x QLinear<'_, I, O>, acc: &'x
 #[cfg_attr(target_arch = "x86_64", inline(never))]
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_i8<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O>, x: &[i8; I], acc: &mut [i32], y: &mut [i8; O]) {
-    #[cfg(tmf_avx512)]
-    if super::avx512::handles(I, O) {
-        return super::avx512::linear(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::I8(y));
+    #[cfg(tmf_avx512_kernels)]
+    if let (Some(vnni), true) = (super::avx512::Vnni::get(), super::avx512::handles(I, O)) {
+        return vnni.linear(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::I8(y));
     }
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_linear(l.l, x, acc, |acc| out_i8(l.l, acc, y));
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.int8_linear(l.l, x, acc, |acc| out_i8(l.l, acc, y));
     }
     accumulate(l.l, x, acc);
     out_i8(l.l, acc, y);
@@ -217,8 +217,8 @@ impl<'l, 'a, const I: usize> Embedding<'l, 'a, I> {
     pub fn new(l: &'l QLinear<'a, I, DIM>) -> Self {
         Embedding(PreparedLinear {
             l,
-            #[cfg(tmf_avx512)]
-            offset: if super::avx512::handles(I, DIM) { super::avx512::offset_bias_i16(l.w, &l.rq[0]) } else { [0; DIM] },
+            #[cfg(tmf_avx512_kernels)]
+            offset: if super::avx512::Vnni::get().is_some() && super::avx512::handles(I, DIM) { super::avx512::offset_bias_i16(l.w, &l.rq[0]) } else { [0; DIM] },
         })
     }
 }
@@ -228,15 +228,15 @@ impl<'l, 'a, const I: usize> Embedding<'l, 'a, I> {
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_embed<const I: usize>(l: &Embedding<'_, '_, I>, x: &[i16; I], acc: &mut [i32], add: &[i16; DIM], y: &mut [i16; DIM]) {
     let Embedding(l) = l;
-    #[cfg(tmf_avx512)]
-    if super::avx512::handles(I, DIM) {
+    #[cfg(tmf_avx512_kernels)]
+    if let (Some(vnni), true) = (super::avx512::Vnni::get(), super::avx512::handles(I, DIM)) {
         // sat16(add + v): the residual form on y = add.
         *y = *add;
-        return super::avx512::linear_i16(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::Residual(y));
+        return vnni.linear_i16(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::Residual(y));
     }
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_linear(l.l, x, acc, |acc| out_embed(l.l, acc, add, y));
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.int8_linear(l.l, x, acc, |acc| out_embed(l.l, acc, add, y));
     }
     accumulate(l.l, x, acc);
     out_embed(l.l, acc, add, y);
@@ -254,13 +254,13 @@ fn out_embed<const I: usize>(l: &QLinear<'_, I, DIM>, acc: &[i32], add: &[i16; D
 #[cfg_attr(target_arch = "x86_64", inline(never))]
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_residual<const I: usize>(l: &PreparedLinear<'_, '_, I, DIM>, h: &[i8; I], acc: &mut [i32], x: &mut [i16; DIM]) {
-    #[cfg(tmf_avx512)]
-    if super::avx512::handles(I, DIM) {
-        return super::avx512::linear(l.l.w, &l.offset, l.l.rq, h, super::avx512::Out::Residual(x));
+    #[cfg(tmf_avx512_kernels)]
+    if let (Some(vnni), true) = (super::avx512::Vnni::get(), super::avx512::handles(I, DIM)) {
+        return vnni.linear(l.l.w, &l.offset, l.l.rq, h, super::avx512::Out::Residual(x));
     }
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_linear(l.l, h, acc, |acc| out_residual(l.l, acc, x));
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.int8_linear(l.l, h, acc, |acc| out_residual(l.l, acc, x));
     }
     accumulate(l.l, h, acc);
     out_residual(l.l, acc, x);
@@ -279,8 +279,8 @@ fn out_residual<const I: usize>(l: &QLinear<'_, I, DIM>, acc: &[i32], x: &mut [i
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn linear_q16<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O>, h: &[i8; I], acc: &mut [i32], y: &mut [i32; O]) {
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_linear(l.l, h, acc, |acc| out_q16(l.l, acc, y));
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.int8_linear(l.l, h, acc, |acc| out_q16(l.l, acc, y));
     }
     accumulate(l.l, h, acc);
     out_q16(l.l, acc, y);
@@ -386,41 +386,47 @@ pub const SCORE_TILE: usize = 4;
 #[cfg_attr(target_arch = "x86_64", inline(never))]
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn attention_scores(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
-    #[cfg(tmf_avx512)]
-    return super::avx512::attention_scores(q, kt, n, s);
+    #[cfg(tmf_avx512_kernels)]
+    if let Some(vnni) = super::avx512::Vnni::get() {
+        return vnni.attention_scores(q, kt, n, s);
+    }
     #[cfg(tmf_arm_dsp)]
     return super::dsp::attention_scores(q, kt, n, s);
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_attention_scores(q, kt, n, s);
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.int8_attention_scores(q, kt, n, s);
     }
-    #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
+    #[cfg(not(tmf_arm_dsp))]
     attention_scores_portable(q, kt, n, s)
 }
 
 /// Store `key` as token `token` of the key table `kt`, in the layout [`attention_scores`] of
-/// this build reads: `[DIM, tokens]` ([`crate::kernels::store_key_column`]), or on `cfg(tmf_avx512)`
-/// builds groups of four dimensions (`int8::avx512`).
+/// this build and process reads: `[DIM, tokens]` ([`crate::kernels::store_key_column`]), or
+/// groups of four dimensions where `int8::avx512`'s VNNI kernels run.
 #[inline]
 pub fn store_key(kt: &mut [[i8; MAX_TOKENS]; DIM], token: usize, key: &[i8; DIM]) {
-    #[cfg(tmf_avx512)]
-    return super::avx512::store_key(kt, token, key);
+    #[cfg(tmf_avx512_kernels)]
+    if let Some(vnni) = super::avx512::Vnni::get() {
+        return vnni.store_key(kt, token, key);
+    }
     #[cfg(tmf_arm_dsp)]
     return super::dsp::store_key(kt, token, key);
-    #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
+    #[cfg(not(tmf_arm_dsp))]
     crate::kernels::store_key_column(kt, token, key)
 }
 
 /// Store `value` as token `token` of the value table `v`, in the layout [`attention_context`]
-/// of this build reads: `[tokens, DIM]`, or on `cfg(tmf_avx512)` builds (AVX-512 VNNI) groups of four tokens
-/// (`int8::avx512`).
+/// of this build and process reads: `[tokens, DIM]`, or groups of four tokens where
+/// `int8::avx512`'s VNNI kernels run.
 #[inline]
 pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; DIM]) {
-    #[cfg(tmf_avx512)]
-    return super::avx512::store_value(v, token, value);
+    #[cfg(tmf_avx512_kernels)]
+    if let Some(vnni) = super::avx512::Vnni::get() {
+        return vnni.store_value(v, token, value);
+    }
     #[cfg(tmf_arm_dsp)]
     return super::dsp::store_value(v, token, value);
-    #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
+    #[cfg(not(tmf_arm_dsp))]
     if let Some(row) = v.get_mut(token) {
         *row = *value;
     }
@@ -428,7 +434,7 @@ pub fn store_value(v: &mut [[i8; DIM]; MAX_TOKENS], token: usize, value: &[i8; D
 
 /// The portable form of [`attention_scores`] (`kt` as `[DIM, tokens]`).
 ///
-/// Inlined always where the run-time AVX2 tier (`crate::dispatch`) compiles it a second time.
+/// Inlined always where the run-time tiers (`crate::dispatch`) compile it once per tier.
 #[cfg_attr(tmf_dispatch, inline(always))]
 #[cfg_attr(not(tmf_dispatch), inline)]
 pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, s: &mut [[i32; MAX_TOKENS]; HEADS]) {
@@ -464,16 +470,18 @@ pub fn attention_scores_portable(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n:
 #[cfg_attr(target_arch = "x86_64", inline(never))]
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn attention_context(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], sums: &ValueSums, n: usize) -> [i32; DIM] {
-    #[cfg(tmf_avx512)]
-    return super::avx512::attention_context(p, v, n);
+    #[cfg(tmf_avx512_kernels)]
+    if let Some(vnni) = super::avx512::Vnni::get() {
+        return vnni.attention_context(p, v, n);
+    }
     #[cfg(tmf_arm_dsp)]
     return super::dsp::attention_context(p, v, &sums.0, n);
-    #[cfg(not(any(tmf_avx512, tmf_arm_dsp)))]
+    #[cfg(not(tmf_arm_dsp))]
     {
         let _ = sums;
         #[cfg(tmf_dispatch)]
-        if let Some(avx2) = crate::dispatch::Avx2::detected() {
-            return avx2.int8_attention_context(p, v, n);
+        if let Some(simd) = crate::dispatch::Simd::detected() {
+            return simd.int8_attention_context(p, v, n);
         }
         attention_context_portable(p, v, n)
     }
@@ -500,7 +508,7 @@ impl ValueSums {
 
 /// The portable form of [`attention_context`].
 ///
-/// Inlined always where the run-time AVX2 tier (`crate::dispatch`) compiles it a second time.
+/// Inlined always where the run-time tiers (`crate::dispatch`) compile it once per tier.
 #[cfg_attr(tmf_dispatch, inline(always))]
 #[cfg_attr(not(tmf_dispatch), inline)]
 pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TOKENS], n: usize) -> [i32; DIM] {
@@ -523,9 +531,10 @@ pub fn attention_context_portable(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]
 /// GELU by table lookup in place: `x ← table[x + 128]`.
 #[inline]
 pub fn gelu(table: &[i8; GELU_TABLE], x: &mut [i8]) {
-    #[cfg(tmf_avx512_vbmi)]
-    return super::avx512::gelu(table, x);
-    #[cfg(not(tmf_avx512_vbmi))]
+    #[cfg(tmf_avx512_kernels)]
+    if let Some(vbmi) = super::avx512::Vbmi::get() {
+        return vbmi.gelu(table, x);
+    }
     gelu_portable(table, x)
 }
 
@@ -543,8 +552,8 @@ pub fn gelu_portable(table: &[i8; GELU_TABLE], x: &mut [i8]) {
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn layer_norm(n: &QNorm<'_>, x: &[i16; DIM], y: &mut [i8; DIM]) {
     #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_layer_norm(n, x, y);
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.int8_layer_norm(n, x, y);
     }
     layer_norm_body::<{ cfg!(target_pointer_width = "32") }>(n, x, y);
 }
@@ -606,19 +615,20 @@ const _: () = assert!(NORM_PARAMS == 2 * DIM + 2);
 #[cfg_attr(target_arch = "x86_64", inline(never))]
 #[cfg_attr(not(target_arch = "x86_64"), inline)]
 pub fn softmax(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) {
-    #[cfg(tmf_avx512)]
-    return super::avx512::softmax(exp2, m, s, scores);
-    #[cfg(tmf_dispatch)]
-    if let Some(avx2) = crate::dispatch::Avx2::detected() {
-        return avx2.int8_softmax(exp2, m, s, scores);
+    #[cfg(tmf_avx512_kernels)]
+    if let Some(avx512) = super::avx512::Avx512::get() {
+        return avx512.softmax(exp2, m, s, scores);
     }
-    #[cfg(not(tmf_avx512))]
+    #[cfg(tmf_dispatch)]
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.int8_softmax(exp2, m, s, scores);
+    }
     softmax_portable(exp2, m, s, scores)
 }
 
 /// The portable form of [`softmax`] (the definition the AVX-512 form is tested against).
 ///
-/// Inlined always where the run-time AVX2 tier (`crate::dispatch`) compiles it a second time;
+/// Inlined always where the run-time tiers (`crate::dispatch`) compile it once per tier;
 /// elsewhere a hint, as the other kernels (on the Cortex-M7 a forced inline here cost 2 M
 /// instructions per fusion inference).
 #[cfg_attr(tmf_dispatch, inline(always))]
@@ -872,7 +882,7 @@ pub(super) mod tests {
 
     #[test]
     fn attention_kernels_give_the_plain_sums() {
-        // This build's forms (portable, or AVX-512 where compiled).
+        // This build's and process's forms (portable, or AVX-512 where they run).
         check_attention(store_key, attention_scores, store_value, |p, v, n| attention_context(p, v, &ValueSums::new(v, n), n));
     }
 

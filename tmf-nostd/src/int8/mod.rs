@@ -10,8 +10,8 @@
 
 pub(crate) mod arith;
 pub mod crop;
-#[cfg(tmf_avx512)]
-mod avx512;
+#[cfg(tmf_avx512_kernels)]
+pub(crate) mod avx512;
 #[cfg(any(tmf_arm_dsp, test))]
 mod dsp;
 pub mod kernels;
