@@ -36,7 +36,7 @@
 //!
 //! **Why `unsafe` is allowed here (and only here on this target, with `int8::avx512`).**
 //! Calling a `#[target_feature]` function from code compiled without the feature is `unsafe`:
-//! the CPU must have it. The only way to call one is through a [`Simd`] token, which only
+//! the CPU must have it. The only way to call one is through a `Simd` token, which only
 //! `Simd::detected` creates, after the CPU reported the tier's features; each `unsafe` call
 //! rests on that.
 

@@ -82,8 +82,8 @@ use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
 
 /// The key table as this build lays it out in the run state's `kt` bytes: `[DIM/4, tokens, 4]`
 /// (four consecutive dimensions of a token together: `vpdpbusd`'s groups), each byte the key
-/// plus 128 (`k ^ 0x80`, the unsigned operand). Written by [`store_key`], read only by
-/// [`attention_scores`]; the portable form keeps `[DIM, tokens]`.
+/// plus 128 (`k ^ 0x80`, the unsigned operand). Written by [`Vnni::store_key`], read only by
+/// [`Vnni::attention_scores`]; the portable form keeps `[DIM, tokens]`.
 type KeyGroups = [[[u8; 4]; MAX_TOKENS]; DIM / 4];
 
 impl Vnni {
@@ -150,7 +150,7 @@ const OUTS: usize = 16;
 /// Input registers at most (I ≤ 256).
 const MAX_IN_REGS: usize = 4;
 
-/// Whether [`linear`] and [`linear_i16`] handle an `[O, I]` layer (else the portable forms do).
+/// Whether [`Vnni::linear`] and [`Vnni::linear_i16`] handle an `[O, I]` layer (else the portable forms do).
 pub const fn handles(i: usize, o: usize) -> bool {
     i.is_multiple_of(LANES8) && i <= MAX_IN_REGS * LANES8 && o.is_multiple_of(OUTS)
 }
@@ -231,7 +231,7 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
     }
 }
 
-/// Tokens whose values are stored in groups of four ([`store_value`]); the rest (two of
+/// Tokens whose values are stored in groups of four ([`Vnni::store_value`]); the rest (two of
 /// `MAX_TOKENS` = 130) stay rows.
 const GROUPED_TOKENS: usize = MAX_TOKENS / 4 * 4;
 
@@ -255,7 +255,7 @@ impl Vnni {
         }
     }
 
-    /// [`super::kernels::attention_context`] from [`store_value`]'s layout. The Q15 probability
+    /// [`super::kernels::attention_context`] from [`Vnni::store_value`]'s layout. The Q15 probability
     /// `p ≤ 2^15` of each token is split into bytes, `p = 256 p_hi + p_lo`, so both halves are
     /// `vpdpbusd`'s unsigned operand (four tokens per lane) against the values as its signed one:
     /// `c = 256 Σ p_hi v + Σ p_lo v`, exact (|c| < 2^23).
@@ -379,7 +379,7 @@ pub fn offset_bias<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32
     offset_by(w, bias, 128)
 }
 
-/// The bias for `i16` inputs ([`linear_i16`]): `x = 256 x_hi + x_lo` with `x_lo = x & 255`
+/// The bias for `i16` inputs ([`Vnni::linear_i16`]): `x = 256 x_hi + x_lo` with `x_lo = x & 255`
 /// unsigned and `x_hi + 128` unsigned, so `Σ x w = 256 Σ (x_hi + 128) w + Σ x_lo w − 32768 Σ w`.
 #[inline]
 pub fn offset_bias_i16<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O]) -> [i32; O] {
@@ -470,7 +470,7 @@ impl Vnni {
         unsafe { linear_i8_vnni(w, offset, rq, x, out) }
     }
 
-    /// [`linear`] for `i16` inputs (the patch embeddings), given `offset = offset_bias_i16(w, rq[0])`.
+    /// [`Vnni::linear`] for `i16` inputs (the patch embeddings), given `offset = offset_bias_i16(w, rq[0])`.
     #[inline]
     pub fn linear_i16<const I: usize, const O: usize>(self, w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
         // SAFETY: as for `linear`.
