@@ -61,7 +61,7 @@ macro_rules! token {
 }
 
 token!(
-    /// AVX-512 F and BW: [`Avx512::softmax`].
+    /// AVX-512 F and BW: [`Avx512::softmax`], [`Avx512::linear`].
     Avx512, compiled: true, tier: Avx512
 );
 token!(
@@ -397,8 +397,9 @@ fn offset_by<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O], 
 
 /// The sixteen-output blocks of `offset + Σ_rows`, handed to `out(block, sums)` in order;
 /// `row_sum` turns one output's weights (64-byte chunks) into a register whose lanes sum to
-/// that output's dot product.
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+/// that output's dot product. (F and BW only, so that the VNNI and the BW kernels share it:
+/// inlined into either, with `row_sum` inlined after it.)
+#[target_feature(enable = "avx512f,avx512bw")]
 #[inline]
 fn blocks<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], row_sum: impl Fn(&[[i8; LANES8]]) -> __m512i, mut out: impl FnMut(usize, __m512i)) {
     if !handles(I, O) {
@@ -445,6 +446,45 @@ fn i16_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m51
         });
         _mm512_add_epi32(_mm512_slli_epi32::<8>(hi), lo)
     }
+}
+
+/// `row_sum` without VNNI (AVX-512 BW): the inputs as `i16` (the `i8` layers' widened),
+/// `Σ vpmaddwd(x, w)` with each 64-byte weight chunk widened to two registers of 32 `i16`.
+/// Signed products, so no offset: each pair sum is below 2^23 in magnitude and the total is
+/// the portable sum modulo 2^32.
+#[target_feature(enable = "avx512f,avx512bw")]
+#[inline]
+fn bw_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m512i {
+    let (xc, _) = x.as_chunks::<{ LANES8 / 2 }>();
+    let xv: [[__m512i; 2]; MAX_IN_REGS] = core::array::from_fn(|c| {
+        let reg = |h: usize| xc.get(2 * c + h).map_or(_mm512_setzero_si512(), |v| bytemuck::must_cast(*v));
+        [reg(0), reg(1)]
+    });
+    move |row| {
+        let (lo, hi) = row.iter().zip(xv.iter()).fold((_mm512_setzero_si512(), _mm512_setzero_si512()), |(lo, hi), (wc, [x0, x1])| {
+            let [w0, w1]: [[i8; LANES8 / 2]; 2] = bytemuck::must_cast(*wc);
+            let (w0, w1): (__m256i, __m256i) = (bytemuck::must_cast(w0), bytemuck::must_cast(w1));
+            (_mm512_add_epi32(lo, _mm512_madd_epi16(*x0, _mm512_cvtepi8_epi16(w0))), _mm512_add_epi32(hi, _mm512_madd_epi16(*x1, _mm512_cvtepi8_epi16(w1))))
+        });
+        _mm512_add_epi32(lo, hi)
+    }
+}
+
+impl Avx512 {
+    /// [`Vnni::linear`] and [`Vnni::linear_i16`] without VNNI (Skylake-SP): the inputs as `i16`,
+    /// the sums by `vpmaddwd` ([`bw_inputs`]), the layer's own bias (for layers where [`handles`]
+    /// holds; otherwise nothing is written).
+    #[inline]
+    pub fn linear<const I: usize, const O: usize>(self, w: &[[i8; I]; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
+        // SAFETY: `linear_bw` needs avx512f and avx512bw, which the token proves the CPU has.
+        unsafe { linear_bw(w, rq, x, out) }
+    }
+}
+
+#[target_feature(enable = "avx512f,avx512bw")]
+#[inline]
+fn linear_bw<const I: usize, const O: usize>(w: &[[i8; I]; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
+    requantised(w, &rq[0], rq, bw_inputs(x), out)
 }
 
 /// Where a linear layer's requantised outputs go.
@@ -507,7 +547,7 @@ fn requant16(a: __m512i, m: __m512i, s: __m512i, lo: i64, hi: i64) -> __m512i {
     _mm512_mask_blend_epi32(0xaaaa, even, _mm512_slli_epi64::<32>(odd))
 }
 
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[target_feature(enable = "avx512f,avx512bw")]
 #[inline]
 fn requantised<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], row_sum: impl Fn(&[[i8; LANES8]]) -> __m512i, out: Out<'_, O>) {
     let [_, m, s] = rq;

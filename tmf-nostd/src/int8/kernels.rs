@@ -191,6 +191,10 @@ pub fn linear_i8<const I: usize, const O: usize>(l: &PreparedLinear<'_, '_, I, O
         return vnni.linear(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::I8(y));
     }
     #[cfg(tmf_dispatch)]
+    if let (Some(avx512), true) = (super::avx512::Avx512::get(), super::avx512::handles(I, O)) {
+        return avx512.linear(l.l.w, l.l.rq, &x.map(i16::from), super::avx512::Out::I8(y));
+    }
+    #[cfg(tmf_dispatch)]
     if let Some(simd) = crate::dispatch::Simd::detected() {
         return simd.int8_linear(l.l, x, acc, |acc| out_i8(l.l, acc, y));
     }
@@ -235,6 +239,11 @@ pub fn linear_embed<const I: usize>(l: &Embedding<'_, '_, I>, x: &[i16; I], acc:
         return vnni.linear_i16(l.l.w, &l.offset, l.l.rq, x, super::avx512::Out::Residual(y));
     }
     #[cfg(tmf_dispatch)]
+    if let (Some(avx512), true) = (super::avx512::Avx512::get(), super::avx512::handles(I, DIM)) {
+        *y = *add;
+        return avx512.linear(l.l.w, l.l.rq, x, super::avx512::Out::Residual(y));
+    }
+    #[cfg(tmf_dispatch)]
     if let Some(simd) = crate::dispatch::Simd::detected() {
         return simd.int8_linear(l.l, x, acc, |acc| out_embed(l.l, acc, add, y));
     }
@@ -257,6 +266,10 @@ pub fn linear_residual<const I: usize>(l: &PreparedLinear<'_, '_, I, DIM>, h: &[
     #[cfg(tmf_avx512_kernels)]
     if let (Some(vnni), true) = (super::avx512::Vnni::get(), super::avx512::handles(I, DIM)) {
         return vnni.linear(l.l.w, &l.offset, l.l.rq, h, super::avx512::Out::Residual(x));
+    }
+    #[cfg(tmf_dispatch)]
+    if let (Some(avx512), true) = (super::avx512::Avx512::get(), super::avx512::handles(I, DIM)) {
+        return avx512.linear(l.l.w, l.l.rq, &h.map(i16::from), super::avx512::Out::Residual(x));
     }
     #[cfg(tmf_dispatch)]
     if let Some(simd) = crate::dispatch::Simd::detected() {
