@@ -395,23 +395,63 @@ fn offset_by<const I: usize, const O: usize>(w: &[[i8; I]; O], bias: &[i32; O], 
     })
 }
 
-/// The sixteen-output blocks of `offset + Σ_rows`, handed to `out(block, sums)` in order;
-/// `row_sum` turns one output's weights (64-byte chunks) into a register whose lanes sum to
-/// that output's dot product. (F and BW only, so that the VNNI and the BW kernels share it:
-/// inlined into either, with `row_sum` inlined after it.)
-#[target_feature(enable = "avx512f,avx512bw")]
-#[inline]
-fn blocks<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], row_sum: impl Fn(&[[i8; LANES8]]) -> __m512i, mut out: impl FnMut(usize, __m512i)) {
-    if !handles(I, O) {
-        return;
-    }
-    let (wb, _) = w.as_chunks::<OUTS>();
-    let (ob, _) = offset.as_chunks::<OUTS>();
-    for (k, (rows, b)) in wb.iter().zip(ob.iter()).enumerate() {
-        let t: [__m512i; OUTS] = core::array::from_fn(|r| row_sum(rows.get(r).map_or(&[], |row| row.as_chunks::<LANES8>().0)));
-        out(k, _mm512_add_epi32(reduce16(&t), bytemuck::must_cast(*b)));
-    }
+/// The block loop and the requantising output step, once per feature set: each kernel's
+/// `row_sum` closure is inlined into them only where they have its features.
+macro_rules! requantising_kernels {
+    ($blocks:ident, $requantised:ident, $features:literal) => {
+        /// The sixteen-output blocks of `offset + Σ_rows`, handed to `out(block, sums)` in order;
+        /// `row_sum` turns one output's weights (64-byte chunks) into a register whose lanes sum to
+        /// that output's dot product.
+        #[target_feature(enable = $features)]
+        #[inline]
+        fn $blocks<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], row_sum: impl Fn(&[[i8; LANES8]]) -> __m512i, mut out: impl FnMut(usize, __m512i)) {
+            if !handles(I, O) {
+                return;
+            }
+            let (wb, _) = w.as_chunks::<OUTS>();
+            let (ob, _) = offset.as_chunks::<OUTS>();
+            for (k, (rows, b)) in wb.iter().zip(ob.iter()).enumerate() {
+                let t: [__m512i; OUTS] = core::array::from_fn(|r| row_sum(rows.get(r).map_or(&[], |row| row.as_chunks::<LANES8>().0)));
+                out(k, _mm512_add_epi32(reduce16(&t), bytemuck::must_cast(*b)));
+            }
+        }
+
+        /// The requantised outputs of `offset + Σ_rows` (the block loop above) into `out`.
+        #[target_feature(enable = $features)]
+        #[inline]
+        fn $requantised<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], row_sum: impl Fn(&[[i8; LANES8]]) -> __m512i, out: Out<'_, O>) {
+            let [_, m, s] = rq;
+            let (mc, _) = m.as_chunks::<OUTS>();
+            let (sc, _) = s.as_chunks::<OUTS>();
+            let params = |k: usize| (mc.get(k).map_or(_mm512_setzero_si512(), |c| bytemuck::must_cast(*c)), sc.get(k).map_or(_mm512_set1_epi32(1), |c| bytemuck::must_cast(*c)));
+            // Joining an i16 stream: clamped to ±2^17 first, which changes no sat16(y + v) when |y| ≤ 2^15.
+            let join = |base: __m256i, v: __m512i| -> __m256i { _mm512_cvtsepi32_epi16(_mm512_add_epi32(_mm512_cvtepi16_epi32(base), v)) };
+            match out {
+                Out::I8(y) => {
+                    let (yc, _) = y.as_chunks_mut::<OUTS>();
+                    $blocks(w, offset, row_sum, |k, sums| {
+                        let (m, s) = params(k);
+                        if let Some(d) = yc.get_mut(k) {
+                            *d = bytemuck::must_cast(_mm512_cvtepi32_epi8(requant16(sums, m, s, i8::MIN as i64, i8::MAX as i64)));
+                        }
+                    });
+                }
+                Out::Residual(y) => {
+                    let (yc, _) = y.as_chunks_mut::<OUTS>();
+                    $blocks(w, offset, row_sum, |k, sums| {
+                        let (m, s) = params(k);
+                        if let Some(d) = yc.get_mut(k) {
+                            *d = bytemuck::must_cast(join(bytemuck::must_cast(*d), requant16(sums, m, s, -(1 << 17), 1 << 17)));
+                        }
+                    });
+                }
+            }
+        }
+    };
 }
+
+requantising_kernels!(blocks_vnni, requantised_vnni, "avx512f,avx512bw,avx512vnni");
+requantising_kernels!(blocks_bw, requantised_bw, "avx512f,avx512bw");
 
 /// `row_sum` for `i8` inputs: `Σ vpdpbusd(x + 128, w)`.
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
@@ -484,7 +524,7 @@ impl Avx512 {
 #[target_feature(enable = "avx512f,avx512bw")]
 #[inline]
 fn linear_bw<const I: usize, const O: usize>(w: &[[i8; I]; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
-    requantised(w, &rq[0], rq, bw_inputs(x), out)
+    requantised_bw(w, &rq[0], rq, bw_inputs(x), out)
 }
 
 /// Where a linear layer's requantised outputs go.
@@ -521,13 +561,13 @@ impl Vnni {
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 #[inline]
 fn linear_i8_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i8; I], out: Out<'_, O>) {
-    requantised(w, offset, rq, i8_inputs(x), out)
+    requantised_vnni(w, offset, rq, i8_inputs(x), out)
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 #[inline]
 fn linear_i16_vnni<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
-    requantised(w, offset, rq, i16_inputs(x), out)
+    requantised_vnni(w, offset, rq, i16_inputs(x), out)
 }
 
 /// `round_shift(a · m, s)` per lane (the scalar `requant`, in 64 bits as two `vpmuldq` halves),
@@ -547,33 +587,3 @@ fn requant16(a: __m512i, m: __m512i, s: __m512i, lo: i64, hi: i64) -> __m512i {
     _mm512_mask_blend_epi32(0xaaaa, even, _mm512_slli_epi64::<32>(odd))
 }
 
-#[target_feature(enable = "avx512f,avx512bw")]
-#[inline]
-fn requantised<const I: usize, const O: usize>(w: &[[i8; I]; O], offset: &[i32; O], rq: &[[i32; O]; 3], row_sum: impl Fn(&[[i8; LANES8]]) -> __m512i, out: Out<'_, O>) {
-    let [_, m, s] = rq;
-    let (mc, _) = m.as_chunks::<OUTS>();
-    let (sc, _) = s.as_chunks::<OUTS>();
-    let params = |k: usize| (mc.get(k).map_or(_mm512_setzero_si512(), |c| bytemuck::must_cast(*c)), sc.get(k).map_or(_mm512_set1_epi32(1), |c| bytemuck::must_cast(*c)));
-    // Joining an i16 stream: clamped to ±2^17 first, which changes no sat16(y + v) when |y| ≤ 2^15.
-    let join = |base: __m256i, v: __m512i| -> __m256i { _mm512_cvtsepi32_epi16(_mm512_add_epi32(_mm512_cvtepi16_epi32(base), v)) };
-    match out {
-        Out::I8(y) => {
-            let (yc, _) = y.as_chunks_mut::<OUTS>();
-            blocks(w, offset, row_sum, |k, sums| {
-                let (m, s) = params(k);
-                if let Some(d) = yc.get_mut(k) {
-                    *d = bytemuck::must_cast(_mm512_cvtepi32_epi8(requant16(sums, m, s, i8::MIN as i64, i8::MAX as i64)));
-                }
-            });
-        }
-        Out::Residual(y) => {
-            let (yc, _) = y.as_chunks_mut::<OUTS>();
-            blocks(w, offset, row_sum, |k, sums| {
-                let (m, s) = params(k);
-                if let Some(d) = yc.get_mut(k) {
-                    *d = bytemuck::must_cast(join(bytemuck::must_cast(*d), requant16(sums, m, s, -(1 << 17), 1 << 17)));
-                }
-            });
-        }
-    }
-}
