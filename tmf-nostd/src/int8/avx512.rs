@@ -61,7 +61,7 @@ macro_rules! token {
 }
 
 token!(
-    /// AVX-512 F and BW: [`Avx512::softmax`], [`Avx512::linear`].
+    /// AVX-512 F and BW: [`Avx512::softmax`], and in run-time builds `Avx512::linear`.
     Avx512, compiled: true, tier: Avx512
 );
 token!(
@@ -451,6 +451,7 @@ macro_rules! requantising_kernels {
 }
 
 requantising_kernels!(blocks_vnni, requantised_vnni, "avx512f,avx512bw,avx512vnni");
+#[cfg(tmf_dispatch)]
 requantising_kernels!(blocks_bw, requantised_bw, "avx512f,avx512bw");
 
 /// `row_sum` for `i8` inputs: `Σ vpdpbusd(x + 128, w)`.
@@ -491,7 +492,8 @@ fn i16_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m51
 /// `row_sum` without VNNI (AVX-512 BW): the inputs as `i16` (the `i8` layers' widened),
 /// `Σ vpmaddwd(x, w)` with each 64-byte weight chunk widened to two registers of 32 `i16`.
 /// Signed products, so no offset: each pair sum is below 2^23 in magnitude and the total is
-/// the portable sum modulo 2^32.
+/// the portable sum modulo 2^32. (Run-time builds only: a compile-time build has VNNI.)
+#[cfg(tmf_dispatch)]
 #[target_feature(enable = "avx512f,avx512bw")]
 #[inline]
 fn bw_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m512i {
@@ -510,6 +512,7 @@ fn bw_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m512
     }
 }
 
+#[cfg(tmf_dispatch)]
 impl Avx512 {
     /// [`Vnni::linear`] and [`Vnni::linear_i16`] without VNNI (Skylake-SP): the inputs as `i16`,
     /// the sums by `vpmaddwd` ([`bw_inputs`]), the layer's own bias (for layers where [`handles`]
@@ -521,6 +524,7 @@ impl Avx512 {
     }
 }
 
+#[cfg(tmf_dispatch)]
 #[target_feature(enable = "avx512f,avx512bw")]
 #[inline]
 fn linear_bw<const I: usize, const O: usize>(w: &[[i8; I]; O], rq: &[[i32; O]; 3], x: &[i16; I], out: Out<'_, O>) {
