@@ -140,14 +140,22 @@ static SELECTED: AtomicU8 = AtomicU8::new(0);
 /// use tmf_nostd::dispatch::{kernel_tier, KernelTier};
 /// assert!(kernel_tier() <= KernelTier::detected());
 /// ```
+#[inline]
 pub fn kernel_tier() -> KernelTier {
     if cfg!(target_feature = "avx2") {
         return KernelTier::COMPILED;
     }
-    let selected = SELECTED.load(Ordering::Relaxed);
-    if let Some(&tier) = KernelTier::ALL.get((selected as usize).wrapping_sub(1)) {
-        return tier;
+    // Every kernel call asks: the load inline, the first call's selection out of line.
+    match KernelTier::ALL.get((SELECTED.load(Ordering::Relaxed) as usize).wrapping_sub(1)) {
+        Some(&tier) => tier,
+        None => select_tier(),
     }
+}
+
+/// The first call's selection for [`kernel_tier`], stored for the calls after it.
+#[cold]
+#[inline(never)]
+fn select_tier() -> KernelTier {
     let detected = KernelTier::detected();
     let requested = std::env::var("TMF_KERNELS").ok().and_then(|n| KernelTier::from_name(&n));
     let tier = requested.map_or(detected, |r| r.min(detected));

@@ -120,7 +120,8 @@ fn attention_scores_vnni(q: &[i8; DIM], kt: &[[i8; MAX_TOKENS]; DIM], n: usize, 
     let (qg, _) = q.as_chunks::<4>();
     for ((sh, gh), qh) in s.iter_mut().zip(groups.as_chunks::<GROUPS>().0.iter()).zip(qg.as_chunks::<GROUPS>().0.iter()) {
         let offset = _mm512_set1_epi32(128 * qh.iter().flatten().map(|&v| v as i32).sum::<i32>());
-        let [q0, q1, q2, q3] = qh.map(|g| _mm512_set1_epi32(i32::from_le_bytes(g.map(|v| v as u8))));
+        let [g0, g1, g2, g3] = qh.map(|g| i32::from_le_bytes(g.map(|v| v as u8)));
+        let [q0, q1, q2, q3] = [_mm512_set1_epi32(g0), _mm512_set1_epi32(g1), _mm512_set1_epi32(g2), _mm512_set1_epi32(g3)];
         // Each group's row as 64-byte chunks: sixteen tokens per register.
         let [r0, r1, r2, r3] = gh.each_ref().map(|g| bytemuck::must_cast_ref::<_, [u8; 4 * MAX_TOKENS]>(g).as_chunks::<LANES8>().0);
         let (sc, _) = sh.as_chunks_mut::<LANES32>();
@@ -174,7 +175,10 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
     let (whole, tail) = scores.as_chunks_mut::<LANES32>();
     // The last partial chunk (< 16 scores) in scalar code: building a register from a padded
     // copy would stall store forwarding once per row.
-    let max = whole.iter().fold(_mm512_set1_epi32(i32::MIN), |a, c| _mm512_max_epi32(a, bytemuck::must_cast(*c)));
+    let mut max = _mm512_set1_epi32(i32::MIN);
+    for c in whole.iter() {
+        max = _mm512_max_epi32(max, bytemuck::must_cast(*c));
+    }
     let max = tail.iter().fold(_mm512_reduce_max_epi32(max), |a, &v| a.max(v));
     let max64 = max as i64;
     let max = _mm512_set1_epi32(max);
@@ -185,7 +189,10 @@ fn softmax_avx512(exp2: &[i32; EXP2_TABLE], m: i32, s: i32, scores: &mut [i32]) 
     let shift = _mm512_set1_epi64(s as i64);
     let cap = _mm512_set1_epi64(2048);
     let (tc, _) = exp2.as_chunks::<LANES32>();
-    let tab: [__m512i; 4] = core::array::from_fn(|i| tc.get(i).map_or(_mm512_setzero_si512(), |c| bytemuck::must_cast(*c)));
+    let mut tab = [_mm512_setzero_si512(); 4];
+    for (t, c) in tab.iter_mut().zip(tc.iter()) {
+        *t = bytemuck::must_cast(*c);
+    }
     let [t0, t1, t2, t3] = tab;
     let mut sum = _mm512_setzero_si512();
     for c in whole.iter_mut() {
@@ -297,10 +304,10 @@ fn attention_context_vnni(p: &[[i32; MAX_TOKENS]; HEADS], v: &[[i8; DIM]; MAX_TO
             *ah = _mm512_dpbusd_epi32(*ah, _mm512_set1_epi32(bytes(h)), vv);
         }
     }
-    let mut sums: [__m512i; HEADS] = core::array::from_fn(|h| {
-        let (l, hh) = (acc_lo.get(h).copied().unwrap_or(zero[0]), acc_hi.get(h).copied().unwrap_or(zero[0]));
-        _mm512_add_epi32(_mm512_slli_epi32::<8>(hh), l)
-    });
+    let mut sums = zero;
+    for ((s, l), h) in sums.iter_mut().zip(acc_lo.iter()).zip(acc_hi.iter()) {
+        *s = _mm512_add_epi32(_mm512_slli_epi32::<8>(*h), *l);
+    }
     // Tokens past the groups: one multiply-add per head.
     for (j, row) in rows.iter().enumerate().take(n.saturating_sub(GROUPED_TOKENS)) {
         let (vh, _) = row.as_chunks::<HEAD_DIM>();
@@ -327,7 +334,10 @@ impl Vbmi {
 #[inline]
 fn gelu_vbmi(table: &[i8; GELU_TABLE], x: &mut [i8]) {
     let (tc, _) = table.as_chunks::<LANES8>();
-    let t: [__m512i; 4] = core::array::from_fn(|i| tc.get(i).map_or(_mm512_setzero_si512(), load));
+    let mut t = [_mm512_setzero_si512(); 4];
+    for (t, c) in t.iter_mut().zip(tc.iter()) {
+        *t = load(c);
+    }
     let [t0, t1, t2, t3] = t;
     let (whole, tail) = x.as_chunks_mut::<LANES8>();
     for c in whole.iter_mut() {
@@ -354,15 +364,15 @@ fn load(b: &[i8; LANES8]) -> __m512i {
 #[inline]
 fn reduce16(t: &[__m512i; OUTS]) -> __m512i {
     // Pairs of 32-bit lanes: [o, o+1] interleaved within each 128-bit block.
-    let l1: [__m512i; 8] = core::array::from_fn(|k| {
-        let (a, b) = (t.get(2 * k).copied().unwrap_or(_mm512_setzero_si512()), t.get(2 * k + 1).copied().unwrap_or(_mm512_setzero_si512()));
-        _mm512_add_epi32(_mm512_unpacklo_epi32(a, b), _mm512_unpackhi_epi32(a, b))
-    });
+    let mut l1 = [_mm512_setzero_si512(); 8];
+    for (l, [a, b]) in l1.iter_mut().zip(t.as_chunks::<2>().0.iter()) {
+        *l = _mm512_add_epi32(_mm512_unpacklo_epi32(*a, *b), _mm512_unpackhi_epi32(*a, *b));
+    }
     // Each 128-bit block of l2[k] holds outputs 4k..4k+3, summed over that block's inputs.
-    let l2: [__m512i; 4] = core::array::from_fn(|k| {
-        let (a, b) = (l1.get(2 * k).copied().unwrap_or(_mm512_setzero_si512()), l1.get(2 * k + 1).copied().unwrap_or(_mm512_setzero_si512()));
-        _mm512_add_epi32(_mm512_unpacklo_epi64(a, b), _mm512_unpackhi_epi64(a, b))
-    });
+    let mut l2 = [_mm512_setzero_si512(); 4];
+    for (l, [a, b]) in l2.iter_mut().zip(l1.as_chunks::<2>().0.iter()) {
+        *l = _mm512_add_epi32(_mm512_unpacklo_epi64(*a, *b), _mm512_unpackhi_epi64(*a, *b));
+    }
     let [a, b, c, d] = l2;
     // Across the four 128-bit blocks.
     let ab = _mm512_add_epi32(_mm512_shuffle_i32x4::<0b01_00_01_00>(a, b), _mm512_shuffle_i32x4::<0b11_10_11_10>(a, b));
@@ -411,7 +421,10 @@ macro_rules! requantising_kernels {
             let (wb, _) = w.as_chunks::<OUTS>();
             let (ob, _) = offset.as_chunks::<OUTS>();
             for (k, (rows, b)) in wb.iter().zip(ob.iter()).enumerate() {
-                let t: [__m512i; OUTS] = core::array::from_fn(|r| row_sum(rows.get(r).map_or(&[], |row| row.as_chunks::<LANES8>().0)));
+                let mut t = [_mm512_setzero_si512(); OUTS];
+                for (t, row) in t.iter_mut().zip(rows.iter()) {
+                    *t = row_sum(row.as_chunks::<LANES8>().0);
+                }
                 out(k, _mm512_add_epi32(reduce16(&t), bytemuck::must_cast(*b)));
             }
         }
@@ -423,7 +436,12 @@ macro_rules! requantising_kernels {
             let [_, m, s] = rq;
             let (mc, _) = m.as_chunks::<OUTS>();
             let (sc, _) = s.as_chunks::<OUTS>();
-            let params = |k: usize| (mc.get(k).map_or(_mm512_setzero_si512(), |c| bytemuck::must_cast(*c)), sc.get(k).map_or(_mm512_set1_epi32(1), |c| bytemuck::must_cast(*c)));
+            let params = |k: usize| -> (__m512i, __m512i) {
+                match (mc.get(k), sc.get(k)) {
+                    (Some(m), Some(s)) => (bytemuck::must_cast(*m), bytemuck::must_cast(*s)),
+                    _ => (_mm512_setzero_si512(), _mm512_set1_epi32(1)),
+                }
+            };
             // Joining an i16 stream: clamped to ±2^17 first, which changes no sat16(y + v) when |y| ≤ 2^15.
             let join = |base: __m256i, v: __m512i| -> __m256i { _mm512_cvtsepi32_epi16(_mm512_add_epi32(_mm512_cvtepi16_epi32(base), v)) };
             match out {
@@ -460,8 +478,17 @@ requantising_kernels!(blocks_bw, requantised_bw, "avx512f,avx512bw");
 fn i8_inputs<const I: usize>(x: &[i8; I]) -> impl Fn(&[[i8; LANES8]]) -> __m512i {
     let (xc, _) = x.as_chunks::<LANES8>();
     let flip = _mm512_set1_epi8(i8::MIN);
-    let xu: [__m512i; MAX_IN_REGS] = core::array::from_fn(|c| xc.get(c).map_or(_mm512_setzero_si512(), |v| _mm512_xor_si512(load(v), flip)));
-    move |row| row.iter().zip(xu.iter()).fold(_mm512_setzero_si512(), |s, (wc, &xv)| _mm512_dpbusd_epi32(s, xv, load(wc)))
+    let mut xu = [_mm512_setzero_si512(); MAX_IN_REGS];
+    for (u, v) in xu.iter_mut().zip(xc.iter()) {
+        *u = _mm512_xor_si512(load(v), flip);
+    }
+    move |row| {
+        let mut s = _mm512_setzero_si512();
+        for (wc, &xv) in row.iter().zip(xu.iter()) {
+            s = _mm512_dpbusd_epi32(s, xv, load(wc));
+        }
+        s
+    }
 }
 
 /// `row_sum` for `i16` inputs (see [`offset_bias_i16`]): `256 Σ vpdpbusd(x_hi + 128, w) +
@@ -473,18 +500,18 @@ fn i16_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m51
     let flip = _mm512_set1_epi8(i8::MIN);
     // 64 inputs → their low bytes and their (flipped) high bytes, in input order.
     let bytes = |a: __m512i, b: __m512i| _mm512_inserti64x4::<1>(_mm512_castsi256_si512(_mm512_cvtepi16_epi8(a)), _mm512_cvtepi16_epi8(b));
-    let planes: [(__m512i, __m512i); MAX_IN_REGS] = core::array::from_fn(|c| {
-        xc.get(c).map_or((_mm512_setzero_si512(), _mm512_setzero_si512()), |v| {
-            let [a, b]: [[i16; LANES8 / 2]; 2] = bytemuck::must_cast(*v);
-            let (a, b): (__m512i, __m512i) = (bytemuck::must_cast(a), bytemuck::must_cast(b));
-            (bytes(a, b), _mm512_xor_si512(bytes(_mm512_srai_epi16::<8>(a), _mm512_srai_epi16::<8>(b)), flip))
-        })
-    });
+    let mut planes = [(_mm512_setzero_si512(), _mm512_setzero_si512()); MAX_IN_REGS];
+    for (plane, v) in planes.iter_mut().zip(xc.iter()) {
+        let [a, b]: [[i16; LANES8 / 2]; 2] = bytemuck::must_cast(*v);
+        let (a, b): (__m512i, __m512i) = (bytemuck::must_cast(a), bytemuck::must_cast(b));
+        *plane = (bytes(a, b), _mm512_xor_si512(bytes(_mm512_srai_epi16::<8>(a), _mm512_srai_epi16::<8>(b)), flip));
+    }
     move |row| {
-        let (lo, hi) = row.iter().zip(planes.iter()).fold((_mm512_setzero_si512(), _mm512_setzero_si512()), |(lo, hi), (wc, &(xl, xh))| {
+        let (mut lo, mut hi) = (_mm512_setzero_si512(), _mm512_setzero_si512());
+        for (wc, &(xl, xh)) in row.iter().zip(planes.iter()) {
             let wv = load(wc);
-            (_mm512_dpbusd_epi32(lo, xl, wv), _mm512_dpbusd_epi32(hi, xh, wv))
-        });
+            (lo, hi) = (_mm512_dpbusd_epi32(lo, xl, wv), _mm512_dpbusd_epi32(hi, xh, wv));
+        }
         _mm512_add_epi32(_mm512_slli_epi32::<8>(hi), lo)
     }
 }
@@ -498,16 +525,18 @@ fn i16_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m51
 #[inline]
 fn bw_inputs<const I: usize>(x: &[i16; I]) -> impl Fn(&[[i8; LANES8]]) -> __m512i {
     let (xc, _) = x.as_chunks::<{ LANES8 / 2 }>();
-    let xv: [[__m512i; 2]; MAX_IN_REGS] = core::array::from_fn(|c| {
-        let reg = |h: usize| xc.get(2 * c + h).map_or(_mm512_setzero_si512(), |v| bytemuck::must_cast(*v));
-        [reg(0), reg(1)]
-    });
+    let mut xv = [[_mm512_setzero_si512(); 2]; MAX_IN_REGS];
+    for (r, v) in xv.iter_mut().flatten().zip(xc.iter()) {
+        *r = bytemuck::must_cast(*v);
+    }
     move |row| {
-        let (lo, hi) = row.iter().zip(xv.iter()).fold((_mm512_setzero_si512(), _mm512_setzero_si512()), |(lo, hi), (wc, [x0, x1])| {
+        let (mut lo, mut hi) = (_mm512_setzero_si512(), _mm512_setzero_si512());
+        for (wc, [x0, x1]) in row.iter().zip(xv.iter()) {
             let [w0, w1]: [[i8; LANES8 / 2]; 2] = bytemuck::must_cast(*wc);
             let (w0, w1): (__m256i, __m256i) = (bytemuck::must_cast(w0), bytemuck::must_cast(w1));
-            (_mm512_add_epi32(lo, _mm512_madd_epi16(*x0, _mm512_cvtepi8_epi16(w0))), _mm512_add_epi32(hi, _mm512_madd_epi16(*x1, _mm512_cvtepi8_epi16(w1))))
-        });
+            lo = _mm512_add_epi32(lo, _mm512_madd_epi16(*x0, _mm512_cvtepi8_epi16(w0)));
+            hi = _mm512_add_epi32(hi, _mm512_madd_epi16(*x1, _mm512_cvtepi8_epi16(w1)));
+        }
         _mm512_add_epi32(lo, hi)
     }
 }
