@@ -28,14 +28,13 @@ cargo test --workspace --locked
 # This CPU's tiers, highest first (tmf_nostd::dispatch::KernelTier::detected's tests).
 flags=$(grep -m1 '^flags' /proc/cpuinfo || true)
 has() { for f in "$@"; do [[ " $flags " == *" $f "* ]] || return 1; done; }
+# Each tier needs the one before it and its own flags (tier:flags, lowest first).
 tiers=baseline
-if has avx2 fma; then tiers="avx2 $tiers"
-  if has avx512f avx512bw avx512vl; then tiers="avx512 $tiers"
-    if has avx512_vnni; then tiers="avx512-vnni $tiers"
-      if has avx512vbmi; then tiers="avx512-vbmi $tiers"; fi
-    fi
-  fi
-fi
+for tier in "avx2:avx2 fma" "avx512:avx512f avx512bw avx512vl" "avx512-vnni:avx512_vnni" "avx512-vbmi:avx512vbmi"; do
+  # shellcheck disable=SC2086 # the flags are words
+  has ${tier#*:} || break
+  tiers="${tier%%:*} $tiers"
+done
 for tier in $tiers; do
   step "golden tiers, release, kernel tier $tier (TMF_KERNELS=$tier)"
   TMF_KERNELS=$tier cargo test --release --locked -p tmf-workspace --test conformance --test int8_conformance --test int8_crop_conformance --test crop_conformance --test pnp_reference --test crop_model_conformance --test pipeline --test pipeline_reference --test track_conformance

@@ -30,7 +30,8 @@ fn dot<const I: usize, const FOLD: bool>(x: &[i16; I], w: &[i8; I]) -> i32 {
 }
 
 /// Whether this build's [`dot`] is the plain fold (AVX2-class x86 and scalar cores) or the
-/// chunked partial sums (baseline x86-64). The run-time tiers above the baseline (`crate::dispatch`) fold.
+/// chunked partial sums (baseline x86-64). The run-time tiers above the baseline
+/// (`crate::dispatch`) fold.
 #[cfg(not(tmf_arm_dsp))]
 const FOLD: bool = !cfg!(all(target_arch = "x86_64", not(target_feature = "avx2")));
 
@@ -112,7 +113,8 @@ fn accumulate_with<const I: usize, const O: usize, T>(
 }
 
 /// An `i8`-input linear layer ready to be applied to many tokens: where `int8::avx512`'s VNNI
-/// kernels run it holds the bias they need (computed once, here), elsewhere just the layer. The encoder builds one per layer and sublayer; one-off uses build it in place.
+/// kernels run it holds the bias they need (computed once, here), elsewhere just the layer.
+/// The encoder builds one per layer and sublayer; one-off uses build it in place.
 pub struct PreparedLinear<'l, 'a, const I: usize, const O: usize> {
     l: &'l QLinear<'a, I, O>,
     /// `[O]` bias − 128 · `Σ_i w[o][i]` (zeros where the VNNI kernels do not run).
