@@ -1,329 +1,173 @@
-//! Criterion benches of the stages of the f32 forward pass, single-threaded, rebuilt from the
-//! flight crate's public API (`tmf_nostd::kernels` and the typed views of `model.weights()`),
-//! in the same loop structure and operation order as `tmf-nostd/src/model.rs`.
+//! Criterion benches of where a forward pass spends its time, single-threaded: the crate's own
+//! pass, timed stage by stage through its probe (`tmf_nostd::probe`: each `Stage` it enters closes
+//! the previous one), for the full-frame fusion and visual networks and the crop pose network, f32
+//! and int8; and single kernel calls at the model's shapes (`kernel/*`).
 //!
-//! Why rebuild rather than call into the crate: the crate exposes only the whole forward pass
-//! (its run state is private, by design), and a profile needs to know where that pass
-//! spends its time. The stages here add up to one forward pass:
+//! Each `pass/NET` bench runs whole passes; criterion times the pass (the probe's `Embed` to
+//! `End`), and the stages' shares of that time, over every pass criterion ran, are printed after
+//! it and written to `target/criterion/stages.json`:
 //!
-//! `forward ≈ tokenise + (LAYERS − 1) × (attention + mlp) + last_layer + heads`
+//! `pass = embed + layers (LAYERS − 1 of them) + last_layer (CLS query only) + heads + decode`
 //!
-//! Before timing, the stages run once in order and must give the crate's output bits (so this
-//! copy cannot drift from `tmf-nostd/src/model.rs` unnoticed; CI runs that check through
-//! `cargo bench --bench stages -- --test`). `kernel/*` benches time single kernel calls at the
-//! shapes the model uses (what one token costs in each stage).
+//! Inputs: tier-1 golden case 11 (full frame; an ordinary frame with a range) and the first crop
+//! golden case, on the fixture random-init blobs.
 //!
 //! Run: `nice -n 19 cargo bench --bench stages` (see docs/perf/README.md).
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::collections::BTreeMap;
 use std::hint::black_box;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 use tmf_host::aligned::AlignedBytes;
-use tmf_host::fixtures::Tier1;
-use tmf_nostd::config::{
-    DIM, FOURIER, FOURIER_FEATURES, GRID, HEAD_DIM, HEAD_HIDDEN, IMAGE, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH,
-    PATCHES, PATCH_DIM, RANGE_HIDDEN,
-};
-use tmf_nostd::kernels::{add_assign, attention_context_rows, attention_scores_rows, dot, gelu, layer_norm, layer_norm_rows, linear, linear_rows, softmax_rows, store_key_column, TOKEN_BLOCK};
-use tmf_nostd::weights::{Head, Layer, Linear};
-use tmf_nostd::{Frame, Model, PIXELS};
+use tmf_host::fixtures::{crop_golden_window, CropTier1, Tier1};
+use tmf_nostd::config::{DIM, LAYERS, MAX_TOKENS, MLP_HIDDEN, PATCH_DIM, HEAD_DIM};
+use tmf_nostd::int8::crop::{Int8CropModel, Int8CropRunState};
+use tmf_nostd::kernels::{dot, gelu, layer_norm, linear, softmax_rows, TOKEN_BLOCK};
+use tmf_nostd::pnp::PinholeCamera;
+use tmf_nostd::probe::{Probe, Stage};
+use tmf_nostd::{CropModel, CropRunState, Frame, Int8Model, Int8RunState, Model, RunState, IMAGE};
 
-/// `1 / √HEAD_DIM`, as the crate scales queries (exactly 0.25 for HEAD_DIM = 16).
-const SCALE: f32 = 0.25;
-const _: () = assert!(HEAD_DIM == 16, "SCALE above assumes HEAD_DIM = 16");
+/// The stage names of the report, in pass order.
+const STAGES: [&str; 5] = ["embed", "layers", "last_layer", "heads", "decode"];
 
-/// The same working memory as `tmf_nostd::RunState` (whose fields are private to the crate):
-/// per-token working rows for blocks of `TOKEN_BLOCK` tokens.
-struct Scratch {
-    x: [[f32; DIM]; MAX_TOKENS],
-    kt: [[f32; MAX_TOKENS]; DIM],
-    v: [[f32; DIM]; MAX_TOKENS],
-    scores: [[f32; MAX_TOKENS]; TOKEN_BLOCK],
-    patch: [[f32; PATCH_DIM]; TOKEN_BLOCK],
-    h: [[f32; DIM]; TOKEN_BLOCK],
-    q: [[f32; DIM]; TOKEN_BLOCK],
-    ctx: [[f32; DIM]; TOKEN_BLOCK],
-    proj: [[f32; DIM]; TOKEN_BLOCK],
-    hidden: [[f32; MLP_HIDDEN]; TOKEN_BLOCK],
-    gamma: [f32; FOURIER_FEATURES],
-    small: [f32; RANGE_HIDDEN],
-}
-
-impl Scratch {
-    fn new() -> Box<Self> {
-        Box::new(Scratch {
-            x: [[0.0; DIM]; MAX_TOKENS],
-            kt: [[0.0; MAX_TOKENS]; DIM],
-            v: [[0.0; DIM]; MAX_TOKENS],
-            scores: [[0.0; MAX_TOKENS]; TOKEN_BLOCK],
-            patch: [[0.0; PATCH_DIM]; TOKEN_BLOCK],
-            h: [[0.0; DIM]; TOKEN_BLOCK],
-            q: [[0.0; DIM]; TOKEN_BLOCK],
-            ctx: [[0.0; DIM]; TOKEN_BLOCK],
-            proj: [[0.0; DIM]; TOKEN_BLOCK],
-            hidden: [[0.0; MLP_HIDDEN]; TOKEN_BLOCK],
-            gamma: [0.0; FOURIER_FEATURES],
-            small: [0.0; RANGE_HIDDEN],
-        })
+fn stage_name(stage: Stage) -> &'static str {
+    match stage {
+        Stage::Embed => STAGES[0],
+        Stage::Layer(l) if l + 1 < LAYERS => STAGES[1],
+        Stage::Layer(_) => STAGES[2],
+        Stage::Heads => STAGES[3],
+        _ => STAGES[4],
     }
 }
 
-/// `f::<TOKEN_BLOCK>(start)` for every whole block of `TOKEN_BLOCK` rows in `0..n`, `f::<1>(i)` for the rest:
-/// the crate's blocking.
-macro_rules! in_blocks {
-    ($n:expr, $f:ident($($arg:expr),*)) => {
-        for start in (0..$n).step_by(TOKEN_BLOCK) {
-            if start + TOKEN_BLOCK <= $n {
-                $f::<TOKEN_BLOCK>($($arg,)* start);
-            } else {
-                for i in start..$n {
-                    $f::<1>($($arg,)* i);
-                }
-            }
+/// A probe that adds up the time spent in each stage.
+#[derive(Default)]
+struct StageClock {
+    current: Option<(Stage, Instant)>,
+    spent: BTreeMap<&'static str, Duration>,
+    passes: u64,
+}
+
+impl Probe for StageClock {
+    fn stage(&mut self, stage: Stage) {
+        let now = Instant::now();
+        if let Some((open, since)) = self.current.take() {
+            *self.spent.entry(stage_name(open)).or_default() += now - since;
         }
-    };
-}
-
-/// The first `R` rows of a block buffer.
-fn rows<T, const R: usize>(b: &mut [T; TOKEN_BLOCK]) -> &mut [T; R] {
-    b.first_chunk_mut::<R>().expect("R <= TOKEN_BLOCK")
-}
-
-/// Rows `start .. start + R` of a token table.
-fn tokens_at<T, const R: usize>(t: &mut [T], start: usize) -> &mut [T; R] {
-    (&mut t[start..start + R]).try_into().expect("R rows")
-}
-
-fn gather_patch<T: Copy>(patch: &mut [f32; PATCH_DIM], image: &[T; PIXELS], index: usize, pixel: impl Fn(T) -> f32) {
-    let (gy, gx) = (index / GRID, index % GRID);
-    for (dy, row) in patch.chunks_exact_mut(PATCH).enumerate() {
-        let start = (gy * PATCH + dy) * IMAGE + gx * PATCH;
-        for (out, &p) in row.iter_mut().zip(&image[start..start + PATCH]) {
-            *out = pixel(p);
+        match stage {
+            Stage::End => self.passes += 1,
+            _ => self.current = Some((stage, now)),
         }
     }
 }
 
-/// Stage 1: `[CLS, T_v, (T_t, T_r)]` with positional and modality embeddings.
-fn tokenise(model: &Model<'_>, s: &mut Scratch, frame: &Frame<'_>) {
-    let w = model.weights();
-    let n = model.normalisation();
-    s.x[0] = *w.cls;
-    add_assign(&mut s.x[0], &w.pos[0]);
-    add_assign(&mut s.x[0], &w.modality[0]);
-    // Image tokens TOKEN_BLOCK patches at a time (PATCHES is a multiple of TOKEN_BLOCK).
-    let embed = |proj: &Linear<'_, PATCH_DIM, DIM>, patch: &[[f32; PATCH_DIM]; TOKEN_BLOCK], x: &mut [[f32; DIM]], first: usize, m: usize| {
-        linear_rows(proj, patch, tokens_at(x, first));
-        for r in 0..TOKEN_BLOCK {
-            add_assign(&mut x[first + r], &w.pos[first + r]);
-            add_assign(&mut x[first + r], &w.modality[m]);
-        }
-    };
-    for b in (0..PATCHES).step_by(TOKEN_BLOCK) {
-        for r in 0..TOKEN_BLOCK {
-            gather_patch(&mut s.patch[r], frame.visible, b + r, |v| (v as f32 / 255.0 - n.visible_mean) / n.visible_std);
-        }
-        embed(&w.visible, &s.patch, &mut s.x, 1 + b, 1);
-    }
-    let Some(fusion) = &w.fusion else { return };
-    for b in (0..PATCHES).step_by(TOKEN_BLOCK) {
-        for r in 0..TOKEN_BLOCK {
-            gather_patch(&mut s.patch[r], frame.thermal, b + r, |c| (c as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std);
-        }
-        embed(&fusion.thermal, &s.patch, &mut s.x, 1 + PATCHES + b, 2);
-    }
-    let slot = 1 + 2 * PATCHES;
-    let x = &mut s.x[slot];
-    match frame.range_m {
-        Some(r) => {
-            let r = r / n.range_scale_m;
-            let (cos, sin) = s.gamma.split_at_mut(FOURIER);
-            for ((b, c), si) in fusion.range.b.iter().zip(cos.iter_mut()).zip(sin.iter_mut()) {
-                let arg = core::f32::consts::TAU * b * r;
-                *c = libm::cosf(arg);
-                *si = libm::sinf(arg);
-            }
-            linear(&fusion.range.fc1, &s.gamma, &mut s.small);
-            gelu(&mut s.small);
-            linear(&fusion.range.fc2, &s.small, x);
-        }
-        None => *x = *fusion.range.null,
-    }
-    add_assign(x, &w.pos[slot]);
-    add_assign(x, &w.modality[3]);
-}
-
-/// LN1 and the K, V projections of every token (the part of attention that is linear in N).
-fn attention_kv(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize) {
-    in_blocks!(tokens, kv_block(layer, eps, s));
-}
-
-fn kv_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, start: usize) {
-    let (h, proj) = (rows::<_, R>(&mut s.h), rows::<_, R>(&mut s.proj));
-    layer_norm_rows(&layer.ln1, eps, s.x[start..start + R].try_into().expect("R rows"), h);
-    linear_rows(&layer.k, h, proj);
-    for (r, pr) in proj.iter().enumerate() {
-        store_key_column(&mut s.kt, start + r, pr);
-    }
-    linear_rows(&layer.v, h, tokens_at(&mut s.v, start));
-}
-
-/// Attention for the first `queries` tokens, given K and V: LN1, Q, scores, softmax,
-/// weighted values, output projection, residual (the part that is quadratic in N). The crate
-/// runs this and [`mlp`] block by block; splitting them changes no value (each token's MLP
-/// reads only its own row).
-fn attention_queries(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize, queries: usize) {
-    in_blocks!(queries, query_block(layer, eps, s, tokens));
-}
-
-fn query_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, tokens: usize, start: usize) {
-    let Scratch { x, kt, v, scores, h, q, ctx, proj, .. } = s;
-    let (h, q, ctx, proj) = (rows::<_, R>(h), rows::<_, R>(q), rows::<_, R>(ctx), rows::<_, R>(proj));
-    layer_norm_rows(&layer.ln1, eps, x[start..start + R].try_into().expect("R rows"), h);
-    linear_rows(&layer.q, h, q);
-    let (kt_heads, _) = kt.as_chunks::<HEAD_DIM>();
-    let scores = rows::<_, R>(scores);
-    for (head, kh) in kt_heads.iter().enumerate() {
-        let cols = head * HEAD_DIM..(head + 1) * HEAD_DIM;
-        let qh: [[f32; HEAD_DIM]; R] = std::array::from_fn(|r| q[r][cols.clone()].try_into().expect("one head"));
-        attention_scores_rows(&qh, kh, SCALE, scores, tokens);
-        softmax_rows(scores, tokens);
-        for (r, ch) in attention_context_rows(scores, tokens, v, head).iter().enumerate() {
-            ctx[r][cols.clone()].copy_from_slice(ch);
-        }
-    }
-    linear_rows(&layer.out, ctx, proj);
-    for r in 0..R {
-        add_assign(&mut x[start + r], &proj[r]);
+impl StageClock {
+    fn total(&self) -> Duration {
+        self.spent.values().sum()
     }
 }
 
-/// The MLP sub-layer for the first `queries` tokens: LN2, fc1, GELU, fc2, residual.
-fn mlp(layer: &Layer<'_>, eps: f32, s: &mut Scratch, queries: usize) {
-    in_blocks!(queries, mlp_block(layer, eps, s));
+/// One network's stage profile in `stages.json`.
+struct Profile {
+    passes: u64,
+    /// Mean µs per pass.
+    pass_us: f64,
+    /// Mean µs per pass of each stage (`layers`: all LAYERS − 1 of them).
+    stage_us: BTreeMap<&'static str, f64>,
+    /// Each stage's share of the pass.
+    share: BTreeMap<&'static str, f64>,
 }
 
-fn mlp_block<const R: usize>(layer: &Layer<'_>, eps: f32, s: &mut Scratch, start: usize) {
-    let Scratch { x, h, hidden, proj, .. } = s;
-    let (h, hidden, proj) = (rows::<_, R>(h), rows::<_, R>(hidden), rows::<_, R>(proj));
-    layer_norm_rows(&layer.ln2, eps, x[start..start + R].try_into().expect("R rows"), h);
-    linear_rows(&layer.fc1, h, hidden);
-    for hr in hidden.iter_mut() {
-        gelu(hr);
+fn profile(clock: &StageClock) -> Profile {
+    let n = clock.passes.max(1) as f64;
+    let us = |d: &Duration| d.as_secs_f64() * 1e6 / n;
+    let total = clock.total();
+    Profile {
+        passes: clock.passes,
+        pass_us: us(&total),
+        stage_us: clock.spent.iter().map(|(k, d)| (*k, us(d))).collect(),
+        share: clock.spent.iter().map(|(k, d)| (*k, d.as_secs_f64() / total.as_secs_f64().max(f64::MIN_POSITIVE))).collect(),
     }
-    linear_rows(&layer.fc2, hidden, proj);
-    for r in 0..R {
-        add_assign(&mut x[start + r], &proj[r]);
-    }
 }
 
-fn head<const K: usize>(h: &Head<'_, K>, cls: &[f32; DIM], hidden: &mut [f32; HEAD_HIDDEN]) -> [f32; K] {
-    let mut out = [0.0; K];
-    linear(&h.fc1, cls, hidden);
-    gelu(hidden);
-    linear(&h.fc2, hidden, &mut out);
-    out
-}
-
-/// Final norm of CLS and the three heads (raw outputs; the quaternion normalisation is a few
-/// dozen flops and is left to the full-forward bench).
-fn heads(model: &Model<'_>, s: &mut Scratch) -> ([f32; 3], [f32; 4], [f32; 4]) {
-    let w = model.weights();
-    layer_norm(&w.norm, model.normalisation().layernorm_eps, &s.x[0], &mut s.h[0]);
-    let h = &s.h[0];
-    (head(&w.translation, h, &mut s.small), head(&w.rotation, h, &mut s.small), head(&w.pointing, h, &mut s.small))
-}
-
-struct Loaded {
-    name: &'static str,
-    // Kept alive for `model`, which borrows it.
-    _blob: &'static AlignedBytes,
-    model: Model<'static>,
-    tier1: Tier1,
-}
-
-fn load(set: &'static str) -> Loaded {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let path = root.join(format!("fixtures/blobs/{set}-random.f32.postcard"));
-    let blob: &'static AlignedBytes =
-        Box::leak(Box::new(AlignedBytes::read(&path).unwrap_or_else(|e| panic!("bench input missing: {e:#}"))));
-    let model = Model::new_checked(blob.as_bytes()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let tier1 = Tier1::read(&root.join(format!("fixtures/tier1/{set}.safetensors"))).unwrap_or_else(|e| panic!("{e:#}"));
-    Loaded { name: set, _blob: blob, model, tier1 }
+fn read(root: &Path, rel: &str) -> AlignedBytes {
+    AlignedBytes::read(&root.join(rel)).unwrap_or_else(|e| panic!("bench input missing: {e:#}"))
 }
 
 fn stages(c: &mut Criterion) {
-    for m in [load("fusion"), load("visual")] {
-        // Case 11 as in benches/forward.rs: an ordinary frame with a range return.
-        let case = &m.tier1.cases[11];
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let mut report = BTreeMap::new();
+    // `pass` runs one probed pass; the closure keeps each network's own run state.
+    let mut bench = |name: String, pass: &mut dyn FnMut(&mut StageClock)| {
+        let mut clock = StageClock::default();
+        // The probe's contract, checked before timing: every stage of the pass was entered.
+        pass(&mut clock);
+        assert_eq!(clock.passes, 1, "{name}: the pass did not reach Stage::End");
+        assert!(STAGES.iter().all(|s| clock.spent.contains_key(s)), "{name}: stages seen {:?}", clock.spent.keys());
+        let mut clock = StageClock::default();
+        c.bench_function(&format!("pass/{name}"), |b| {
+            b.iter_custom(|iters| {
+                let before = clock.total();
+                for _ in 0..iters {
+                    pass(&mut clock);
+                }
+                clock.total() - before
+            })
+        });
+        let p = profile(&clock);
+        let shares: Vec<String> = STAGES.iter().map(|s| format!("{s} {:.1} %", 100.0 * p.share.get(s).copied().unwrap_or(0.0))).collect();
+        println!("pass/{name}: {:.1} µs over {} passes; {}", p.pass_us, p.passes, shares.join(", "));
+        report.insert(name, serde_json::json!({ "passes": p.passes, "pass_us": p.pass_us, "stage_us": p.stage_us, "share": p.share }));
+    };
+    for set in ["fusion", "visual"] {
+        let tier1 = Tier1::read(&root.join(format!("fixtures/tier1/{set}.safetensors"))).unwrap_or_else(|e| panic!("{e:#}"));
+        let case = &tier1.cases[11];
         let frame = Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m };
-        let tokens = m.model.modalities().tokens();
-        let eps = m.model.normalisation().layernorm_eps;
-        let layers = &m.model.weights().layers;
-        let mut s = Scratch::new();
-        // The stages are a faithful copy only if, run in order, they give the crate's bits.
-        tokenise(&m.model, &mut s, &frame);
-        for (l, layer) in layers.iter().enumerate() {
-            let queries = if l + 1 == LAYERS { 1 } else { tokens };
-            attention_kv(layer, eps, &mut s, tokens);
-            attention_queries(layer, eps, &mut s, tokens, queries);
-            mlp(layer, eps, &mut s, queries);
-        }
-        let (t, r, p) = heads(&m.model, &mut s);
-        let mut state = Box::new(tmf_nostd::RunState::new());
-        let raw = m.model.infer(&mut state, &frame).raw;
-        assert_eq!(
-            (t.map(f32::to_bits), r.map(f32::to_bits), p.map(f32::to_bits)),
-            (raw.translation.map(f32::to_bits), raw.rotation.map(f32::to_bits), raw.pointing.map(f32::to_bits)),
-            "{}: the stage copy has drifted from tmf-nostd/src/model.rs",
-            m.name
-        );
-        // Realistic activations for the encoder stages: the frame's own tokens.
-        tokenise(&m.model, &mut s, &frame);
-        let x0 = s.x;
-
-        let mut g = c.benchmark_group("stage");
-        g.bench_function(BenchmarkId::new("tokenise", m.name), |b| b.iter(|| tokenise(&m.model, &mut s, black_box(&frame))));
-        // Each encoder bench restores the residual stream first so every iteration sees the
-        // same values (a 33 KB copy, ~2 µs: a few % of attention_kv, < 1 % of the others).
-        g.bench_function(BenchmarkId::new("attention_kv", m.name), |b| {
-            b.iter(|| {
-                s.x = x0;
-                attention_kv(&layers[0], eps, &mut s, tokens)
-            })
+        let blob = read(&root, &format!("fixtures/blobs/{set}-random.f32.postcard"));
+        let model = Model::new_checked(blob.as_bytes()).unwrap_or_else(|e| panic!("{set} f32: {e}"));
+        let mut state = Box::new(RunState::new());
+        bench(format!("{set}/f32"), &mut |clock| {
+            black_box(model.infer_probed(&mut state, black_box(&frame), clock));
         });
-        g.bench_function(BenchmarkId::new("attention", m.name), |b| {
-            b.iter(|| {
-                s.x = x0;
-                attention_kv(&layers[0], eps, &mut s, tokens);
-                attention_queries(&layers[0], eps, &mut s, tokens, tokens)
-            })
+        let blob = read(&root, &format!("fixtures/blobs/{set}-random.int8.postcard"));
+        let model = Int8Model::new_checked(blob.as_bytes()).unwrap_or_else(|e| panic!("{set} int8: {e}"));
+        let mut state = Box::new(Int8RunState::new());
+        bench(format!("{set}/int8"), &mut |clock| {
+            black_box(model.infer_probed(&mut state, black_box(&frame), clock));
         });
-        g.bench_function(BenchmarkId::new("mlp", m.name), |b| {
-            b.iter(|| {
-                s.x = x0;
-                mlp(&layers[0], eps, &mut s, tokens)
-            })
-        });
-        g.bench_function(BenchmarkId::new("last_layer", m.name), |b| {
-            b.iter(|| {
-                s.x = x0;
-                attention_kv(&layers[LAYERS - 1], eps, &mut s, tokens);
-                attention_queries(&layers[LAYERS - 1], eps, &mut s, tokens, 1);
-                mlp(&layers[LAYERS - 1], eps, &mut s, 1)
-            })
-        });
-        g.bench_function(BenchmarkId::new("heads", m.name), |b| b.iter(|| black_box(heads(&m.model, &mut s))));
-        g.finish();
     }
+    let tier1 = CropTier1::read(&root.join("fixtures/tier1/crop-fusion.safetensors")).unwrap_or_else(|e| panic!("{e:#}"));
+    let case = &tier1.cases[0];
+    let frame = Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m };
+    let camera = PinholeCamera::crop(&crop_golden_window(), IMAGE as u32);
+    let blob = read(&root, "fixtures/blobs/crop-fusion-random.f32.postcard");
+    let model = CropModel::new_checked(blob.as_bytes()).unwrap_or_else(|e| panic!("crop-fusion f32: {e}"));
+    let mut state = Box::new(CropRunState::new());
+    bench("crop-fusion/f32".into(), &mut |clock| {
+        black_box(model.infer_probed(&mut state, black_box(&frame), &camera, clock));
+    });
+    let blob = read(&root, "fixtures/blobs/crop-fusion-random.int8.postcard");
+    let model = Int8CropModel::new_checked(blob.as_bytes()).unwrap_or_else(|e| panic!("crop-fusion int8: {e}"));
+    let mut state = Box::new(Int8CropRunState::new());
+    bench("crop-fusion/int8".into(), &mut |clock| {
+        black_box(model.infer_probed(&mut state, black_box(&frame), &camera, clock));
+    });
+    let out = root.join("target/criterion/stages.json");
+    if let Some(dir) = out.parent() {
+        std::fs::create_dir_all(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    }
+    std::fs::write(&out, serde_json::to_string_pretty(&report).unwrap_or_default()).unwrap_or_else(|e| panic!("{}: {e}", out.display()));
 }
 
 /// Single kernel calls at the model's shapes: the per-token cost inside each stage.
 fn kernels(c: &mut Criterion) {
-    let m = load("fusion");
-    let w = m.model.weights();
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let blob = read(&root, "fixtures/blobs/fusion-random.f32.postcard");
+    let model = Model::new_checked(blob.as_bytes()).unwrap_or_else(|e| panic!("fusion f32: {e}"));
+    let w = model.weights();
     let layer = &w.layers[0];
-    let eps = m.model.normalisation().layernorm_eps;
+    let eps = model.normalisation().layernorm_eps;
     let x: [f32; DIM] = std::array::from_fn(|i| (i as f32 * 0.37).sin());
     let xp: [f32; PATCH_DIM] = std::array::from_fn(|i| (i as f32 * 0.11).cos());
     let xh: [f32; MLP_HIDDEN] = std::array::from_fn(|i| (i as f32 * 0.23).sin() * 2.0);

@@ -97,12 +97,12 @@ fn parameter_count_matches_the_blob() {
 }
 
 #[test]
-fn attention_observer_sees_every_row_and_changes_nothing() {
+fn the_probe_sees_every_attention_row_and_changes_nothing() {
     struct Rows {
         calls: usize,
         max_sum_err: f32,
     }
-    impl tmf_nostd::AttentionObserver for Rows {
+    impl tmf_nostd::probe::Probe for Rows {
         fn attention(&mut self, layer: usize, _head: usize, query: usize, w: &[f32]) {
             assert!(layer < 4 && (layer < 3 || query == 0));
             assert_eq!(w.len(), 130);
@@ -117,7 +117,7 @@ fn attention_observer_sees_every_row_and_changes_nothing() {
     let mut state = Box::new(tmf_nostd::RunState::new());
     let plain = model.infer(&mut state, &frame);
     let mut obs = Rows { calls: 0, max_sum_err: 0.0 };
-    let observed = model.infer_observed(&mut state, &frame, &mut obs);
+    let observed = model.infer_probed(&mut state, &frame, &mut obs);
     assert_eq!(plain, observed);
     assert_eq!(obs.calls, 4 * (3 * 130 + 1));
     assert!(obs.max_sum_err < 1e-5);

@@ -125,7 +125,7 @@ fn int8_flags_and_observer_match_the_f32_semantics() {
         calls: usize,
         max_sum_err: f32,
     }
-    impl tmf_nostd::AttentionObserver for Rows {
+    impl tmf_nostd::probe::Probe for Rows {
         fn attention(&mut self, layer: usize, _head: usize, query: usize, w: &[f32]) {
             assert!(layer < 4 && (layer < 3 || query == 0));
             assert_eq!(w.len(), 130);
@@ -147,7 +147,7 @@ fn int8_flags_and_observer_match_the_f32_semantics() {
     let c = &cases[10];
     let plain = model.infer(&mut state, &frame(c));
     let mut obs = Rows { calls: 0, max_sum_err: 0.0 };
-    let observed = model.infer_observed(&mut state, &frame(c), &mut obs);
+    let observed = model.infer_probed(&mut state, &frame(c), &mut obs);
     assert_eq!(plain, observed);
     assert_eq!(obs.calls, 4 * (3 * 130 + 1));
     // Q15 probabilities: each rounded to 2^-16, so a row sums to 1 within 130 · 2^-16.

@@ -43,7 +43,7 @@ fn main() -> anyhow::Result<()> {
         let v: &[u8; PIXELS] = rendered.visible.as_slice().try_into()?;
         let t: &[u16; PIXELS] = rendered.thermal.as_slice().try_into()?;
         let cam = window_camera(w.u as f32, w.v as f32, w.side as f32);
-        let e = net.infer_observed(&mut st, &Frame { visible: v, thermal: t, range_m }, &cam, &mut ());
+        let e = net.infer_probed(&mut st, &Frame { visible: v, thermal: t, range_m }, &cam, &mut ());
         errs[0][bin].push(score(&e));
         // The flight crate's crop of the sensor frame, same window (rounded to integers).
         let win = CropWindow::from_centre(w.u as f32, w.v as f32, w.side as f32);

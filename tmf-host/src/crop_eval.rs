@@ -100,7 +100,7 @@ pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Resul
                 break;
             }
             let cam = window_camera(win[3 * i], win[3 * i + 1], win[3 * i + 2]);
-            let est = model.infer_observed(&mut state, &f.frame(), &cam, &mut ());
+            let est = model.infer_probed(&mut state, &f.frame(), &cam, &mut ());
             let q_true = UnitQuaternion::new_normalize(Quaternion::new(q[4 * i], q[4 * i + 1], q[4 * i + 2], q[4 * i + 3]).cast::<f64>());
             let t_true = Vector3::new(t[3 * i], t[3 * i + 1], t[3 * i + 2]).cast::<f64>();
             let q_hat: UnitQuaternion<f64> = est.rotation.cast();

@@ -8,7 +8,8 @@ use anyhow::{anyhow, bail};
 use std::path::{Path, PathBuf};
 use tmf_nostd::guard::RangeGuard;
 use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineEstimate, PipelineState, SensorFrame};
-use tmf_nostd::{AttentionObserver, Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState};
+use tmf_nostd::probe::Probe;
+use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState};
 
 /// The two shipped models: (report name, file stem).
 pub const MODELS: [(&str, &str); 2] = [("fusion", "tmf-net-s"), ("baseline", "visual-baseline")];
@@ -56,7 +57,7 @@ impl Engine {
 
     /// Run one frame (a fresh run state per call keeps engines shareable across threads).
     pub fn estimate(&self, frame: &Frame<'_>) -> Estimate {
-        self.estimate_observed(frame, &mut ())
+        self.estimate_probed(frame, &mut ())
     }
 
     /// Run one frame behind the modality-contention guard (`tmf_nostd::guard`).
@@ -67,11 +68,11 @@ impl Engine {
         }
     }
 
-    /// Run one frame, reporting attention to `observer`.
-    pub fn estimate_observed<O: AttentionObserver>(&self, frame: &Frame<'_>, observer: &mut O) -> Estimate {
+    /// Run one frame, showing it to `probe` (attention rollout, say).
+    pub fn estimate_probed<P: Probe>(&self, frame: &Frame<'_>, probe: &mut P) -> Estimate {
         match &self.net {
-            Net::F32(m) => m.infer_observed(&mut Box::new(RunState::new()), frame, observer),
-            Net::Int8(m) => m.infer_observed(&mut Box::new(Int8RunState::new()), frame, observer),
+            Net::F32(m) => m.infer_probed(&mut Box::new(RunState::new()), frame, probe),
+            Net::Int8(m) => m.infer_probed(&mut Box::new(Int8RunState::new()), frame, probe),
         }
     }
 

@@ -680,7 +680,7 @@ fn saliency(a: &SaliencyArgs) -> anyhow::Result<()> {
         let visible = f.visible.as_slice().try_into()?;
         let thermal = f.thermal.as_slice().try_into()?;
         let mut rollout = Rollout::new(engine.tokens());
-        engine.estimate_observed(&Frame { visible, thermal, range_m: f.labels.range_valid.then_some(f.labels.range_m) }, &mut rollout);
+        engine.estimate_probed(&Frame { visible, thermal, range_m: f.labels.range_valid.then_some(f.labels.range_m) }, &mut rollout);
         let r = rollout.cls_row();
         let png = a.out.join(format!("fig2_case_{name}.png"));
         panels(&png, &f.visible, &f.thermal, &r)?;

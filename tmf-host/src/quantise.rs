@@ -5,8 +5,8 @@
 //!
 //! 1. Read calibration frames (simulator shards or any safetensors with `visible`, `thermal`,
 //!    `range_m` and `range_valid` / `range_present`).
-//! 2. Run a float reference of the model on them and record the activations at every
-//!    quantisation site.
+//! 2. Run the flight crate's f32 model on them and record, through its probe, the activations
+//!    at every quantisation site.
 //! 3. For each activation-range method ([`Method`]) choose the site scales, quantise (weights
 //!    symmetric per output channel), build the int8 blob, and measure it against the f32
 //!    crate on held-out frames; keep the method with the smallest error.
@@ -21,6 +21,7 @@ use std::path::Path;
 use tmf_nostd::config::*;
 use tmf_nostd::int8::{THERMAL_ZERO, VISIBLE_ZERO};
 use tmf_nostd::int8::crop::{Int8CropModel, Int8CropRunState};
+use tmf_nostd::probe::{LinearId, Probe, Site};
 use tmf_nostd::{CropModel, CropRunState, Frame, Int8Model, Int8RunState, Model, RunState, ThermalImage, VisibleImage};
 
 /// One calibration or evaluation frame.
@@ -101,7 +102,7 @@ pub fn read_frames(path: &Path) -> anyhow::Result<Vec<InputFrame>> {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Float reference with activation recording.
+// Activation recording: the flight crate's own f32 pass, probed.
 
 type Tensors = HashMap<String, Tensor>;
 
@@ -109,64 +110,39 @@ fn t<'a>(w: &'a Tensors, name: &str) -> anyhow::Result<&'a Tensor> {
     w.get(name).ok_or_else(|| anyhow!("weights lack `{name}`"))
 }
 
-fn lin(w: &Tensors, base: &str, x: &[f32]) -> anyhow::Result<Vec<f32>> {
-    let wt = t(w, &format!("{base}.w"))?;
-    let b = t(w, &format!("{base}.b"))?;
-    let (i, o) = (wt.shape[0] as usize, wt.shape[1] as usize);
-    if x.len() != i {
-        bail!("{base}: input {} != {i}", x.len());
-    }
-    let mut y = b.data.clone();
-    for (xi, row) in x.iter().zip(wt.data.chunks_exact(o)) {
-        for (yo, wv) in y.iter_mut().zip(row) {
-            *yo += xi * wv;
-        }
-    }
-    Ok(y)
-}
-
-fn ln(w: &Tensors, base: &str, eps: f32, x: &[f32]) -> anyhow::Result<Vec<f32>> {
-    let g = &t(w, &format!("{base}.g"))?.data;
-    let b = &t(w, &format!("{base}.b"))?.data;
-    let n = x.len() as f32;
-    let mean = x.iter().sum::<f32>() / n;
-    let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
-    let r = 1.0 / libm::sqrtf(var + eps);
-    Ok(x.iter().zip(g).zip(b).map(|((v, g), b)| (v - mean) * r * g + b).collect())
-}
-
 /// Exact (erf) GELU in f64.
 pub fn gelu64(x: f64) -> f64 {
     0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2))
 }
 
-fn gelu(x: &mut [f32]) {
-    for v in x {
-        *v = gelu64(*v as f64) as f32;
-    }
-}
-
-/// Activations recorded per quantisation site (absolute values of symmetric int8 sites).
+/// The activations of the f32 pass, recorded per quantisation site (absolute values of symmetric
+/// int8 sites) through the crate's [`Probe`]: what the int8 blob will be asked to reproduce.
 #[derive(Default)]
 struct Recorder {
     sites: BTreeMap<String, Vec<f32>>,
-    /// Per linear layer: the sum of its float input vectors and their count (for bias correction).
+    /// Per linear layer: the sum of its float input rows and their count (for bias correction).
     inputs: BTreeMap<String, (Vec<f64>, usize)>,
+    /// The names of the sites seen so far (each formatted once).
+    names: HashMap<Site, String>,
 }
 
 impl Recorder {
-    fn add(&mut self, site: &str, x: &[f32]) {
-        self.sites.entry(site.to_string()).or_default().extend(x.iter().map(|v| v.abs()));
+    fn name(&mut self, site: Site) -> String {
+        self.names
+            .entry(site)
+            .or_insert_with(|| match site {
+                Site::Input(l) | Site::Output(l) => l.to_string(),
+                Site::Ln1(l) => format!("layers.{l}.ln1"),
+                Site::Ln2(l) => format!("layers.{l}.ln2"),
+                Site::FinalNorm => "norm".into(),
+                Site::Residual => "resid".into(),
+                _ => format!("{site:?}"),
+            })
+            .clone()
     }
 
-    /// Record the input of linear `base`, then apply it.
-    fn lin(&mut self, w: &Tensors, base: &str, x: &[f32]) -> anyhow::Result<Vec<f32>> {
-        let e = self.inputs.entry(base.to_string()).or_insert_with(|| (vec![0.0; x.len()], 0));
-        for (s, v) in e.0.iter_mut().zip(x) {
-            *s += *v as f64;
-        }
-        e.1 += 1;
-        lin(w, base, x)
+    fn add(&mut self, site: String, x: &[f32]) {
+        self.sites.entry(site).or_default().extend(x.iter().map(|v| v.abs()));
     }
 
     fn means(&self) -> BTreeMap<String, Vec<f64>> {
@@ -174,125 +150,33 @@ impl Recorder {
     }
 }
 
-/// Run the float model on one frame, recording every site.
-fn record(w: &Tensors, meta: &BlobMeta, f: &InputFrame, rec: &mut Recorder) -> anyhow::Result<()> {
-    let n = &meta.norm;
-    let fused = meta.modalities.fused();
-    let tokens = meta.modalities.tokens();
-    let pos = &t(w, "pos")?.data;
-    let modality = &t(w, "modality")?.data;
-    let add_embed = |x: &mut Vec<f32>, slot: usize, m: usize| {
-        for d in 0..DIM {
-            x[d] += pos[slot * DIM + d] + modality[m * DIM + d];
-        }
-    };
-    let mut xs: Vec<Vec<f32>> = Vec::with_capacity(tokens);
-    let mut x0 = t(w, "cls")?.data.clone();
-    add_embed(&mut x0, 0, 0);
-    xs.push(x0);
-    let patch = |img: &dyn Fn(usize) -> f32, p: usize| -> Vec<f32> {
-        let (gy, gx) = (p / GRID, p % GRID);
-        (0..PATCH_DIM).map(|k| img((gy * PATCH + k / PATCH) * IMAGE + gx * PATCH + k % PATCH)).collect()
-    };
-    let crop = meta.stage == Stage::Crop;
-    let visible: Vec<Vec<f32>> = if crop {
-        stem_tokens(w, n, f, rec)?
-    } else {
-        (0..PATCHES)
-            .map(|p| rec.lin(w, "visible.proj", &patch(&|i| (f.visible[i] as f32 / 255.0 - n.visible_mean) / n.visible_std, p)))
-            .collect::<Result<_, _>>()?
-    };
-    for (p, mut x) in visible.into_iter().enumerate() {
-        add_embed(&mut x, 1 + p, 1);
-        xs.push(x);
-    }
-    if fused {
-        for p in 0..PATCHES {
-            let v = patch(&|i| (f.thermal[i].min(tmf_nostd::int8::THERMAL_MAX) as f32 / n.thermal_full_scale - n.thermal_mean) / n.thermal_std, p);
-            let mut x = rec.lin(w, "thermal.proj", &v)?;
-            add_embed(&mut x, 1 + PATCHES + p, 2);
-            xs.push(x);
-        }
-        let range = f.range_m.filter(|r| r.is_finite() && *r > 0.0);
-        let mut x = match range {
-            Some(r) => {
-                let b = &t(w, "fourier.b")?.data;
-                let rn = r as f64 / n.range_scale_m as f64;
-                let mut g: Vec<f32> = b.iter().map(|b| libm::cos(std::f64::consts::TAU * *b as f64 * rn) as f32).collect();
-                g.extend(b.iter().map(|b| libm::sin(std::f64::consts::TAU * *b as f64 * rn) as f32));
-                let mut hdn = rec.lin(w, "range.fc1", &g)?;
-                rec.add("range.fc1", &hdn);
-                gelu(&mut hdn);
-                rec.lin(w, "range.fc2", &hdn)?
-            }
-            None => t(w, "range.null")?.data.clone(),
-        };
-        add_embed(&mut x, tokens - 1, 3);
-        xs.push(x);
-    }
-    for x in &xs {
-        rec.add("resid", x);
-    }
-    let eps = n.layernorm_eps;
-    for l in 0..LAYERS {
-        let p = |s: &str| format!("layers.{l}.{s}");
-        let h: Vec<Vec<f32>> = xs.iter().map(|x| ln(w, &p("ln1"), eps, x)).collect::<Result<_, _>>()?;
-        let mut q = Vec::new();
-        let mut k = Vec::new();
-        let mut v = Vec::new();
-        for hi in &h {
-            rec.add(&p("ln1"), hi);
-            q.push(rec.lin(w, &p("attn.q"), hi)?);
-            k.push(rec.lin(w, &p("attn.k"), hi)?);
-            v.push(rec.lin(w, &p("attn.v"), hi)?);
-        }
-        for i in 0..tokens {
-            rec.add(&p("attn.q"), &q[i]);
-            rec.add(&p("attn.k"), &k[i]);
-            rec.add(&p("attn.v"), &v[i]);
-        }
-        let queries = if l + 1 == LAYERS { 1 } else { tokens };
-        for i in 0..queries {
-            let mut ctx = vec![0f32; DIM];
-            for hd in 0..HEADS {
-                let c = hd * HEAD_DIM..(hd + 1) * HEAD_DIM;
-                let s: Vec<f32> = (0..tokens).map(|j| q[i][c.clone()].iter().zip(&k[j][c.clone()]).map(|(a, b)| a * b).sum::<f32>() * 0.25).collect();
-                let m = s.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-                let e: Vec<f32> = s.iter().map(|v| libm::expf(v - m)).collect();
-                let z: f32 = e.iter().sum();
-                for j in 0..tokens {
-                    for d in c.clone() {
-                        ctx[d] += e[j] / z * v[j][d];
-                    }
+impl Probe for Recorder {
+    const ACTIVATIONS: bool = true;
+
+    fn activation(&mut self, site: Site, row: &[f32]) {
+        let name = self.name(site);
+        match site {
+            Site::Input(l) => {
+                // The attention context is the output projection's input.
+                if let LinearId::Out(i) = l {
+                    self.add(format!("layers.{i}.attn.ctx"), row);
                 }
+                let e = self.inputs.entry(name).or_insert_with(|| (vec![0.0; row.len()], 0));
+                for (s, v) in e.0.iter_mut().zip(row) {
+                    *s += *v as f64;
+                }
+                e.1 += 1;
             }
-            rec.add(&p("attn.ctx"), &ctx);
-            let o = rec.lin(w, &p("attn.out"), &ctx)?;
-            for (a, b) in xs[i].iter_mut().zip(&o) {
-                *a += b;
-            }
-            rec.add("resid", &xs[i]);
-            let h2 = ln(w, &p("ln2"), eps, &xs[i])?;
-            rec.add(&p("ln2"), &h2);
-            let mut a = rec.lin(w, &p("mlp.fc1"), &h2)?;
-            rec.add(&p("mlp.fc1"), &a);
-            gelu(&mut a);
-            let o = rec.lin(w, &p("mlp.fc2"), &a)?;
-            for (x, b) in xs[i].iter_mut().zip(&o) {
-                *x += b;
-            }
-            rec.add("resid", &xs[i]);
+            // The int8 sites at linear outputs: where the integer path requantises to int8 (the
+            // residual-stream writers and the last layers of the heads keep wider integers).
+            Site::Output(
+                LinearId::RangeFc1 | LinearId::Q(_) | LinearId::K(_) | LinearId::V(_) | LinearId::Fc1(_) | LinearId::HeadFc1(_),
+            ) => self.add(name, row),
+            Site::Output(LinearId::Stem(l)) if l < 3 => self.add(name, row),
+            Site::Output(_) => {}
+            _ => self.add(name, row),
         }
     }
-    let c = ln(w, "norm", eps, &xs[0])?;
-    rec.add("norm", &c);
-    for head in head_names(meta.stage, w) {
-        let mut a = rec.lin(w, &format!("head.{head}.fc1"), &c)?;
-        rec.add(&format!("head.{head}.fc1"), &a);
-        gelu(&mut a);
-        rec.lin(w, &format!("head.{head}.fc2"), &a)?;
-    }
-    Ok(())
 }
 
 /// The heads of a network of `stage` with weights `w`, in blob order (the crop pose network's depth
@@ -305,45 +189,17 @@ fn head_names(stage: Stage, w: &Tensors) -> &'static [&'static str] {
     }
 }
 
-/// The crop pose network's visible stem in f32 (four 3×3 stride-2 convolutions, zero padding,
-/// GELU after the first three), each output pixel a linear layer over its gathered `[ky, kx, in]`
-/// taps (the `visible.stem.{l}.w` tensors are viewed as `[9·in, out]`), recording the first three
-/// layers' outputs; returns the visible tokens (before embeddings).
-fn stem_tokens(w: &Tensors, n: &tmf_nostd::Normalisation, f: &InputFrame, rec: &mut Recorder) -> anyhow::Result<Vec<Vec<f32>>> {
-    let mut side = IMAGE;
-    let mut channels = 1;
-    let mut map: Vec<f32> = f.visible.iter().map(|&p| (p as f32 / 255.0 - n.visible_mean) / n.visible_std).collect();
-    for l in 0..4 {
-        let base = format!("visible.stem.{l}");
-        let half = side / 2;
-        let mut out = Vec::new();
-        for y in 0..half {
-            for x in 0..half {
-                let mut taps = Vec::with_capacity(9 * channels);
-                for ky in 0..3 {
-                    for kx in 0..3 {
-                        let (iy, ix) = ((2 * y + ky) as isize - 1, (2 * x + kx) as isize - 1);
-                        if (0..side as isize).contains(&iy) && (0..side as isize).contains(&ix) {
-                            let at = (iy as usize * side + ix as usize) * channels;
-                            taps.extend_from_slice(&map[at..at + channels]);
-                        } else {
-                            taps.extend(std::iter::repeat_n(0.0, channels));
-                        }
-                    }
-                }
-                let mut o = rec.lin(w, &base, &taps)?;
-                if l < 3 {
-                    rec.add(&base, &o);
-                    gelu(&mut o);
-                }
-                out.extend(o);
-            }
-        }
-        channels = out.len() / (half * half);
-        map = out;
-        side = half;
+/// Run the crate's f32 network of `f32_blob` on one frame, recording every site.
+fn record(f32_blob: &[u8], stage: Stage, f: &InputFrame, rec: &mut Recorder) -> anyhow::Result<()> {
+    if stage == Stage::Crop {
+        let model = CropModel::new_checked(f32_blob).map_err(|e| anyhow!("{e}"))?;
+        let camera = tmf_nostd::pnp::PinholeCamera::crop(&crate::fixtures::crop_golden_window(), IMAGE as u32);
+        model.infer_probed(&mut Box::new(CropRunState::new()), &f.frame(), &camera, rec);
+    } else {
+        let model = Model::new_checked(f32_blob).map_err(|e| anyhow!("{e}"))?;
+        model.infer_probed(&mut Box::new(RunState::new()), &f.frame(), rec);
     }
-    Ok(map.chunks_exact(DIM).map(<[f32]>::to_vec).collect())
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -822,7 +678,7 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
     let held: Vec<InputFrame> = held.into_iter().map(|(_, f)| f.clone()).collect();
     let mut rec = Recorder::default();
     for f in &calib {
-        record(&tensors, &meta, f, &mut rec)?;
+        record(f32_blob.as_bytes(), meta.stage, f, &mut rec)?;
     }
     for v in rec.sites.values_mut() {
         v.sort_by(f32::total_cmp);

@@ -1,4 +1,4 @@
-//! Attention rollout (Abnar & Zuidema 2020) through the flight crate's attention observer,
+//! Attention rollout (Abnar & Zuidema 2020) through the flight crate's probe (its attention rows),
 //! and the Fig. 2 panels: grey | TIR | saliency.
 //!
 //! Rollout: per layer, average the heads, add the identity and renormalise the rows
@@ -48,7 +48,7 @@ impl Rollout {
     }
 }
 
-impl tmf_nostd::AttentionObserver for Rollout {
+impl tmf_nostd::probe::Probe for Rollout {
     fn attention(&mut self, layer: usize, _head: usize, query: usize, weights: &[f32]) {
         let inv = 1.0 / self.heads as f64;
         if let Some(row) = self.attn.get_mut(layer).and_then(|l| l.get_mut(query)) {

@@ -26,7 +26,7 @@ fn rollout_matches_pytorch() {
     let case = &tier1.cases[index];
     let mut rollout = Rollout::new(130);
     let mut state = Box::new(RunState::new());
-    model.infer_observed(&mut state, &Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m }, &mut rollout);
+    model.infer_probed(&mut state, &Frame { visible: &case.visible, thermal: &case.thermal, range_m: case.range_m }, &mut rollout);
     let got = rollout.cls_row();
 
     assert_eq!(got.len(), expected.len());

@@ -11,13 +11,14 @@ use crate::config::*;
 use crate::crop::CropWindow;
 use crate::error::Error;
 use crate::kernels::{add_assign, conv3x3_s2_row, gelu};
-use crate::model::{embed_cls, embed_fusion, encoder_layer, final_norm, head};
+use crate::model::{embed_cls, embed_fusion, encoder_layer, final_norm, head, report_residual};
 use crate::output::{CropEstimate, Flags, KeypointHeads};
 use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, CROP_EXTENT_M, LRF_CENTROID_OFFSET_M};
 use crate::pnp::{solve, PinholeCamera};
 use crate::state::{CropRunState, RunState, StemState};
 use crate::stem::{stream, taps, StemRows, S0, S1, S2, S3, S4};
-use crate::walk::{encode, AttentionObserver, Frame, VisibleImage, Walk};
+use crate::probe::{self, HeadId, LinearId, Probe, Site, Stage};
+use crate::walk::{encode, Frame, VisibleImage, Walk};
 use crate::weights::{Conv3x3, ConvStem, CropWeights};
 use nalgebra::Vector3;
 
@@ -81,15 +82,18 @@ impl<'a> CropModel<'a> {
 
     /// Run the network on `frame`, a crop cut from the sensor frame at `window`, and solve the pose.
     pub fn infer(&self, state: &mut CropRunState, frame: &Frame<'_>, window: &CropWindow) -> CropEstimate {
-        self.infer_observed(state, frame, &PinholeCamera::crop(window, IMAGE as u32), &mut ())
+        self.infer_probed(state, frame, &PinholeCamera::crop(window, IMAGE as u32), &mut ())
     }
 
     /// Run the network on `frame`, a 128×128 view whose pinhole camera is `camera` (for crops not cut
     /// by [`crate::crop::crop`], such as the simulator's directly rendered windows), reporting every
-    /// attention row to `observer`.
-    pub fn infer_observed<O: AttentionObserver>(&self, state: &mut CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, observer: &mut O) -> CropEstimate {
-        let (raw, flags) = encode(self, state, frame, observer);
-        decode(raw, flags, camera, frame.range_m.filter(|_| flags.range_used))
+    /// stage, attention row and (where the probe reads them) activation to `probe`.
+    pub fn infer_probed<P: Probe>(&self, state: &mut CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, probe: &mut P) -> CropEstimate {
+        let (raw, flags) = encode(self, state, frame, probe);
+        probe.stage(Stage::Decode);
+        let est = decode(raw, flags, camera, frame.range_m.filter(|_| flags.range_used));
+        probe.stage(Stage::End);
+        est
     }
 }
 
@@ -105,14 +109,14 @@ impl Walk for CropModel<'_> {
         self.input_norm.range_scale_m
     }
 
-    fn embed(&self, s: &mut CropRunState, frame: &Frame<'_>, range: Option<f32>) {
+    fn embed<P: Probe>(&self, s: &mut CropRunState, frame: &Frame<'_>, range: Option<f32>, probe: &mut P) {
         let w = &self.weights;
         let e = &w.encoder;
         let n = &self.input_norm;
         embed_cls(e.cls, e.pos, e.modality, &mut s.enc);
         let visible = |p: u8| (p as f32 / 255.0 - n.visible_mean) / n.visible_std;
         if let Some(Ok(tokens)) = s.enc.x.get_mut(1..1 + PATCHES).map(<&mut [[f32; DIM]; PATCHES]>::try_from) {
-            stream(&mut F32Stem { stem: &w.stem, image: frame.visible, pixel: visible, st: &mut s.stem, tokens });
+            stream(&mut F32Stem { stem: &w.stem, image: frame.visible, pixel: visible, st: &mut s.stem, tokens, probe });
             let pos = e.pos.get(1..1 + PATCHES).unwrap_or(&[]);
             for (t, p) in tokens.iter_mut().zip(pos) {
                 add_assign(t, p);
@@ -122,22 +126,27 @@ impl Walk for CropModel<'_> {
             }
         }
         if let Some(fusion) = &w.fusion {
-            embed_fusion(fusion, n, e.pos, e.modality, &mut s.enc, frame, range);
+            embed_fusion(fusion, n, e.pos, e.modality, &mut s.enc, frame, range, probe);
         }
+        report_residual(&s.enc, self.modalities.tokens(), probe);
     }
 
-    fn layer<O: AttentionObserver>(&self, s: &mut CropRunState, l: usize, tokens: usize, queries: usize, observer: &mut O) {
+    fn layer<P: Probe>(&self, s: &mut CropRunState, l: usize, tokens: usize, queries: usize, probe: &mut P) {
         if let Some(layer) = self.weights.encoder.layers.get(l) {
-            encoder_layer(layer, self.input_norm.layernorm_eps, &mut s.enc, l, tokens, queries, observer);
+            encoder_layer(layer, self.input_norm.layernorm_eps, &mut s.enc, l, tokens, queries, probe);
         }
     }
 
-    fn heads(&self, s: &mut CropRunState) -> KeypointHeads {
+    fn heads<P: Probe>(&self, s: &mut CropRunState, probe: &mut P) -> KeypointHeads {
         let w = &self.weights;
-        final_norm(&w.encoder.norm, self.input_norm.layernorm_eps, &mut s.enc);
+        final_norm(&w.encoder.norm, self.input_norm.layernorm_eps, &mut s.enc, probe);
         let RunState { h: [h, ..], small, .. } = &mut s.enc;
-        let depth = w.depth.as_ref().and_then(|d| head(d, h, small).first().copied());
-        KeypointHeads { keypoints: head(&w.keypoints, h, small), tie_break: head(&w.tie_break, h, small), depth }
+        let depth = w.depth.as_ref().and_then(|d| head(d, HeadId::Depth, h, small, probe).first().copied());
+        KeypointHeads {
+            keypoints: head(&w.keypoints, HeadId::Keypoints, h, small, probe),
+            tie_break: head(&w.tie_break, HeadId::TieBreak, h, small, probe),
+            depth,
+        }
     }
 }
 
@@ -199,15 +208,16 @@ pub(crate) fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamer
 
 /// The f32 stem's rows for the shared schedule ([`crate::stem`]): the normalised image, three
 /// hidden layers with GELU, and the `GRID × GRID` visible tokens (without embeddings).
-struct F32Stem<'s, 'w, P> {
+struct F32Stem<'s, 'w, F, P> {
     stem: &'s ConvStem<'w>,
     image: &'s VisibleImage,
-    pixel: P,
+    pixel: F,
     st: &'s mut StemState,
     tokens: &'s mut [[f32; DIM]; PATCHES],
+    probe: &'s mut P,
 }
 
-impl<P: Fn(u8) -> f32> StemRows for F32Stem<'_, '_, P> {
+impl<F: Fn(u8) -> f32, P: Probe> StemRows for F32Stem<'_, '_, F, P> {
     fn input(&mut self, r: usize) {
         if let (Some(dst), Some(src)) = (self.st.input.get_mut(r % 3), self.image.chunks_exact(S0).nth(r)) {
             for (d, &p) in dst.iter_mut().zip(src) {
@@ -219,30 +229,63 @@ impl<P: Fn(u8) -> f32> StemRows for F32Stem<'_, '_, P> {
     fn hidden(&mut self, layer: usize, r: usize) {
         let StemState { input, l1, l2, l3 } = &mut *self.st;
         match layer {
-            0 => gelu_row(&self.stem.c1, input, l1, r, S0),
-            1 => gelu_row(&self.stem.c2, l1, l2, r, S1),
-            _ => gelu_row(&self.stem.c3, l2, l3, r, S2),
+            0 => gelu_row((&self.stem.c1, 0), input, l1, r, S0, self.probe),
+            1 => gelu_row((&self.stem.c2, 1), l1, l2, r, S1, self.probe),
+            _ => gelu_row((&self.stem.c3, 2), l2, l3, r, S2, self.probe),
         }
     }
 
     fn output(&mut self, r: usize) {
         if let Some(Ok(out)) = self.tokens.chunks_exact_mut(S4).nth(r).map(<&mut [[f32; DIM]; S4]>::try_from) {
-            conv3x3_s2_row(&self.stem.c4, taps(&self.st.l3, r, S3), out);
+            let rows = taps(&self.st.l3, r, S3);
+            report_taps(self.probe, 3, rows, S4);
+            conv3x3_s2_row(&self.stem.c4, rows, out);
+            probe::rows(self.probe, Site::Output(LinearId::Stem(3)), out);
         }
+    }
+}
+
+/// The most taps a stem pixel gathers: 3×3 of the widest input (the last convolution's).
+const STEM_TAPS_MAX: usize = 9 * STEM_C3;
+
+/// Report the gathered `[ky, kx, in]` taps of each of the `width` output pixels of stem
+/// convolution `l` on `rows` (zero outside the map), as the convolution reads them.
+fn report_taps<P: Probe, const I: usize, const WI: usize>(probe: &mut P, l: usize, rows: [Option<&[[f32; I]; WI]>; 3], width: usize) {
+    if !P::ACTIVATIONS {
+        return;
+    }
+    let mut buf = [0.0f32; STEM_TAPS_MAX];
+    for x in 0..width {
+        let mut slots = buf.iter_mut();
+        for row in rows {
+            for kx in 0..3 {
+                let px = row.and_then(|row| (2 * x + kx).checked_sub(1).and_then(|col| row.get(col)));
+                for c in 0..I {
+                    if let Some(slot) = slots.next() {
+                        *slot = px.and_then(|p| p.get(c)).copied().unwrap_or(0.0);
+                    }
+                }
+            }
+        }
+        probe.activation(Site::Input(LinearId::Stem(l)), buf.get(..9 * I).unwrap_or(&[]));
     }
 }
 
 /// Output row `r` of one hidden stem layer into its ring: the convolution over the three input
 /// rows it reads (of an input `height` rows high), then GELU.
-fn gelu_row<const I: usize, const O: usize, const WI: usize, const WO: usize>(
-    conv: &Conv3x3<'_, I, O>,
+fn gelu_row<const I: usize, const O: usize, const WI: usize, const WO: usize, P: Probe>(
+    (conv, l): (&Conv3x3<'_, I, O>, usize),
     input: &[[[f32; I]; WI]; 3],
     output: &mut [[[f32; O]; WO]; 3],
     r: usize,
     height: usize,
+    probe: &mut P,
 ) {
     if let Some(out) = output.get_mut(r % 3) {
-        conv3x3_s2_row(conv, taps(input, r, height), out);
+        let rows = taps(input, r, height);
+        report_taps(probe, l, rows, WO);
+        conv3x3_s2_row(conv, rows, out);
+        probe::rows(probe, Site::Output(LinearId::Stem(l)), out);
         gelu(out.as_flattened_mut());
     }
 }

@@ -1,12 +1,13 @@
 //! The model walk, one for both precisions: the sensor inputs ([`Frame`]), the stages a network
 //! provides ([`Walk`]: embed the tokens, one encoder layer, the heads), the schedule that runs them
 //! ([`forward`]: range validation, the layers with only CLS in the last one, post-processing into
-//! an [`Estimate`]), and the attention observer.
+//! an [`Estimate`]), each stage announced to the [`Probe`].
 //!
-//! Below: `config`, `output`, `kernels`. Above: `model` (f32), `int8`, `guard`, `crop_model`.
+//! Below: `config`, `output`, `probe`, `kernels`. Above: `model` (f32), `int8`, `guard`, `crop_model`.
 
 use crate::config::*;
 use crate::output::{Estimate, Flags, HeadOutputs};
+use crate::probe::{Probe, Stage};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 /// A visible image: 8-bit grey, row-major, `IMAGE × IMAGE`.
@@ -26,42 +27,6 @@ pub struct Frame<'f> {
     pub range_m: Option<f32>,
 }
 
-/// Receives the attention weights of the forward pass (for attention rollout on the host).
-///
-/// The unit type `()` observes nothing; with it the calls compile away.
-///
-/// ```
-/// struct Count(usize);
-/// impl tmf_nostd::AttentionObserver for Count {
-///     fn attention(&mut self, _layer: usize, _head: usize, _query: usize, weights: &[f32]) {
-///         self.0 += weights.len();
-///     }
-/// }
-/// ```
-pub trait AttentionObserver {
-    /// The softmax weights of query token `query` over all keys, for one layer and head.
-    /// In the last layer only the CLS query (`query == 0`) is computed and reported.
-    fn attention(&mut self, layer: usize, head: usize, query: usize, weights: &[f32]);
-
-    /// The int8 path's weights as Q15 integers (`weight = q15 / 2^15`). The default
-    /// converts them to f32 (outside the integer datapath) and calls [`Self::attention`],
-    /// so an observer written for the f32 model sees the int8 model the same way.
-    fn attention_q15(&mut self, layer: usize, head: usize, query: usize, weights_q15: &[i32]) {
-        let mut w = [0.0f32; MAX_TOKENS];
-        for (o, &q) in w.iter_mut().zip(weights_q15) {
-            *o = q as f32 * (1.0 / 32768.0);
-        }
-        self.attention(layer, head, query, w.get(..weights_q15.len()).unwrap_or(&[]));
-    }
-}
-
-impl AttentionObserver for () {
-    #[inline(always)]
-    fn attention(&mut self, _: usize, _: usize, _: usize, _: &[f32]) {}
-    #[inline(always)]
-    fn attention_q15(&mut self, _: usize, _: usize, _: usize, _: &[i32]) {}
-}
-
 /// The stages of a network, shared by the f32 [`crate::Model`] and the int8 [`crate::Int8Model`] and
 /// the crop pose network [`crate::CropModel`]: range validation and flags, embedding, the layer
 /// schedule (only CLS in the last layer), the heads; [`forward`] post-processes the full-frame
@@ -73,22 +38,25 @@ pub(crate) trait Walk {
     fn modalities(&self) -> ModalitySet;
     fn range_scale_m(&self) -> f32;
     /// Fill the residual stream with `[CLS, T_v, (T_t, T_r)]` plus embeddings.
-    fn embed(&self, s: &mut Self::State, frame: &Frame<'_>, range: Option<f32>);
+    fn embed<P: Probe>(&self, s: &mut Self::State, frame: &Frame<'_>, range: Option<f32>, probe: &mut P);
     /// Encoder layer `l` over `tokens` keys, updating the first `queries` tokens.
-    fn layer<O: AttentionObserver>(&self, s: &mut Self::State, l: usize, tokens: usize, queries: usize, observer: &mut O);
+    fn layer<P: Probe>(&self, s: &mut Self::State, l: usize, tokens: usize, queries: usize, probe: &mut P);
     /// The raw head outputs from the final CLS state.
-    fn heads(&self, s: &mut Self::State) -> Self::Heads;
+    fn heads<P: Probe>(&self, s: &mut Self::State, probe: &mut P) -> Self::Heads;
 }
 
 /// Run the full-frame network `w` on `frame` (see [`Walk`]).
-pub(crate) fn forward<W: Walk<Heads = HeadOutputs>, O: AttentionObserver>(w: &W, state: &mut W::State, frame: &Frame<'_>, observer: &mut O) -> Estimate {
-    let (raw, flags) = encode(w, state, frame, observer);
-    estimate(raw, flags, w.range_scale_m())
+pub(crate) fn forward<W: Walk<Heads = HeadOutputs>, P: Probe>(w: &W, state: &mut W::State, frame: &Frame<'_>, probe: &mut P) -> Estimate {
+    let (raw, flags) = encode(w, state, frame, probe);
+    probe.stage(Stage::Decode);
+    let est = estimate(raw, flags, w.range_scale_m());
+    probe.stage(Stage::End);
+    est
 }
 
 /// Validate the range, embed, run the encoder layers and the heads: the raw head outputs and the
-/// range flags.
-pub(crate) fn encode<W: Walk, O: AttentionObserver>(w: &W, state: &mut W::State, frame: &Frame<'_>, observer: &mut O) -> (W::Heads, Flags) {
+/// range flags. The caller announces [`Stage::Decode`] and [`Stage::End`].
+pub(crate) fn encode<W: Walk, P: Probe>(w: &W, state: &mut W::State, frame: &Frame<'_>, probe: &mut P) -> (W::Heads, Flags) {
     let modalities = w.modalities();
     let range = frame.range_m.filter(|r| r.is_finite() && *r > 0.0);
     let flags = Flags {
@@ -97,13 +65,16 @@ pub(crate) fn encode<W: Walk, O: AttentionObserver>(w: &W, state: &mut W::State,
         ..Flags::default()
     };
     let tokens = modalities.tokens();
-    w.embed(state, frame, range);
+    probe.stage(Stage::Embed);
+    w.embed(state, frame, range, probe);
     for l in 0..LAYERS {
         // The heads read only CLS, so the last layer needs only the CLS query.
         let queries = if l + 1 == LAYERS { 1 } else { tokens };
-        w.layer(state, l, tokens, queries, observer);
+        probe.stage(Stage::Layer(l));
+        w.layer(state, l, tokens, queries, probe);
     }
-    (w.heads(state), flags)
+    probe.stage(Stage::Heads);
+    (w.heads(state, probe), flags)
 }
 
 /// Scale the translation, normalise the quaternions, set the validity flags.

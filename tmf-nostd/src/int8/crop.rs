@@ -17,7 +17,8 @@ use crate::error::Error;
 use crate::output::{CropEstimate, KeypointHeads};
 use crate::pnp::PinholeCamera;
 use crate::stem::{stream, taps, StemRows, S0, S1, S2, S3, S4};
-use crate::walk::{encode, AttentionObserver, Frame, VisibleImage, Walk};
+use crate::probe::{Probe, Stage};
+use crate::walk::{encode, Frame, VisibleImage, Walk};
 
 /// Q16 outputs of the two heads: keypoints, then tie-break.
 pub const CROP_HEAD_OUTPUTS: usize = KEYPOINT_OUT + TIE_BREAK_OUT;
@@ -158,14 +159,18 @@ impl<'a> Int8CropModel<'a> {
 
     /// Run the network on `frame`, a crop cut from the sensor frame at `window`, and solve the pose.
     pub fn infer(&self, state: &mut Int8CropRunState, frame: &Frame<'_>, window: &CropWindow) -> CropEstimate {
-        self.infer_observed(state, frame, &PinholeCamera::crop(window, IMAGE as u32), &mut ())
+        self.infer_probed(state, frame, &PinholeCamera::crop(window, IMAGE as u32), &mut ())
     }
 
     /// Run the network on a 128×128 view whose pinhole camera is `camera`, reporting every
-    /// attention row to `observer` (as [`crate::CropModel::infer_observed`]).
-    pub fn infer_observed<O: AttentionObserver>(&self, state: &mut Int8CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, observer: &mut O) -> CropEstimate {
-        let (raw, flags) = encode(self, state, frame, observer);
-        decode(raw, flags, camera, frame.range_m.filter(|_| flags.range_used))
+    /// stage and attention row to `probe` (as [`crate::CropModel::infer_probed`]; the int8 networks
+    /// report no activations).
+    pub fn infer_probed<P: Probe>(&self, state: &mut Int8CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, probe: &mut P) -> CropEstimate {
+        let (raw, flags) = encode(self, state, frame, probe);
+        probe.stage(Stage::Decode);
+        let est = decode(raw, flags, camera, frame.range_m.filter(|_| flags.range_used));
+        probe.stage(Stage::End);
+        est
     }
 }
 
@@ -181,7 +186,7 @@ impl Walk for Int8CropModel<'_> {
         self.input_norm.range_scale_m
     }
 
-    fn embed(&self, s: &mut Int8CropRunState, frame: &Frame<'_>, range: Option<f32>) {
+    fn embed<P: Probe>(&self, s: &mut Int8CropRunState, frame: &Frame<'_>, range: Option<f32>, _probe: &mut P) {
         let w = &self.weights;
         let x = &mut s.enc.x;
         if let (Some(x0), Some(e)) = (x.first_mut(), w.embed.first()) {
@@ -202,13 +207,13 @@ impl Walk for Int8CropModel<'_> {
         }
     }
 
-    fn layer<O: AttentionObserver>(&self, s: &mut Int8CropRunState, l: usize, tokens: usize, queries: usize, observer: &mut O) {
+    fn layer<P: Probe>(&self, s: &mut Int8CropRunState, l: usize, tokens: usize, queries: usize, probe: &mut P) {
         if let Some(layer) = self.weights.layers.get(l) {
-            encoder_layer(&mut s.enc, layer, self.weights.exp2, l, tokens, queries, observer);
+            encoder_layer(&mut s.enc, layer, self.weights.exp2, l, tokens, queries, probe);
         }
     }
 
-    fn heads(&self, s: &mut Int8CropRunState) -> KeypointHeads {
+    fn heads<P: Probe>(&self, s: &mut Int8CropRunState, _probe: &mut P) -> KeypointHeads {
         let w = &self.weights;
         let Int8RunState { x, h, small, acc, .. } = &mut s.enc;
         if let Some(cls) = x.first() {

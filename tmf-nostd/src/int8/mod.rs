@@ -2,9 +2,9 @@
 //! `docs/int8-spec.md`, which an independent numpy implementation, `training/int8_ref.py`,
 //! follows bit for bit).
 //!
-//! [`Int8Model`] has the API of [`crate::Model`] — `new_checked`, `infer`, `infer_observed`,
-//! the same [`Frame`], [`Estimate`], [`crate::Flags`] and [`AttentionObserver`] — and runs the same
-//! model walk as [`crate::Model`] (one generic walk in `model.rs`). It is a separate type with its own
+//! [`Int8Model`] has the API of [`crate::Model`] — `new_checked`, `infer`, `infer_probed`,
+//! the same [`Frame`], [`Estimate`], [`crate::Flags`] and [`Probe`] — and runs the same
+//! model walk as [`crate::Model`] (`walk.rs`). It is a separate type with its own
 //! [`Int8RunState`] so that an int8 build carries only the small integer working memory
 //! ([`Int8RunState::BYTES`]), not the f32 one.
 
@@ -25,7 +25,8 @@ use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::error::Error;
 use crate::guard::{forward_guarded, RangeGuard};
-use crate::walk::{forward, gather_patch, AttentionObserver, Frame, Walk};
+use crate::probe::Probe;
+use crate::walk::{forward, gather_patch, Frame, Walk};
 use crate::output::{Estimate, HeadOutputs};
 use kernels::{attention_context, attention_scores, linear_embed_pair, linear_i8_pair, linear_residual_pair, ValueSums, gelu, layer_norm, linear_embed, Embedding, PreparedLinear, linear_i8, linear_q16, linear_residual, requant, sat8, softmax, store_key, store_value};
 use weights::{QHead, QLayer, SIN_TABLE};
@@ -105,7 +106,7 @@ impl<'a> Int8Model<'a> {
 
     /// Run one forward pass.
     pub fn infer(&self, state: &mut Int8RunState, frame: &Frame<'_>) -> Estimate {
-        self.infer_observed(state, frame, &mut ())
+        self.infer_probed(state, frame, &mut ())
     }
 
     /// Run the model behind the modality-contention guard ([`crate::guard`]).
@@ -113,10 +114,10 @@ impl<'a> Int8Model<'a> {
         forward_guarded(&Run { m: self }, state, frame, guard)
     }
 
-    /// Run one forward pass, reporting every attention row to `observer` (the Q15
-    /// probabilities through [`AttentionObserver::attention_q15`]).
-    pub fn infer_observed<O: AttentionObserver>(&self, state: &mut Int8RunState, frame: &Frame<'_>, observer: &mut O) -> Estimate {
-        forward(&Run { m: self }, state, frame, observer)
+    /// Run one forward pass, reporting every stage and attention row to `probe` (the Q15
+    /// probabilities through [`Probe::attention_q15`]; the int8 networks report no activations).
+    pub fn infer_probed<P: Probe>(&self, state: &mut Int8RunState, frame: &Frame<'_>, probe: &mut P) -> Estimate {
+        forward(&Run { m: self }, state, frame, probe)
     }
 }
 
@@ -137,7 +138,7 @@ impl Walk for Run<'_, '_> {
         self.m.input_norm.range_scale_m
     }
 
-    fn embed(&self, s: &mut Int8RunState, frame: &Frame<'_>, range: Option<f32>) {
+    fn embed<P: Probe>(&self, s: &mut Int8RunState, frame: &Frame<'_>, range: Option<f32>, _probe: &mut P) {
         let w = &self.m.weights;
         let Int8RunState { x, patch, acc, .. } = s;
         let mut slots = x.iter_mut().zip(w.embed.iter());
@@ -153,14 +154,14 @@ impl Walk for Run<'_, '_> {
         }
     }
 
-    fn layer<O: AttentionObserver>(&self, s: &mut Int8RunState, l: usize, tokens: usize, queries: usize, observer: &mut O) {
+    fn layer<P: Probe>(&self, s: &mut Int8RunState, l: usize, tokens: usize, queries: usize, probe: &mut P) {
         let Some(layer) = self.m.weights.layers.get(l) else { return };
-        encoder_layer(s, layer, self.m.weights.exp2, l, tokens, queries, observer);
+        encoder_layer(s, layer, self.m.weights.exp2, l, tokens, queries, probe);
     }
 
     type Heads = HeadOutputs;
 
-    fn heads(&self, s: &mut Int8RunState) -> HeadOutputs {
+    fn heads<P: Probe>(&self, s: &mut Int8RunState, _probe: &mut P) -> HeadOutputs {
         let w = &self.m.weights;
         let Int8RunState { x, h, small, acc, heads, .. } = s;
         if let Some(cls) = x.first() {
@@ -228,14 +229,14 @@ fn head<const K: usize>(hd: &QHead<'_, K>, h: &[i8; DIM], hidden: &mut [i8; HEAD
     out.map(|v| v as f32 * (1.0 / (1u32 << HEAD_FRAC_BITS) as f32))
 }
 
-fn encoder_layer<O: AttentionObserver>(
+fn encoder_layer<P: Probe>(
     s: &mut Int8RunState,
     layer: &QLayer<'_>,
     exp2: &[i32; weights::EXP2_TABLE],
     l: usize,
     tokens: usize,
     queries: usize,
-    observer: &mut O,
+    probe: &mut P,
 ) {
     let Int8RunState { x, kt, v, scores, h, key, q, ctx, hidden, acc, .. } = s;
     let (wk, wv, wq, wo) = (PreparedLinear::new(&layer.k), PreparedLinear::new(&layer.v), PreparedLinear::new(&layer.q), PreparedLinear::new(&layer.out));
@@ -268,22 +269,22 @@ fn encoder_layer<O: AttentionObserver>(
         layer_norm(&layer.ln1, xa, h);
         layer_norm(&layer.ln1, xb, &mut h_b);
         linear_i8_pair(&wq, [h, &h_b], acc, [q, &mut q_b]);
-        attn.context(q, 2 * p, scores, observer, ctx);
-        attn.context(&q_b, 2 * p + 1, scores, observer, &mut ctx_b);
+        attn.context(q, 2 * p, scores, probe, ctx);
+        attn.context(&q_b, 2 * p + 1, scores, probe, &mut ctx_b);
         linear_residual_pair(&wo, [ctx, &ctx_b], acc, [xa, xb]);
         mlp_pair(layer, &fc1, &fc2, [xa, xb], [h, &mut h_b], hidden, acc);
     }
     if let [xi] = rest {
         layer_norm(&layer.ln1, xi, h);
         linear_i8(&wq, h, acc, q);
-        attn.context(q, 2 * pairs.len(), scores, observer, ctx);
+        attn.context(q, 2 * pairs.len(), scores, probe, ctx);
         linear_residual(&wo, ctx, acc, xi);
         mlp(layer, &fc1, &fc2, xi, h, hidden, acc);
     }
 }
 
 /// One layer's attention over its stored keys and values: for a query, the scores, the
-/// softmax (reported to the observer) and the requantised context.
+/// softmax (reported to the probe) and the requantised context.
 struct Attention<'s, 'w> {
     kt: &'s [[i8; MAX_TOKENS]; DIM],
     v: &'s [[i8; DIM]; MAX_TOKENS],
@@ -297,13 +298,13 @@ struct Attention<'s, 'w> {
 
 impl Attention<'_, '_> {
     #[inline(always)]
-    fn context<O: AttentionObserver>(&self, q: &[i8; DIM], query: usize, scores: &mut [[i32; MAX_TOKENS]; HEADS], observer: &mut O, ctx: &mut [i8; DIM]) {
+    fn context<P: Probe>(&self, q: &[i8; DIM], query: usize, scores: &mut [[i32; MAX_TOKENS]; HEADS], probe: &mut P, ctx: &mut [i8; DIM]) {
         let [m_sm, s_sm, m_ctx, s_ctx] = self.rq;
         attention_scores(q, self.kt, self.tokens, scores);
         for (head, sh) in scores.iter_mut().enumerate() {
             let row = sh.get_mut(..self.tokens).unwrap_or(&mut []);
             softmax(self.exp2, m_sm, s_sm, row);
-            observer.attention_q15(self.layer, head, query, row);
+            probe.attention_q15(self.layer, head, query, row);
         }
         for (c, &sc) in ctx.iter_mut().zip(attention_context(scores, self.v, self.sums, self.tokens).iter()) {
             *c = sat8(requant(sc, m_ctx, s_ctx));
