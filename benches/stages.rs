@@ -115,6 +115,9 @@ fn stages(c: &mut Criterion) {
                 clock.total() - before
             })
         });
+        if clock.passes == 0 {
+            return; // filtered out on the command line
+        }
         let p = profile(&clock);
         let shares: Vec<String> = STAGES.iter().map(|s| format!("{s} {:.1} %", 100.0 * p.share.get(s).copied().unwrap_or(0.0))).collect();
         println!("pass/{name}: {:.1} µs over {} passes; {}", p.pass_us, p.passes, shares.join(", "));
@@ -153,6 +156,9 @@ fn stages(c: &mut Criterion) {
     bench("crop-fusion/int8".into(), &mut |clock| {
         black_box(model.infer_probed(&mut state, black_box(&frame), &camera, clock));
     });
+    if report.is_empty() {
+        return;
+    }
     let out = root.join("target/criterion/stages.json");
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
