@@ -89,11 +89,7 @@ impl<'a> CropModel<'a> {
     /// by [`crate::crop::crop`], such as the simulator's directly rendered windows), reporting every
     /// stage, attention row and (where the probe reads them) activation to `probe`.
     pub fn infer_probed<P: Probe>(&self, state: &mut CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, probe: &mut P) -> CropEstimate {
-        let (raw, flags) = encode(self, state, frame, probe);
-        probe.stage(Stage::Decode);
-        let est = decode(raw, flags, camera, frame.range_m.filter(|_| flags.range_used));
-        probe.stage(Stage::End);
-        est
+        forward_crop(self, state, frame, camera, probe)
     }
 }
 
@@ -148,6 +144,16 @@ impl Walk for CropModel<'_> {
             depth,
         }
     }
+}
+
+/// Run a crop pose network `w` (either precision) on `frame`, whose pinhole camera is `camera`, and
+/// decode its heads into the estimate (the crop networks' [`crate::walk::forward`]).
+pub(crate) fn forward_crop<W: Walk<Heads = KeypointHeads>, P: Probe>(w: &W, state: &mut W::State, frame: &Frame<'_>, camera: &PinholeCamera, probe: &mut P) -> CropEstimate {
+    let (raw, flags) = encode(w, state, frame, probe);
+    probe.stage(Stage::Decode);
+    let est = decode(raw, flags, camera, frame.range_m.filter(|_| flags.range_used));
+    probe.stage(Stage::End);
+    est
 }
 
 /// The pose from the raw heads: keypoints to crop pixels, PnP on the crop's camera, the tie-break's

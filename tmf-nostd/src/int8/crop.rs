@@ -12,13 +12,13 @@ use super::{embed_fusion, encoder_layer, head, Int8RunState, VISIBLE_ZERO};
 use crate::blob::{Blob, Normalisation};
 use crate::config::*;
 use crate::crop::CropWindow;
-use crate::crop_model::decode;
+use crate::crop_model::forward_crop;
 use crate::error::Error;
 use crate::output::{CropEstimate, KeypointHeads};
 use crate::pnp::PinholeCamera;
 use crate::stem::{stream, taps, StemRows, S0, S1, S2, S3, S4};
-use crate::probe::{Probe, Stage};
-use crate::walk::{encode, Frame, VisibleImage, Walk};
+use crate::probe::Probe;
+use crate::walk::{Frame, VisibleImage, Walk};
 
 /// Q16 outputs of the two heads: keypoints, then tie-break.
 pub const CROP_HEAD_OUTPUTS: usize = KEYPOINT_OUT + TIE_BREAK_OUT;
@@ -166,11 +166,7 @@ impl<'a> Int8CropModel<'a> {
     /// stage and attention row to `probe` (as [`crate::CropModel::infer_probed`]; the int8 networks
     /// report no activations).
     pub fn infer_probed<P: Probe>(&self, state: &mut Int8CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, probe: &mut P) -> CropEstimate {
-        let (raw, flags) = encode(self, state, frame, probe);
-        probe.stage(Stage::Decode);
-        let est = decode(raw, flags, camera, frame.range_m.filter(|_| flags.range_used));
-        probe.stage(Stage::End);
-        est
+        forward_crop(self, state, frame, camera, probe)
     }
 }
 
