@@ -51,7 +51,7 @@ use crate::config::{DIM, HEADS, HEAD_DIM, MAX_TOKENS};
 #[cfg(tmf_dispatch)]
 use crate::int8::weights::{QLinear, QNorm, EXP2_TABLE};
 #[cfg(tmf_dispatch)]
-use crate::weights::{Linear, Norm};
+use crate::weights::{Conv3x3, Linear, Norm};
 
 /// A set of kernels the crate can run on this CPU, lowest first (the table in the module's
 /// documentation).
@@ -249,6 +249,17 @@ impl Simd {
         in_tier!(self, gelu(x))
     }
 
+    /// [`crate::kernels::conv3x3_s2_row`] in the tier.
+    #[inline]
+    pub(crate) fn conv3x3_s2_row<const I: usize, const O: usize, const WI: usize, const WO: usize>(
+        self,
+        c: &Conv3x3<'_, I, O>,
+        rows: [Option<&[[f32; I]; WI]>; 3],
+        out: &mut [[f32; O]; WO],
+    ) {
+        in_tier!(self, conv3x3_s2_row(c, rows, out))
+    }
+
     /// An int8 linear layer in the tier: [`crate::int8::kernels::accumulate`]'s sums (each
     /// output one `vpmaddwd` chain), then `out`, the layer's requantising output step, on them.
     #[inline]
@@ -332,6 +343,15 @@ macro_rules! tier_kernels {
             #[target_feature(enable = $features)]
             pub(super) fn gelu(x: &mut [f32]) {
                 crate::kernels::gelu_body(x);
+            }
+
+            #[target_feature(enable = $features)]
+            pub(super) fn conv3x3_s2_row<const I: usize, const O: usize, const WI: usize, const WO: usize>(
+                c: &Conv3x3<'_, I, O>,
+                rows: [Option<&[[f32; I]; WI]>; 3],
+                out: &mut [[f32; O]; WO],
+            ) {
+                crate::kernels::conv3x3_s2_body(c, rows, out);
             }
 
             #[target_feature(enable = $features)]
@@ -444,6 +464,17 @@ mod tests {
         simd.gelu(&mut big);
         crate::kernels::gelu_body(&mut plain);
         assert_eq!(big.map(f32::to_bits), plain.map(f32::to_bits), "gelu");
+
+        // A stem convolution row (16 → 32 channels, 8 columns → 4) under a padding row.
+        let cw: [[[f32; 32]; 16]; 9] = core::array::from_fn(|_| core::array::from_fn(|_| values(&mut next)));
+        let cb: [f32; 32] = values(&mut next);
+        let conv = Conv3x3 { w: &cw, b: &cb };
+        let input: [[[f32; 16]; 8]; 2] = core::array::from_fn(|_| core::array::from_fn(|_| values(&mut next)));
+        let rows = [None, Some(&input[0]), Some(&input[1])];
+        let (mut got, mut want) = ([[0.0f32; 32]; 4], [[0.0f32; 32]; 4]);
+        simd.conv3x3_s2_row(&conv, rows, &mut got);
+        crate::kernels::conv3x3_s2_body(&conv, rows, &mut want);
+        assert_eq!(got.map(|r| r.map(f32::to_bits)), want.map(|r| r.map(f32::to_bits)), "conv3x3");
 
         let q: [[f32; HEAD_DIM]; 4] = core::array::from_fn(|_| values(&mut next));
         let kt: [[f32; MAX_TOKENS]; HEAD_DIM] = core::array::from_fn(|_| core::array::from_fn(|_| (next() as f32) / 7.0));

@@ -14,21 +14,64 @@ pub fn conv3x3_s2_row<const I: usize, const O: usize, const WI: usize, const WO:
     rows: [Option<&[[f32; I]; WI]>; 3],
     out: &mut [[f32; O]; WO],
 ) {
+    #[cfg(tmf_dispatch)]
+    if let Some(simd) = crate::dispatch::Simd::detected() {
+        return simd.conv3x3_s2_row(c, rows, out);
+    }
+    conv3x3_s2_body(c, rows, out);
+}
+
+/// The body of [`conv3x3_s2_row`] (inlined into each tier's entry point).
+#[inline(always)]
+pub(crate) fn conv3x3_s2_body<const I: usize, const O: usize, const WI: usize, const WO: usize>(
+    c: &Conv3x3<'_, I, O>,
+    rows: [Option<&[[f32; I]; WI]>; 3],
+    out: &mut [[f32; O]; WO],
+) {
     for (x, o) in out.iter_mut().enumerate() {
-        *o = [0.0; O];
-        for (row, taps) in rows.iter().zip(c.w.chunks_exact(3)) {
-            let Some(row) = row else { continue };
-            for (kx, w) in taps.iter().enumerate() {
-                let Some(px) = (2 * x + kx).checked_sub(1).and_then(|col| row.get(col)) else { continue };
-                for (&p, wr) in px.iter().zip(w) {
-                    for (a, &wv) in o.iter_mut().zip(wr) {
+        // Sixteen outputs at a time, each chunk's sums in one local accumulator over all the taps
+        // (a vector register; a whole row of outputs lived in memory, every tap waiting on a store).
+        let (o_chunks, o_rest) = o.as_chunks_mut::<16>();
+        let (b_chunks, b_rest) = c.b.as_chunks::<16>();
+        for (t, (oc, bc)) in o_chunks.iter_mut().zip(b_chunks).enumerate() {
+            let mut acc = [0.0f32; 16];
+            for_each_tap(rows, c.w, x, |p, wr| {
+                if let Some(wc) = wr.as_chunks::<16>().0.get(t) {
+                    for (a, &wv) in acc.iter_mut().zip(wc) {
                         *a += p * wv;
                     }
                 }
+            });
+            for ((d, a), &b) in oc.iter_mut().zip(acc).zip(bc) {
+                *d = a + b;
             }
         }
-        for (a, &b) in o.iter_mut().zip(c.b) {
-            *a += b;
+        // Outputs past the last whole chunk (no stem width has any), one at a time.
+        let first = O - o_rest.len();
+        for (k, (d, &b)) in o_rest.iter_mut().zip(b_rest).enumerate() {
+            let mut a = 0.0f32;
+            for_each_tap(rows, c.w, x, |p, wr| a += p * wr.get(first + k).copied().unwrap_or(0.0));
+            *d = a + b;
+        }
+    }
+}
+
+/// `f(input, weight row)` for every tap of output column `x` in the order kernel row, kernel
+/// column, input channel, padding taps skipped.
+#[inline(always)]
+fn for_each_tap<const I: usize, const O: usize, const WI: usize>(
+    rows: [Option<&[[f32; I]; WI]>; 3],
+    w: &[[[f32; O]; I]; 9],
+    x: usize,
+    mut f: impl FnMut(f32, &[f32; O]),
+) {
+    for (row, taps) in rows.iter().zip(w.chunks_exact(3)) {
+        let Some(row) = row else { continue };
+        for (kx, w) in taps.iter().enumerate() {
+            let Some(px) = (2 * x + kx).checked_sub(1).and_then(|col| row.get(col)) else { continue };
+            for (&p, wr) in px.iter().zip(w) {
+                f(p, wr);
+            }
         }
     }
 }
@@ -532,6 +575,48 @@ pub fn add_assign(x: &mut [f32], y: &[f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The convolution's definition, one output at a time: `(0 + Σ taps) + b`, taps in the order
+    /// kernel row, kernel column, input channel, padding skipped.
+    #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
+    fn conv_reference<const I: usize, const O: usize, const WI: usize, const WO: usize>(
+        c: &Conv3x3<'_, I, O>,
+        rows: [Option<&[[f32; I]; WI]>; 3],
+    ) -> [[f32; O]; WO] {
+        let mut out = [[0.0f32; O]; WO];
+        for (x, o) in out.iter_mut().enumerate() {
+            for (oc, d) in o.iter_mut().enumerate() {
+                let mut a = 0.0f32;
+                for (ky, row) in rows.iter().enumerate() {
+                    let Some(row) = row else { continue };
+                    for kx in 0..3 {
+                        let Some(col) = (2 * x + kx).checked_sub(1) else { continue };
+                        for ch in 0..I {
+                            a += row[col][ch] * c.w[3 * ky + kx][ch][oc];
+                        }
+                    }
+                }
+                *d = a + c.b[oc];
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_stem_convolution_sums_as_its_definition_in_whole_chunks_and_the_rest() {
+        // 20 outputs: one 16-output chunk and four left over; 3 input channels; 10 columns → 5.
+        let v = |i: usize| ((i * 7919) % 211) as f32 / 37.0 - 2.8;
+        let w: [[[f32; 20]; 3]; 9] = core::array::from_fn(|k| core::array::from_fn(|c| core::array::from_fn(|o| v(k * 60 + c * 20 + o))));
+        let b: [f32; 20] = core::array::from_fn(|o| v(1000 + o));
+        let conv = Conv3x3 { w: &w, b: &b };
+        let input: [[[f32; 3]; 10]; 3] = core::array::from_fn(|r| core::array::from_fn(|x| core::array::from_fn(|c| v(2000 + r * 30 + x * 3 + c))));
+        for rows in [[Some(&input[0]), Some(&input[1]), Some(&input[2])], [None, Some(&input[0]), Some(&input[1])], [Some(&input[2]), None, None]] {
+            let mut got = [[f32::NAN; 20]; 5];
+            conv3x3_s2_row(&conv, rows, &mut got);
+            let want = conv_reference(&conv, rows);
+            assert_eq!(got.map(|r| r.map(f32::to_bits)), want.map(|r| r.map(f32::to_bits)));
+        }
+    }
 
     #[test]
     #[allow(clippy::indexing_slicing)] // a test may panic: that is how it fails
