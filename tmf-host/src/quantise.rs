@@ -189,15 +189,22 @@ fn head_names(stage: Stage, w: &Tensors) -> &'static [&'static str] {
     }
 }
 
-/// Run the crate's f32 network of `f32_blob` on one frame, recording every site.
-fn record(f32_blob: &[u8], stage: Stage, f: &InputFrame, rec: &mut Recorder) -> anyhow::Result<()> {
+/// Run the crate's f32 network of `f32_blob` on every frame, recording every site (the blob bound
+/// and the run state allocated once).
+fn record(f32_blob: &[u8], stage: Stage, frames: &[InputFrame], rec: &mut Recorder) -> anyhow::Result<()> {
     if stage == Stage::Crop {
         let model = CropModel::new_checked(f32_blob).map_err(|e| anyhow!("{e}"))?;
         let camera = tmf_nostd::pnp::PinholeCamera::crop(&crate::fixtures::crop_golden_window(), IMAGE as u32);
-        model.infer_probed(&mut Box::new(CropRunState::new()), &f.frame(), &camera, rec);
+        let mut state = Box::new(CropRunState::new());
+        for f in frames {
+            model.infer_probed(&mut state, &f.frame(), &camera, rec);
+        }
     } else {
         let model = Model::new_checked(f32_blob).map_err(|e| anyhow!("{e}"))?;
-        model.infer_probed(&mut Box::new(RunState::new()), &f.frame(), rec);
+        let mut state = Box::new(RunState::new());
+        for f in frames {
+            model.infer_probed(&mut state, &f.frame(), rec);
+        }
     }
     Ok(())
 }
@@ -677,9 +684,7 @@ pub fn safetensors_to_int8(st_bytes: &[u8], frames: &[InputFrame]) -> anyhow::Re
     let calib: Vec<InputFrame> = calib.into_iter().map(|(_, f)| f.clone()).collect();
     let held: Vec<InputFrame> = held.into_iter().map(|(_, f)| f.clone()).collect();
     let mut rec = Recorder::default();
-    for f in &calib {
-        record(f32_blob.as_bytes(), meta.stage, f, &mut rec)?;
-    }
+    record(f32_blob.as_bytes(), meta.stage, &calib, &mut rec)?;
     for v in rec.sites.values_mut() {
         v.sort_by(f32::total_cmp);
     }
