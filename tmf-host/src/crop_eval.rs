@@ -13,6 +13,7 @@ use safetensors::SafeTensors;
 use serde::Serialize;
 use std::path::Path;
 use tmf_nostd::pnp::{PinholeCamera, BODY_Z_SYMMETRY};
+use tmf_nostd::views::{CropImages, Views};
 use tmf_nostd::{CropModel, CropRunState};
 
 /// The scores of one run.
@@ -20,6 +21,8 @@ use tmf_nostd::{CropModel, CropRunState};
 pub struct CropEvalReport {
     /// Frames scored.
     pub frames: usize,
+    /// Views of each crop the network ran on (1, 2 or 4).
+    pub views: usize,
     /// φ after the tie-break, mean and median (degrees).
     pub phi_mean_deg: f64,
     /// See `phi_mean_deg`.
@@ -61,8 +64,9 @@ pub fn window_camera(u: f32, v: f32, side: f32) -> PinholeCamera {
     PinholeCamera { focal_px: c.f as f32, cx_px: c.cx as f32, cy_px: c.cy as f32 }
 }
 
-/// Score `blob` on the crop shards in `dir` (at most `limit` frames; 0: all).
-pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Result<CropEvalReport> {
+/// Score `blob` on the crop shards in `dir` (at most `limit` frames; 0: all), the network run on
+/// `views` of each crop.
+pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize, views: Views) -> anyhow::Result<CropEvalReport> {
     let model = CropModel::new_checked(blob.as_bytes()).map_err(|e| anyhow!("not a crop pose network blob: {e}"))?;
     let mut shards: Vec<_> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot list {}", dir.display()))?
@@ -100,7 +104,8 @@ pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Resul
                 break;
             }
             let cam = window_camera(win[3 * i], win[3 * i + 1], win[3 * i + 2]);
-            let est = model.infer_probed(&mut state, &f.frame(), &cam, &mut ());
+            let (mut visible, mut thermal) = (f.visible.clone(), f.thermal.clone());
+            let est = model.infer_views(&mut state, CropImages { visible: &mut visible, thermal: &mut thermal }, f.range_m, &cam, views);
             let q_true = UnitQuaternion::new_normalize(Quaternion::new(q[4 * i], q[4 * i + 1], q[4 * i + 2], q[4 * i + 3]).cast::<f64>());
             let t_true = Vector3::new(t[3 * i], t[3 * i + 1], t[3 * i + 2]).cast::<f64>();
             let q_hat: UnitQuaternion<f64> = est.rotation.cast();
@@ -132,6 +137,7 @@ pub fn crop_eval(blob: &AlignedBytes, dir: &Path, limit: usize) -> anyhow::Resul
     let share = |v: &[f64]| v.iter().filter(|&&x| x < 10.0).count() as f64 / nf;
     Ok(CropEvalReport {
         frames: n,
+        views: views.count(),
         phi_mean_deg: mean(&phi),
         phi_lt10: share(&phi),
         phi_median_deg: median(std::mem::take(&mut phi)),

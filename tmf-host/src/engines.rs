@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use tmf_nostd::guard::RangeGuard;
 use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineEstimate, PipelineState, SensorFrame};
 use tmf_nostd::probe::Probe;
+use tmf_nostd::views::Views;
 use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState};
 
 /// The two shipped models: (report name, file stem).
@@ -159,6 +160,23 @@ impl PipelineEngine {
         let precision = if blob.precision() == tmf_nostd::blob::Precision::Int8 { "int8" } else { "f32" };
         let model = if blob.info().modalities.fused() { "fusion" } else { "baseline" };
         Self::load(model, precision, locator, pose)
+    }
+
+    /// The same pipeline with its pose network run on `views` of each crop (one view unless set).
+    pub fn with_views(self, views: Views) -> Self {
+        let pipeline = match self.pipeline {
+            Pipelines::F32(p) => Pipelines::F32(p.with_views(views)),
+            Pipelines::Int8(p) => Pipelines::Int8(p.with_views(views)),
+        };
+        PipelineEngine { pipeline, ..self }
+    }
+
+    /// How many views of each crop the pose network sees.
+    pub fn views(&self) -> Views {
+        match &self.pipeline {
+            Pipelines::F32(p) => p.views(),
+            Pipelines::Int8(p) => p.views(),
+        }
     }
 
     /// Which sensors the pipeline consumes (the visual baseline ignores the range).

@@ -272,6 +272,8 @@ pub struct Label {
     pub pipeline: bool,
     /// The blobs and their SHA-256: the network's, or the pipeline's crop pose network's.
     pub weights: (String, String),
+    /// Views of each crop the pipeline's pose network ran on (1 for a full-frame network).
+    pub views: usize,
 }
 
 impl Label {
@@ -378,12 +380,13 @@ pub fn evaluate(engines: &[Engine], pipelines: &[PipelineEngine], opt: &Options)
     bar.finish_and_clear();
     let labels = engines
         .iter()
-        .map(|e| Label { model: e.model, precision: e.precision, pipeline: false, weights: (e.path.display().to_string(), e.sha256.clone()) })
+        .map(|e| Label { model: e.model, precision: e.precision, pipeline: false, weights: (e.path.display().to_string(), e.sha256.clone()), views: 1 })
         .chain(pipelines.iter().map(|p| Label {
             model: p.model,
             precision: p.precision,
             pipeline: true,
             weights: (p.pose_path.display().to_string(), p.pose_sha256.clone()),
+            views: p.views().count(),
         }))
         .collect();
     Ok(Results { labels, cases, cycle, centroid_offset_m: sim.tango.centroid_body().norm() })
@@ -476,6 +479,20 @@ fn section(s: &mut String, r: &Results, ks: &[usize], pipeline: bool) {
     }
 }
 
+/// Views of each crop the pipelines' pose networks ran on (the first pipeline's; one set for all).
+fn pipeline_views(r: &Results) -> usize {
+    r.labels.iter().find(|l| l.pipeline).map_or(1, |l| l.views)
+}
+
+/// `1 view (the crop itself)`, `4 views (its quarter turns, combined)`.
+fn views_phrase(n: usize) -> String {
+    match n {
+        1 => "1 view (the crop itself)".into(),
+        2 => "2 views (the crop and its half turn, combined)".into(),
+        n => format!("{n} views (its quarter turns, combined)"),
+    }
+}
+
 /// Table I (markdown): the pipelines (when shipped), then the full-frame networks alone, then the paper's.
 pub fn table1(r: &Results, opt: &Options) -> String {
     let mut s = String::new();
@@ -483,9 +500,10 @@ pub fn table1(r: &Results, opt: &Options) -> String {
     let pipelines = of_kind(r, true);
     if !pipelines.is_empty() {
         s.push_str(&format!(
-            "### Locate → crop → estimate on {SENSOR}×{SENSOR} sensor frames ({CROP}×{CROP} crops sized for {CROP_EXTENT_M} m)\n\n",
+            "### Locate → crop → estimate on {SENSOR}×{SENSOR} sensor frames ({CROP}×{CROP} crops sized for {CROP_EXTENT_M} m; the pose network on {VIEWS} of each crop)\n\n",
             SENSOR = tmf_nostd::crop::SENSOR,
-            CROP = tmf_nostd::IMAGE
+            CROP = tmf_nostd::IMAGE,
+            VIEWS = views_phrase(pipeline_views(r)),
         ));
         section(&mut s, r, &pipelines, true);
         s.push_str(&format!("\n### The full-frame networks alone ({0}×{0} frames; the pipelines' locators)\n\n", tmf_nostd::IMAGE));
@@ -633,6 +651,7 @@ pub fn json(r: &Results, opt: &Options) -> Value {
         p.insert("sensor_px".into(), json!(tmf_nostd::crop::SENSOR));
         p.insert("crop_px".into(), json!(tmf_nostd::IMAGE));
         p.insert("crop_extent_m".into(), json!(CROP_EXTENT_M));
+        p.insert("views".into(), json!(pipeline_views(r)));
         j["pipeline"] = Value::Object(p);
     }
     j

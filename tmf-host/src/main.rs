@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use tmf_host::aligned::AlignedBytes;
 use tmf_host::fixtures::{self, Provenance, Tier1, Tier2};
 use tmf_host::report::{modality_name, EstimateJson};
+use tmf_nostd::views::Views;
 use tmf_nostd::{Frame, Int8Model, Int8RunState, Model, RunState};
 
 
@@ -91,6 +92,10 @@ struct TrackEvalArgs {
     /// Override a filter constant, `NAME=VALUE` (a `TrackConfig` field; repeatable).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     set: Vec<String>,
+    /// Views of each crop the pose network runs on, combined: 1 (the crop), 2 (and its half turn)
+    /// or 4 (its quarter turns; one network pass each).
+    #[arg(long, default_value_t = DEFAULT_VIEWS)]
+    views: usize,
 }
 
 #[derive(Args)]
@@ -107,6 +112,10 @@ struct PipelineEvalArgs {
     /// Scenario seed (default: `tmf eval`'s).
     #[arg(long, default_value_t = tmf_host::eval::DEFAULT_SEED)]
     seed: u64,
+    /// Views of each crop the pose network runs on, combined: 1 (the crop), 2 (and its half turn)
+    /// or 4 (its quarter turns; one network pass each).
+    #[arg(long, default_value_t = DEFAULT_VIEWS)]
+    views: usize,
     /// Write the scores as JSON here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -145,6 +154,10 @@ struct CropEvalArgs {
     /// Score at most this many frames (0: all).
     #[arg(long, default_value_t = 0)]
     frames: usize,
+    /// Views of each crop the pose network runs on, combined: 1 (the crop), 2 (and its half turn)
+    /// or 4 (its quarter turns; one network pass each).
+    #[arg(long, default_value_t = DEFAULT_VIEWS)]
+    views: usize,
     /// Write the scores as JSON here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -177,6 +190,10 @@ struct EvalArgs {
     /// Directory of the shipped blobs.
     #[arg(long, default_value = "weights")]
     weights_dir: PathBuf,
+    /// Views of each crop the pose network runs on, combined: 1 (the crop), 2 (and its half turn)
+    /// or 4 (its quarter turns; one network pass each).
+    #[arg(long, default_value_t = DEFAULT_VIEWS)]
+    views: usize,
 }
 
 #[derive(Args)]
@@ -276,6 +293,10 @@ struct InferArgs {
     /// The LRF returned nothing.
     #[arg(long)]
     no_range: bool,
+    /// Views of each crop the pose network runs on (with `--pose`), combined: 1 (the crop), 2 (and its half turn)
+    /// or 4 (its quarter turns; one network pass each).
+    #[arg(long, default_value_t = DEFAULT_VIEWS)]
+    views: usize,
 }
 
 #[derive(Args)]
@@ -360,7 +381,7 @@ fn infer_pipeline(a: &InferArgs, pose: &Path) -> anyhow::Result<()> {
     let thermal = tmf_host::images::read_sensor_thermal(&a.thermal)?;
     let range_m = if a.no_range { None } else { a.range };
     // The locator's precision picks the pipeline; a pose network of the other precision is refused.
-    let pipeline = tmf_host::engines::PipelineEngine::open(&a.weights, pose)?;
+    let pipeline = tmf_host::engines::PipelineEngine::open(&a.weights, pose)?.with_views(views(a.views)?);
     let e = pipeline.estimate(&tmf_nostd::pipeline::SensorFrame { visible: &visible, thermal: &thermal, range_m });
     let json = tmf_host::report::PipelineJson::new(&e, pipeline.modalities());
     outln!("{}", serde_json::to_string_pretty(&json)?);
@@ -549,7 +570,7 @@ fn eval(a: &EvalArgs) -> anyhow::Result<()> {
         bail!("--frames must be at least 1");
     }
     let engines = tmf_host::engines::discover(&a.weights_dir)?;
-    let pipelines = tmf_host::engines::discover_pipelines(&a.weights_dir)?;
+    let pipelines = with_views(tmf_host::engines::discover_pipelines(&a.weights_dir)?, views(a.views)?);
     let opt = eval::Options::new(a.seed, a.frames);
     let t0 = std::time::Instant::now();
     let results = eval::evaluate(&engines, &pipelines, &opt)?;
@@ -571,7 +592,7 @@ fn track_eval(a: &TrackEvalArgs) -> anyhow::Result<()> {
     if !(a.rate_hz.is_finite() && a.rate_hz > 0.0) {
         bail!("--rate-hz must be positive");
     }
-    let pipelines = tmf_host::engines::discover_pipelines(&a.weights_dir)?;
+    let pipelines = with_views(tmf_host::engines::discover_pipelines(&a.weights_dir)?, views(a.views)?);
     let mut config = tmf_nostd::track::TrackConfig::DEFAULT;
     track_eval::override_config(&mut config, &a.set)?;
     let opt = track_eval::TrackOptions {
@@ -617,9 +638,23 @@ fn faults(a: &FaultsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The host tools' views of each crop: the four quarter turns, the best estimate (the flight
+/// crate's pipelines run one view unless told otherwise; the choice is the integrator's budget).
+const DEFAULT_VIEWS: usize = 4;
+
+/// The pipelines with their pose networks on `views` of each crop.
+fn with_views(pipelines: Vec<tmf_host::engines::PipelineEngine>, views: Views) -> Vec<tmf_host::engines::PipelineEngine> {
+    pipelines.into_iter().map(|p| p.with_views(views)).collect()
+}
+
+/// `--views`: 1, 2 or 4.
+fn views(n: usize) -> anyhow::Result<Views> {
+    Views::from_count(n).ok_or_else(|| anyhow!("--views {n}: the views are 1, 2 or 4"))
+}
+
 fn crop_eval(a: &CropEvalArgs) -> anyhow::Result<()> {
     let blob = AlignedBytes::read(&a.weights)?;
-    let r = tmf_host::crop_eval::crop_eval(&blob, &a.crops, a.frames).with_context(|| format!("weights {}", a.weights.display()))?;
+    let r = tmf_host::crop_eval::crop_eval(&blob, &a.crops, a.frames, views(a.views)?).with_context(|| format!("weights {}", a.weights.display()))?;
     report_json(&serde_json::to_value(&r)?, a.out.as_deref())
 }
 
@@ -638,9 +673,9 @@ fn pipeline_eval(a: &PipelineEvalArgs) -> anyhow::Result<()> {
         bail!("--frames must be at least 1");
     }
     let (locator, pose) = (AlignedBytes::read(&a.locator)?, AlignedBytes::read(&a.pose)?);
-    let r = tmf_host::pipeline_eval::pipeline_eval(&locator, &pose, a.seed, a.frames)
+    let r = tmf_host::pipeline_eval::pipeline_eval(&locator, &pose, a.seed, a.frames, views(a.views)?)
         .with_context(|| format!("locator {}, pose {}", a.locator.display(), a.pose.display()))?;
-    let j = serde_json::json!({ "locator": a.locator, "pose": a.pose, "seed": a.seed, "frames_per_case": a.frames, "cases": r });
+    let j = serde_json::json!({ "locator": a.locator, "pose": a.pose, "seed": a.seed, "frames_per_case": a.frames, "views": a.views, "cases": r });
     report_json(&j, a.out.as_deref())
 }
 

@@ -9,6 +9,7 @@ use anyhow::anyhow;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
+use tmf_nostd::views::Views;
 use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
 use tmf_sim::{CaseSel, Config, Simulator};
 
@@ -38,9 +39,10 @@ fn frame_records(sim: &Simulator, pipeline: &Pipeline<'_>, state: &mut PipelineS
     Ok([score_pipeline(sim, &f, &e), score(sim, &f, &e.locator)])
 }
 
-/// Run the pipeline of `locator` and `pose` on `frames` sensor frames of each case.
-pub fn pipeline_eval(locator: &AlignedBytes, pose: &AlignedBytes, seed: u64, frames: usize) -> anyhow::Result<Vec<CaseReport>> {
-    let pipeline = Pipeline::new_checked(locator.as_bytes(), pose.as_bytes()).map_err(|e| anyhow!("{e}"))?;
+/// Run the pipeline of `locator` and `pose`, its pose network on `views` of each crop, on `frames`
+/// sensor frames of each case.
+pub fn pipeline_eval(locator: &AlignedBytes, pose: &AlignedBytes, seed: u64, frames: usize, views: Views) -> anyhow::Result<Vec<CaseReport>> {
+    let pipeline = Pipeline::new_checked(locator.as_bytes(), pose.as_bytes()).map_err(|e| anyhow!("{e}"))?.with_views(views);
     let bar = ProgressBar::new(3 * frames as u64);
     let mut out = Vec::new();
     for (name, sel) in [("A", CaseSel::A), ("B", CaseSel::B), ("C", CaseSel::C)] {

@@ -171,6 +171,7 @@ fn sensor_pngs(dir: &Path, f: &tmf_sim::Frame) -> (String, String) {
 #[test]
 fn infer_runs_the_pipeline_on_sensor_frames() {
     use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
+    use tmf_nostd::views::Views;
     let im = images();
     let sim = tmf_sim::Simulator::new(tmf_sim::Config::new(tmf_sim::CaseSel::A));
     let f = sim.sensor_frame(5, 1);
@@ -180,11 +181,18 @@ fn infer_runs_the_pipeline_on_sensor_frames() {
     let j = json(&tmf(&["infer", "--weights", &locator, "--pose", &pose, "--visible", &v, "--thermal", &t, "--range", "9.25"]));
     // The same bits as the library on the same frame: the PNGs carry the frame unchanged.
     let (lb, pb) = (tmf_host::aligned::AlignedBytes::read(Path::new(&locator)).unwrap(), tmf_host::aligned::AlignedBytes::read(Path::new(&pose)).unwrap());
+    // By default the pose network sees the crop's four quarter turns; `--views 1` is the crop alone.
     let p = Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap();
     let frame = SensorFrame { visible: f.visible.as_slice().try_into().unwrap(), thermal: f.thermal.as_slice().try_into().unwrap(), range_m: Some(9.25) };
-    let e = p.infer(&mut Box::new(PipelineState::new()), &frame);
-    let t_m: Vec<f32> = j["t_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+    let t_of = |j: &serde_json::Value| -> Vec<f32> { j["t_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect() };
+    let one = p.infer(&mut Box::new(PipelineState::new()), &frame);
+    let j1 = json(&tmf(&["infer", "--weights", &locator, "--pose", &pose, "--visible", &v, "--thermal", &t, "--range", "9.25", "--views", "1"]));
+    assert_eq!(t_of(&j1), [one.pose.translation_m.x, one.pose.translation_m.y, one.pose.translation_m.z]);
+    let e = p.with_views(Views::Four).infer(&mut Box::new(PipelineState::new()), &frame);
+    let t_m = t_of(&j);
     assert_eq!(t_m, [e.pose.translation_m.x, e.pose.translation_m.y, e.pose.translation_m.z]);
+    assert_ne!(t_of(&j1), t_m, "four views are not the one");
+    fails_with(&["infer", "--weights", &locator, "--pose", &pose, "--visible", &v, "--thermal", &t, "--range", "9.25", "--views", "3"], "--views 3: the views are 1, 2 or 4");
     assert_eq!(j["crop_window"][2].as_i64(), Some(i64::from(e.window.side())));
     assert_eq!(j["range_sized"].as_bool(), Some(e.range_sized));
     assert_eq!(j["keypoints_px"].as_array().unwrap().len(), 11);
@@ -200,7 +208,7 @@ fn infer_runs_the_pipeline_on_sensor_frames() {
     let pose8 = root().join("fixtures/blobs/crop-fusion-random.int8.postcard").display().to_string();
     let j = json(&tmf(&["infer", "--weights", &locator8, "--pose", &pose8, "--visible", &v, "--thermal", &t, "--range", "9.25"]));
     let (lb, pb) = (tmf_host::aligned::AlignedBytes::read(Path::new(&locator8)).unwrap(), tmf_host::aligned::AlignedBytes::read(Path::new(&pose8)).unwrap());
-    let e = Int8Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap().infer(&mut Box::new(Int8PipelineState::new()), &frame);
+    let e = Int8Pipeline::new_checked(lb.as_bytes(), pb.as_bytes()).unwrap().with_views(Views::Four).infer(&mut Box::new(Int8PipelineState::new()), &frame);
     let t_m: Vec<f32> = j["t_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
     assert_eq!(t_m, [e.pose.translation_m.x, e.pose.translation_m.y, e.pose.translation_m.z]);
     fails_with(&["infer", "--weights", &locator8, "--pose", &pose, "--visible", &v, "--thermal", &t, "--no-range"], "precision");

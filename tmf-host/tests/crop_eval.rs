@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use tmf_host::aligned::AlignedBytes;
 use tmf_sim::shard::encode_shard;
 use tmf_sim::{CaseSel, Config, CropJitter, Simulator};
+use tmf_nostd::views::Views;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -25,16 +26,16 @@ fn crop_eval_scores_every_window() {
     std::fs::write(dir.join("crop-00000.safetensors"), safetensors::serialize([("crop", &view)], None).unwrap()).unwrap();
 
     let blob = AlignedBytes::read(&root().join("fixtures/blobs/crop-fusion-random.f32.postcard")).unwrap();
-    let r = tmf_host::crop_eval::crop_eval(&blob, &dir, 0).unwrap();
+    let r = tmf_host::crop_eval::crop_eval(&blob, &dir, 0, Views::One).unwrap();
     assert_eq!(r.frames, 3);
     assert!((0.0..=180.0).contains(&r.phi_mean_deg) && r.sym_mean_deg <= r.phi_mean_deg + 1e-9);
     assert!((0.0..=1.0).contains(&r.tie_break_accuracy) && (0.0..=1.0).contains(&r.valid));
-    assert_eq!(tmf_host::crop_eval::crop_eval(&blob, &dir, 2).unwrap().frames, 2);
+    assert_eq!(tmf_host::crop_eval::crop_eval(&blob, &dir, 2, Views::One).unwrap().frames, 2);
 
     let full = AlignedBytes::read(&root().join("fixtures/blobs/fusion-random.f32.postcard")).unwrap();
-    assert!(tmf_host::crop_eval::crop_eval(&full, &dir, 0).is_err());
+    assert!(tmf_host::crop_eval::crop_eval(&full, &dir, 0, Views::One).is_err());
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    assert!(tmf_host::crop_eval::crop_eval(&blob, &empty, 0).is_err());
+    assert!(tmf_host::crop_eval::crop_eval(&blob, &empty, 0, Views::One).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -11,7 +11,7 @@ fn blob(path: &str) -> AlignedBytes {
 #[test]
 fn every_case_and_frame_is_scored() {
     let (loc, pose) = (blob("weights/tmf-net-s.f32.postcard"), blob("fixtures/blobs/crop-fusion-random.f32.postcard"));
-    let r = tmf_host::pipeline_eval::pipeline_eval(&loc, &pose, 5, 3).unwrap();
+    let r = tmf_host::pipeline_eval::pipeline_eval(&loc, &pose, 5, 3, tmf_nostd::views::Views::One).unwrap();
     assert_eq!(r.iter().map(|c| c.case.as_str()).collect::<Vec<_>>(), ["A", "B", "C"]);
     for c in &r {
         assert_eq!((c.pipeline.frames, c.locator.frames), (3, 3), "case {}", c.case);
@@ -26,5 +26,5 @@ fn every_case_and_frame_is_scored() {
         assert!(c.locator.locator_center_err.is_none());
     }
     let visual = blob("weights/visual-baseline.f32.postcard");
-    assert!(tmf_host::pipeline_eval::pipeline_eval(&visual, &pose, 5, 1).is_err());
+    assert!(tmf_host::pipeline_eval::pipeline_eval(&visual, &pose, 5, 1, tmf_nostd::views::Views::One).is_err());
 }

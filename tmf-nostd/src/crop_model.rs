@@ -14,10 +14,11 @@ use crate::kernels::{add_assign, conv3x3_s2_row, gelu};
 use crate::model::{embed_cls, embed_fusion, encoder_layer, final_norm, head, report_residual};
 use crate::output::{CropEstimate, Flags, KeypointHeads};
 use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, CROP_EXTENT_M, LRF_CENTROID_OFFSET_M};
-use crate::pnp::{solve, PinholeCamera};
+use crate::pnp::{solve, KeypointPose, PinholeCamera};
 use crate::state::{CropRunState, RunState, StemState};
 use crate::stem::{stream, taps, StemRows, S0, S1, S2, S3, S4};
 use crate::probe::{self, HeadId, LinearId, Probe, Site, Stage};
+use crate::views::{forward_views, CropImages, Views};
 use crate::walk::{encode, Frame, VisibleImage, Walk};
 use crate::weights::{Conv3x3, ConvStem, CropWeights};
 use nalgebra::Vector3;
@@ -91,6 +92,13 @@ impl<'a> CropModel<'a> {
     pub fn infer_probed<P: Probe>(&self, state: &mut CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, probe: &mut P) -> CropEstimate {
         forward_crop(self, state, frame, camera, probe)
     }
+
+    /// Run the network on each of `views` of `crop` (turned in place, and back as it came when this
+    /// returns), a 128×128 view whose pinhole camera is `camera`, and combine them ([`crate::views`]).
+    /// `Views::One` is [`CropModel::infer_probed`] without a probe.
+    pub fn infer_views(&self, state: &mut CropRunState, crop: CropImages<'_>, range_m: Option<f32>, camera: &PinholeCamera, views: Views) -> CropEstimate {
+        forward_views(self, state, crop, range_m, camera, views)
+    }
 }
 
 impl Walk for CropModel<'_> {
@@ -163,23 +171,50 @@ pub(crate) fn forward_crop<W: Walk<Heads = KeypointHeads>, P: Probe>(w: &W, stat
 /// [`LRF_CENTROID_OFFSET_M`]; without one, and with a depth head, its distance from the camera is
 /// `d_crop · exp(depth)`, `d_crop = f_crop · CROP_EXTENT_M / 128` (the distance the crop is sized
 /// for, from the camera's focal length).
-pub(crate) fn decode(raw: KeypointHeads, mut flags: Flags, camera: &PinholeCamera, range_m: Option<f32>) -> CropEstimate {
+pub(crate) fn decode(raw: KeypointHeads, flags: Flags, camera: &PinholeCamera, range_m: Option<f32>) -> CropEstimate {
+    let keypoints_px = keypoints_px(&raw.keypoints);
+    let symmetry = first_max(&raw.tie_break);
+    let pose = solve(&keypoints_px, camera).undo_symmetry(usize::from(symmetry));
+    place(pose, raw, symmetry, keypoints_px, flags, camera, range_m)
+}
+
+/// The raw keypoint outputs, `(px − 64) / 64`, as crop pixels.
+pub(crate) fn keypoints_px(raw: &[f32; KEYPOINT_OUT]) -> [[f32; 2]; KEYPOINT_COUNT] {
     let half = (IMAGE / 2) as f32;
     let mut keypoints_px = [[0.0f32; 2]; KEYPOINT_COUNT];
-    for (p, uv) in keypoints_px.iter_mut().zip(raw.keypoints.chunks_exact(2)) {
+    for (p, uv) in keypoints_px.iter_mut().zip(raw.chunks_exact(2)) {
         for (o, &v) in p.iter_mut().zip(uv) {
             *o = half + half * v;
         }
     }
-    // First maximum; NaN logits never win a comparison, so the choice stays in 0..4.
+    keypoints_px
+}
+
+/// The tie-break's choice: the first maximum. NaN logits never win a comparison, so the choice
+/// stays in `0..4`.
+pub(crate) fn first_max(logits: &[f32; TIE_BREAK_OUT]) -> u8 {
     let mut symmetry = 0u8;
     let mut best = f32::NEG_INFINITY;
-    for (k, &logit) in (0u8..).zip(raw.tie_break.iter()) {
+    for (k, &logit) in (0u8..).zip(logits.iter()) {
         if logit > best {
             (best, symmetry) = (logit, k);
         }
     }
-    let pose = solve(&keypoints_px, camera).undo_symmetry(usize::from(symmetry));
+    symmetry
+}
+
+/// The estimate from a solved pose (its symmetry undone): the centroid kept on the pose's ray at
+/// the range plus [`LRF_CENTROID_OFFSET_M`], or at the distance `raw.depth` gives, as [`decode`]
+/// says; the pointing correction from the centroid.
+pub(crate) fn place(
+    pose: KeypointPose,
+    raw: KeypointHeads,
+    symmetry: u8,
+    keypoints_px: [[f32; 2]; KEYPOINT_COUNT],
+    mut flags: Flags,
+    camera: &PinholeCamera,
+    range_m: Option<f32>,
+) -> CropEstimate {
     let c_b = Vector3::from(CENTROID_BODY_M);
     let mut centroid = pose.translation_m + pose.rotation * c_b;
     let mut translation = pose.translation_m;

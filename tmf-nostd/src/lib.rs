@@ -12,6 +12,7 @@
 //! - [`pipeline`]: locate → crop → estimate on 512×512 sensor frames (f32): the locator, the crop, the
 //!   crop pose network ([`CropModel`]) and the pose solve, in one [`pipeline::PipelineState`];
 //! - [`pnp`]: the camera-frame pose from Tango's 11 keypoints in an image (fixed-cost, total);
+//! - [`views`]: the crop pose network on the crop turned by quarter turns, the views combined;
 //! - [`track`]: the relative-navigation filter over the pipeline's per-frame estimates and the LRF
 //!   range (a multiplicative EKF, fixed size);
 //! - [`blob`]: the weight-blob wire format (structure, alignment, checksums) and its [`blob::Precision`];
@@ -69,6 +70,7 @@ pub mod scrub;
 mod state;
 mod stem;
 pub mod track;
+pub mod views;
 mod walk;
 pub mod weights;
 

@@ -4,7 +4,8 @@
 //! as the target centroid; the crop window sized `f · 1.8 m / d` around its projection, `d` the LRF
 //! range when the guard admitted it, else the locator's own distance; both modalities cropped
 //! (integer-only, [`crate::crop`]); the crop pose network ([`CropModel`] or [`Int8CropModel`]) on the
-//! crop, with the admitted range; its keypoints solved into the camera-frame pose. Both precisions
+//! crop, with the admitted range (on one view of the crop or several, [`crate::views`]); its
+//! keypoints solved into the camera-frame pose. Both precisions
 //! run the same schedule (`run`); only the networks and their working memory differ.
 //!
 //! The two stages run one after the other in one [`PipelineState`]: the locator's encoder memory is
@@ -12,7 +13,7 @@
 //!
 //! Below: `model`, `crop_model`, `crop`, `pipeline_geometry`, `guard`.
 
-use crate::config::{ModalitySet, PIXELS};
+use crate::config::{ModalitySet, IMAGE, PIXELS};
 use crate::crop::{bin4, crop, CropWindow, SENSOR_PIXELS};
 use crate::crop_model::CropModel;
 use crate::error::Error;
@@ -22,7 +23,9 @@ use crate::int8::Int8Model;
 use crate::model::Model;
 use crate::output::{CropEstimate, Estimate};
 use crate::pipeline_geometry::crop_for;
+use crate::pnp::PinholeCamera;
 use crate::state::CropRunState;
+use crate::views::{CropImages, Views};
 use crate::walk::Frame;
 
 /// A visible sensor frame: 8-bit grey, row-major, 512×512.
@@ -47,6 +50,7 @@ pub struct Pipeline<'a> {
     locator: Model<'a>,
     pose: CropModel<'a>,
     guard: RangeGuard,
+    views: Views,
 }
 
 /// All mutable memory of one pipeline pass ([`PipelineState::BYTES`] bytes).
@@ -103,7 +107,7 @@ impl<'a> Pipeline<'a> {
         if locator.modalities() != pose.modalities() {
             return Err(Error::PipelineMismatch);
         }
-        Ok(Pipeline { locator, pose, guard })
+        Ok(Pipeline { locator, pose, guard, views: Views::One })
     }
 
     /// Validate both blobs and bind them (see [`Model::new_checked`], [`CropModel::new_checked`]),
@@ -139,10 +143,23 @@ impl<'a> Pipeline<'a> {
         self.pose.modalities()
     }
 
+    /// The same pipeline with the pose network run on `views` of the crop ([`crate::views`];
+    /// `Views::One`, one pass, unless set).
+    pub fn with_views(self, views: Views) -> Self {
+        Pipeline { views, ..self }
+    }
+
+    /// How many views of the crop the pose network sees.
+    pub fn views(&self) -> Views {
+        self.views
+    }
+
     /// Run both stages on `frame`.
     pub fn infer(&self, state: &mut PipelineState, frame: &SensorFrame<'_>) -> PipelineEstimate {
         let PipelineState { visible, thermal, run } = state;
-        run_stages(frame, visible, thermal, run, |run, f| self.locator.infer_guarded(&mut run.enc, f, &self.guard), |run, f, w| self.pose.infer(run, f, w))
+        run_stages(frame, visible, thermal, run, |run, f| self.locator.infer_guarded(&mut run.enc, f, &self.guard), |run, crop, range, w| {
+            self.pose.infer_views(run, crop, range, &PinholeCamera::crop(w, IMAGE as u32), self.views)
+        })
     }
 }
 
@@ -153,6 +170,7 @@ pub struct Int8Pipeline<'a> {
     locator: Int8Model<'a>,
     pose: Int8CropModel<'a>,
     guard: RangeGuard,
+    views: Views,
 }
 
 /// All mutable memory of one int8 pipeline pass ([`Int8PipelineState::BYTES`] bytes).
@@ -194,7 +212,7 @@ impl<'a> Int8Pipeline<'a> {
         if locator.modalities() != pose.modalities() {
             return Err(Error::PipelineMismatch);
         }
-        Ok(Int8Pipeline { locator, pose, guard })
+        Ok(Int8Pipeline { locator, pose, guard, views: Views::One })
     }
 
     /// Validate both int8 blobs and bind them, with the default contention guard.
@@ -229,10 +247,23 @@ impl<'a> Int8Pipeline<'a> {
         self.pose.modalities()
     }
 
+    /// The same pipeline with the pose network run on `views` of the crop ([`crate::views`];
+    /// `Views::One`, one pass, unless set).
+    pub fn with_views(self, views: Views) -> Self {
+        Int8Pipeline { views, ..self }
+    }
+
+    /// How many views of the crop the pose network sees.
+    pub fn views(&self) -> Views {
+        self.views
+    }
+
     /// Run both stages on `frame`.
     pub fn infer(&self, state: &mut Int8PipelineState, frame: &SensorFrame<'_>) -> PipelineEstimate {
         let Int8PipelineState { visible, thermal, run } = state;
-        run_stages(frame, visible, thermal, run, |run, f| self.locator.infer_guarded(run.encoder(), f, &self.guard), |run, f, w| self.pose.infer(run, f, w))
+        run_stages(frame, visible, thermal, run, |run, f| self.locator.infer_guarded(run.encoder(), f, &self.guard), |run, crop, range, w| {
+            self.pose.infer_views(run, crop, range, &PinholeCamera::crop(w, IMAGE as u32), self.views)
+        })
     }
 }
 
@@ -244,7 +275,7 @@ fn run_stages<R>(
     thermal: &mut [u16; PIXELS],
     run: &mut R,
     locate: impl FnOnce(&mut R, &Frame<'_>) -> Estimate,
-    pose: impl FnOnce(&mut R, &Frame<'_>, &CropWindow) -> CropEstimate,
+    pose: impl FnOnce(&mut R, CropImages<'_>, Option<f32>, &CropWindow) -> CropEstimate,
 ) -> PipelineEstimate {
     bin4(frame.visible, visible);
     bin4(frame.thermal, thermal);
@@ -260,7 +291,6 @@ fn run_stages<R>(
     let window = crop_for(&centroid, distance);
     crop(frame.visible, &window, visible);
     crop(frame.thermal, &window, thermal);
-    let cropped = Frame { visible: &*visible, thermal: &*thermal, range_m: admitted };
-    let pose = pose(run, &cropped, &window);
+    let pose = pose(run, CropImages { visible, thermal }, admitted, &window);
     PipelineEstimate { pose, locator, window, crop_distance_m: distance, range_sized }
 }

@@ -719,7 +719,8 @@ pub fn log_map(q: &UnitQuaternion<f32>) -> Vector3<f32> {
     v * (2.0 * libm::atan2f(n, q.w) / n)
 }
 
-fn log_softmax(x: &[f32; SYMMETRIES]) -> [f32; SYMMETRIES] {
+/// `x − log Σ exp x`, with the maximum subtracted first.
+pub(crate) fn log_softmax(x: &[f32; SYMMETRIES]) -> [f32; SYMMETRIES] {
     let m = x.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
     let lse = m + libm::logf(x.iter().map(|&v| libm::expf(v - m)).sum::<f32>());
     x.map(|v| v - lse)

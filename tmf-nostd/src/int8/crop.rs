@@ -18,6 +18,7 @@ use crate::output::{CropEstimate, KeypointHeads};
 use crate::pnp::PinholeCamera;
 use crate::stem::{stream, taps, StemRows, S0, S1, S2, S3, S4};
 use crate::probe::Probe;
+use crate::views::{forward_views, CropImages, Views};
 use crate::walk::{Frame, VisibleImage, Walk};
 
 /// Q16 outputs of the two heads: keypoints, then tie-break.
@@ -167,6 +168,12 @@ impl<'a> Int8CropModel<'a> {
     /// report no activations).
     pub fn infer_probed<P: Probe>(&self, state: &mut Int8CropRunState, frame: &Frame<'_>, camera: &PinholeCamera, probe: &mut P) -> CropEstimate {
         forward_crop(self, state, frame, camera, probe)
+    }
+
+    /// Run the network on each of `views` of `crop` and combine them (as
+    /// [`crate::CropModel::infer_views`]).
+    pub fn infer_views(&self, state: &mut Int8CropRunState, crop: CropImages<'_>, range_m: Option<f32>, camera: &PinholeCamera, views: Views) -> CropEstimate {
+        forward_views(self, state, crop, range_m, camera, views)
     }
 }
 
