@@ -159,6 +159,7 @@ fn a_blob_binds_only_as_the_network_it_holds() {
 
 #[test]
 fn a_used_range_sets_the_centroid_depth() {
+    use tmf_nostd::lrf::boresight_entry;
     use tmf_nostd::pipeline_geometry::{CENTROID_BODY_M, LRF_CENTROID_OFFSET_M};
     let blob = blob("fusion");
     let model = CropModel::new_checked(blob.as_bytes()).unwrap();
@@ -166,14 +167,21 @@ fn a_used_range_sets_the_centroid_depth() {
     let t1 = tier1("fusion");
     let case = t1.cases.iter().find(|c| c.name == "scene-0").unwrap();
     let window = fixtures::crop_golden_window();
+    let mut hull = 0;
     for r in [3.0f32, 8.5, 20.0] {
         let frame = tmf_nostd::Frame { visible: &case.visible, thermal: &case.thermal, range_m: Some(r) };
         let e = model.infer(&mut state, &frame, &window);
         assert!(e.flags.range_used && e.flags.translation_valid);
-        assert!((e.centroid_m.z - (r + LRF_CENTROID_OFFSET_M)).abs() < 1e-5 * r, "{r}: {:?}", e.centroid_m);
+        // The boresight enters the body's hull at the range, at the estimated pose; where it misses
+        // the hull there, the centroid's depth is the range plus the mean offset.
+        match boresight_entry(&e.rotation, &e.translation_m) {
+            Some((h, _)) if (h - r).abs() < 1e-3 * r => hull += 1,
+            _ => assert!((e.centroid_m.z - (r + LRF_CENTROID_OFFSET_M)).abs() < 1e-5 * r, "{r}: {:?}", e.centroid_m),
+        }
         let t = e.centroid_m - e.rotation * nalgebra::Vector3::from(CENTROID_BODY_M);
         assert!((t - e.translation_m).norm() < 1e-5 * r);
     }
+    assert!(hull > 0, "no range was placed on the hull");
     // Without a range the depth is the PnP's own.
     let frame = tmf_nostd::Frame { visible: &case.visible, thermal: &case.thermal, range_m: None };
     let e = model.infer(&mut state, &frame, &window);

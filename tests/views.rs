@@ -103,7 +103,8 @@ fn reference(single: &[(CropEstimate, usize)], camera: &PinholeCamera) -> (UnitQ
 
 /// Check one precision's `infer` (single pass) and `views` (the combined passes) on every crop.
 fn check(infer: impl Fn(&Frame<'_>, &CropWindow) -> CropEstimate, views: impl Fn(CropImages<'_>, Option<f32>, &PinholeCamera, Views) -> CropEstimate) {
-    let mut agreed = 0;
+    let (mut agreed, mut on_hull) = (0, 0);
+    let tango = tmf_sim::geometry::Tango::new();
     for c in crops() {
         let camera = PinholeCamera::crop(&c.window, IMAGE as u32);
         let one = infer(&Frame { visible: &c.visible, thermal: &c.thermal, range_m: c.range_m }, &c.window);
@@ -132,14 +133,20 @@ fn check(infer: impl Fn(&Frame<'_>, &CropWindow) -> CropEstimate, views: impl Fn
             if let Some(d) = est.raw.depth {
                 assert!((d - depths.iter().sum::<f32>() / depths.len() as f32).abs() < 1e-5);
             }
-            if c.range_m.is_some() {
-                let z = est.centroid_m.z - c.range_m.unwrap();
-                assert!((z - tmf_nostd::pipeline_geometry::LRF_CENTROID_OFFSET_M).abs() < 1e-4, "the range sets the depth");
+            if let Some(r) = c.range_m {
+                // The simulator's own geometry (the body's hull and its appendages) at the estimated
+                // pose returns the range along the boresight, or the hull missed there and the
+                // depth is the range plus the mean offset.
+                let pose = (est.rotation.cast::<f64>(), est.translation_m.cast::<f64>());
+                match tango.ray_hit(&nalgebra::Vector3::zeros(), &nalgebra::Vector3::z(), &pose) {
+                    Some(h) if (h - f64::from(r)).abs() < 1e-3 * f64::from(r) => on_hull += 1,
+                    _ => assert!((est.centroid_m.z - r - tmf_nostd::pipeline_geometry::LRF_CENTROID_OFFSET_M).abs() < 1e-4, "{n:?}: {:?}", est.centroid_m),
+                }
             }
             agreed += usize::from(est.symmetry == one.symmetry);
         }
     }
-    assert!(agreed > 0);
+    assert!(agreed > 0 && on_hull > 0, "{agreed} {on_hull}");
 }
 
 #[test]

@@ -11,6 +11,7 @@ use crate::config::*;
 use crate::crop::CropWindow;
 use crate::error::Error;
 use crate::kernels::{add_assign, conv3x3_s2_row, gelu};
+use crate::lrf::centroid_distance_at_range;
 use crate::model::{embed_cls, embed_fusion, encoder_layer, final_norm, head, report_residual};
 use crate::output::{CropEstimate, Flags, KeypointHeads};
 use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, CROP_EXTENT_M, LRF_CENTROID_OFFSET_M};
@@ -220,7 +221,10 @@ pub(crate) fn place(
     let mut translation = pose.translation_m;
     if pose.valid && centroid.z > 0.0 {
         let scale = match (range_m, raw.depth) {
-            (Some(r), _) => Some((r + LRF_CENTROID_OFFSET_M) / centroid.z),
+            (Some(r), _) => {
+                let distance = libm::sqrtf(centroid.norm_squared());
+                Some(centroid_distance_at_range(&pose.rotation, &(centroid / distance), r).map_or((r + LRF_CENTROID_OFFSET_M) / centroid.z, |d| d / distance))
+            }
             (None, Some(ln_ratio)) => Some(camera.focal_px * CROP_EXTENT_M / IMAGE as f32 * libm::expf(ln_ratio) / libm::sqrtf(centroid.norm_squared())),
             (None, None) => None,
         };
@@ -369,8 +373,18 @@ mod tests {
         assert!(est.centroid_m.normalize().dot(&c.normalize()) > 1.0 - 1e-6);
         assert!((est.translation_m - (est.centroid_m - est.rotation * Vector3::from(CENTROID_BODY_M))).norm() < 1e-5);
         assert!(est.flags.translation_valid && est.rotation.angle_to(&q) < 1e-3);
-        let ranged = decode(heads(&q, &c, &camera, Some(ln_ratio)), Flags::default(), &camera, Some(10.8));
-        assert!((ranged.centroid_m.z - (10.8 + LRF_CENTROID_OFFSET_M)).abs() < 1e-4, "{:?}", ranged.centroid_m);
+        // A range places the body on the PnP's ray where the boresight enters its hull at the range
+        // (a centroid near the boresight, 11 m out: the beam on the body).
+        let near = Vector3::new(0.05, -0.04, 11.0);
+        let r = crate::lrf::boresight_entry(&q, &(near - q * Vector3::from(CENTROID_BODY_M))).unwrap().0;
+        let ranged = decode(heads(&q, &near, &camera, Some(ln_ratio)), Flags::default(), &camera, Some(r - 0.3));
+        let (h, _) = crate::lrf::boresight_entry(&ranged.rotation, &ranged.translation_m).unwrap();
+        assert!((h - (r - 0.3)).abs() < 1e-3 && ranged.centroid_m.normalize().dot(&near.normalize()) > 1.0 - 1e-6, "{h} {:?}", ranged.centroid_m);
+        assert!(ranged.centroid_m.norm() < near.norm() - 0.25, "{:?}", ranged.centroid_m);
+        // A beam beside the body (the centroid 2 m off the boresight): the range plus the mean offset.
+        let off = Vector3::new(2.0, 0.0, 11.0);
+        let aside = decode(heads(&q, &off, &camera, None), Flags::default(), &camera, Some(10.8));
+        assert!((aside.centroid_m.z - (10.8 + LRF_CENTROID_OFFSET_M)).abs() < 1e-4, "{:?}", aside.centroid_m);
         // A non-finite depth output leaves the PnP's depth.
         let nan = decode(heads(&q, &c, &camera, Some(f32::NAN)), Flags::default(), &camera, None);
         assert_eq!(nan.centroid_m, pnp.centroid_m);

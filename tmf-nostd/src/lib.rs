@@ -11,6 +11,8 @@
 //!   crop-relative outputs into a camera-frame pose;
 //! - [`pipeline`]: locate → crop → estimate on 512×512 sensor frames (f32): the locator, the crop, the
 //!   crop pose network ([`CropModel`]) and the pose solve, in one [`pipeline::PipelineState`];
+//! - [`lrf`]: where the rangefinder's beam meets the body, and the centroid distance a pose and a
+//!   range call for;
 //! - [`pnp`]: the camera-frame pose from Tango's 11 keypoints in an image (fixed-cost, total);
 //! - [`views`]: the crop pose network on the crop turned by quarter turns, the views combined;
 //! - [`track`]: the relative-navigation filter over the pipeline's per-frame estimates and the LRF
@@ -60,6 +62,7 @@ pub mod guard;
 mod error;
 pub mod int8;
 pub mod kernels;
+pub mod lrf;
 mod model;
 mod output;
 pub mod pipeline;
