@@ -11,7 +11,7 @@ use crate::config::*;
 use crate::crop::CropWindow;
 use crate::error::Error;
 use crate::kernels::{add_assign, conv3x3_s2_row, gelu};
-use crate::lrf::centroid_distance_at_range;
+use crate::lrf::{centroid_distance_at_range, RANGE_OUTLIER_FRAC};
 use crate::model::{embed_cls, embed_fusion, encoder_layer, final_norm, head, report_residual};
 use crate::output::{CropEstimate, Flags, KeypointHeads};
 use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, CROP_EXTENT_M, LRF_CENTROID_OFFSET_M};
@@ -168,10 +168,13 @@ pub(crate) fn forward_crop<W: Walk<Heads = KeypointHeads>, P: Probe>(w: &W, stat
 /// The pose from the raw heads: keypoints to crop pixels, PnP on the crop's camera, the tie-break's
 /// symmetry undone, the centroid and pointing correction from the pose. The depth is the direction a
 /// PnP on noisy keypoints constrains worst, so the centroid is kept on the PnP's ray at a distance
-/// measured otherwise where there is one: with a range the network used, its depth is the range plus
-/// [`LRF_CENTROID_OFFSET_M`]; without one, and with a depth head, its distance from the camera is
-/// `d_crop · exp(depth)`, `d_crop = f_crop · CROP_EXTENT_M / 128` (the distance the crop is sized
-/// for, from the camera's focal length).
+/// measured otherwise where there is one: with a range the network used, the distance at which the
+/// boresight enters the body's hull at the range ([`crate::lrf`]; the range plus
+/// [`LRF_CENTROID_OFFSET_M`] where it misses the hull); without one, and with a depth head, its
+/// distance from the camera is `d_crop · exp(depth)`, `d_crop = f_crop · CROP_EXTENT_M / 128` (the
+/// distance the crop is sized for, from the camera's focal length). A range that puts the centroid
+/// more than [`RANGE_OUTLIER_FRAC`] nearer than the depth head does is taken for a short outlier:
+/// the head's distance is kept and `range_contended` set.
 pub(crate) fn decode(raw: KeypointHeads, flags: Flags, camera: &PinholeCamera, range_m: Option<f32>) -> CropEstimate {
     let keypoints_px = keypoints_px(&raw.keypoints);
     let symmetry = first_max(&raw.tie_break);
@@ -220,13 +223,22 @@ pub(crate) fn place(
     let mut centroid = pose.translation_m + pose.rotation * c_b;
     let mut translation = pose.translation_m;
     if pose.valid && centroid.z > 0.0 {
-        let scale = match (range_m, raw.depth) {
+        let head = raw.depth.map(|ln_ratio| camera.focal_px * CROP_EXTENT_M / IMAGE as f32 * libm::expf(ln_ratio) / libm::sqrtf(centroid.norm_squared()));
+        let scale = match (range_m, head) {
             (Some(r), _) => {
                 let distance = libm::sqrtf(centroid.norm_squared());
-                Some(centroid_distance_at_range(&pose.rotation, &(centroid / distance), r).map_or((r + LRF_CENTROID_OFFSET_M) / centroid.z, |d| d / distance))
+                let ranged = centroid_distance_at_range(&pose.rotation, &(centroid / distance), r).map_or((r + LRF_CENTROID_OFFSET_M) / centroid.z, |d| d / distance);
+                // A return far short of the depth head's distance is a short outlier (multipath,
+                // debris): the head's distance is kept instead.
+                match head.filter(|h| ranged < (1.0 - RANGE_OUTLIER_FRAC) * h) {
+                    Some(h) => {
+                        flags.range_contended = true;
+                        Some(h)
+                    }
+                    None => Some(ranged),
+                }
             }
-            (None, Some(ln_ratio)) => Some(camera.focal_px * CROP_EXTENT_M / IMAGE as f32 * libm::expf(ln_ratio) / libm::sqrtf(centroid.norm_squared())),
-            (None, None) => None,
+            (None, h) => h,
         };
         if let Some(k) = scale.filter(|k| k.is_finite() && *k > 0.0) {
             centroid *= k;
@@ -381,6 +393,13 @@ mod tests {
         let (h, _) = crate::lrf::boresight_entry(&ranged.rotation, &ranged.translation_m).unwrap();
         assert!((h - (r - 0.3)).abs() < 1e-3 && ranged.centroid_m.normalize().dot(&near.normalize()) > 1.0 - 1e-6, "{h} {:?}", ranged.centroid_m);
         assert!(ranged.centroid_m.norm() < near.norm() - 0.25, "{:?}", ranged.centroid_m);
+        // A return far short of the depth head's distance is a short outlier: the head's distance
+        // is kept and the range flagged; one a little short is the range's.
+        let head_says = |d: f32| heads(&q, &near, &camera, Some(libm::logf(d / d_crop)));
+        let short = decode(head_says(11.0), Flags::default(), &camera, Some(7.0));
+        assert!(short.flags.range_contended && (short.centroid_m.norm() - 11.0).abs() < 1e-4, "{:?}", short.centroid_m);
+        let near_enough = decode(head_says(11.0), Flags::default(), &camera, Some(r - 0.3));
+        assert!(!near_enough.flags.range_contended && near_enough.centroid_m == ranged.centroid_m);
         // A beam beside the body (the centroid 2 m off the boresight): the range plus the mean offset.
         let off = Vector3::new(2.0, 0.0, 11.0);
         let aside = decode(heads(&q, &off, &camera, None), Flags::default(), &camera, Some(10.8));

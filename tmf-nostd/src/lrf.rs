@@ -20,6 +20,12 @@ use nalgebra::{UnitQuaternion, Vector3};
 /// The hull's faces, each by three of the corners 0–7 (top, bottom, four sides).
 const HULL_FACES: [[usize; 3]; 6] = [[0, 1, 2], [4, 7, 6], [0, 4, 5], [1, 5, 6], [2, 6, 7], [3, 7, 4]];
 
+/// A range whose centroid distance falls short of the crop pose network's depth head by more than
+/// this fraction of the head's distance is a short outlier (multipath, debris: a return short of
+/// the body). On the 1 389 validation crops with a return, 29 of them outliers, this flags 19
+/// outliers and 1 clean return; at 0.15, 11 clean returns (`training/README.md`, "Short returns").
+pub const RANGE_OUTLIER_FRAC: f32 = 0.2;
+
 /// Newton steps of the distance solve (a fixed count: the same cost for every frame).
 pub const RANGE_SOLVE_STEPS: usize = 6;
 

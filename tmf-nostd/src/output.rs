@@ -24,7 +24,9 @@ pub struct Flags {
     /// A range was given but was NaN, infinite or not positive, and was replaced by the null token.
     pub range_rejected: bool,
     /// A usable range was dropped by the contention guard ([`crate::guard`]) because it
-    /// contradicted the image-only estimate; the estimate is the image-only one.
+    /// contradicted the image-only estimate; the estimate is the image-only one. In a crop pose
+    /// network's estimate: the range fell short of the depth head's distance by more than
+    /// [`crate::lrf::RANGE_OUTLIER_FRAC`], and the centroid's distance is the head's.
     pub range_contended: bool,
     /// Every translation component is finite.
     pub translation_valid: bool,
