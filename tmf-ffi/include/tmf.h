@@ -34,9 +34,10 @@
  * (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204); 6 — `tmf_pipeline_load` also
  * binds a pair of int8 blobs (the int8 pipeline; `tmf_pipeline_state` serves both); 7 — status code
  * 116 (`TMF_ERR_BLOB_GEOMETRY_MISMATCH`, blob format version 3: the header records the sensor
- * frame and crop scale). The layouts of 1–6 are unchanged.
+ * frame and crop scale); 8 — `tmf_pipeline_set_views` and status code 9 (`TMF_ERR_BAD_VIEWS`). The
+ * layouts of 1–7 are unchanged.
  */
-#define TMF_ABI_VERSION 7
+#define TMF_ABI_VERSION 8
 
 /**
  * Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
@@ -257,6 +258,10 @@ enum tmf_status
    * The tracker has no state to predict from (no pose since its start or its last loss).
    */
   TMF_ERR_NO_TRACK = 8,
+  /**
+   * `tmf_pipeline_set_views` was given a view count other than 1, 2 or 4.
+   */
+  TMF_ERR_BAD_VIEWS = 9,
   /**
    * The blob buffer is not `TMF_BLOB_ALIGN`-aligned, so tensors cannot be viewed in place.
    */
@@ -1055,9 +1060,23 @@ tmf_status tmf_pipeline_unload(struct tmf_pipeline *pipeline);
 tmf_status tmf_pipeline_state_init(struct tmf_pipeline_state *state);
 
 /**
+ * Run the pose network of a loaded `pipeline` on `views` views of each crop from now on: 1 (the
+ * crop itself, as loaded), 2 (and its half turn) or 4 (its quarter turns), the answers combined
+ * (one network pass per view; the crop is turned in the state's buffers and back). Returns
+ * `TMF_OK`, or — changing nothing — `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED`,
+ * `TMF_ERR_NOT_LOADED` or `TMF_ERR_BAD_VIEWS`.
+ *
+ * # Safety
+ * `pipeline` is NULL or points to a writable `tmf_pipeline` that is zero-initialised or was
+ * written by `tmf_pipeline_load` / `tmf_pipeline_unload`, not in use by another call meanwhile.
+ */
+tmf_status tmf_pipeline_set_views(struct tmf_pipeline *pipeline, uint32_t views);
+
+/**
  * Run locate → crop → estimate on one pair of sensor frames: the 4×4 binning, the locator
  * behind the contention guard, the crop window (sized by the admitted LRF range, else by the
- * locator's distance), the integer crop, the crop pose network and its pose solve. Deterministic
+ * locator's distance), the integer crop, the crop pose network (on the views
+ * `tmf_pipeline_set_views` chose; one unless set) and its pose solve. Deterministic
  * (the same bits on every build and target), bounded time, no allocation; cannot fail once the
  * arguments pass the checks.
  *

@@ -86,6 +86,7 @@ use tmf_nostd::crop::SENSOR_PIXELS;
 use tmf_nostd::int8::crop::Int8CropModel;
 use tmf_nostd::pipeline::{Int8Pipeline, Int8PipelineState, Pipeline, PipelineEstimate, PipelineState, SensorFrame};
 use tmf_nostd::track::{Health, PoseMeasurement, TrackConfig, TrackInput, Tracker, Verdict};
+use tmf_nostd::views::Views;
 use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, RunState, PIXELS};
 
 /// Version of this C ABI: bumped whenever a struct layout, a function signature or the
@@ -99,8 +100,9 @@ use tmf_nostd::{Estimate, Frame, Int8Model, Int8RunState, ModalitySet, Model, Ru
 /// (`tmf_tracker_*`, `tmf_track_*`, status codes 7, 8 and 204); 6 — `tmf_pipeline_load` also
 /// binds a pair of int8 blobs (the int8 pipeline; `tmf_pipeline_state` serves both); 7 — status code
 /// 116 (`TMF_ERR_BLOB_GEOMETRY_MISMATCH`, blob format version 3: the header records the sensor
-/// frame and crop scale). The layouts of 1–6 are unchanged.
-pub const TMF_ABI_VERSION: u32 = 7;
+/// frame and crop scale); 8 — `tmf_pipeline_set_views` and status code 9 (`TMF_ERR_BAD_VIEWS`). The
+/// layouts of 1–7 are unchanged.
+pub const TMF_ABI_VERSION: u32 = 8;
 
 /// Side of both images in pixels (they are `TMF_IMAGE_SIDE × TMF_IMAGE_SIDE`, row-major).
 pub const TMF_IMAGE_SIDE: usize = 128;
@@ -224,6 +226,8 @@ pub enum tmf_status {
     TMF_ERR_TIME_NOT_INCREASING = 7,
     /// The tracker has no state to predict from (no pose since its start or its last loss).
     TMF_ERR_NO_TRACK = 8,
+    /// `tmf_pipeline_set_views` was given a view count other than 1, 2 or 4.
+    TMF_ERR_BAD_VIEWS = 9,
     /// The blob buffer is not `TMF_BLOB_ALIGN`-aligned, so tensors cannot be viewed in place.
     TMF_ERR_BLOB_UNALIGNED = 100,
     /// The blob ends before a length it declares.
@@ -1057,9 +1061,47 @@ pub unsafe extern "C" fn tmf_pipeline_state_init(state: *mut tmf_pipeline_state)
     tmf_status::TMF_OK
 }
 
+/// Run the pose network of a loaded `pipeline` on `views` views of each crop from now on: 1 (the
+/// crop itself, as loaded), 2 (and its half turn) or 4 (its quarter turns), the answers combined
+/// (one network pass per view; the crop is turned in the state's buffers and back). Returns
+/// `TMF_OK`, or — changing nothing — `TMF_ERR_NULL_POINTER`, `TMF_ERR_MISALIGNED`,
+/// `TMF_ERR_NOT_LOADED` or `TMF_ERR_BAD_VIEWS`.
+///
+/// # Safety
+/// `pipeline` is NULL or points to a writable `tmf_pipeline` that is zero-initialised or was
+/// written by `tmf_pipeline_load` / `tmf_pipeline_unload`, not in use by another call meanwhile.
+#[no_mangle]
+pub unsafe extern "C" fn tmf_pipeline_set_views(pipeline: *mut tmf_pipeline, views: u32) -> tmf_status {
+    use tmf_status::*;
+    if pipeline.is_null() {
+        return TMF_ERR_NULL_POINTER;
+    }
+    if !pipeline.is_aligned() {
+        return TMF_ERR_MISALIGNED;
+    }
+    let loaded = pipeline.cast::<LoadedPipeline>();
+    // SAFETY: non-null and aligned (checked), readable (precondition); `magic` is a u64 for which
+    // any initialised bytes are valid (as in `tmf_pipeline_infer`).
+    if unsafe { core::ptr::addr_of!((*loaded).magic).read() } != PIPELINE_LOADED {
+        return TMF_ERR_NOT_LOADED;
+    }
+    let Some(views) = usize::try_from(views).ok().and_then(Views::from_count) else {
+        return TMF_ERR_BAD_VIEWS;
+    };
+    // SAFETY: `magic == PIPELINE_LOADED` means `tmf_pipeline_load` wrote a valid pipeline (as in
+    // `tmf_pipeline_infer`); the storage is writable and used by no other call (precondition).
+    let p = unsafe { &mut (*loaded).pipeline };
+    *p = match *p {
+        AnyPipeline::F32(q) => AnyPipeline::F32(q.with_views(views)),
+        AnyPipeline::Int8(q) => AnyPipeline::Int8(q.with_views(views)),
+    };
+    TMF_OK
+}
+
 /// Run locate → crop → estimate on one pair of sensor frames: the 4×4 binning, the locator
 /// behind the contention guard, the crop window (sized by the admitted LRF range, else by the
-/// locator's distance), the integer crop, the crop pose network and its pose solve. Deterministic
+/// locator's distance), the integer crop, the crop pose network (on the views
+/// `tmf_pipeline_set_views` chose; one unless set) and its pose solve. Deterministic
 /// (the same bits on every build and target), bounded time, no allocation; cannot fail once the
 /// arguments pass the checks.
 ///
@@ -1198,7 +1240,7 @@ pub extern "C" fn tmf_status_name(code: i32) -> *const c_char {
 }
 
 /// Every code with its NUL-terminated name; also the tests' list of all codes.
-const NAMES: [(tmf_status, &str); 32] = {
+const NAMES: [(tmf_status, &str); 33] = {
     use tmf_status::*;
     [
         (TMF_OK, "TMF_OK\0"),
@@ -1210,6 +1252,7 @@ const NAMES: [(tmf_status, &str); 32] = {
         (TMF_ERR_BLOB_TOO_LARGE, "TMF_ERR_BLOB_TOO_LARGE\0"),
         (TMF_ERR_TIME_NOT_INCREASING, "TMF_ERR_TIME_NOT_INCREASING\0"),
         (TMF_ERR_NO_TRACK, "TMF_ERR_NO_TRACK\0"),
+        (TMF_ERR_BAD_VIEWS, "TMF_ERR_BAD_VIEWS\0"),
         (TMF_ERR_BLOB_UNALIGNED, "TMF_ERR_BLOB_UNALIGNED\0"),
         (TMF_ERR_BLOB_TRUNCATED, "TMF_ERR_BLOB_TRUNCATED\0"),
         (TMF_ERR_BLOB_BAD_MAGIC, "TMF_ERR_BLOB_BAD_MAGIC\0"),

@@ -360,8 +360,8 @@ fn versions_and_status_names() {
         assert!(!names.contains(&name));
         names.push(name);
     }
-    assert_eq!(names.len(), 32);
-    for code in [-1, 9, 99, 117, 205, 299, 300, i32::MAX, i32::MIN] {
+    assert_eq!(names.len(), 33);
+    for code in [-1, 10, 99, 117, 205, 299, 300, i32::MAX, i32::MIN] {
         assert!(tmf_status_name(code).is_null(), "{code}");
     }
 }

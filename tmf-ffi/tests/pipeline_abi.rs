@@ -191,3 +191,48 @@ fn infer_rejects_bad_arguments_without_writing() {
         assert_eq!(tmf_pipeline_state_init(std::ptr::null_mut()), TMF_ERR_NULL_POINTER);
     }
 }
+
+#[test]
+fn set_views_runs_the_crates_views_and_rejects_a_bad_count() {
+    use tmf_nostd::pipeline::{Pipeline, PipelineState, SensorFrame};
+    use tmf_nostd::views::Views;
+    let (locator, pose) = (read("weights/tmf-net-s.f32.postcard"), read("weights/tmf-net-s-crop.f32.postcard"));
+    let (mut p, mut state) = zeroed();
+    // SAFETY (every call below): live references; the frames and blobs outlive the calls.
+    assert_eq!(unsafe { tmf_pipeline_set_views(&mut *p, 4) }, TMF_ERR_NOT_LOADED);
+    assert_eq!(unsafe { tmf_pipeline_set_views(std::ptr::null_mut(), 4) }, TMF_ERR_NULL_POINTER);
+    assert_eq!(load(&mut p, locator.as_bytes(), pose.as_bytes()).0, TMF_OK);
+    let crate_pipeline = Pipeline::new_checked(locator.as_bytes(), pose.as_bytes()).unwrap();
+    let tier1 = Tier1::read(&root().join("fixtures/tier1/fusion.safetensors")).unwrap();
+    let case = tier1.cases.iter().find(|c| c.name == "scene-3").unwrap();
+    let (v, t) = (upsample(&case.visible[..]), upsample(&case.thermal[..]));
+    let f = tmf_sensor_frame { visible: v.as_ptr(), thermal: t.as_ptr(), range_m: case.range_m.unwrap_or(0.0), range_present: u32::from(case.range_m.is_some()) };
+    let frame = SensorFrame { visible: v.as_slice().try_into().unwrap(), thermal: t.as_slice().try_into().unwrap(), range_m: case.range_m };
+    let run = |p: &tmf_pipeline, state: &mut tmf_pipeline_state| {
+        let mut out = tmf_pipeline_estimate::default();
+        assert_eq!(unsafe { tmf_pipeline_infer(p, state, &f, &mut out) }, TMF_OK);
+        words(&out)
+    };
+    let one = run(&p, &mut state);
+    for (n, views) in [(2, Views::Two), (4, Views::Four), (1, Views::One)] {
+        assert_eq!(unsafe { tmf_pipeline_set_views(&mut *p, n) }, TMF_OK);
+        let e = crate_pipeline.with_views(views).infer(&mut Box::new(PipelineState::new()), &frame);
+        let got = run(&p, &mut state);
+        assert_eq!(got[got.len() - 2], u32::from(e.pose.symmetry), "{n}");
+        // The pose's translation and rotation words (then centroid 3, pointing 4, two errors, symmetry, flags).
+        let at = got.len() - 18;
+        assert_eq!(got[at..at + 3], [e.pose.translation_m.x, e.pose.translation_m.y, e.pose.translation_m.z].map(f32::to_bits), "{n}");
+        assert_eq!(got[at + 3..at + 7], [e.pose.rotation.w, e.pose.rotation.i, e.pose.rotation.j, e.pose.rotation.k].map(f32::to_bits), "{n}");
+        assert_eq!(n == 1, got == one, "{n}");
+    }
+    // A count other than 1, 2 or 4 changes nothing: the pipeline keeps its views.
+    assert_eq!(unsafe { tmf_pipeline_set_views(&mut *p, 4) }, TMF_OK);
+    let four = run(&p, &mut state);
+    for bad in [0, 3, 8, u32::MAX] {
+        assert_eq!(unsafe { tmf_pipeline_set_views(&mut *p, bad) }, TMF_ERR_BAD_VIEWS);
+        assert_eq!(run(&p, &mut state), four, "{bad}");
+    }
+    // A reload binds one view again.
+    assert_eq!(load(&mut p, locator.as_bytes(), pose.as_bytes()).0, TMF_OK);
+    assert_eq!(run(&p, &mut state), one);
+}

@@ -45,6 +45,7 @@ use crate::error::Error;
 use crate::pipeline::PipelineEstimate;
 use crate::pipeline_geometry::{shortest_arc_from_z, CENTROID_BODY_M, LRF_CENTROID_OFFSET_M};
 use crate::pnp::BODY_Z_SYMMETRY;
+use crate::views::log_softmax;
 use nalgebra::{Cholesky, Matrix3, Quaternion, SMatrix, SVector, UnitQuaternion, Vector3};
 
 /// Error-state dimension: `[δθ, δω, δt, δv]`.
@@ -719,12 +720,6 @@ pub fn log_map(q: &UnitQuaternion<f32>) -> Vector3<f32> {
     v * (2.0 * libm::atan2f(n, q.w) / n)
 }
 
-/// `x − log Σ exp x`, with the maximum subtracted first.
-pub(crate) fn log_softmax(x: &[f32; SYMMETRIES]) -> [f32; SYMMETRIES] {
-    let m = x.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
-    let lse = m + libm::logf(x.iter().map(|&v| libm::expf(v - m)).sum::<f32>());
-    x.map(|v| v - lse)
-}
 
 fn symmetric<const N: usize>(m: &SMatrix<f32, N, N>) -> SMatrix<f32, N, N> {
     (m + m.transpose()) * 0.5

@@ -17,13 +17,12 @@
 //!   output their mean; the centroid's distance is then set as for one view
 //!   ([`crate::CropModel::infer`]).
 //!
-//! Below: `crop_model` (one view's decode), `walk`, `pnp`.
+//! Below: `crop_model` (one view's decode), `walk`, `pnp`. Above: `pipeline`, `track`.
 
 use crate::config::{IMAGE, KEYPOINT_COUNT, KEYPOINT_OUT, PIXELS, TIE_BREAK_OUT};
 use crate::crop_model::{first_max, forward_crop, keypoints_px, place};
 use crate::output::{CropEstimate, Flags, KeypointHeads};
 use crate::pnp::{solve, KeypointPose, PinholeCamera, BODY_Z_SYMMETRY};
-use crate::track::log_softmax;
 use crate::walk::{encode, Frame, ThermalImage, VisibleImage, Walk};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
@@ -180,6 +179,14 @@ pub(crate) fn forward_views<W: Walk<Heads = KeypointHeads>>(
         camera,
         range_m.filter(|_| flags.range_used),
     )
+}
+
+/// `x − log Σ exp x`, with the maximum subtracted first (the tie-break's log-probabilities; the
+/// tracker reads them too).
+pub(crate) fn log_softmax(x: &[f32; TIE_BREAK_OUT]) -> [f32; TIE_BREAK_OUT] {
+    let m = x.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+    let lse = m + libm::logf(x.iter().map(|&v| libm::expf(v - m)).sum::<f32>());
+    x.map(|v| v - lse)
 }
 
 /// Heads before any view has run.
