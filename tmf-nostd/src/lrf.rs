@@ -40,10 +40,12 @@ const RANGE_SOLVE_TOLERANCE: f32 = 1e-4;
 /// ```
 /// use nalgebra::{UnitQuaternion, Vector3};
 /// use tmf_nostd::lrf::boresight_entry;
-/// // The body's bottom face (z = 0 in the body frame) turned towards the camera, 10 m out.
-/// let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI);
-/// let (range, normal) = boresight_entry(&flip, &Vector3::new(0.0, 0.0, 10.0)).unwrap();
+/// // Unturned, 10 m out: the body's bottom face (z = 0 in the body frame) faces the camera.
+/// let (range, normal) = boresight_entry(&UnitQuaternion::identity(), &Vector3::new(0.0, 0.0, 10.0)).unwrap();
 /// assert!((range - 10.0).abs() < 1e-5 && normal.z < -0.99);
+/// // Turned over, the top face (z = 0.3215 m) does.
+/// let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI);
+/// assert!((boresight_entry(&flip, &Vector3::new(0.0, 0.0, 10.0)).unwrap().0 - 9.6785).abs() < 1e-4);
 /// assert!(boresight_entry(&flip, &Vector3::new(3.0, 0.0, 10.0)).is_none()); // beside the body
 /// ```
 pub fn boresight_entry(rotation: &UnitQuaternion<f32>, translation_m: &Vector3<f32>) -> Option<(f32, Vector3<f32>)> {
