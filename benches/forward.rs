@@ -53,6 +53,15 @@ fn pipeline(c: &mut Criterion) {
     let frame = SensorFrame { visible, thermal, range_m: f.labels.range_valid.then_some(f.labels.range_m) };
     let mut state = Box::new(PipelineState::new());
     c.bench_function("pipeline_f32_fusion", |b| b.iter(|| p.infer(&mut state, std::hint::black_box(&frame))));
+    // The host tools' default: the pose network on the crop's four quarter turns.
+    let p4 = p.with_views(tmf_nostd::views::Views::Four);
+    c.bench_function("pipeline_f32_fusion_views4", |b| b.iter(|| p4.infer(&mut state, std::hint::black_box(&frame))));
+    let (locator8, pose8) = (read("weights/tmf-net-s.int8.postcard"), read("weights/tmf-net-s-crop.int8.postcard"));
+    let p8 = tmf_nostd::pipeline::Int8Pipeline::new_checked(locator8.as_bytes(), pose8.as_bytes()).unwrap_or_else(|e| panic!("int8 pipeline: {e}"));
+    let mut state8 = Box::new(tmf_nostd::pipeline::Int8PipelineState::new());
+    c.bench_function("pipeline_int8_fusion", |b| b.iter(|| p8.infer(&mut state8, std::hint::black_box(&frame))));
+    let p8v4 = p8.with_views(tmf_nostd::views::Views::Four);
+    c.bench_function("pipeline_int8_fusion_views4", |b| b.iter(|| p8v4.infer(&mut state8, std::hint::black_box(&frame))));
     // The crop pose network alone, on the crop the pipeline read.
     let e = p.infer(&mut state, &frame);
     let (cv, ct) = (Box::new(*state.crops().0), Box::new(*state.crops().1));
