@@ -35,7 +35,7 @@ fi
 pids=()
 # The latest checkpoint of each line (training/README.md): fusion with the quarter-turn
 # augmentation it was measured to gain from and the depth head, visual the 128 000-crop fine-tune.
-for run in "fusion:fusion:fusion-d5:--rot90 --depth-head" kpconv:visual:visual-ab:; do
+for run in "fusion:fusion:fusion-d6:--rot90 --depth-head" kpconv:visual:visual-ab:; do
   IFS=: read -r variant name ckpt extra <<< "$run"
   python3 training/pilot_crops.py --variant "$variant" --train "$data/train" --val "$data/val" \
     --out "$out/pilot-$name" --minutes "$minutes" --init "training/pilot/$ckpt/checkpoint.pt" $extra "${gpu[@]}" > "$out/pilot-$name.log" 2>&1 &
