@@ -151,6 +151,22 @@ pub(crate) fn forward_views<W: Walk<Heads = KeypointHeads>>(
             &mut (),
         );
     }
+    several_views(w, state, visible, thermal, range_m, camera, views)
+}
+
+/// [`forward_views`] for two or four views. Out of line, so that the one-view path compiles as the
+/// single pass does (on the Cortex-M7 the inlined form cost the one-view pipeline ~0.2 % more
+/// instructions).
+#[inline(never)]
+fn several_views<W: Walk<Heads = KeypointHeads>>(
+    w: &W,
+    state: &mut W::State,
+    visible: &mut VisibleImage,
+    thermal: &mut ThermalImage,
+    range_m: Option<f32>,
+    camera: &PinholeCamera,
+    views: Views,
+) -> CropEstimate {
     let mut heads = [(NO_HEADS, 0usize); 4];
     let mut flags = None;
     let step = views.step();
