@@ -49,29 +49,50 @@ const RANGE_SOLVE_TOLERANCE: f32 = 1e-4;
 /// assert!(boresight_entry(&flip, &Vector3::new(3.0, 0.0, 10.0)).is_none()); // beside the body
 /// ```
 pub fn boresight_entry(rotation: &UnitQuaternion<f32>, translation_m: &Vector3<f32>) -> Option<(f32, Vector3<f32>)> {
-    let corner = |i: usize| Vector3::from(TANGO_KEYPOINTS_M.get(i).copied().unwrap_or([0.0; 3]));
-    let centre = (0..8).fold(Vector3::zeros(), |s, i| s + corner(i)) / 8.0;
-    let (mut enter, mut exit, mut normal) = (f32::NEG_INFINITY, f32::INFINITY, None);
-    for [a, b, c] in HULL_FACES {
-        let n = (corner(b) - corner(a)).cross(&(corner(c) - corner(a)));
-        let n = if n.dot(&(corner(a) - centre)) < 0.0 { -n } else { n };
-        let n = n / libm::sqrtf(n.norm_squared());
-        // The face's plane in the camera frame, n_c · x = o; the body lies on the side n_c · x ≤ o.
-        let n_c = rotation * n;
-        let o = n.dot(&corner(a)) + n_c.dot(translation_m);
-        if n_c.z < 0.0 {
-            let s = o / n_c.z;
-            if s > enter {
-                (enter, normal) = (s, Some(n_c));
-            }
-        } else if n_c.z > 0.0 {
-            exit = exit.min(o / n_c.z);
-        } else if o < 0.0 {
-            return None; // parallel to the face and outside it
+    Hull::turned(rotation).entry(translation_m)
+}
+
+/// The hull's face planes at one attitude: each outward normal in the camera frame and its
+/// plane's offset in the body frame (a solve moves the body, not its attitude, so they are made
+/// once per solve).
+struct Hull {
+    faces: [(Vector3<f32>, f32); HULL_FACES.len()],
+}
+
+impl Hull {
+    fn turned(rotation: &UnitQuaternion<f32>) -> Hull {
+        let corner = |i: usize| Vector3::from(TANGO_KEYPOINTS_M.get(i).copied().unwrap_or([0.0; 3]));
+        let centre = (0..8).fold(Vector3::zeros(), |s, i| s + corner(i)) / 8.0;
+        Hull {
+            faces: HULL_FACES.map(|[a, b, c]| {
+                let n = (corner(b) - corner(a)).cross(&(corner(c) - corner(a)));
+                let n = if n.dot(&(corner(a) - centre)) < 0.0 { -n } else { n };
+                let n = n / libm::sqrtf(n.norm_squared());
+                (rotation * n, n.dot(&corner(a)))
+            }),
         }
     }
-    let normal = normal?;
-    (enter.is_finite() && enter > 0.0 && enter <= exit).then_some((enter, normal))
+
+    /// [`boresight_entry`] with the body origin at `translation_m`.
+    fn entry(&self, translation_m: &Vector3<f32>) -> Option<(f32, Vector3<f32>)> {
+        let (mut enter, mut exit, mut normal) = (f32::NEG_INFINITY, f32::INFINITY, None);
+        for &(n_c, o_body) in &self.faces {
+            // The face's plane in the camera frame, n_c · x = o; the body lies on the side n_c · x ≤ o.
+            let o = o_body + n_c.dot(translation_m);
+            if n_c.z < 0.0 {
+                let s = o / n_c.z;
+                if s > enter {
+                    (enter, normal) = (s, Some(n_c));
+                }
+            } else if n_c.z > 0.0 {
+                exit = exit.min(o / n_c.z);
+            } else if o < 0.0 {
+                return None; // parallel to the face and outside it
+            }
+        }
+        let normal = normal?;
+        (enter.is_finite() && enter > 0.0 && enter <= exit).then_some((enter, normal))
+    }
 }
 
 /// The centroid distance along `direction` (camera frame, unit) at which the boresight enters the
@@ -93,17 +114,18 @@ pub fn boresight_entry(rotation: &UnitQuaternion<f32>, translation_m: &Vector3<f
 /// assert!((range - 9.0).abs() < 1e-3);
 /// ```
 pub fn centroid_distance_at_range(rotation: &UnitQuaternion<f32>, direction: &Vector3<f32>, range_m: f32) -> Option<f32> {
+    let hull = Hull::turned(rotation);
     let c_b = rotation * Vector3::from(CENTROID_BODY_M);
     let mut d = (range_m + LRF_CENTROID_OFFSET_M) / direction.z;
     for _ in 0..RANGE_SOLVE_STEPS {
-        let (h, n) = boresight_entry(rotation, &(direction * d - c_b))?;
+        let (h, n) = hull.entry(&(direction * d - c_b))?;
         let step = (range_m - h) * n.z / n.dot(direction);
         if !step.is_finite() {
             return None;
         }
         d += step;
     }
-    let (h, _) = boresight_entry(rotation, &(direction * d - c_b))?;
+    let (h, _) = hull.entry(&(direction * d - c_b))?;
     (d.is_finite() && d > 0.0 && libm::fabsf(h - range_m) <= RANGE_SOLVE_TOLERANCE * range_m).then_some(d)
 }
 

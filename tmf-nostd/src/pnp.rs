@@ -43,6 +43,12 @@ pub const BODY_Z_SYMMETRY: [[f32; 4]; 4] = [
     [core::f32::consts::FRAC_1_SQRT_2, 0.0, 0.0, -core::f32::consts::FRAC_1_SQRT_2],
 ];
 
+/// `S_k` of [`BODY_Z_SYMMETRY`] as a unit quaternion; an index outside `0..4` gives the identity.
+pub fn body_symmetry(k: usize) -> UnitQuaternion<f32> {
+    let [w, x, y, z] = BODY_Z_SYMMETRY.get(k).copied().unwrap_or([1.0, 0.0, 0.0, 0.0]);
+    UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z))
+}
+
 /// Levenberg–Marquardt steps after the closed-form start (a fixed count: the cost is the same for
 /// every input).
 pub const ITERATIONS: usize = 20;
@@ -123,9 +129,7 @@ impl KeypointPose {
     /// (`R = R_k S_kᵀ`; the body origin lies on the symmetry axis, so the translation is unchanged).
     /// An index outside `0..4` is treated as `0`.
     pub fn undo_symmetry(&self, k: usize) -> KeypointPose {
-        let [w, x, y, z] = BODY_Z_SYMMETRY.get(k).copied().unwrap_or([1.0, 0.0, 0.0, 0.0]);
-        let s = UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z));
-        KeypointPose { rotation: canonical(self.rotation * s.inverse()), ..*self }
+        KeypointPose { rotation: canonical(self.rotation * body_symmetry(k).inverse()), ..*self }
     }
 }
 

@@ -22,7 +22,7 @@
 use crate::config::{IMAGE, KEYPOINT_COUNT, KEYPOINT_OUT, PIXELS, TIE_BREAK_OUT};
 use crate::crop_model::{first_max, forward_crop, keypoints_px, place};
 use crate::output::{CropEstimate, Flags, KeypointHeads};
-use crate::pnp::{solve, KeypointPose, PinholeCamera, BODY_Z_SYMMETRY};
+use crate::pnp::{body_symmetry, solve, KeypointPose, PinholeCamera};
 use crate::walk::{encode, Frame, ThermalImage, VisibleImage, Walk};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
@@ -219,14 +219,6 @@ struct Solved {
     log_p: [f32; TIE_BREAK_OUT],
 }
 
-fn symmetry(k: usize) -> UnitQuaternion<f32> {
-    let [w, x, y, z] = BODY_Z_SYMMETRY
-        .get(k)
-        .copied()
-        .unwrap_or([1.0, 0.0, 0.0, 0.0]);
-    UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z))
-}
-
 /// Combine the views' raw heads (each with the quarter turns its crop had) as the module says.
 fn combine(
     heads: &[(KeypointHeads, usize)],
@@ -264,12 +256,12 @@ fn combine(
         let mut m = 0usize;
         let mut best = f32::NEG_INFINITY;
         for k in 0..TIE_BREAK_OUT {
-            let d = libm::fabsf((q_a * symmetry(k)).coords.dot(&s.pose.rotation.coords));
+            let d = libm::fabsf((q_a * body_symmetry(k)).coords.dot(&s.pose.rotation.coords));
             if d > best {
                 (best, m) = (d, k);
             }
         }
-        let aligned = (s.pose.rotation * symmetry(m).inverse()).into_inner();
+        let aligned = (s.pose.rotation * body_symmetry(m).inverse()).into_inner();
         q_sum += if aligned.coords.dot(&q_a.coords) < 0.0 {
             -aligned
         } else {
@@ -361,7 +353,7 @@ mod tests {
         vote: usize,
         lead: f32,
     ) -> (KeypointHeads, usize) {
-        let qm = q * symmetry(m);
+        let qm = q * body_symmetry(m);
         let t = c - q * Vector3::from(CENTROID_BODY_M);
         let mut keypoints = [0.0; KEYPOINT_OUT];
         for (uv, x) in keypoints.chunks_exact_mut(2).zip(TANGO_KEYPOINTS_M) {
